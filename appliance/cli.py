@@ -1,0 +1,155 @@
+"""The ``boomstate`` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from appliance import __version__
+from appliance.errors import BoomstateError
+
+
+def _positive(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (x > 0 and math.isfinite(x)):
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return x
+
+
+def _nonneg(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (x >= 0 and math.isfinite(x)):
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return x
+
+
+def _twin_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--duration", type=_positive, default=40.0, help="seconds (default 40)")
+    ap.add_argument("--seed", type=int, default=1, help="random seed of the sensor models")
+    ap.add_argument("--payload-kg", type=_nonneg, default=0.0, help="mass at the jib tip")
+    ap.add_argument("--noise-scale", type=_nonneg, default=1.0, help="scale of sensor noise")
+    ap.add_argument("--bias-scale", type=_nonneg, default=1.0,
+                    help="scale of the per-run sensor biases (0: off)")
+    ap.add_argument("--dropout", type=_nonneg, default=0.0,
+                    help="probability that a channel is absent in a sample")
+    ap.add_argument("--spool-lag", action="store_true", help="first-order valve spool lag")
+    ap.add_argument("--params", type=Path, help="crane parameter file (default: shipped)")
+
+
+def _settings(a: argparse.Namespace):
+    from drivers.twin import TwinSettings
+
+    return TwinSettings(seed=a.seed, duration_s=a.duration, payload_kg=a.payload_kg,
+                        noise_scale=a.noise_scale, bias_scale=a.bias_scale, dropout=a.dropout,
+                        spool_lag=a.spool_lag)
+
+
+def cmd_sim(a: argparse.Namespace) -> int:
+    from appliance.files import save
+    from appliance.simulation import simulated_recording
+    from observers.params import load_params
+
+    t0 = time.perf_counter()
+    rec = simulated_recording(_settings(a), load_params(a.params))
+    t1 = time.perf_counter()
+    save(a.out, rec)
+    t2 = time.perf_counter()
+    print(f"{a.out}: {rec.sensors.shape[0]} samples, {a.duration:g} s, seed {a.seed} "
+          f"(simulated in {t1 - t0:.2f} s, written in {t2 - t1:.2f} s, "
+          f"{Path(a.out).stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+def cmd_info(a: argparse.Namespace) -> int:
+    from appliance.files import load
+    from appliance.summary import format_summary, summarise
+
+    info = summarise(load(a.file))
+    print(json.dumps(info, indent=2) if a.json else format_summary(str(a.file), info))
+    return 0
+
+
+def cmd_convert(a: argparse.Namespace) -> int:
+    from appliance.files import load, save
+
+    rec = load(a.input)
+    save(a.output, rec)
+    print(f"{a.output}: {rec.sensors.shape[0]} samples")
+    return 0
+
+
+def cmd_demo(a: argparse.Namespace) -> int:
+    from appliance.demo import demo_report
+    from appliance.files import load, save
+    from appliance.simulation import simulated_recording
+    from appliance.summary import format_summary, summarise
+    from observers.params import load_params
+
+    out_dir = Path(a.dir) if a.dir else Path(tempfile.mkdtemp(prefix="boomstate-demo-"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "demo.mcap"
+    params = load_params()
+    print(f"boomstate {__version__}: simulating the 40 s work cycle on the digital twin ...")
+    t0 = time.perf_counter()
+    rec = simulated_recording(_settings(a), params)
+    save(path, rec)
+    back = load(path)
+    print(f"  simulated and recorded in {time.perf_counter() - t0:.2f} s\n")
+    print(format_summary(str(path), summarise(back)))
+    print()
+    print(demo_report(back, params))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="boomstate",
+                                 description="Virtual sensors for a hydraulic log crane.")
+    ap.add_argument("--version", action="version", version=f"boomstate {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sp = sub.add_parser("sim", help="simulate the work cycle on the digital twin")
+    _twin_args(sp)
+    sp.add_argument("--out", type=Path, required=True, help="FILE.mcap or FILE.csv")
+    sp.set_defaults(func=cmd_sim)
+
+    sp = sub.add_parser("info", help="what a recording holds")
+    sp.add_argument("file", type=Path)
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.set_defaults(func=cmd_info)
+
+    sp = sub.add_parser("convert", help="convert a recording between MCAP and CSV")
+    sp.add_argument("input", type=Path)
+    sp.add_argument("output", type=Path)
+    sp.set_defaults(func=cmd_convert)
+
+    sp = sub.add_parser("demo", help="simulate the cycle, record it and report on it")
+    _twin_args(sp)
+    sp.add_argument("--dir", help="where to keep the recording (default: a temporary folder)")
+    sp.set_defaults(func=cmd_demo)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except BoomstateError as e:
+        print(f"boomstate: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

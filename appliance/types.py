@@ -1,0 +1,26 @@
+"""The shared vocabulary: column layouts of sensor samples and true states.
+
+A sample's channels are SI: cylinder lengths in m, gyro rates in rad/s, pressures in Pa. An
+absent channel (dropout, sensor off) is NaN. Times are integer nanoseconds.
+"""
+
+import numpy as np
+
+MEASUREMENT_CHANNELS = ("s1", "s2", "gyro1", "gyro2")
+PRESSURE_CHANNELS = ("p1a", "p1b", "p2a", "p2b")
+CHANNELS = MEASUREMENT_CHANNELS + PRESSURE_CHANNELS
+CHANNEL_UNITS = {"s1": "m", "s2": "m", "gyro1": "rad/s", "gyro2": "rad/s",
+                 "p1a": "Pa", "p1b": "Pa", "p2a": "Pa", "p2b": "Pa"}
+
+#: one row per 1 kHz sample: sensor timestamp, sequence number, every channel
+SENSOR_DTYPE = np.dtype([("t_ns", np.int64), ("seq", np.int64)]
+                        + [(c, np.float64) for c in CHANNELS])
+
+STATE_NAMES = ("theta1", "omega1", "theta2", "omega2")
+STATE_UNITS = {"theta1": "rad", "omega1": "rad/s", "theta2": "rad", "omega2": "rad/s"}
+
+#: the twin's true states at each sample: joint states, chamber pressures, spool commands
+TRUTH_DTYPE = np.dtype([("t_ns", np.int64)]
+                       + [(s, np.float64) for s in STATE_NAMES]
+                       + [(c, np.float64) for c in PRESSURE_CHANNELS]
+                       + [("u1", np.float64), ("u2", np.float64)])

@@ -1,0 +1,1 @@
+"""Sensor sources: the digital twin, recordings, and (later) CAN and UDP."""

@@ -1,0 +1,1 @@
+"""State observers of the crane (UKF, particle filters) and the crane model they share."""

@@ -1,0 +1,1 @@
+"""Pure numba kernels of the crane model: geometry, dynamics, measurement, derived outputs."""
