@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zstandard
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import SeekingReader
 from mcap.writer import CompressionType, Writer
 
 from appliance import __version__
@@ -31,6 +33,10 @@ from appliance.types import (
 
 SENSORS_TOPIC, TRUTH_TOPIC = "/sensors", "/truth"
 PROFILE = "boomstate"
+
+#: what the mcap library raises on a damaged or cut-off file
+MCAP_READ_ERRORS = (McapError, ValueError, EOFError, OSError, struct.error, KeyError,
+                    OverflowError, zstandard.ZstdError)
 
 
 def _number(unit: str, nullable: bool) -> dict:
@@ -164,12 +170,14 @@ def read_recording(path: str | Path) -> Recording:
     metadata: dict[str, dict[str, str]] = {}
     with fh:
         try:
-            reader = make_reader(fh)
+            # no record can be larger than the file: a damaged length fails fast
+            size = path.stat().st_size
+            reader = SeekingReader(fh, validate_crcs=True, record_size_limit=size)
             for _, channel, message in reader.iter_messages(log_time_order=False):
                 if channel.topic in datas:
                     datas[channel.topic].append(message.data)
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        except (McapError, ValueError, EOFError, OSError) as e:
+        except MCAP_READ_ERRORS as e:
             raise RecordingError(f"{origin}: not a readable MCAP file: {e}") from e
     if not datas[SENSORS_TOPIC]:
         raise RecordingError(f"{origin}: no {SENSORS_TOPIC} messages")

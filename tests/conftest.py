@@ -1,0 +1,12 @@
+import pytest
+from observers.params import load_params
+
+
+@pytest.fixture(scope="session")
+def params():
+    return load_params()
+
+
+@pytest.fixture(scope="session")
+def p(params):
+    return params.vector()

@@ -1,0 +1,73 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from appliance.cli import main
+from appliance.files import load
+
+REFERENCE = Path(__file__).resolve().parents[1] / "recordings" / "cycle-40s.mcap"
+
+
+def test_sim_and_info(tmp_path, capsys):
+    out = tmp_path / "run.mcap"
+    assert main(["sim", "--duration", "2", "--seed", "4", "--out", str(out),
+                 "--payload-kg", "100", "--noise-scale", "2", "--dropout", "0.01"]) == 0
+    assert "2001 samples" in capsys.readouterr().out
+    rec = load(out)
+    assert rec.metadata["twin"]["payload_kg"] == "100.0"
+    assert rec.metadata["twin"]["noise_scale"] == "2.0"
+    assert main(["info", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["samples"] == 2001 and info["rate_hz"] == pytest.approx(1000.0)
+    assert info["absent"]["s1"] > 0
+
+
+def test_sim_to_csv_and_convert_back(tmp_path, capsys):
+    csv, mcap = tmp_path / "run.csv", tmp_path / "back.mcap"
+    assert main(["sim", "--duration", "0.2", "--out", str(csv)]) == 0
+    assert main(["convert", str(csv), str(mcap)]) == 0
+    assert np.array_equal(load(csv).sensors, load(mcap).sensors)
+
+
+def test_info_of_the_reference_recording_from_the_shell():
+    r = subprocess.run([sys.executable, "-m", "appliance.cli", "info", str(REFERENCE)],
+                       capture_output=True, text=True, check=True)
+    assert "rate      1000.0 Hz" in r.stdout
+    assert "gaps      none" in r.stdout
+    assert "samples   40001" in r.stdout
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["info", "nope.mcap"], "nope.mcap: cannot read"),
+    (["info", "x.txt"], "unknown recording type"),
+    (["sim", "--duration", "1", "--out", "/nonexistent-dir/x.mcap"], "cannot write"),
+])
+def test_errors_exit_2_without_traceback(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_bad_flag_values_exit_2(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["sim", "--duration", "-1", "--out", "x.mcap"])
+    assert e.value.code == 2
+    assert "must be > 0" in capsys.readouterr().err
+
+
+def test_bad_params_file_names_it(tmp_path, capsys):
+    bad = tmp_path / "crane.toml"
+    bad.write_text("[model]\n")
+    assert main(["sim", "--duration", "1", "--params", str(bad), "--out",
+                 str(tmp_path / "x.mcap")]) == 2
+    assert "crane.toml: missing parameter 'model.gravity'" in capsys.readouterr().err
+
+
+def test_demo_reports_the_run(tmp_path, capsys):
+    assert main(["demo", "--duration", "5", "--dir", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "theta1 from s1" in out and "gaps      none" in out
+    assert (tmp_path / "demo.mcap").stat().st_size > 0
