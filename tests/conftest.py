@@ -1,4 +1,5 @@
 import pytest
+
 from observers.params import load_params
 
 

@@ -1,6 +1,7 @@
 """Slow, obviously correct numpy versions of the crane model, for cross-checks in tests."""
 
 import numpy as np
+
 from observers.kernels import layout as L
 
 

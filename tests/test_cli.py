@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from appliance.cli import main
 from appliance.files import load
 

@@ -2,16 +2,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+
 from appliance.errors import RecordingError
 from appliance.files import load, save
 from appliance.recording import Recording, read_recording, write_recording
 from appliance.simulation import simulated_recording
 from appliance.summary import summarise
 from drivers.twin import TwinSettings
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-from mcap.reader import make_reader
 
+FIXTURES_OK = [HealthCheck.function_scoped_fixture]
 REFERENCE = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
 
 
@@ -125,7 +127,7 @@ def test_not_an_mcap_file(tmp_path):
         load(tmp_path / "missing.mcap")
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None, suppress_health_check=FIXTURES_OK)
 @given(text=st.text(alphabet=st.sampled_from("0123456789.,-e\nnax "), max_size=300))
 def test_csv_decoder_fuzz(tmp_path, text):
     f = tmp_path / "fuzz.csv"
@@ -144,7 +146,7 @@ def small_mcap_bytes(tmp_path_factory, params):
     return f.read_bytes()
 
 
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=80, deadline=None, suppress_health_check=FIXTURES_OK)
 @given(data=st.data())
 def test_mcap_decoder_fuzz(tmp_path, small_mcap_bytes, data):
     raw = bytearray(small_mcap_bytes)

@@ -2,6 +2,7 @@ import math
 from pathlib import Path
 
 import pytest
+
 from appliance.errors import ConfigError
 from observers.kernels import layout as L
 from observers.params import load_params
