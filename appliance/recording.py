@@ -9,15 +9,16 @@ for a simulated run that is the sensor time.
 from __future__ import annotations
 
 import json
-import math
+import operator
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import orjson
 import zstandard
-from mcap.exceptions import McapError
-from mcap.reader import SeekingReader
+from mcap.opcode import Opcode
 from mcap.writer import CompressionType, Writer
 
 from appliance import __version__
@@ -33,10 +34,7 @@ from appliance.types import (
 
 SENSORS_TOPIC, TRUTH_TOPIC = "/sensors", "/truth"
 PROFILE = "boomstate"
-
-#: what the mcap library raises on a damaged or cut-off file
-MCAP_READ_ERRORS = (McapError, ValueError, EOFError, OSError, struct.error, KeyError,
-                    OverflowError, zstandard.ZstdError)
+MAGIC = b"\x89MCAP0\r\n"
 
 
 def _number(unit: str, nullable: bool) -> dict:
@@ -77,22 +75,15 @@ class Recording:
     sensors: np.ndarray
     truth: np.ndarray | None = None
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    truncated: bool = False  # read from a file that was cut off (power loss)
 
 
 def _encode(rows: np.ndarray) -> list[bytes]:
-    """One compact JSON object per row; NaN becomes null; floats keep every bit (repr)."""
+    """One compact JSON object per row; NaN becomes null; floats round-trip exactly."""
     names = rows.dtype.names
     cols = [rows[n].tolist() for n in names]
-    out = []
-    for values in zip(*cols, strict=True):
-        parts = []
-        for n, x in zip(names, values, strict=True):
-            if isinstance(x, float) and not math.isfinite(x):
-                parts.append(f'"{n}":null')
-            else:
-                parts.append(f'"{n}":{x!r}')
-        out.append(("{" + ",".join(parts) + "}").encode())
-    return out
+    return [orjson.dumps(dict(zip(names, values, strict=True)))
+            for values in zip(*cols, strict=True)]
 
 
 def write_recording(path: str | Path, rec: Recording, log_time_ns: np.ndarray | None = None):
@@ -129,59 +120,180 @@ def write_recording(path: str | Path, rec: Recording, log_time_ns: np.ndarray | 
 def _decode(datas: list[bytes], dtype: np.dtype, topic: str, origin: str) -> np.ndarray:
     """JSON messages -> structured array, in one parse; names the message and field on error."""
     try:
-        rows = json.loads(b"[" + b",".join(datas) + b"]")
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        for i, d in enumerate(datas):
-            try:
-                json.loads(d)
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                raise RecordingError(f"{origin}: {topic} message {i} is not JSON") from e
-        raise RecordingError(f"{origin}: {topic} is not JSON") from e
+        rows = orjson.loads(b"[" + b",".join(datas) + b"]")
+    except orjson.JSONDecodeError as e:
+        i = next((i for i, d in enumerate(datas) if not _is_json(d)), None)
+        where = f" message {i}" if i is not None else ""
+        raise RecordingError(f"{origin}: {topic}{where} is not JSON") from e
     out = np.zeros(len(rows), dtype=dtype)
-    for name in dtype.names:
-        try:
-            col = [r[name] for r in rows]
-        except KeyError:
-            i = next(i for i, r in enumerate(rows) if name not in r)
-            raise RecordingError(f"{origin}: {topic} message {i} has no field '{name}'") from None
-        except TypeError:
-            i = next(i for i, r in enumerate(rows) if not isinstance(r, dict))
-            raise RecordingError(f"{origin}: {topic} message {i} is not an object") from None
-        try:
-            out[name] = np.array(col, dtype=dtype[name])
-        except (TypeError, ValueError, OverflowError):
-            i = next(i for i, x in enumerate(col)
-                     if not (x is None and dtype[name].kind == "f")
-                     and not isinstance(x, int | float) or isinstance(x, bool))
-            raise RecordingError(f"{origin}: {topic} message {i} field '{name}' is not a "
-                                 f"number: {col[i]!r}") from None
+    ints = [n for n in dtype.names if dtype[n].kind == "i"]
+    floats = [n for n in dtype.names if dtype[n].kind == "f"]
+    try:
+        for names in (ints, floats):
+            table = np.array(list(map(operator.itemgetter(*names), rows)),
+                             dtype=dtype[names[0]]).reshape(len(rows), len(names))
+            for j, n in enumerate(names):
+                out[n] = table[:, j]
+    except (KeyError, TypeError, ValueError, OverflowError, IndexError):
+        _explain(rows, dtype, topic, origin)
+        raise RecordingError(f"{origin}: {topic} holds messages of the wrong shape") from None
     return out
 
 
+def _explain(rows: list, dtype: np.dtype, topic: str, origin: str) -> None:
+    """Find the first bad message and field (the slow path, only after a failure)."""
+    for i, r in enumerate(rows):
+        if not isinstance(r, dict):
+            raise RecordingError(f"{origin}: {topic} message {i} is not an object")
+        for name in dtype.names:
+            if name not in r:
+                raise RecordingError(f"{origin}: {topic} message {i} has no field '{name}'")
+            x = r[name]
+            ok = (isinstance(x, int) and not isinstance(x, bool)
+                  and (dtype[name].kind == "f" or -(2**63) <= x < 2**63)
+                  or dtype[name].kind == "f" and (x is None or isinstance(x, float)))
+            if not ok:
+                raise RecordingError(f"{origin}: {topic} message {i} field '{name}' is not a "
+                                     f"number: {x!r}")
+
+
+def _is_json(data: bytes) -> bool:
+    try:
+        orjson.loads(data)
+    except orjson.JSONDecodeError:
+        return False
+    return True
+
+
+def _string(buf: bytes, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", buf, pos)
+    end = pos + 4 + n
+    if end > len(buf):
+        raise RecordingError("a string runs past the end of its record")
+    return buf[pos + 4:end].decode(), end
+
+
+def _metadata(content: bytes) -> tuple[str, dict[str, str]]:
+    name, pos = _string(content, 0)
+    (nbytes,) = struct.unpack_from("<I", content, pos)
+    pos, end, out = pos + 4, pos + 4 + nbytes, {}
+    while pos < end:
+        k, pos = _string(content, pos)
+        v, pos = _string(content, pos)
+        out[k] = v
+    return name, out
+
+
+def _chunk_messages(content: bytes, topics: dict[int, str], out: dict[str, list[bytes]]):
+    """Split one chunk record's content; keeps the payloads of messages on wanted topics."""
+    _, _, usize, crc = struct.unpack_from("<QQQI", content, 0)
+    compression, pos = _string(content, 28)
+    (dlen,) = struct.unpack_from("<Q", content, pos)
+    packed = content[pos + 8:pos + 8 + dlen]
+    if len(packed) != dlen:
+        raise RecordingError("a chunk is shorter than it says")
+    if compression == "zstd":
+        data = zstandard.ZstdDecompressor().decompress(packed, max_output_size=usize)
+    elif compression == "":
+        data = packed
+    else:
+        raise RecordingError(f"unsupported chunk compression {compression!r}")
+    if len(data) != usize or (crc and zlib.crc32(data) != crc):
+        raise RecordingError("a chunk fails its CRC check (the file is damaged)")
+    pos, n, unpack = 0, len(data), struct.unpack_from
+    while pos < n:
+        op, length = unpack("<BQ", data, pos)
+        start, end = pos + 9, pos + 9 + length
+        if end > n:
+            raise RecordingError("a record runs past the end of its chunk")
+        if op == Opcode.MESSAGE:
+            (cid,) = unpack("<H", data, start)
+            if cid not in topics:
+                raise RecordingError(f"a message refers to unknown channel {cid}")
+            box = out.get(topics[cid])
+            if box is not None:
+                box.append(data[start + 22:end])  # after channel, sequence, two timestamps
+        elif op == Opcode.CHANNEL:
+            (cid,) = unpack("<H", data, start)
+            topics[cid], _ = _string(data, start + 4)
+        pos = end
+
+
+class _Truncated(Exception):
+    """The file ends inside a record: it was cut off while being written."""
+
+
+def _records(fh, size: int):
+    """(opcode, content) of each top-level record we use; others are skipped unread."""
+    if fh.read(8) != MAGIC:
+        raise RecordingError("not an MCAP file (no MCAP magic at the start)")
+    pos = 8
+    while pos < size:
+        head = fh.read(9)
+        if len(head) < 9:
+            raise _Truncated
+        op, length = struct.unpack("<BQ", head)
+        if pos + 9 + length > size:
+            raise _Truncated
+        pos += 9 + length
+        if op in (Opcode.CHUNK, Opcode.CHANNEL, Opcode.METADATA, Opcode.MESSAGE):
+            yield op, fh.read(length)
+        else:
+            fh.seek(pos)
+        if op in (Opcode.DATA_END, Opcode.FOOTER):
+            return
+    raise _Truncated
+
+
 def read_recording(path: str | Path) -> Recording:
-    """Read a recording into arrays in one pass over the file."""
+    """Read a recording into arrays in one pass over the file.
+
+    A file cut off mid-write (no footer) is read up to its last complete chunk and marked
+    ``truncated``; a damaged file (a failed CRC, a broken record) is an error.
+    """
     path = Path(path)
     origin = str(path)
     try:
         fh = path.open("rb")
+        size = path.stat().st_size
     except OSError as e:
         raise RecordingError(f"{origin}: cannot read: {e.strerror}") from e
     datas: dict[str, list[bytes]] = {SENSORS_TOPIC: [], TRUTH_TOPIC: []}
     metadata: dict[str, dict[str, str]] = {}
+    topics: dict[int, str] = {}
+    truncated = False
     with fh:
         try:
-            # no record can be larger than the file: a damaged length fails fast
-            size = path.stat().st_size
-            reader = SeekingReader(fh, validate_crcs=True, record_size_limit=size)
-            for _, channel, message in reader.iter_messages(log_time_order=False):
-                if channel.topic in datas:
-                    datas[channel.topic].append(message.data)
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        except MCAP_READ_ERRORS as e:
+            for op, content in _records(fh, size):
+                if op == Opcode.CHUNK:
+                    _chunk_messages(content, topics, datas)
+                elif op == Opcode.CHANNEL:
+                    (cid,) = struct.unpack_from("<H", content, 0)
+                    topics[cid], _ = _string(content, 4)
+                elif op == Opcode.METADATA:
+                    name, values = _metadata(content)
+                    metadata[name] = values
+                elif op == Opcode.MESSAGE:
+                    (cid,) = struct.unpack_from("<H", content, 0)
+                    if topics.get(cid) in datas:
+                        datas[topics[cid]].append(content[22:])
+        except _Truncated:
+            truncated = True
+        except (struct.error, UnicodeDecodeError, zstandard.ZstdError, OSError) as e:
             raise RecordingError(f"{origin}: not a readable MCAP file: {e}") from e
+        except RecordingError as e:
+            raise RecordingError(f"{origin}: {e}") from e
     if not datas[SENSORS_TOPIC]:
-        raise RecordingError(f"{origin}: no {SENSORS_TOPIC} messages")
+        raise RecordingError(f"{origin}: no {SENSORS_TOPIC} messages"
+                             + (" (the file is cut off before its first chunk)"
+                                if truncated else ""))
     sensors = _decode(datas[SENSORS_TOPIC], SENSOR_DTYPE, SENSORS_TOPIC, origin)
     truth = (_decode(datas[TRUTH_TOPIC], TRUTH_DTYPE, TRUTH_TOPIC, origin)
              if datas[TRUTH_TOPIC] else None)
-    return Recording(sensors=sensors, truth=truth, metadata=metadata)
+    if truth is not None and truth.shape[0] != sensors.shape[0] and truncated:
+        n = min(truth.shape[0], sensors.shape[0])  # the cut fell between the pair of a sample
+        sensors, truth = sensors[:n], truth[:n]
+    if truth is not None and truth.shape[0] != sensors.shape[0]:
+        raise RecordingError(f"{origin}: {truth.shape[0]} {TRUTH_TOPIC} messages for "
+                             f"{sensors.shape[0]} {SENSORS_TOPIC} messages")
+    return Recording(sensors=sensors, truth=truth, metadata=metadata, truncated=truncated)

@@ -29,13 +29,15 @@ def summarise(rec: Recording) -> dict:
         "topics": {"/sensors": n, **({"/truth": int(rec.truth.shape[0])}
                                      if rec.truth is not None else {})},
         "metadata": rec.metadata,
+        "truncated": rec.truncated,
     }
     return out
 
 
 def format_summary(name: str, info: dict) -> str:
     """The human-readable form of :func:`summarise`."""
-    lines = [f"{name}",
+    lines = [f"{name}" + ("  (TRUNCATED: cut off while being written; read up to its last "
+                          "complete chunk)" if info["truncated"] else ""),
              f"  samples   {info['samples']}",
              f"  duration  {info['duration_s']:.3f} s",
              f"  rate      {info['rate_hz']:.1f} Hz",

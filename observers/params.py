@@ -214,6 +214,8 @@ def _build_vector(p: CraneParams) -> np.ndarray:
     bx, by = v["geometry.B1"]
     x[L.LA], x[L.ALPHA] = math.hypot(ax, ay), math.atan2(ay, ax)
     x[L.LB], x[L.BETA] = math.hypot(bx, by), math.atan2(by, bx)
+    # gamma = theta1 + (beta - alpha): its cos/sin follow from theta1's without more trig
+    x[L.COS_BA], x[L.SIN_BA] = math.cos(x[L.BETA] - x[L.ALPHA]), math.sin(x[L.BETA] - x[L.ALPHA])
     x[L.C2X], x[L.C2Y] = v["geometry.C2"]
     x[L.DX], x[L.DY] = v["geometry.D"]
     x[L.O2X], x[L.O2Y] = v["geometry.O2"]

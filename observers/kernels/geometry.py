@@ -12,12 +12,19 @@ from observers.kernels.jit import kernel
 
 
 @kernel
+def lift_length_cs(c1, s1, p):
+    """:func:`lift_length` from cos(theta1), sin(theta1): the trig is shared with the dynamics."""
+    la, lb = p[L.LA], p[L.LB]
+    cg = c1 * p[L.COS_BA] - s1 * p[L.SIN_BA]  # cos(theta1 + beta - alpha)
+    sg = s1 * p[L.COS_BA] + c1 * p[L.SIN_BA]
+    s = math.sqrt(la * la + lb * lb - 2.0 * la * lb * cg)
+    return s, la * lb * sg / s
+
+
+@kernel
 def lift_length(theta1, p):
     """Lift cylinder pin-to-pin length s1 (m) and its moment arm J1 = ds1/dtheta1 (m/rad)."""
-    la, lb = p[L.LA], p[L.LB]
-    g = theta1 + p[L.BETA] - p[L.ALPHA]
-    s = math.sqrt(la * la + lb * lb - 2.0 * la * lb * math.cos(g))
-    return s, la * lb * math.sin(g) / s
+    return lift_length_cs(math.cos(theta1), math.sin(theta1), p)
 
 
 @kernel
@@ -36,7 +43,12 @@ def fourbar(theta2, p):
 
     Returns (ex, ey, fx, fy, ratio); NaNs when the linkage cannot close.
     """
-    c, s = math.cos(theta2), math.sin(theta2)
+    return fourbar_cs(math.cos(theta2), math.sin(theta2), p)
+
+
+@kernel
+def fourbar_cs(c, s, p):
+    """:func:`fourbar` from cos(theta2), sin(theta2)."""
     ex = p[L.O2X] + c * p[L.EX] - s * p[L.EY]
     ey = p[L.O2Y] + s * p[L.EX] + c * p[L.EY]
     dx, dy = ex - p[L.DX], ey - p[L.DY]
@@ -61,7 +73,13 @@ def fourbar(theta2, p):
 @kernel
 def tilt_length(theta2, p):
     """Tilt cylinder length s2 (m) and moment arm J2 = ds2/dtheta2 (m/rad) through the four-bar."""
-    _, _, fx, fy, ratio = fourbar(theta2, p)
+    return tilt_length_cs(math.cos(theta2), math.sin(theta2), p)
+
+
+@kernel
+def tilt_length_cs(c2, s2, p):
+    """:func:`tilt_length` from cos(theta2), sin(theta2)."""
+    _, _, fx, fy, ratio = fourbar_cs(c2, s2, p)
     rx, ry = fx - p[L.C2X], fy - p[L.C2Y]
     s = math.sqrt(rx * rx + ry * ry)
     # dF/dw3 = z x (F - D); ds2 = (F - C2)/s2 . dF

@@ -29,7 +29,7 @@ NQ = 10
 (
     GRAV,
     O1X, O1Y,
-    LA, LB, ALPHA, BETA,
+    LA, LB, ALPHA, BETA, COS_BA, SIN_BA,
     C2X, C2Y, DX, DY, O2X, O2Y,
     EX, EY, CRANK, COUPLER, ROCKER, DC2,
     TX, TY,
@@ -42,4 +42,4 @@ NQ = 10
     VH1, VH2, B_OIL, B_HOSE, LEAK, PS, PT, P_MIN,
     KV1, KV2, DP_TR, TAU_V,
     NP,
-) = range(54)
+) = range(56)

@@ -9,7 +9,13 @@ the observer never knows the Stribeck hump, the valves or a payload (the twin ha
 import math
 
 from observers.kernels import layout as L
-from observers.kernels.geometry import lift_length, tilt_length, tip_position
+from observers.kernels.geometry import (
+    lift_length,
+    lift_length_cs,
+    tilt_length,
+    tilt_length_cs,
+    tip_position,
+)
 from observers.kernels.jit import kernel
 
 EULER, HEUN, RK4 = 0, 1, 2
@@ -18,10 +24,16 @@ EULER, HEUN, RK4 = 0, 1, 2
 @kernel
 def rigid_body(theta1, theta2, omega1, omega2, p):
     """Mass matrix (M11, M12, M22), Coriolis terms (c1, c2) and gravity torques (G1, G2)."""
+    return rigid_body_cs(math.cos(theta1), math.sin(theta1), math.cos(theta2), math.sin(theta2),
+                         omega1, omega2, p)
+
+
+@kernel
+def rigid_body_cs(c1t, s1t, ct, st, omega1, omega2, p):
+    """:func:`rigid_body` from the cosines and sines of theta1 and theta2."""
     m1, m2, g = p[L.M1], p[L.M2], p[L.GRAV]
     ax, ay = p[L.O2X], p[L.O2Y]
     cx, cy = p[L.CM2X], p[L.CM2Y]
-    ct, st = math.cos(theta2), math.sin(theta2)
     # h = a . R(theta2) c2 and its derivative a . R(theta2 + pi/2) c2
     rx, ry = ct * cx - st * cy, st * cx + ct * cy
     h = ax * rx + ay * ry
@@ -33,9 +45,8 @@ def rigid_body(theta1, theta2, omega1, omega2, p):
            + m2 * (ax * ax + ay * ay + cc + 2.0 * h))
     c1 = m2 * hp * (2.0 * omega1 * omega2 + omega2 * omega2)
     c2 = -m2 * hp * omega1 * omega1
-    phi2 = theta1 + theta2
-    g2 = m2 * g * (cx * math.cos(phi2) - cy * math.sin(phi2))
-    c1t, s1t = math.cos(theta1), math.sin(theta1)
+    cphi, sphi = c1t * ct - s1t * st, s1t * ct + c1t * st  # phi2 = theta1 + theta2
+    g2 = m2 * g * (cx * cphi - cy * sphi)
     g1 = (m1 * g * (p[L.C1X] * c1t - p[L.C1Y] * s1t) + m2 * g * (ax * c1t - ay * s1t) + g2)
     return m11, m12, m22, c1, c2, g1, g2
 
@@ -58,13 +69,16 @@ def friction_nominal(v, p):
 @kernel
 def deriv(th1, om1, th2, om2, pa1, pb1, pa2, pb2, p):
     """Time derivative of the 4-state model, as a tuple (dtheta1, domega1, dtheta2, domega2)."""
-    _, j1 = lift_length(th1, p)
-    _, j2 = tilt_length(th2, p)
+    c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
+    _, j1 = lift_length_cs(c1, s1, p)
+    _, j2 = tilt_length_cs(c2, s2, p)
     aa, ab = p[L.AREA_A], p[L.AREA_B]
     f1 = pa1 * aa - pb1 * ab - friction_nominal(j1 * om1, p)
     f2 = pa2 * aa - pb2 * ab - friction_nominal(j2 * om2, p)
-    a1, a2 = joint_accelerations(th1, th2, om1, om2, j1 * f1, j2 * f2, p)
-    return om1, a1, om2, a2
+    m11, m12, m22, k1, k2, g1, g2 = rigid_body_cs(c1, s1, c2, s2, om1, om2, p)
+    r1, r2 = j1 * f1 - k1 - g1, j2 * f2 - k2 - g2
+    det = m11 * m22 - m12 * m12
+    return om1, (m22 * r1 - m12 * r2) / det, om2, (m11 * r2 - m12 * r1) / det
 
 
 @kernel

@@ -164,6 +164,23 @@ def test_mcap_decoder_fuzz(tmp_path, small_mcap_bytes, data):
     assert rec.sensors.shape[0] > 0
 
 
+def test_truncated_file_reads_up_to_its_last_complete_chunk(tmp_path, params):
+    rec = simulated_recording(TwinSettings(duration_s=20.0), params)
+    f = tmp_path / "full.mcap"
+    write_recording(f, rec)
+    raw = f.read_bytes()
+    for frac in (0.3, 0.55, 0.8):
+        cut = tmp_path / "cut.mcap"
+        cut.write_bytes(raw[: int(len(raw) * frac)])
+        back = read_recording(cut)
+        n = back.sensors.shape[0]
+        assert back.truncated and 0 < n < rec.sensors.shape[0]
+        assert back.sensors.tobytes() == rec.sensors[:n].tobytes()
+        assert back.truth.tobytes() == rec.truth[:n].tobytes()
+        assert summarise(back)["truncated"] is True
+    assert not read_recording(f).truncated
+
+
 def test_reference_recording_info():
     info = summarise(read_recording(REFERENCE))
     assert info["samples"] >= 39_993
