@@ -112,6 +112,14 @@ def cmd_demo(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_estimate(a: argparse.Namespace) -> int:
+    from appliance.estimate_cmd import format_report, run_estimate
+
+    r = run_estimate(a.input, a.sensors, a.out, a.params, a.tuning)
+    print(json.dumps(r) if a.json else format_report(str(a.input), r))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="boomstate",
                                  description="Virtual sensors for a hydraulic log crane.")
@@ -132,6 +140,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("input", type=Path)
     sp.add_argument("output", type=Path)
     sp.set_defaults(func=cmd_convert)
+
+    sp = sub.add_parser("estimate", help="estimate the states over a recording")
+    sp.add_argument("input", type=Path, help="recording, .mcap or .csv")
+    sp.add_argument("--observer", choices=["ukf"], default="ukf")
+    sp.add_argument("--sensors", default="gyro1,s2",
+                    help="measured channels, e.g. gyro1,s2 (default), all, none")
+    sp.add_argument("--out", type=Path, help="write the estimates: OUT.csv or OUT.mcap")
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.add_argument("--params", type=Path, help="crane parameter file (default: shipped)")
+    sp.add_argument("--tuning", type=Path, help="observer tuning file (default: shipped)")
+    sp.set_defaults(func=cmd_estimate)
 
     sp = sub.add_parser("demo", help="simulate the cycle, record it and report on it")
     _twin_args(sp)

@@ -86,8 +86,10 @@ def _encode(rows: np.ndarray) -> list[bytes]:
             for values in zip(*cols, strict=True)]
 
 
-def write_recording(path: str | Path, rec: Recording, log_time_ns: np.ndarray | None = None):
-    """Write ``rec`` as MCAP. log_time defaults to the sensor time (right for simulated runs)."""
+def write_recording(path: str | Path, rec: Recording, log_time_ns: np.ndarray | None = None,
+                    extra: list[tuple[str, dict, np.ndarray]] | None = None) -> None:
+    """Write ``rec`` as MCAP; ``extra`` adds topics as (topic, JSON schema, structured rows),
+    one row per sample. log_time defaults to the sensor time (right for simulated runs)."""
     path = Path(path)
     try:
         fh = path.open("wb")
@@ -102,6 +104,7 @@ def write_recording(path: str | Path, rec: Recording, log_time_ns: np.ndarray | 
         topics = [(SENSORS_TOPIC, SENSORS_SCHEMA, rec.sensors)]
         if rec.truth is not None:
             topics.append((TRUTH_TOPIC, TRUTH_SCHEMA, rec.truth))
+        topics += extra or []
         ids = {}
         for topic, schema, _ in topics:
             sid = w.register_schema(schema["title"], "jsonschema",

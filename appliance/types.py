@@ -24,3 +24,15 @@ TRUTH_DTYPE = np.dtype([("t_ns", np.int64)]
                        + [(s, np.float64) for s in STATE_NAMES]
                        + [(c, np.float64) for c in PRESSURE_CHANNELS]
                        + [("u1", np.float64), ("u2", np.float64)])
+
+DERIVED_NAMES = ("stroke1_m", "stroke2_m", "stroke1_rate_mps", "stroke2_rate_mps",
+                 "force1_n", "force2_n", "tip_x_m", "tip_y_m")
+
+#: one row per estimation step: state, its standard deviations, NIS, flags, derived outputs and
+#: the innovations of the measured channels (NaN where a channel was not used)
+ESTIMATE_DTYPE = np.dtype([("t_ns", np.int64)]
+                          + [(s, np.float64) for s in STATE_NAMES]
+                          + [(f"sigma_{s}", np.float64) for s in STATE_NAMES]
+                          + [("nis", np.float64), ("flags", np.int64)]
+                          + [(d, np.float64) for d in DERIVED_NAMES]
+                          + [(f"innov_{c}", np.float64) for c in MEASUREMENT_CHANNELS])

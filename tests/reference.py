@@ -43,3 +43,35 @@ def fourbar_points(theta2, p):
     n = np.array([-u[1], u[0]])
     h = np.sqrt(a * a - k * k)
     return e, d + k * u + h * n, d + k * u - h * n
+
+
+def ukf_step_numpy(f, h, x, P, Q, R, z, mask, alpha, beta, kappa):
+    """A plain numpy UKF step (redrawn sigma points, H rebuilt from the mask), for cross-checks.
+
+    f(x) -> x+, h(x) -> all four channels; Q is the per-step process noise.
+    """
+    n = x.shape[0]
+    lam = alpha**2 * (n + kappa) - n
+    wm = np.full(2 * n + 1, 1 / (2 * (n + lam)))
+    wc = wm.copy()
+    wm[0] = lam / (n + lam)
+    wc[0] = wm[0] + 1 - alpha**2 + beta
+
+    def points(x, P):
+        L = np.linalg.cholesky((n + lam) * P)
+        return np.vstack([x, x + L.T, x - L.T])
+
+    X = np.array([f(s) for s in points(x, P)])
+    x = wm @ X
+    P = (wc[:, None] * (X - x)).T @ (X - x) + Q
+    if not mask.any():
+        return x, P
+    X = points(x, P)
+    Z = np.array([h(s)[mask] for s in X])
+    zh = wm @ Z
+    S = (wc[:, None] * (Z - zh)).T @ (Z - zh) + R[np.ix_(mask, mask)]
+    Pxz = (wc[:, None] * (X - x)).T @ (Z - zh)
+    K = Pxz @ np.linalg.inv(S)
+    x = x + K @ (z[mask] - zh)
+    P = P - K @ S @ K.T
+    return x, P

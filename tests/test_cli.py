@@ -72,3 +72,65 @@ def test_demo_reports_the_run(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "theta1 from s1" in out and "gaps      none" in out
     assert (tmp_path / "demo.mcap").stat().st_size > 0
+
+
+def test_estimate_json_report_and_csv_output(tmp_path, capsys):
+    out = tmp_path / "est.csv"
+    assert main(["estimate", str(REFERENCE), "--observer", "ukf", "--sensors", "gyro1,s2",
+                 "--out", str(out), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    for key in ("observer", "sensors", "steps", "read_s", "calc_s", "write_s", "total_s",
+                "realtime_factor", "rmse"):
+        assert key in r
+    assert r["observer"] == "ukf" and r["steps"] == 40001
+    assert set(r["rmse"]) == {"theta1", "omega1", "theta2", "omega2"}
+    assert r["rmse"]["theta1"] < 0.2174
+    table = load_table(out)
+    assert table.shape[0] == 40001
+    assert np.isnan(table["innov_s1"]).all() and np.isfinite(table["innov_s2"]).all()
+
+
+def load_table(path):
+    import csv
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    names = list(rows[0])
+    return np.array([tuple(float(r[n]) if r[n] != "" else np.nan for n in names) for r in rows],
+                    dtype=[(n, float) for n in names])
+
+
+def test_estimate_writes_an_mcap_with_estimates(tmp_path, capsys):
+    from mcap.reader import make_reader
+    src, out = tmp_path / "in.mcap", tmp_path / "est.mcap"
+    assert main(["sim", "--duration", "1", "--out", str(src)]) == 0
+    assert main(["estimate", str(src), "--sensors", "all", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "reading from file" in text and "RMSE against /truth" in text
+    with out.open("rb") as fh:
+        reader = make_reader(fh)
+        topics = {c.topic for c in reader.get_summary().channels.values()}
+        first = next(reader.iter_messages(topics=["/estimate"]))[2]
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert topics == {"/sensors", "/truth", "/estimate"}
+    msg = json.loads(first.data)
+    assert {"t_ns", "theta1", "sigma_theta1", "nis", "tip_x_m", "force1_n"} <= set(msg)
+    assert meta["estimate"]["sensors"] == "s1,s2,gyro1,gyro2"
+
+
+@pytest.mark.parametrize("setup,argv_tail,message", [
+    ("ref", ["--sensors", "gyro1,s3"], "unknown sensor 's3'"),
+    ("empty", [], "no data rows"),
+    ("nopressure", [], "no 'p1a' pressure readings"),
+])
+def test_estimate_bad_input_exits_2(tmp_path, capsys, setup, argv_tail, message):
+    if setup == "ref":
+        path = REFERENCE
+    else:
+        path = tmp_path / "rig.csv"
+        header = "t_ns,seq,s1,s2,gyro1,gyro2,p1a,p1b,p2a,p2b"
+        rows = [] if setup == "empty" else ["0,0,1.0,1.5,0,0,,3e6,3e6,5e6",
+                                              "1000000,1,1.0,1.5,0,0,,3e6,3e6,5e6"]
+        path.write_text("\n".join([header, *rows]) + "\n")
+    assert main(["estimate", str(path), *argv_tail]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

@@ -35,4 +35,4 @@ numba.config.CACHE_DIR = CACHE_DIR
 
 #: cache=True keeps compiled kernels across processes; error_model="numpy" makes a division by
 #: zero give inf/nan (checked by callers) instead of raising inside the 1 kHz loop.
-kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)
+kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False, inline="always")

@@ -8,6 +8,7 @@ the observer never knows the Stribeck hump, the valves or a payload (the twin ha
 
 import math
 
+from appliance.types import DERIVED_NAMES
 from observers.kernels import layout as L
 from observers.kernels.geometry import (
     lift_length,
@@ -124,9 +125,8 @@ def measure(x, p, out):
     out[L.GYRO2] = x[L.OM1] + x[L.OM2]
 
 
-#: derived (virtual-sensor) outputs, in the order :func:`derived` writes them
-DERIVED_NAMES = ("stroke1_m", "stroke2_m", "stroke1_rate_mps", "stroke2_rate_mps",
-                 "force1_n", "force2_n", "tip_x_m", "tip_y_m")
+#: number of derived (virtual-sensor) outputs; :func:`derived` writes them in the order of
+#: appliance.types.DERIVED_NAMES
 ND = len(DERIVED_NAMES)
 
 
@@ -150,3 +150,14 @@ def holding_forces(theta1, theta2, p):
     _, j2 = tilt_length(theta2, p)
     _, _, _, _, _, g1, g2 = rigid_body(theta1, theta2, 0.0, 0.0, p)
     return g1 / j1, g2 / j2
+
+
+@kernel
+def static_residual(theta1, theta2, u, p):
+    """Joint torques (N m) left over at rest: tau(pressures) - G; zero where u holds the pose."""
+    _, j1 = lift_length(theta1, p)
+    _, j2 = tilt_length(theta2, p)
+    _, _, _, _, _, g1, g2 = rigid_body(theta1, theta2, 0.0, 0.0, p)
+    f1 = u[L.P1A] * p[L.AREA_A] - u[L.P1B] * p[L.AREA_B]
+    f2 = u[L.P2A] * p[L.AREA_A] - u[L.P2B] * p[L.AREA_B]
+    return j1 * f1 - g1, j2 * f2 - g2

@@ -1,0 +1,56 @@
+"""Estimation over a recording's arrays: inputs, masks and time steps, then one UKF run."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from appliance.errors import RecordingError
+from appliance.types import MEASUREMENT_CHANNELS, PRESSURE_CHANNELS, STATE_NAMES
+from observers.ukf import Ukf, UkfRun
+
+
+def prepare(sensors: np.ndarray, sensor_mask: np.ndarray):
+    """Arrays for a run from SENSOR_DTYPE rows: (u_hold, u_now, z, present, dt).
+
+    Pressures are held over a sample where one is absent (input hold); a recording without any
+    pressure reading in a channel is an error. dt comes from the sensor timestamps: a gap is
+    predicted across in one step of its true length.
+    """
+    n = sensors.shape[0]
+    if n == 0:
+        raise RecordingError("the recording holds no samples")
+    u = np.empty((n, 4))
+    for i, c in enumerate(PRESSURE_CHANNELS):
+        col = sensors[c]
+        ok = np.isfinite(col)
+        if not ok.any():
+            raise RecordingError(f"the recording has no '{c}' pressure readings: the observer "
+                                 "model needs all four chamber pressures as inputs")
+        idx = np.where(ok, np.arange(n), 0)
+        np.maximum.accumulate(idx, out=idx)
+        first = int(np.argmax(ok))
+        idx[:first] = first
+        u[:, i] = col[idx]
+    z = np.column_stack([sensors[c] for c in MEASUREMENT_CHANNELS]).astype(np.float64)
+    present = np.isfinite(z) & sensor_mask[None, :]
+    t = sensors["t_ns"]
+    dt = np.empty(n)
+    dt[0] = 0.0
+    dt[1:] = np.diff(t) * 1e-9
+    u_hold = np.empty_like(u)
+    u_hold[0] = u[0]
+    u_hold[1:] = u[:-1]
+    return u_hold, u, np.ascontiguousarray(z), present, dt
+
+
+def estimate(ukf: Ukf, sensors: np.ndarray, sensor_mask: np.ndarray) -> UkfRun:
+    """Initialise from the first sample and run the whole recording."""
+    u_hold, u_now, z, present, dt = prepare(sensors, sensor_mask)
+    ukf.start(z[0], present[0], u_now[0])
+    return ukf.run(u_hold, u_now, z, present, dt)
+
+
+def rmse(run: UkfRun, truth: np.ndarray) -> dict[str, float]:
+    """Root-mean-square error of each state against the recording's truth."""
+    return {s: float(np.sqrt(np.mean((run.x[:, i] - truth[s]) ** 2)))
+            for i, s in enumerate(STATE_NAMES)}

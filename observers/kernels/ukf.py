@@ -1,0 +1,352 @@
+"""Unscented Kalman filter kernels: scaled sigma points, additive Q and R, channel masks.
+
+Symbols: n = 4 states, m <= 4 present channels, x (n,), P (n, n), Q (n, n) process noise per
+second (Q dt is added per step), R (4, 4) measurement noise, X sigma points (2n+1, n),
+Z their measurements, S innovation covariance, K gain, w = [Wm0, Wc0, Wi, gamma] with
+gamma = sqrt(n + lambda) and lambda = alpha^2 (n + kappa) - n.
+
+Per step: X from chol(P) of the current estimate, X <- f(X) (predict over dt with the inputs
+held); then, if any channel is present, sigma points redrawn from the predicted (x, P) (so Q
+enters them), Z = h(X), update. P is symmetrised after every step.
+A failed Cholesky is repaired by adding a growing multiple of the identity (1e-9 of the mean
+diagonal, x10 up to 8 times) and counted; what cannot be repaired, or a non-finite result,
+leaves the last finite estimate in place and sets FLAG_DIVERGED.
+
+Bounds (bnd, 5 values: theta1 lo/hi, theta2 lo/hi, largest |omega|): the cylinders' stroke ends
+are end stops, applied to every propagated sigma point and to the estimate, and each variance
+is capped at that of a uniform spread over its range (P <- D P D with D diagonal keeps it SPD),
+so that a long spell without measurements leaves a wide but sane estimate.
+
+Speed: the per-sigma-point functions take and return scalars, and the work arrays are indexed
+in place rather than sliced, because each array view handed to a kernel costs an atomic
+reference count (tens of ns, far more than the arithmetic here).
+"""
+
+import math
+
+from observers.kernels import layout as L
+from observers.kernels.geometry import lift_length, tilt_length
+from observers.kernels.jit import kernel
+from observers.kernels.model import derived, step_scalar
+
+N = 4
+NSIG = 2 * N + 1
+CRANE, LINEAR = 0, 1  # model codes: the crane; x+ = A x + B u, z = C x (A, B, C in p)
+FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY = 1, 2, 4
+#: work arrays: sig (3, NSIG, N) = X, XF, Z; mats (6, N, N); vecs (6, N)
+SX, SXF, SZ = 0, 1, 2
+ML, MS, MLS, MPXZ, MK, MPB = 0, 1, 2, 3, 4, 5
+VX0, VZHAT, VY, VSY, VROW, VIDX = 0, 1, 2, 3, 4, 5
+
+
+@kernel
+def propagate(model, x0, x1, x2, x3, u, dt, p, method):
+    """x(t + dt) of one sigma point, as a tuple."""
+    if model == CRANE:
+        return step_scalar(x0, x1, x2, x3, u[0], u[1], u[2], u[3], dt, p, method)
+    r0, r1, r2, r3 = 0.0, 0.0, 0.0, 0.0
+    for j in range(N):
+        r0 += p[16 + j] * u[j]
+        r1 += p[20 + j] * u[j]
+        r2 += p[24 + j] * u[j]
+        r3 += p[28 + j] * u[j]
+    return (r0 + p[0] * x0 + p[1] * x1 + p[2] * x2 + p[3] * x3,
+            r1 + p[4] * x0 + p[5] * x1 + p[6] * x2 + p[7] * x3,
+            r2 + p[8] * x0 + p[9] * x1 + p[10] * x2 + p[11] * x3,
+            r3 + p[12] * x0 + p[13] * x1 + p[14] * x2 + p[15] * x3)
+
+
+@kernel
+def end_stops(th1, om1, th2, om2, b):
+    """Clamp the angles to their range; a rate that pushes into a stop is zeroed."""
+    if th1 < b[0]:
+        th1, om1 = b[0], max(om1, 0.0)
+    elif th1 > b[1]:
+        th1, om1 = b[1], min(om1, 0.0)
+    if th2 < b[2]:
+        th2, om2 = b[2], max(om2, 0.0)
+    elif th2 > b[3]:
+        th2, om2 = b[3], min(om2, 0.0)
+    return th1, om1, th2, om2
+
+
+@kernel
+def limit_covariance(P, b):
+    """Cap each variance at its range's (uniform spread), scaling rows and columns."""
+    c0 = (b[1] - b[0]) ** 2 / 12.0
+    c2 = (b[3] - b[2]) ** 2 / 12.0
+    c1 = b[4] * b[4] / 3.0
+    s0 = math.sqrt(c0 / P[0, 0]) if P[0, 0] > c0 else 1.0
+    s1 = math.sqrt(c1 / P[1, 1]) if P[1, 1] > c1 else 1.0
+    s2 = math.sqrt(c2 / P[2, 2]) if P[2, 2] > c2 else 1.0
+    s3 = math.sqrt(c1 / P[3, 3]) if P[3, 3] > c1 else 1.0
+    if s0 == 1.0 and s1 == 1.0 and s2 == 1.0 and s3 == 1.0:
+        return
+    sc = (s0, s1, s2, s3)
+    for i in range(N):
+        for j in range(N):
+            P[i, j] *= sc[i] * sc[j]
+
+
+@kernel
+def observe(model, x0, x1, x2, x3, channel, p):
+    """Channel ``channel`` of h(x)."""
+    if model == CRANE:
+        if channel == L.S1:
+            return lift_length(x0, p)[0]
+        if channel == L.S2:
+            return tilt_length(x2, p)[0]
+        if channel == L.GYRO1:
+            return x1
+        return x1 + x3
+    b = 32 + channel * N
+    return p[b] * x0 + p[b + 1] * x1 + p[b + 2] * x2 + p[b + 3] * x3
+
+
+@kernel
+def _chol(mats, src, dst, n):
+    """mats[dst] = chol(mats[src][:n, :n]) (lower); False if not positive definite."""
+    for j in range(n):
+        s = mats[src, j, j]
+        for k in range(j):
+            s -= mats[dst, j, k] * mats[dst, j, k]
+        if not s > 0.0:  # also catches NaN
+            return False
+        d = math.sqrt(s)
+        mats[dst, j, j] = d
+        for i in range(j + 1, n):
+            t = mats[src, i, j]
+            for k in range(j):
+                t -= mats[dst, i, k] * mats[dst, j, k]
+            mats[dst, i, j] = t / d
+        for i in range(j):
+            mats[dst, i, j] = 0.0
+    return True
+
+
+@kernel
+def _chol_repaired(mats, src, dst, n):
+    """Cholesky with the diagonal-loading repair (mats[src] is loaded in place)."""
+    if _chol(mats, src, dst, n):
+        return True, False
+    mean_diag = 0.0
+    for i in range(n):
+        mean_diag += abs(mats[src, i, i]) / n
+    eps = 1e-9 * max(mean_diag, 1e-300)
+    for _ in range(8):
+        for i in range(n):
+            mats[src, i, i] += eps
+        if _chol(mats, src, dst, n):
+            return True, True
+        eps *= 10.0
+    return False, True
+
+
+@kernel
+def _solve(mats, lo, vecs, v, n):
+    """vecs[v] <- (L L^T)^-1 vecs[v] with L = mats[lo]."""
+    for i in range(n):
+        s = vecs[v, i]
+        for k in range(i):
+            s -= mats[lo, i, k] * vecs[v, k]
+        vecs[v, i] = s / mats[lo, i, i]
+    for i in range(n - 1, -1, -1):
+        s = vecs[v, i]
+        for k in range(i + 1, n):
+            s -= mats[lo, k, i] * vecs[v, k]
+        vecs[v, i] = s / mats[lo, i, i]
+
+
+@kernel
+def _sigma_points(x, mats, sig, dst, gamma):
+    """sig[dst] = [x, x + gamma L_i, x - gamma L_i] with L = mats[ML]."""
+    for j in range(N):
+        sig[dst, 0, j] = x[j]
+    for i in range(N):
+        for j in range(N):
+            sig[dst, 1 + i, j] = x[j] + gamma * mats[ML, j, i]
+            sig[dst, 1 + N + i, j] = x[j] - gamma * mats[ML, j, i]
+
+
+@kernel
+def _restore(x, P, vecs, mats):
+    for i in range(N):
+        x[i] = vecs[VX0, i]
+        for j in range(N):
+            P[i, j] = mats[MPB, i, j]
+
+
+@kernel
+def _finite(x, P):
+    for i in range(N):
+        if not math.isfinite(x[i]):
+            return False
+        for j in range(N):
+            if not math.isfinite(P[i, j]):
+                return False
+    return True
+
+
+@kernel
+def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, vecs, innov, k):
+    """One predict (if dt > 0) + update step, in place on x and P; returns (flags, nis).
+
+    u: inputs held over the step (4,); z: measurements (4,); mask: channels present (4,) bool;
+    innov[k, :] receives the innovation of present channels, NaN elsewhere. sig, mats, vecs:
+    caller-owned work arrays (3, 9, 4), (6, 4, 4), (6, 4).
+    """
+    wm0, wc0, wi, gamma = w[0], w[1], w[2], w[3]
+    flags = 0
+    for i in range(N):
+        vecs[VX0, i] = x[i]  # the last finite estimate, restored on divergence
+        for j in range(N):
+            mats[MPB, i, j] = P[i, j]
+            mats[MS, i, j] = P[i, j]
+    # sigma points of the current estimate (P is loaded in mats[MS] if it needs repair)
+    ok, rep = _chol_repaired(mats, MS, ML, N)
+    if rep:
+        flags |= FLAG_REPAIRED
+    if not ok:
+        _restore(x, P, vecs, mats)
+        return flags | FLAG_DIVERGED, math.nan
+    _sigma_points(x, mats, sig, SX, gamma)
+    # predict
+    for s in range(NSIG):
+        if dt > 0.0:
+            r = propagate(model, sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3],
+                          u, dt, p, method)
+            if model == CRANE:
+                r = end_stops(r[0], r[1], r[2], r[3], bnd)
+            sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
+        else:
+            for j in range(N):
+                sig[SXF, s, j] = sig[SX, s, j]
+    for j in range(N):
+        acc = wm0 * sig[SXF, 0, j]
+        for s in range(1, NSIG):
+            acc += wi * sig[SXF, s, j]
+        x[j] = acc
+    for i in range(N):
+        for j in range(i + 1):
+            acc = wc0 * (sig[SXF, 0, i] - x[i]) * (sig[SXF, 0, j] - x[j])
+            for s in range(1, NSIG):
+                acc += wi * (sig[SXF, s, i] - x[i]) * (sig[SXF, s, j] - x[j])
+            if dt > 0.0:
+                acc += Q[i, j] * dt
+            P[i, j] = acc
+            P[j, i] = acc
+    if model == CRANE:
+        limit_covariance(P, bnd)
+    # the present channels, compacted: vecs[VIDX, a] holds the a-th present channel
+    m = 0
+    for c in range(4):
+        innov[k, c] = math.nan
+        if mask[c]:
+            vecs[VIDX, m] = c
+            m += 1
+    nis = math.nan
+    if m == 0:
+        flags |= FLAG_PREDICT_ONLY
+    else:
+        # redraw the sigma points from the predicted estimate, so that Q enters the update
+        for i in range(N):
+            for j in range(N):
+                mats[MS, i, j] = P[i, j]
+        ok, rep = _chol_repaired(mats, MS, ML, N)
+        if rep:
+            flags |= FLAG_REPAIRED
+            for i in range(N):
+                P[i, i] = mats[MS, i, i]
+        if not ok:
+            _restore(x, P, vecs, mats)
+            return flags | FLAG_DIVERGED, math.nan
+        _sigma_points(x, mats, sig, SXF, gamma)
+        for s in range(NSIG):
+            x0, x1, x2, x3 = sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3]
+            for a in range(m):
+                sig[SZ, s, a] = observe(model, x0, x1, x2, x3, int(vecs[VIDX, a]), p)
+        for a in range(m):
+            acc = wm0 * sig[SZ, 0, a]
+            for s in range(1, NSIG):
+                acc += wi * sig[SZ, s, a]
+            vecs[VZHAT, a] = acc
+        for a in range(m):
+            ca = int(vecs[VIDX, a])
+            for b in range(a + 1):
+                acc = wc0 * (sig[SZ, 0, a] - vecs[VZHAT, a]) * (sig[SZ, 0, b] - vecs[VZHAT, b])
+                for s in range(1, NSIG):
+                    acc += wi * (sig[SZ, s, a] - vecs[VZHAT, a]) * (sig[SZ, s, b]
+                                                                    - vecs[VZHAT, b])
+                acc += R[ca, int(vecs[VIDX, b])]
+                mats[MS, a, b] = acc
+                mats[MS, b, a] = acc
+            for i in range(N):
+                acc = wc0 * (sig[SXF, 0, i] - x[i]) * (sig[SZ, 0, a] - vecs[VZHAT, a])
+                for s in range(1, NSIG):
+                    acc += wi * (sig[SXF, s, i] - x[i]) * (sig[SZ, s, a] - vecs[VZHAT, a])
+                mats[MPXZ, i, a] = acc
+        ok, rep = _chol_repaired(mats, MS, MLS, m)
+        if rep:
+            flags |= FLAG_REPAIRED
+        if not ok:
+            _restore(x, P, vecs, mats)
+            return flags | FLAG_DIVERGED, math.nan
+        for a in range(m):
+            ca = int(vecs[VIDX, a])
+            y = z[ca] - vecs[VZHAT, a]
+            vecs[VY, a] = y
+            vecs[VSY, a] = y
+            innov[k, ca] = y
+        _solve(mats, MLS, vecs, VSY, m)  # S^-1 y
+        nis = 0.0
+        for a in range(m):
+            nis += vecs[VY, a] * vecs[VSY, a]
+        # K = Pxz S^-1, one row at a time: S K[i]^T = Pxz[i]^T
+        for i in range(N):
+            for a in range(m):
+                vecs[VROW, a] = mats[MPXZ, i, a]
+            _solve(mats, MLS, vecs, VROW, m)
+            for a in range(m):
+                mats[MK, i, a] = vecs[VROW, a]
+        for i in range(N):
+            acc = 0.0
+            for a in range(m):
+                acc += mats[MK, i, a] * vecs[VY, a]
+            x[i] += acc
+        # P -= K S K^T  (= K Pxz^T)
+        for i in range(N):
+            for j in range(i + 1):
+                acc = 0.0
+                for a in range(m):
+                    acc += mats[MK, i, a] * mats[MPXZ, j, a]
+                P[i, j] -= acc
+                P[j, i] = P[i, j]
+    if model == CRANE:
+        r = end_stops(x[0], x[1], x[2], x[3], bnd)
+        x[0], x[1], x[2], x[3] = r[0], r[1], r[2], r[3]
+    if not _finite(x, P):
+        _restore(x, P, vecs, mats)
+        return flags | FLAG_DIVERGED, math.nan
+    return flags, nis
+
+
+@kernel
+def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, vecs,
+            out_x, out_p, out_innov, out_nis, out_derived, out_flags):
+    """Run k steps (k = z.shape[0]) in one loop, state in place; for whole files and batches.
+
+    u_hold[k]: inputs held over the interval ending at sample k; u_now[k]: the inputs at sample
+    k (for derived outputs); dt[k] (s); outputs per step: state, covariance, innovation, NIS,
+    derived outputs (crane model only) and flags.
+    """
+    for k in range(z.shape[0]):
+        flags, nis = ukf_step(model, x, P, u_hold[k], z[k], mask[k], dt[k], p, Q, R, w, bnd,
+                              method, sig, mats, vecs, out_innov, k)
+        out_flags[k] = flags
+        out_nis[k] = nis
+        for i in range(N):
+            out_x[k, i] = x[i]
+            for j in range(N):
+                out_p[k, i, j] = P[i, j]
+        if model == CRANE:
+            derived(x, u_now[k], p, out_derived[k])
