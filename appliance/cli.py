@@ -120,6 +120,14 @@ def cmd_estimate(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(a: argparse.Namespace) -> int:
+    from appliance.bench import REFERENCE, bench_ukf, format_bench
+
+    r = bench_ukf(a.recording or REFERENCE, a.sensors, a.repeats)
+    print(json.dumps(r, indent=2) if a.json else format_bench(r))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="boomstate",
                                  description="Virtual sensors for a hydraulic log crane.")
@@ -151,6 +159,14 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--params", type=Path, help="crane parameter file (default: shipped)")
     sp.add_argument("--tuning", type=Path, help="observer tuning file (default: shipped)")
     sp.set_defaults(func=cmd_estimate)
+
+    sp = sub.add_parser("bench", help="time the observers, against filterpy")
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.add_argument("--recording", type=Path, help="default: recordings/cycle-40s.mcap")
+    sp.add_argument("--sensors", default="gyro1,s2")
+    sp.add_argument("--repeats", type=int, default=7, choices=range(1, 1001),
+                    metavar="N", help="repeats per timing (default 7)")
+    sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("demo", help="simulate the cycle, record it and report on it")
     _twin_args(sp)

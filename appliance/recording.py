@@ -23,6 +23,7 @@ from mcap.writer import CompressionType, Writer
 
 from appliance import __version__
 from appliance.errors import RecordingError
+from appliance.mcap_scan import gather_payloads, scan_records
 from appliance.types import (
     CHANNEL_UNITS,
     CHANNELS,
@@ -120,14 +121,16 @@ def write_recording(path: str | Path, rec: Recording, log_time_ns: np.ndarray | 
         w.finish()
 
 
-def _decode(datas: list[bytes], dtype: np.dtype, topic: str, origin: str) -> np.ndarray:
-    """JSON messages -> structured array, in one parse; names the message and field on error."""
+def _decode(runs: list[tuple[int, bytes]], dtype: np.dtype, topic: str,
+            origin: str) -> np.ndarray:
+    """Runs of comma-separated JSON messages -> structured array, in one parse; names the
+    message and field on error."""
     try:
-        rows = orjson.loads(b"[" + b",".join(datas) + b"]")
+        rows = orjson.loads(b"[" + b",".join(r for _, r in runs) + b"]")
     except orjson.JSONDecodeError as e:
-        i = next((i for i, d in enumerate(datas) if not _is_json(d)), None)
-        where = f" message {i}" if i is not None else ""
-        raise RecordingError(f"{origin}: {topic}{where} is not JSON") from e
+        raise RecordingError(f"{origin}: {topic} holds a message that is not JSON") from e
+    if len(rows) != sum(m for m, _ in runs):
+        raise RecordingError(f"{origin}: {topic} holds a message that is not one JSON object")
     out = np.zeros(len(rows), dtype=dtype)
     ints = [n for n in dtype.names if dtype[n].kind == "i"]
     floats = [n for n in dtype.names if dtype[n].kind == "f"]
@@ -160,14 +163,6 @@ def _explain(rows: list, dtype: np.dtype, topic: str, origin: str) -> None:
                                      f"number: {x!r}")
 
 
-def _is_json(data: bytes) -> bool:
-    try:
-        orjson.loads(data)
-    except orjson.JSONDecodeError:
-        return False
-    return True
-
-
 def _string(buf: bytes, pos: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", buf, pos)
     end = pos + 4 + n
@@ -188,7 +183,8 @@ def _metadata(content: bytes) -> tuple[str, dict[str, str]]:
 
 
 def _chunk_messages(content: bytes, topics: dict[int, str], out: dict[str, list[bytes]]):
-    """Split one chunk record's content; keeps the payloads of messages on wanted topics."""
+    """Split one chunk record's content; appends, per wanted topic, the chunk's messages as one
+    comma-separated run of JSON payloads (and their count)."""
     _, _, usize, crc = struct.unpack_from("<QQQI", content, 0)
     compression, pos = _string(content, 28)
     (dlen,) = struct.unpack_from("<Q", content, pos)
@@ -203,23 +199,29 @@ def _chunk_messages(content: bytes, topics: dict[int, str], out: dict[str, list[
         raise RecordingError(f"unsupported chunk compression {compression!r}")
     if len(data) != usize or (crc and zlib.crc32(data) != crc):
         raise RecordingError("a chunk fails its CRC check (the file is damaged)")
-    pos, n, unpack = 0, len(data), struct.unpack_from
-    while pos < n:
-        op, length = unpack("<BQ", data, pos)
-        start, end = pos + 9, pos + 9 + length
-        if end > n:
-            raise RecordingError("a record runs past the end of its chunk")
-        if op == Opcode.MESSAGE:
-            (cid,) = unpack("<H", data, start)
-            if cid not in topics:
-                raise RecordingError(f"a message refers to unknown channel {cid}")
-            box = out.get(topics[cid])
-            if box is not None:
-                box.append(data[start + 22:end])  # after channel, sequence, two timestamps
-        elif op == Opcode.CHANNEL:
-            (cid,) = unpack("<H", data, start)
-            topics[cid], _ = _string(data, start + 4)
-        pos = end
+    buf = np.frombuffer(data, dtype=np.uint8)
+    cap = len(data) // 9 + 1
+    starts, ends = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    ops = np.empty(cap, np.uint8)
+    count = scan_records(buf, starts, ends, ops)
+    if count < 0:
+        raise RecordingError("a record runs past the end of its chunk")
+    for k in np.flatnonzero(ops[:count] == Opcode.CHANNEL):
+        (cid,) = struct.unpack_from("<H", data, starts[k])
+        topics[cid], _ = _string(data, int(starts[k]) + 4)
+    at = starts[:count][ops[:count] == Opcode.MESSAGE]
+    used = set(np.unique(buf[at].astype(np.int64) | (buf[at + 1].astype(np.int64) << 8))
+               .tolist())
+    if used - set(topics):
+        raise RecordingError(f"a message refers to unknown channel {min(used - set(topics))}")
+    scratch = np.empty(len(data), np.uint8)
+    for cid, topic in topics.items():
+        if topic not in out or cid not in used:
+            continue
+        m, w = gather_payloads(buf, starts, ends, ops, count, cid, scratch)
+        if m < 0:
+            raise RecordingError("a message record is too short")
+        out[topic].append((m, scratch[:w].tobytes()))
 
 
 class _Truncated(Exception):
@@ -261,7 +263,7 @@ def read_recording(path: str | Path) -> Recording:
         size = path.stat().st_size
     except OSError as e:
         raise RecordingError(f"{origin}: cannot read: {e.strerror}") from e
-    datas: dict[str, list[bytes]] = {SENSORS_TOPIC: [], TRUTH_TOPIC: []}
+    datas: dict[str, list[tuple[int, bytes]]] = {SENSORS_TOPIC: [], TRUTH_TOPIC: []}
     metadata: dict[str, dict[str, str]] = {}
     topics: dict[int, str] = {}
     truncated = False
@@ -279,7 +281,7 @@ def read_recording(path: str | Path) -> Recording:
                 elif op == Opcode.MESSAGE:
                     (cid,) = struct.unpack_from("<H", content, 0)
                     if topics.get(cid) in datas:
-                        datas[topics[cid]].append(content[22:])
+                        datas[topics[cid]].append((1, content[22:]))
         except _Truncated:
             truncated = True
         except (struct.error, UnicodeDecodeError, zstandard.ZstdError, OSError) as e:
