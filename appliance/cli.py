@@ -91,9 +91,9 @@ def cmd_convert(a: argparse.Namespace) -> int:
 
 def cmd_demo(a: argparse.Namespace) -> int:
     from appliance.demo import demo_report
-    from appliance.files import load, save
+    from appliance.estimate_cmd import format_report, run_estimate
+    from appliance.files import save
     from appliance.simulation import simulated_recording
-    from appliance.summary import format_summary, summarise
     from observers.params import load_params
 
     out_dir = Path(a.dir) if a.dir else Path(tempfile.mkdtemp(prefix="boomstate-demo-"))
@@ -104,11 +104,15 @@ def cmd_demo(a: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rec = simulated_recording(_settings(a), params)
     save(path, rec)
-    back = load(path)
-    print(f"  simulated and recorded in {time.perf_counter() - t0:.2f} s\n")
-    print(format_summary(str(path), summarise(back)))
-    print()
-    print(demo_report(back, params))
+    print(f"  simulated and recorded in {time.perf_counter() - t0:.2f} s: {path}\n")
+    print(demo_report(rec, params))
+    for sensors, label in (("gyro1,s2", "the paper's hard set: main boom rate and jib cylinder "
+                                        "measured; main boom angle and jib rate estimated"),
+                           ("all", "all four channels")):
+        out = out_dir / f"estimate-{sensors.replace(',', '-')}.csv"
+        print(f"\nEstimating with the UKF, {label} ...")
+        print(format_report(str(path), run_estimate(path, sensors, out)))
+        print(f"  estimates written to {out}")
     return 0
 
 

@@ -49,7 +49,5 @@ def demo_report(rec: Recording, params: CraneParams) -> str:
               f"  omega1 from gyro1                        {_rms(s['gyro1'] - tr['omega1']):.2e}"
               " rad/s",
               f"  omega2 from gyro2 - gyro1                "
-              f"{_rms(s['gyro2'] - s['gyro1'] - tr['omega2']):.2e} rad/s",
-              "  (the observers, which fuse these with the model and estimate what is not",
-              "   measured, arrive with the UKF and the particle filter)"]
+              f"{_rms(s['gyro2'] - s['gyro1'] - tr['omega2']):.2e} rad/s"]
     return "\n".join(lines)

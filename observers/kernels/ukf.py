@@ -226,11 +226,15 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, ve
         for s in range(1, NSIG):
             acc += wi * sig[SXF, s, j]
         x[j] = acc
+    for s in range(NSIG):  # deviations from the mean, into X (no longer needed)
+        for j in range(N):
+            sig[SX, s, j] = sig[SXF, s, j] - x[j]
     for i in range(N):
         for j in range(i + 1):
-            acc = wc0 * (sig[SXF, 0, i] - x[i]) * (sig[SXF, 0, j] - x[j])
+            acc = 0.0
             for s in range(1, NSIG):
-                acc += wi * (sig[SXF, s, i] - x[i]) * (sig[SXF, s, j] - x[j])
+                acc += sig[SX, s, i] * sig[SX, s, j]
+            acc = wi * acc + wc0 * sig[SX, 0, i] * sig[SX, 0, j]
             if dt > 0.0:
                 acc += Q[i, j] * dt
             P[i, j] = acc
@@ -266,25 +270,29 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, ve
             for a in range(m):
                 sig[SZ, s, a] = observe(model, x0, x1, x2, x3, int(vecs[VIDX, a]), p)
         for a in range(m):
-            acc = wm0 * sig[SZ, 0, a]
+            acc = 0.0
             for s in range(1, NSIG):
-                acc += wi * sig[SZ, s, a]
-            vecs[VZHAT, a] = acc
+                acc += sig[SZ, s, a]
+            vecs[VZHAT, a] = wm0 * sig[SZ, 0, a] + wi * acc
+        for s in range(NSIG):  # measurement deviations, in place
+            for a in range(m):
+                sig[SZ, s, a] -= vecs[VZHAT, a]
         for a in range(m):
             ca = int(vecs[VIDX, a])
             for b in range(a + 1):
-                acc = wc0 * (sig[SZ, 0, a] - vecs[VZHAT, a]) * (sig[SZ, 0, b] - vecs[VZHAT, b])
+                acc = 0.0
                 for s in range(1, NSIG):
-                    acc += wi * (sig[SZ, s, a] - vecs[VZHAT, a]) * (sig[SZ, s, b]
-                                                                    - vecs[VZHAT, b])
-                acc += R[ca, int(vecs[VIDX, b])]
+                    acc += sig[SZ, s, a] * sig[SZ, s, b]
+                acc = wi * acc + wc0 * sig[SZ, 0, a] * sig[SZ, 0, b] + R[ca, int(vecs[VIDX, b])]
                 mats[MS, a, b] = acc
                 mats[MS, b, a] = acc
+            # the redrawn points deviate from x by +-gamma L[:, c] (the centre by 0), so
+            # Pxz = Wi gamma sum_c L[:, c] (Z[1 + c] - Z[1 + N + c])
             for i in range(N):
-                acc = wc0 * (sig[SXF, 0, i] - x[i]) * (sig[SZ, 0, a] - vecs[VZHAT, a])
-                for s in range(1, NSIG):
-                    acc += wi * (sig[SXF, s, i] - x[i]) * (sig[SZ, s, a] - vecs[VZHAT, a])
-                mats[MPXZ, i, a] = acc
+                acc = 0.0
+                for c in range(i + 1):
+                    acc += mats[ML, i, c] * (sig[SZ, 1 + c, a] - sig[SZ, 1 + N + c, a])
+                mats[MPXZ, i, a] = wi * gamma * acc
         ok, rep = _chol_repaired(mats, MS, MLS, m)
         if rep:
             flags |= FLAG_REPAIRED

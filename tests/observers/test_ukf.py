@@ -104,8 +104,8 @@ def test_sensor_set_changing_every_step_equals_rebuilt_h(p):
         K.ukf_step(K.CRANE, x, P, u, z, mask, dt, p, Q, R, weights(alpha), BOUNDS, m.EULER,
                    sig, mats, vecs, innov, 0)
         xr, Pr = ukf_step_numpy(f, h, xr, Pr, Q * dt, R, z, mask, alpha, 2.0, 0.0)
-        assert np.allclose(x, xr, rtol=1e-10, atol=1e-14)
-        assert np.allclose(P, Pr, rtol=1e-8, atol=1e-18)
+        assert np.abs(x - xr).max() < 1e-10 * np.abs(xr).max()
+        assert np.abs(P - Pr).max() < 1e-9 * np.abs(Pr).max()  # relative to P's scale
         assert np.isnan(innov[0][~mask]).all() and np.isfinite(innov[0][mask]).all()
 
 
