@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import orjson
 
+from appliance.csv_splice import csv_body
 from appliance.errors import RecordingError
 from appliance.types import (
     DERIVED_NAMES,
@@ -64,26 +64,21 @@ ESTIMATE_SCHEMA = {
 
 
 def write_table_csv(path: str | Path, rows: np.ndarray) -> None:
-    """Any structured array as CSV with a header; NaN as an empty cell; floats exact.
-
-    The numbers are formatted by orjson in C (shortest round-trip form), a line per row.
-    """
+    """A structured array of integer and float columns as CSV with a header (integer columns
+    first); NaN as an empty cell; floats in their shortest exact form (orjson, spliced into
+    lines by a numba kernel)."""
     names = rows.dtype.names
     ints = [n for n in names if rows.dtype[n].kind == "i"]
     floats = [n for n in names if rows.dtype[n].kind == "f"]
-    cols = {}
-    for group, dtype in ((ints, np.int64), (floats, np.float64)):
-        if group:
-            block = np.column_stack([rows[n] for n in group]).astype(dtype)
-            text = orjson.dumps(block, option=orjson.OPT_SERIALIZE_NUMPY)
-            lines = text[2:-2].replace(b"null", b"").split(b"],[") if len(rows) else []
-            cols[tuple(group)] = lines
-    order = [n for g in cols for n in g]
-    body = [b",".join(parts) for parts in zip(*cols.values(), strict=True)]
+    if not ints or not floats or len(ints) + len(floats) != len(names):
+        raise RecordingError("a CSV table needs integer and float columns only")
+    body = b""
+    if len(rows):
+        body = csv_body(np.column_stack([rows[n] for n in ints]).astype(np.int64),
+                        np.column_stack([rows[n] for n in floats]).astype(np.float64))
     try:
         with Path(path).open("wb") as fh:
-            fh.write(",".join(order).encode() + b"\n")
-            if body:
-                fh.write(b"\n".join(body) + b"\n")
+            fh.write(",".join(ints + floats).encode() + b"\n")
+            fh.write(body)
     except OSError as e:
         raise RecordingError(f"{path}: cannot write: {e.strerror}") from e

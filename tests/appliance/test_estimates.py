@@ -1,0 +1,63 @@
+import csv
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from appliance.estimates import ESTIMATE_SCHEMA, write_table_csv
+from appliance.types import ESTIMATE_DTYPE
+
+
+def read_back(path):
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    return rows
+
+
+def test_csv_table_is_exact_with_nan_as_empty(tmp_path):
+    rng = np.random.default_rng(0)
+    t = np.zeros(500, dtype=ESTIMATE_DTYPE)
+    for n in ESTIMATE_DTYPE.names:
+        if t.dtype[n].kind == "f":
+            t[n] = rng.normal(size=500) * 10.0 ** rng.integers(-300, 300, 500)
+        else:
+            t[n] = rng.integers(-(2**63), 2**63 - 1, 500)
+    t["innov_s1"][::3] = np.nan
+    t["nis"][7] = -0.0
+    f = tmp_path / "t.csv"
+    write_table_csv(f, t)
+    rows = read_back(f)
+    assert len(rows) == 500
+    for n in ESTIMATE_DTYPE.names:
+        if t.dtype[n].kind == "f":
+            back = np.array([float(r[n]) if r[n] != "" else np.nan for r in rows])
+            assert np.array_equal(back, t[n], equal_nan=True), n
+        else:
+            assert [int(r[n]) for r in rows] == t[n].tolist(), n
+    assert rows[1]["innov_s1"] != "" and rows[0]["innov_s1"] == ""
+    assert str(np.copysign(1, float(rows[7]["nis"]))) == "-1.0"
+
+
+@settings(max_examples=50, deadline=None)
+@given(values=st.lists(st.floats(allow_nan=True, allow_infinity=False), min_size=1,
+                       max_size=40))
+def test_csv_table_round_trips_any_float(tmp_path_factory, values):
+    t = np.zeros(len(values), dtype=[("t_ns", np.int64), ("v", np.float64)])
+    t["t_ns"] = np.arange(len(values))
+    t["v"] = values
+    f = tmp_path_factory.mktemp("csv") / "v.csv"
+    write_table_csv(f, t)
+    back = np.array([float(r["v"]) if r["v"] != "" else np.nan for r in read_back(f)])
+    assert np.array_equal(back, t["v"], equal_nan=True)
+
+
+def test_empty_table_has_a_header(tmp_path):
+    f = tmp_path / "e.csv"
+    write_table_csv(f, np.zeros(0, dtype=ESTIMATE_DTYPE))
+    assert f.read_text().strip().split(",")[0] == "t_ns"
+
+
+def test_estimate_schema_names_every_column():
+    assert set(ESTIMATE_SCHEMA["properties"]) == set(ESTIMATE_DTYPE.names)
+    assert ESTIMATE_SCHEMA["properties"]["sigma_theta1"]["description"] == "[rad]"
+    assert ESTIMATE_SCHEMA["properties"]["force1_n"]["description"] == "[N]"
