@@ -106,21 +106,25 @@ class CraneParams:
         return out
 
 
-def load_params(path: str | Path | None = None) -> CraneParams:
-    """Load and validate a parameter file (the shipped PATU 655 set when ``path`` is None)."""
+def read_toml(path: str | Path | None, shipped: str) -> tuple[dict, str]:
+    """A TOML file as (document, name for messages); the package's ``shipped`` file when
+    ``path`` is None."""
     if path is None:
-        text = resources.files("observers").joinpath(DEFAULT_FILE).read_text()
-        origin = DEFAULT_FILE
-    else:
-        origin = str(path)
-        try:
-            text = Path(path).read_text()
-        except OSError as e:
-            raise ConfigError(f"{origin}: cannot read parameter file: {e.strerror}") from e
+        return tomllib.loads(resources.files("observers").joinpath(shipped).read_text()), shipped
+    origin = str(path)
     try:
-        doc = tomllib.loads(text)
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{origin}: cannot read: {getattr(e, 'strerror', None) or e}") from e
+    try:
+        return tomllib.loads(text), origin
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{origin}: not valid TOML: {e}") from e
+
+
+def load_params(path: str | Path | None = None) -> CraneParams:
+    """Load and validate a parameter file (the shipped PATU 655 set when ``path`` is None)."""
+    doc, origin = read_toml(path, DEFAULT_FILE)
     values: dict[str, float | tuple[float, float]] = {}
     sources: dict[str, str] = {}
     for section, key, kind in SCHEMA:

@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from appliance.errors import ConfigError
 from observers.kernels.model import EULER, HEUN, RK4
+from observers.params import read_toml
 
 INTEGRATORS = {"euler": EULER, "heun": HEUN, "rk4": RK4}
 Q_KEYS = ("q_theta1_rad2_per_s", "q_omega1_rad2_per_s3", "q_theta2_rad2_per_s",
@@ -52,19 +51,7 @@ class UkfTuning:
 
 def load_tuning(path: str | Path | None = None) -> UkfTuning:
     """Read the [ukf] table of a tuning file (the shipped observers.toml when None)."""
-    if path is None:
-        text, origin = resources.files("observers").joinpath("observers.toml").read_text(), \
-            "observers.toml"
-    else:
-        origin = str(path)
-        try:
-            text = Path(path).read_text()
-        except OSError as e:
-            raise ConfigError(f"{origin}: cannot read: {e.strerror}") from e
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{origin}: not valid TOML: {e}") from e
+    doc, origin = read_toml(path, "observers.toml")
     u = doc.get("ukf")
     if not isinstance(u, dict):
         raise ConfigError(f"{origin}: missing table [ukf]")

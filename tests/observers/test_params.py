@@ -111,5 +111,5 @@ def test_bad_values_name_the_key(tmp_path, old, new, message):
 
 
 def test_unreadable_file(tmp_path):
-    with pytest.raises(ConfigError, match="cannot read parameter file"):
+    with pytest.raises(ConfigError, match="nope.toml: cannot read"):
         load_params(tmp_path / "nope.toml")
