@@ -13,7 +13,7 @@ import numpy as np
 
 from appliance.errors import ConfigError
 from appliance.types import CHANNELS, SENSOR_DTYPE, TRUTH_DTYPE
-from drivers.twin_plant import cylinder_lengths, plant_run, plant_step
+from drivers.twin_plant import cylinder_lengths, plant_run
 from drivers.work_cycle import work_cycle_commands
 from observers.kernels import layout as L
 from observers.kernels.model import holding_forces
@@ -149,11 +149,11 @@ class SensorModel:
 
 
 class TwinSource:
-    """The twin as a live source: steps the plant sample by sample under the work cycle.
+    """The twin as a source of samples: the simulated run, served n samples at a time.
 
-    ``read(n)`` returns the next n samples (structured SENSOR_DTYPE rows) and advances the plant;
-    the cycle repeats every ``duration_s``. Same seed, same samples as :func:`simulate` for the
-    first cycle (the plant is stepped by the same kernel).
+    ``read(n)`` returns the next n samples and their truth (SENSOR_DTYPE, TRUTH_DTYPE rows). The
+    run repeats every ``duration_s`` while time and sequence numbers keep counting, so a source
+    can run for hours; the first period equals :func:`simulate` with the same settings.
     """
 
     def __init__(self, settings: TwinSettings, params: CraneParams | None = None):
@@ -180,6 +180,3 @@ class TwinSource:
     def close(self) -> None:
         """Nothing to release; present so the twin is used like every other source."""
 
-
-__all__ = ["TwinSettings", "simulate", "initial_state", "plant_vector", "plant_step",
-           "SensorModel", "TwinSource"]
