@@ -71,8 +71,14 @@ def friction_nominal(v, p):
 def deriv(th1, om1, th2, om2, pa1, pb1, pa2, pb2, p):
     """Time derivative of the 4-state model, as a tuple (dtheta1, domega1, dtheta2, domega2)."""
     c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
-    _, j1 = lift_length_cs(c1, s1, p)
-    _, j2 = tilt_length_cs(c2, s2, p)
+    return deriv_cs(c1, s1, lift_length_cs(c1, s1, p)[1], c2, s2, tilt_length_cs(c2, s2, p)[1],
+                    om1, om2, pa1, pb1, pa2, pb2, p)
+
+
+@kernel
+def deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, pa1, pb1, pa2, pb2, p):
+    """:func:`deriv` from the joint angles' cosines, sines and moment arms (which the UKF
+    shares between sigma points that have the same angle)."""
     aa, ab = p[L.AREA_A], p[L.AREA_B]
     f1 = pa1 * aa - pb1 * ab - friction_nominal(j1 * om1, p)
     f2 = pa2 * aa - pb2 * ab - friction_nominal(j2 * om2, p)

@@ -25,9 +25,9 @@ reference count (tens of ns, far more than the arithmetic here).
 import math
 
 from observers.kernels import layout as L
-from observers.kernels.geometry import lift_length, tilt_length
+from observers.kernels.geometry import lift_length, lift_length_cs, tilt_length, tilt_length_cs
 from observers.kernels.jit import kernel
-from observers.kernels.model import derived, step_scalar
+from observers.kernels.model import EULER, deriv_cs, derived, step_scalar
 
 N = 4
 NSIG = 2 * N + 1
@@ -86,6 +86,33 @@ def limit_covariance(P, b):
     for i in range(N):
         for j in range(N):
             P[i, j] *= sc[i] * sc[j]
+
+
+@kernel
+def _predict_euler_shared(x, u, dt, p, bnd, sig):
+    """Euler step of every sigma point of the crane, the angle geometry computed once per
+    distinct angle: L is lower triangular, so 7 of the 9 points have the centre's theta1
+    and 2 its theta2, exactly (x + 0.0). Same numbers as stepping each point on its own."""
+    t1c, t2c = x[0], x[2]
+    c1c, s1c = math.cos(t1c), math.sin(t1c)
+    c2c, s2c = math.cos(t2c), math.sin(t2c)
+    j1c = lift_length_cs(c1c, s1c, p)[1]
+    j2c = tilt_length_cs(c2c, s2c, p)[1]
+    for s in range(NSIG):
+        th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
+        if th1 == t1c:
+            c1, s1, j1 = c1c, s1c, j1c
+        else:
+            c1, s1 = math.cos(th1), math.sin(th1)
+            j1 = lift_length_cs(c1, s1, p)[1]
+        if th2 == t2c:
+            c2, s2, j2 = c2c, s2c, j2c
+        else:
+            c2, s2 = math.cos(th2), math.sin(th2)
+            j2 = tilt_length_cs(c2, s2, p)[1]
+        d = deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, u[0], u[1], u[2], u[3], p)
+        r = end_stops(th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3], bnd)
+        sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
 
 
 @kernel
@@ -211,16 +238,19 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, ve
         return flags | FLAG_DIVERGED, math.nan
     _sigma_points(x, mats, sig, SX, gamma)
     # predict
-    for s in range(NSIG):
-        if dt > 0.0:
-            r = propagate(model, sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3],
-                          u, dt, p, method)
-            if model == CRANE:
-                r = end_stops(r[0], r[1], r[2], r[3], bnd)
-            sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
-        else:
-            for j in range(N):
-                sig[SXF, s, j] = sig[SX, s, j]
+    if dt > 0.0 and model == CRANE and method == EULER:
+        _predict_euler_shared(x, u, dt, p, bnd, sig)
+    else:
+        for s in range(NSIG):
+            if dt > 0.0:
+                r = propagate(model, sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2],
+                              sig[SX, s, 3], u, dt, p, method)
+                if model == CRANE:
+                    r = end_stops(r[0], r[1], r[2], r[3], bnd)
+                sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
+            else:
+                for j in range(N):
+                    sig[SXF, s, j] = sig[SX, s, j]
     for j in range(N):
         acc = wm0 * sig[SXF, 0, j]
         for s in range(1, NSIG):

@@ -276,3 +276,18 @@ def test_sensor_sets(text, mask):
     assert parse_sensor_set(text).tolist() == [bool(b) for b in mask]
     assert parse_sensor_set(format_sensor_set(parse_sensor_set(text))).tolist() == [
         bool(b) for b in mask]
+
+
+def test_shared_geometry_predict_equals_stepping_each_point(p):
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        _, _, x, P = random_case(rng)
+        sig, mats, _, _ = work()
+        mats[K.MS] = P
+        assert K._chol(mats, K.MS, K.ML, 4)
+        K._sigma_points(x, mats, sig, K.SX, 1.7)
+        u = np.array([48e5, 30e5, 30e5, 47e5]) + rng.normal(0, 2e5, 4)
+        K._predict_euler_shared(x, u, 1e-3, p, BOUNDS, sig)
+        for s in range(K.NSIG):
+            one = K.end_stops(*K.propagate(K.CRANE, *sig[K.SX, s], u, 1e-3, p, m.EULER), BOUNDS)
+            assert np.array_equal(sig[K.SXF, s], one)
