@@ -179,8 +179,20 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _note_cold_cache() -> None:
+    """Say so when the numba kernels must be compiled first (once per install)."""
+    from observers.kernels.jit import CACHE_DIR
+
+    cache = Path(CACHE_DIR)
+    if not cache.is_dir() or not any(cache.iterdir()):
+        print("boomstate: compiling the numba kernels on first use (a minute or two; "
+              f"cached in {cache} for later runs) ...", file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command in ("sim", "estimate", "bench", "demo"):
+        _note_cold_cache()
     try:
         return args.func(args)
     except BoomstateError as e:
