@@ -6,16 +6,13 @@ import pytest
 from appliance.errors import ConfigError
 from observers.kernels import layout as L
 from observers.params import load_params
+from tests.files import edited_copy
 
 SHIPPED = Path(__file__).resolve().parents[2] / "observers" / "patu655.toml"
 
 
 def edited(tmp_path, old, new):
-    text = SHIPPED.read_text()
-    assert old in text
-    f = tmp_path / "crane.toml"
-    f.write_text(text.replace(old, new))
-    return f
+    return edited_copy(SHIPPED, tmp_path, old, new)
 
 
 def test_units_are_converted_to_si(params):
@@ -66,7 +63,7 @@ def test_params_are_frozen(params):
 def test_missing_key_names_it(tmp_path):
     f = edited(tmp_path, 'jib_mass = { value = 157.87, unit = "kg", source = "[K-PC] body '
                'TiltBoom+ExtensionBoom" }\n', "")
-    with pytest.raises(ConfigError, match=r"crane\.toml: missing parameter 'bodies\.jib_mass'"):
+    with pytest.raises(ConfigError, match=r"patu655\.toml: missing parameter 'bodies\.jib_mass'"):
         load_params(f)
 
 

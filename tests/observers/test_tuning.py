@@ -4,16 +4,13 @@ import pytest
 
 from appliance.errors import ConfigError
 from observers.tuning import load_tuning
+from tests.files import edited_copy
 
 SHIPPED = Path(__file__).resolve().parents[2] / "observers" / "observers.toml"
 
 
 def edited(tmp_path, old, new):
-    text = SHIPPED.read_text()
-    assert old in text
-    f = tmp_path / "tuning.toml"
-    f.write_text(text.replace(old, new))
-    return f
+    return edited_copy(SHIPPED, tmp_path, old, new)
 
 
 def test_shipped_tuning_loads():

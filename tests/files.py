@@ -1,0 +1,12 @@
+"""Helpers for tests that need a changed copy of a shipped file."""
+
+from pathlib import Path
+
+
+def edited_copy(shipped: Path, tmp_path: Path, old: str, new: str) -> Path:
+    """A copy of ``shipped`` in tmp_path with ``old`` replaced by ``new`` (which must occur)."""
+    text = shipped.read_text()
+    assert old in text, f"{old!r} is not in {shipped.name}"
+    f = tmp_path / shipped.name
+    f.write_text(text.replace(old, new))
+    return f
