@@ -11,7 +11,7 @@ from appliance.errors import ConfigError
 from appliance.types import MEASUREMENT_CHANNELS
 from observers.kernels import layout as L
 from observers.kernels import ukf as K
-from observers.kernels.geometry import lift_angle, tilt_angle
+from observers.kernels.geometry import lift_angle, lift_length, tilt_angle, tilt_length
 from observers.kernels.model import ND, static_residual
 from observers.params import CraneParams
 from observers.tuning import UkfTuning
@@ -80,10 +80,10 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
     var = sig**2
     th1 = lift_angle(z[L.S1], p) if present[L.S1] else math.nan
     th2 = tilt_angle(z[L.S2], p) if present[L.S2] else math.nan
-    if math.isfinite(th1):
-        var[L.TH1] = (r[L.S1] / 0.3) ** 2  # ~ sigma_s / J1
+    if math.isfinite(th1):  # sigma_theta = sigma_s / |ds/dtheta| at the measured angle
+        var[L.TH1] = (r[L.S1] / abs(lift_length(th1, p)[1])) ** 2
     if math.isfinite(th2):
-        var[L.TH2] = (r[L.S2] / 0.25) ** 2
+        var[L.TH2] = (r[L.S2] / abs(tilt_length(th2, p)[1])) ** 2
     t1 = th1 if math.isfinite(th1) else 0.5 * sum(THETA1_RANGE)
     t2 = th2 if math.isfinite(th2) else 0.5 * sum(THETA2_RANGE)
     for _ in range(4):  # alternate: each unknown angle from its own joint's balance

@@ -56,7 +56,12 @@ def rigid_body_cs(c1t, s1t, ct, st, omega1, omega2, p):
 def joint_accelerations(theta1, theta2, omega1, omega2, tau1, tau2, p):
     """Solve M qdd = tau - c - G for the two joint accelerations (rad/s^2)."""
     m11, m12, m22, c1, c2, g1, g2 = rigid_body(theta1, theta2, omega1, omega2, p)
-    r1, r2 = tau1 - c1 - g1, tau2 - c2 - g2
+    return solve_mass(m11, m12, m22, tau1 - c1 - g1, tau2 - c2 - g2)
+
+
+@kernel
+def solve_mass(m11, m12, m22, r1, r2):
+    """qdd = M^-1 r for the symmetric 2x2 mass matrix."""
     det = m11 * m22 - m12 * m12
     return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
@@ -83,9 +88,8 @@ def deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, pa1, pb1, pa2, pb2, p):
     f1 = pa1 * aa - pb1 * ab - friction_nominal(j1 * om1, p)
     f2 = pa2 * aa - pb2 * ab - friction_nominal(j2 * om2, p)
     m11, m12, m22, k1, k2, g1, g2 = rigid_body_cs(c1, s1, c2, s2, om1, om2, p)
-    r1, r2 = j1 * f1 - k1 - g1, j2 * f2 - k2 - g2
-    det = m11 * m22 - m12 * m12
-    return om1, (m22 * r1 - m12 * r2) / det, om2, (m11 * r2 - m12 * r1) / det
+    a1, a2 = solve_mass(m11, m12, m22, j1 * f1 - k1 - g1, j2 * f2 - k2 - g2)
+    return om1, a1, om2, a2
 
 
 @kernel

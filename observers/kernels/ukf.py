@@ -7,7 +7,8 @@ gamma = sqrt(n + lambda) and lambda = alpha^2 (n + kappa) - n.
 
 Per step: X from chol(P) of the current estimate, X <- f(X) (predict over dt with the inputs
 held); then, if any channel is present, sigma points redrawn from the predicted (x, P) (so Q
-enters them), Z = h(X), update. P is symmetrised after every step.
+enters them), Z = h(X), update. P stays exactly symmetric: every update writes both
+triangles from one value.
 A failed Cholesky is repaired by adding a growing multiple of the identity (1e-9 of the mean
 diagonal, x10 up to 8 times) and counted; what cannot be repaired, or a non-finite result,
 leaves the last finite estimate in place and sets FLAG_DIVERGED.
