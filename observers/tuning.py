@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,43 +49,134 @@ class UkfTuning:
                          1 / (2 * (n + lam)), math.sqrt(n + lam)])
 
 
+RESAMPLING = {"systematic": 0, "stratified": 1, "residual": 2}
+BACKENDS = ("auto", "serial", "parallel")
+
+
+@dataclass(frozen=True)
+class PfTuning:
+    """Particle filter settings: particle count, seed, resampling, roughening, noise."""
+
+    particles: int
+    seed: int
+    resampling: str
+    #: resample when ESS < threshold N; 1.0 means every step (the paper's SIR)
+    resample_threshold: float
+    roughening: float
+    integrator: str
+    q: tuple[float, float, float, float]
+    r_sigma: tuple[float, float, float, float]
+    p0_sigma: tuple[float, float, float, float]
+    max_rate: float
+    backend: str = "auto"
+    #: with backend auto, the smallest N that runs in parallel over particle blocks
+    parallel_min_particles: int = 4096
+
+    @property
+    def method(self) -> int:
+        return INTEGRATORS[self.integrator]
+
+    @property
+    def scheme(self) -> int:
+        return RESAMPLING[self.resampling]
+
+    def with_values(self, **kw) -> PfTuning:
+        return replace(self, **kw)
+
+
+class _Reader:
+    """Typed access to one table of a tuning file; errors name the file and the key."""
+
+    def __init__(self, doc: dict, origin: str, key: str, parent: str = ""):
+        self.name = f"{parent}.{key}" if parent else key
+        t = doc.get(key)
+        if not isinstance(t, dict):
+            raise ConfigError(f"{origin}: missing table [{self.name}]")
+        self.table, self.origin = t, origin
+
+    def sub(self, key: str) -> _Reader:
+        return _Reader(self.table, self.origin, key, self.name)
+
+    def num(self, key: str, positive: bool = True) -> float:
+        v = self.table.get(key)
+        if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+            raise ConfigError(f"{self.origin}: '{self.name}.{key}' must be a number, got {v!r}")
+        if positive and v <= 0:
+            raise ConfigError(f"{self.origin}: '{self.name}.{key}' must be > 0, got {v!r}")
+        return float(v)
+
+    def nonneg(self, key: str) -> float:
+        v = self.num(key, positive=False)
+        if v < 0:
+            raise ConfigError(f"{self.origin}: '{self.name}.{key}' must be >= 0, got {v!r}")
+        return v
+
+    def integer(self, key: str, lo: int, hi: int) -> int:
+        v = self.table.get(key)
+        if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+            raise ConfigError(f"{self.origin}: '{self.name}.{key}' must be an integer in "
+                              f"[{lo}, {hi}], got {v!r}")
+        return v
+
+    def choice(self, key: str, choices) -> str:
+        v = self.table.get(key)
+        if v not in choices:
+            raise ConfigError(f"{self.origin}: '{self.name}.{key}' must be one of "
+                              f"{', '.join(choices)}, got {v!r}")
+        return v
+
+    def four(self, table: str, keys: tuple[str, ...], positive: bool = True):
+        t = self.sub(table)
+        return tuple(t.num(k) if positive else t.nonneg(k) for k in keys)
+
+
 def load_tuning(path: str | Path | None = None) -> UkfTuning:
     """Read the [ukf] table of a tuning file (the shipped observers.toml when None)."""
     doc, origin = read_toml(path, "observers.toml")
-    u = doc.get("ukf")
-    if not isinstance(u, dict):
-        raise ConfigError(f"{origin}: missing table [ukf]")
-
-    def num(table: dict, key: str, where: str, positive: bool = True) -> float:
-        v = table.get(key)
-        if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
-            raise ConfigError(f"{origin}: '{where}.{key}' must be a number, got {v!r}")
-        if positive and v <= 0:
-            raise ConfigError(f"{origin}: '{where}.{key}' must be > 0, got {v!r}")
-        return float(v)
-
-    def section(name: str) -> dict:
-        t = u.get(name)
-        if not isinstance(t, dict):
-            raise ConfigError(f"{origin}: missing table [ukf.{name}]")
-        return t
-
-    alpha = num(u, "alpha", "ukf")
+    u = _Reader(doc, origin, "ukf")
+    alpha = u.num("alpha")
     if alpha > 1:
         raise ConfigError(f"{origin}: 'ukf.alpha' must be in (0, 1], got {alpha}")
-    kappa = num(u, "kappa", "ukf", positive=False)
+    kappa = u.num("kappa", positive=False)
     if 4 + alpha**2 * (4 + kappa) - 4 <= 0:
         raise ConfigError(f"{origin}: 'ukf.kappa' makes n + lambda <= 0")
-    integrator = u.get("integrator")
-    if integrator not in INTEGRATORS:
-        raise ConfigError(f"{origin}: 'ukf.integrator' must be one of "
-                          f"{', '.join(INTEGRATORS)}, got {integrator!r}")
-    qs, rs, ps = section("process_noise"), section("measurement_noise"), section("initial_sigma")
     return UkfTuning(
-        alpha=alpha, beta=num(u, "beta", "ukf", positive=False), kappa=kappa,
-        integrator=integrator,
-        q=tuple(num(qs, k, "ukf.process_noise") for k in Q_KEYS),
-        r_sigma=tuple(num(rs, k, "ukf.measurement_noise") for k in R_KEYS),
-        p0_sigma=tuple(num(ps, k, "ukf.initial_sigma") for k in P0_KEYS),
-        max_rate=num(u, "max_rate_rad_per_s", "ukf"),
+        alpha=alpha, beta=u.num("beta", positive=False), kappa=kappa,
+        integrator=u.choice("integrator", INTEGRATORS),
+        q=u.four("process_noise", Q_KEYS),
+        r_sigma=u.four("measurement_noise", R_KEYS),
+        p0_sigma=u.four("initial_sigma", P0_KEYS),
+        max_rate=u.num("max_rate_rad_per_s"),
+    )
+
+
+#: particle counts the filter accepts
+MIN_PARTICLES, MAX_PARTICLES = 16, 10_000_000
+
+
+def load_pf_tuning(path: str | Path | None = None) -> PfTuning:
+    """Read the [pf] table of a tuning file (the shipped observers.toml when None)."""
+    doc, origin = read_toml(path, "observers.toml")
+    f = _Reader(doc, origin, "pf")
+    thr = f.table.get("resample_threshold")
+    if thr == "always":
+        threshold = 1.0
+    else:
+        threshold = f.num("resample_threshold")
+        if threshold > 1.0:
+            raise ConfigError(f"{origin}: 'pf.resample_threshold' must be in (0, 1] or "
+                              f"\"always\", got {thr!r}")
+    return PfTuning(
+        particles=f.integer("particles", MIN_PARTICLES, MAX_PARTICLES),
+        seed=f.integer("seed", 0, 2**63 - 1),
+        resampling=f.choice("resampling", RESAMPLING),
+        resample_threshold=threshold,
+        roughening=f.nonneg("roughening"),
+        integrator=f.choice("integrator", INTEGRATORS),
+        q=f.four("process_noise", Q_KEYS, positive=False),
+        r_sigma=f.four("measurement_noise", R_KEYS),
+        p0_sigma=f.four("initial_sigma", P0_KEYS),
+        max_rate=f.num("max_rate_rad_per_s"),
+        backend=f.choice("backend", BACKENDS),
+        parallel_min_particles=f.integer("parallel_min_particles", 1, MAX_PARTICLES),
     )

@@ -1,0 +1,282 @@
+"""SIR particle filter kernels on the observer's crane model (or a linear test model).
+
+Symbols: N particles, X (N, 4) their states, G (N, 8) their geometry at the current angles
+[cos th1, sin th1, s1, J1, cos th2, sin th2, s2, J2] (shared by the next step's dynamics and
+this step's measurement), lw (N,) log weights up to a common offset lwc (the log weight of
+particle i is lw[i] - lwc), e (N,) = exp(lw - max lw) the unnormalised weights, qsd (4,) process
+noise as sqrt of a spectral density (the per-step standard deviation is qsd sqrt(dt)), rinv (4,)
+inverse measurement variances, bnd the joint bounds (as for the UKF).
+
+One step: propagate every particle (model step + Gaussian process noise + end stops); add the
+Gaussian log-likelihood of the present channels; normalise with log-sum-exp; estimate as the
+weighted mean and covariance; resample when the effective sample size falls below a threshold
+(or always), then optionally roughen. A weight collapse (the best particle's weighted
+likelihood under exp's range, e^-745: every likelihood would underflow) is recovered from by
+redrawing the measured states of every particle around the measurement, and flagged.
+
+Work is done in fixed blocks of BLOCK particles, whatever the number of threads: each block
+writes its partial sums into its own row of blk, and rows are combined serially in block
+order. So the result is bit-identical with 1 or many threads, and the random numbers (Philox
+keyed by seed, step, particle, stream) do not depend on who draws them either.
+
+Rows of blk: see the B_* column indices below. Sums are shifted (the measurement for the
+predicted-measurement moments, the last estimate for the state moments) to avoid cancellation.
+"""
+
+import math
+
+import numpy as np
+
+from observers.kernels import layout as L
+from observers.kernels.geometry import lift_angle, lift_length_cs, tilt_angle, tilt_length_cs
+from observers.kernels.jit import kernel
+from observers.kernels.model import EULER, deriv_cs
+from observers.kernels.philox import (
+    STREAM_PRIOR,
+    STREAM_PROCESS,
+    STREAM_RECOVER,
+    STREAM_ROUGHEN,
+    draw,
+    normal,
+)
+from observers.kernels.resample import (
+    B_TOTAL,
+    block_range,
+)
+from observers.kernels.ukf import CRANE, end_stops, observe, propagate
+
+N = 4
+NG = 8
+G_C1, G_S1, G_L1, G_J1, G_C2, G_S2, G_L2, G_J2 = range(NG)
+FLAG_DIVERGED, FLAG_PREDICT_ONLY, FLAG_RESAMPLED, FLAG_RECOVERED = 2, 4, 8, 16
+#: below this the weighted likelihood of every particle underflows a double
+LOG_TINY = -745.0
+# blk columns: totals for resampling, then the pass-1 and pass-2 partial sums
+B_MAX = 2          # largest log weight of the block
+B_PW = 3           # sum of prior weights
+B_PD = 4           # 4: sum w d_c, d = h(x) - z
+B_PDD = 8          # 10: sum w d_a d_b, packed lower triangle
+B_E2 = 18          # sum e^2 (B_TOTAL holds sum e)
+B_EX = 19          # 4: sum e dx, dx = x - shift
+B_EXX = 23         # 10: sum e dx_i dx_j, packed
+B_MIN = 33         # 4: component minima (for roughening)
+B_MAXX = 37        # 4: component maxima
+NB_COLS = 41
+
+
+@kernel
+def tri(i, j):
+    """Packed index of (i, j), j <= i, in a lower triangle."""
+    return i * (i + 1) // 2 + j
+
+
+@kernel
+def constrain(th1, om1, th2, om2, bnd):
+    """End stops on the angles, and the rates bounded by bnd[4] (the valves' flow limit with a
+    margin): without measurements the open-loop model would fling some particles to any speed."""
+    th1, om1, th2, om2 = end_stops(th1, om1, th2, om2, bnd)
+    return th1, min(max(om1, -bnd[4]), bnd[4]), th2, min(max(om2, -bnd[4]), bnd[4])
+
+
+@kernel
+def set_geometry(i, X, G, p):
+    """G[i] from the angles of particle i."""
+    c1, s1 = math.cos(X[i, 0]), math.sin(X[i, 0])
+    c2, s2 = math.cos(X[i, 2]), math.sin(X[i, 2])
+    l1, j1 = lift_length_cs(c1, s1, p)
+    l2, j2 = tilt_length_cs(c2, s2, p)
+    G[i, G_C1], G[i, G_S1], G[i, G_L1], G[i, G_J1] = c1, s1, l1, j1
+    G[i, G_C2], G[i, G_S2], G[i, G_L2], G[i, G_J2] = c2, s2, l2, j2
+
+
+@kernel
+def advance(model, i, X, G, u, dt, p, qsd, bnd, method, seed, step):
+    """Propagate particle i over dt: model step, process noise, end stops (crane)."""
+    th1, om1, th2, om2 = X[i, 0], X[i, 1], X[i, 2], X[i, 3]
+    if model == CRANE and method == EULER:
+        d = deriv_cs(G[i, G_C1], G[i, G_S1], G[i, G_J1], G[i, G_C2], G[i, G_S2], G[i, G_J2],
+                     om1, om2, u[0], u[1], u[2], u[3], p)
+        th1, om1, th2, om2 = th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3]
+    else:
+        th1, om1, th2, om2 = propagate(model, th1, om1, th2, om2, u, dt, p, method)
+    r = draw(seed, step, i, STREAM_PROCESS)
+    sdt = math.sqrt(dt)
+    # one word per state component; a component without noise costs nothing
+    if qsd[0] > 0.0:
+        th1 += qsd[0] * sdt * normal(r[0])
+    if qsd[1] > 0.0:
+        om1 += qsd[1] * sdt * normal(r[1])
+    if qsd[2] > 0.0:
+        th2 += qsd[2] * sdt * normal(r[2])
+    if qsd[3] > 0.0:
+        om2 += qsd[3] * sdt * normal(r[3])
+    if model == CRANE:
+        th1, om1, th2, om2 = constrain(th1, om1, th2, om2, bnd)
+    X[i, 0], X[i, 1], X[i, 2], X[i, 3] = th1, om1, th2, om2
+    if model == CRANE:
+        set_geometry(i, X, G, p)
+
+
+@kernel
+def residuals(model, i, X, G, z, mask, p, rinv):
+    """d = h(x_i) - z on the present channels (0 elsewhere) and the log-likelihood."""
+    if model == CRANE:
+        h0, h1, h2 = G[i, G_L1], G[i, G_L2], X[i, 1]
+        h3 = X[i, 1] + X[i, 3]
+    else:
+        h0 = observe(model, X[i, 0], X[i, 1], X[i, 2], X[i, 3], 0, p)
+        h1 = observe(model, X[i, 0], X[i, 1], X[i, 2], X[i, 3], 1, p)
+        h2 = observe(model, X[i, 0], X[i, 1], X[i, 2], X[i, 3], 2, p)
+        h3 = observe(model, X[i, 0], X[i, 1], X[i, 2], X[i, 3], 3, p)
+    d0 = h0 - z[0] if mask[0] else 0.0
+    d1 = h1 - z[1] if mask[1] else 0.0
+    d2 = h2 - z[2] if mask[2] else 0.0
+    d3 = h3 - z[3] if mask[3] else 0.0
+    ll = -0.5 * (d0 * d0 * rinv[0] + d1 * d1 * rinv[1] + d2 * d2 * rinv[2] + d3 * d3 * rinv[3])
+    return d0, d1, d2, d3, ll
+
+
+@kernel
+def weigh_block(model, b, X, G, lw, lwc, blk, u, z, mask, dt, p, qsd, rinv, bnd, method, seed,
+                step):
+    """Pass 1 over block b: propagate, add log-likelihoods, prior-weighted measurement sums."""
+    lo, hi = block_range(b, X.shape[0])
+    for c in range(B_PW, B_PDD + 10):
+        blk[b, c] = 0.0
+    mx = -math.inf
+    for i in range(lo, hi):
+        if dt > 0.0:
+            advance(model, i, X, G, u, dt, p, qsd, bnd, method, seed, step)
+        d0, d1, d2, d3, ll = residuals(model, i, X, G, z, mask, p, rinv)
+        lp = lw[i] - lwc
+        if math.isfinite(ll) and lp > -math.inf:
+            w = math.exp(lp)
+            d = (d0, d1, d2, d3)
+            blk[b, B_PW] += w
+            for a in range(4):
+                blk[b, B_PD + a] += w * d[a]
+                for c in range(a + 1):
+                    blk[b, B_PDD + tri(a, c)] += w * d[a] * d[c]
+            lw[i] = lp + ll
+        else:
+            lw[i] = -math.inf
+        mx = max(mx, lw[i])
+    blk[b, B_MAX] = mx
+
+
+@kernel
+def recover_block(model, b, X, G, lw, blk, z, mask, p, rinv, bnd, seed, step):
+    """After a weight collapse: redraw each particle's measured states around the measurement
+    (angles through the inverse geometry), keep the rest, and weigh afresh (uniform prior)."""
+    lo, hi = block_range(b, X.shape[0])
+    mx = -math.inf
+    for i in range(lo, hi):
+        r = draw(seed, step, i, STREAM_RECOVER)
+        n0, n1, n2, n3 = normal(r[0]), normal(r[1]), normal(r[2]), normal(r[3])
+        if model == CRANE:
+            if mask[L.S1]:
+                t = lift_angle(z[L.S1] + n0 / math.sqrt(rinv[L.S1]), p)
+                if math.isfinite(t):
+                    X[i, 0] = t
+            if mask[L.S2]:
+                t = tilt_angle(z[L.S2] + n1 / math.sqrt(rinv[L.S2]), p)
+                if math.isfinite(t):
+                    X[i, 2] = t
+            if mask[L.GYRO1]:
+                X[i, 1] = z[L.GYRO1] + n2 / math.sqrt(rinv[L.GYRO1])
+            if mask[L.GYRO2]:
+                X[i, 3] = z[L.GYRO2] + n3 / math.sqrt(rinv[L.GYRO2]) - X[i, 1]
+            r4 = constrain(X[i, 0], X[i, 1], X[i, 2], X[i, 3], bnd)
+            X[i, 0], X[i, 1], X[i, 2], X[i, 3] = r4
+            set_geometry(i, X, G, p)
+        ll = residuals(model, i, X, G, z, mask, p, rinv)[4]
+        lw[i] = ll if math.isfinite(ll) else -math.inf
+        mx = max(mx, lw[i])
+    blk[b, B_MAX] = mx
+
+
+@kernel
+def moments_block(b, X, lw, lmax, shift, ew, cs, blk):
+    """Pass 2 over block b: e = exp(lw - lmax), its running sum, and the shifted moments."""
+    lo, hi = block_range(b, X.shape[0])
+    for c in range(B_E2, B_EXX + 10):
+        blk[b, c] = 0.0
+    acc = 0.0
+    for i in range(lo, hi):
+        e = math.exp(lw[i] - lmax)  # 0 for -inf
+        ew[i] = e
+        acc += e
+        cs[i] = acc
+        if e > 0.0:
+            blk[b, B_E2] += e * e
+            dx = (X[i, 0] - shift[0], X[i, 1] - shift[1], X[i, 2] - shift[2],
+                  X[i, 3] - shift[3])
+            for a in range(N):
+                blk[b, B_EX + a] += e * dx[a]
+                for c in range(a + 1):
+                    blk[b, B_EXX + tri(a, c)] += e * dx[a] * dx[c]
+    blk[b, B_TOTAL] = acc
+
+
+@kernel
+def gather_block(b, idx, X, G, Xs, Gs):
+    """Offspring of block b into the scratch set."""
+    lo, hi = block_range(b, X.shape[0])
+    for j in range(lo, hi):
+        i = idx[j]
+        for c in range(N):
+            Xs[j, c] = X[i, c]
+        for c in range(NG):
+            Gs[j, c] = G[i, c]
+
+
+@kernel
+def accept_block(b, Xs, Gs, X, G, lw, blk):
+    """The offspring become the particle set with equal weights; block component ranges."""
+    lo, hi = block_range(b, X.shape[0])
+    for c in range(N):
+        blk[b, B_MIN + c] = math.inf
+        blk[b, B_MAXX + c] = -math.inf
+    for j in range(lo, hi):
+        for c in range(N):
+            v = Xs[j, c]
+            X[j, c] = v
+            blk[b, B_MIN + c] = min(blk[b, B_MIN + c], v)
+            blk[b, B_MAXX + c] = max(blk[b, B_MAXX + c], v)
+        for c in range(NG):
+            G[j, c] = Gs[j, c]
+        lw[j] = 0.0
+
+
+@kernel
+def roughen_block(model, b, X, G, sd, p, bnd, seed, step):
+    """Jitter of standard deviation sd (4,) on every particle of block b (Gordon et al.)."""
+    lo, hi = block_range(b, X.shape[0])
+    for i in range(lo, hi):
+        r = draw(seed, step, i, STREAM_ROUGHEN)
+        n0, n1, n2, n3 = normal(r[0]), normal(r[1]), normal(r[2]), normal(r[3])
+        th1, om1 = X[i, 0] + sd[0] * n0, X[i, 1] + sd[1] * n1
+        th2, om2 = X[i, 2] + sd[2] * n2, X[i, 3] + sd[3] * n3
+        if model == CRANE:
+            th1, om1, th2, om2 = constrain(th1, om1, th2, om2, bnd)
+        X[i, 0], X[i, 1], X[i, 2], X[i, 3] = th1, om1, th2, om2
+        if model == CRANE:
+            set_geometry(i, X, G, p)
+
+
+@kernel
+def prior_block(model, b, X, G, lw, x0, sd0, p, bnd, seed):
+    """Particles of block b drawn from N(x0, diag(sd0^2)), equal weights (step 0's stream)."""
+    lo, hi = block_range(b, X.shape[0])
+    zero = np.uint64(0)
+    for i in range(lo, hi):
+        r = draw(seed, zero, i, STREAM_PRIOR)
+        n0, n1, n2, n3 = normal(r[0]), normal(r[1]), normal(r[2]), normal(r[3])
+        th1, om1 = x0[0] + sd0[0] * n0, x0[1] + sd0[1] * n1
+        th2, om2 = x0[2] + sd0[2] * n2, x0[3] + sd0[3] * n3
+        if model == CRANE:
+            th1, om1, th2, om2 = constrain(th1, om1, th2, om2, bnd)
+        X[i, 0], X[i, 1], X[i, 2], X[i, 3] = th1, om1, th2, om2
+        if model == CRANE:
+            set_geometry(i, X, G, p)
+        lw[i] = 0.0

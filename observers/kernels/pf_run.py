@@ -1,0 +1,234 @@
+"""The particle filter's step loop, parallel over blocks of particles (numba prange).
+
+Each block's work and the serial combination of the blocks' sums do not depend on which thread
+ran a block, so any number of threads gives the same bits. The observer runs it on one thread
+("serial") or on all ("parallel"), whichever is faster for its N (see observers.pf). One thread
+of this kernel is also faster than the same loops compiled without numba's parallel pipeline
+(measured: 170 against 250 ns per particle-step), so there is no separate serial build.
+
+Work arrays (owned by the caller): X (N, 4), G (N, 8), lw, ew, cs (N,), Xs (N, 4), Gs (N, 8),
+idx (N,) int64, blk (nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the last row holds the
+combined sums), wk (18,) scratch, st (4,) int64 = [step, resamples, recoveries, divergences],
+fs (5,) = [lwc, last estimate (4)].
+"""
+
+import math
+
+import numba
+import numpy as np
+
+from observers.kernels.jit import CACHE_DIR, kernel
+from observers.kernels.model import derived
+from observers.kernels.pf import (
+    B_E2,
+    B_EX,
+    B_EXX,
+    B_MAX,
+    B_MAXX,
+    B_MIN,
+    B_PD,
+    B_PDD,
+    B_PW,
+    FLAG_DIVERGED,
+    FLAG_PREDICT_ONLY,
+    FLAG_RECOVERED,
+    FLAG_RESAMPLED,
+    LOG_TINY,
+    accept_block,
+    gather_block,
+    moments_block,
+    prior_block,
+    recover_block,
+    roughen_block,
+    tri,
+    weigh_block,
+)
+from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
+from observers.kernels.resample import (
+    B_OFFSET,
+    B_TOTAL,
+    RESIDUAL,
+    SYSTEMATIC,
+    block_count,
+    block_offsets,
+    stratified_walk,
+    systematic_block,
+)
+from observers.kernels.ukf import CRANE
+
+assert CACHE_DIR  # the cache folder is set before anything here compiles
+
+
+@kernel
+def combine(blk, nb, c0, c1):
+    """Row nb of blk = the sum over blocks of columns c0..c1-1, added in block order."""
+    for c in range(c0, c1):
+        acc = 0.0
+        for b in range(nb):
+            acc += blk[b, c]
+        blk[nb, c] = acc
+
+
+@kernel
+def block_max(blk, nb):
+    mx = -math.inf
+    for b in range(nb):
+        mx = max(mx, blk[b, B_MAX])
+    return mx
+
+
+@kernel
+def innovation_nis(blk, nb, z, mask, rinv, wk, out_innov, k):
+    """Innovation z - E[h] over the prior weights and NIS with S = Cov[h] + R (present
+    channels); absent channels get NaN and drop out of S (identity rows, zero innovation)."""
+    pw = blk[nb, B_PW]
+    m = 0
+    for a in range(4):
+        wk[a] = blk[nb, B_PD + a] / pw if mask[a] else 0.0
+        out_innov[k, a] = -wk[a] if mask[a] else math.nan
+        m += 1 if mask[a] else 0
+    if m == 0 or not pw > 0.0:
+        return math.nan
+    for a in range(4):  # S (packed in wk[4:14]), then its Cholesky factor in place
+        for c in range(a + 1):
+            if mask[a] and mask[c]:
+                s = blk[nb, B_PDD + tri(a, c)] / pw - wk[a] * wk[c]
+                if a == c:
+                    s += 1.0 / rinv[a]
+            else:
+                s = 1.0 if a == c else 0.0
+            wk[4 + tri(a, c)] = s
+    for j in range(4):
+        s = wk[4 + tri(j, j)]
+        for q in range(j):
+            s -= wk[4 + tri(j, q)] ** 2
+        if not s > 0.0:
+            return math.nan
+        d = math.sqrt(s)
+        wk[4 + tri(j, j)] = d
+        for i in range(j + 1, 4):
+            t = wk[4 + tri(i, j)]
+            for q in range(j):
+                t -= wk[4 + tri(i, q)] * wk[4 + tri(j, q)]
+            wk[4 + tri(i, j)] = t / d
+    nis = 0.0
+    for i in range(4):  # forward substitution L v = -dbar (v in wk[14:18]); NIS = |v|^2
+        t = -wk[i]
+        for q in range(i):
+            t -= wk[4 + tri(i, q)] * wk[14 + q]
+        v = t / wk[4 + tri(i, i)]
+        wk[14 + i] = v
+        nis += v * v
+    return nis
+
+
+@kernel
+def write_estimate(blk, nb, total, fs, out_x, out_p, k):
+    """Weighted mean and covariance from the shifted moments; False if not finite."""
+    ok = total > 0.0
+    for a in range(4):
+        ma = blk[nb, B_EX + a] / total
+        out_x[k, a] = fs[1 + a] + ma
+        ok = ok and math.isfinite(out_x[k, a])
+        for c in range(a + 1):
+            v = blk[nb, B_EXX + tri(a, c)] / total - ma * (blk[nb, B_EX + c] / total)
+            if a == c:  # a variance is never negative, even when rounding says -1e-20
+                v = max(v, 0.0)
+            out_p[k, a, c] = v
+            out_p[k, c, a] = v
+            ok = ok and math.isfinite(v)
+    return ok
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+def pf_run(model, X, G, lw, ew, cs, Xs, Gs, idx, blk, wk, st, fs, u_hold, u_now, z, mask,
+           dt, p, qsd, rinv, bnd, method, seed, scheme, threshold, rough,
+           out_x, out_p, out_innov, out_nis, out_ess, out_derived, out_flags):
+    """Run k = z.shape[0] steps, the particle set in place (inputs and outputs as for
+    ukf_run, plus out_ess (k,)); scheme, threshold and rough as in the [pf] tuning."""
+    n = X.shape[0]
+    nb = block_count(n)
+    for k in range(z.shape[0]):
+        step = np.uint64(st[0])
+        flags = 0
+        zk, mk, uk, dtk = z[k], mask[k], u_hold[k], dt[k]
+        if not (mk[0] or mk[1] or mk[2] or mk[3]):
+            flags |= FLAG_PREDICT_ONLY
+        for b in numba.prange(nb):
+            weigh_block(model, b, X, G, lw, fs[0], blk, uk, zk, mk, dtk, p, qsd, rinv, bnd,
+                        method, seed, step)
+        combine(blk, nb, B_PW, B_PDD + 10)
+        nis = innovation_nis(blk, nb, zk, mk, rinv, wk, out_innov, k)
+        lmax = block_max(blk, nb)
+        if not lmax >= LOG_TINY:
+            for b in numba.prange(nb):
+                recover_block(model, b, X, G, lw, blk, zk, mk, p, rinv, bnd, seed, step)
+            lmax = block_max(blk, nb)
+            flags |= FLAG_RECOVERED
+            st[2] += 1
+            if not lmax > -math.inf:  # nothing finite left: equal weights
+                for i in range(n):
+                    lw[i] = 0.0
+                lmax = 0.0
+        for b in numba.prange(nb):
+            moments_block(b, X, lw, lmax, fs[1:], ew, cs, blk)
+        combine(blk, nb, B_E2, B_EXX + 10)
+        total = block_offsets(blk, B_TOTAL, B_OFFSET, nb)
+        ess = total * total / blk[nb, B_E2]
+        if write_estimate(blk, nb, total, fs, out_x, out_p, k):
+            for a in range(4):
+                fs[1 + a] = out_x[k, a]
+        else:
+            flags |= FLAG_DIVERGED
+            st[3] += 1
+            for a in range(4):
+                out_x[k, a] = fs[1 + a]
+        fs[0] = lmax + math.log(total)
+        out_nis[k] = nis
+        out_ess[k] = ess
+        if threshold >= 1.0 or ess < threshold * n or not ess >= 1.0:
+            if scheme == SYSTEMATIC:
+                u0 = uniform(draw(seed, step, 0, STREAM_RESAMPLE)[0])
+                for b in numba.prange(nb):
+                    systematic_block(b, cs, blk, B_OFFSET, total, u0, idx)
+            else:
+                stratified_walk(cs, blk, B_OFFSET, total, seed, step, idx, ew,
+                                scheme == RESIDUAL)
+            for b in numba.prange(nb):
+                gather_block(b, idx, X, G, Xs, Gs)
+            for b in numba.prange(nb):
+                accept_block(b, Xs, Gs, X, G, lw, blk)
+            fs[0] = math.log(n)
+            flags |= FLAG_RESAMPLED
+            st[1] += 1
+            if rough > 0.0:
+                combine_range(blk, nb, wk)
+                scale = rough * n ** -0.25
+                for a in range(4):
+                    wk[a] = scale * (wk[4 + a] - wk[a])
+                for b in numba.prange(nb):
+                    roughen_block(model, b, X, G, wk, p, bnd, seed, step)
+        if model == CRANE:
+            derived(out_x[k], u_now[k], p, out_derived[k])
+        out_flags[k] = flags
+        st[0] += 1
+
+
+@kernel
+def combine_range(blk, nb, wk):
+    """wk[0:4] = component minima, wk[4:8] = maxima over all blocks."""
+    for a in range(4):
+        lo, hi = math.inf, -math.inf
+        for b in range(nb):
+            lo = min(lo, blk[b, B_MIN + a])
+            hi = max(hi, blk[b, B_MAXX + a])
+        wk[a], wk[4 + a] = lo, hi
+
+
+@kernel
+def pf_prior(model, X, G, lw, x0, sd0, p, bnd, seed):
+    """Draw the prior particle set (serial: once per start)."""
+    for b in range(block_count(X.shape[0])):
+        prior_block(model, b, X, G, lw, x0, sd0, p, bnd, seed)
+
+

@@ -1,0 +1,162 @@
+"""The particle filter observer: owns the particle set and work arrays, calls the kernels.
+
+Backends: "serial" runs the kernel on one thread, "parallel" on all of numba's threads; "auto"
+picks parallel from the tuning's parallel_min_particles up (and on a machine with more than one
+core). Both give the same bits.
+
+``step`` is the live per-sample call (no allocation: it copies the sample into one-row buffers
+and runs the same loop as ``run``); ``run`` processes a batch or a whole recording in one
+jitted loop. A run is reproducible from its seed, and serial and parallel give the same bits.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from appliance.errors import ConfigError
+from observers.kernels import pf as K
+from observers.kernels.model import ND
+from observers.kernels.pf_run import pf_prior, pf_run
+from observers.kernels.resample import block_count
+from observers.kernels.ukf import CRANE
+from observers.params import CraneParams
+from observers.tuning import MAX_PARTICLES, MIN_PARTICLES, PfTuning
+from observers.ukf import UkfRun, initial_estimate, joint_bounds
+
+
+@dataclass
+class PfRun(UkfRun):
+    """A UKF-like run record plus the effective sample size (n,) of every step."""
+
+    ess: np.ndarray
+
+
+def choose_backend(tuning: PfTuning, n: int, backend: str | None = None) -> str:
+    """'serial' or 'parallel' for n particles: as asked, or by the tuning's threshold."""
+    b = backend or tuning.backend
+    if b == "auto":
+        return "parallel" if n >= tuning.parallel_min_particles and (os.cpu_count() or 1) > 1 \
+            else "serial"
+    if b not in ("serial", "parallel"):
+        raise ConfigError(f"unknown particle filter backend {b!r}: auto, serial or parallel")
+    return b
+
+
+class ParticleFilter:
+    """SIR particle filter on the 4-state crane model (see observers.kernels.pf)."""
+
+    name = "pf"
+
+    def __init__(self, params: CraneParams, tuning: PfTuning, particles: int | None = None,
+                 seed: int | None = None, backend: str | None = None):
+        n = tuning.particles if particles is None else int(particles)
+        if not MIN_PARTICLES <= n <= MAX_PARTICLES:
+            raise ConfigError(f"particle count must be in [{MIN_PARTICLES}, {MAX_PARTICLES}], "
+                              f"got {n}")
+        seed = tuning.seed if seed is None else int(seed)
+        if not 0 <= seed < 2**64:
+            raise ConfigError(f"seed must be in [0, 2^64), got {seed}")
+        self.params, self.tuning, self.n, self.seed = params, tuning, n, seed
+        self.backend = choose_backend(tuning, n, backend)
+        self.threads = 1 if self.backend == "serial" else numba.config.NUMBA_NUM_THREADS
+        self.model = CRANE
+        self.p = params.vector()
+        self.bounds = joint_bounds(self.p, tuning)
+        self.qsd = np.sqrt(np.array(tuning.q, dtype=np.float64))
+        self.rinv = 1.0 / np.array(tuning.r_sigma, dtype=np.float64) ** 2
+        self.X, self.Xs = np.zeros((n, 4)), np.zeros((n, 4))
+        self.G, self.Gs = np.zeros((n, K.NG)), np.zeros((n, K.NG))
+        self.lw, self.ew, self.cs = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.idx = np.zeros(n, dtype=np.int64)
+        self.blk = np.zeros((block_count(n) + 1, K.NB_COLS))
+        self.wk = np.zeros(18)
+        self.st = np.zeros(4, dtype=np.int64)
+        self.fs = np.zeros(5)
+        # one-sample buffers for the live call
+        self._u, self._z = np.zeros((1, 4)), np.zeros((1, 4))
+        self._mask, self._dt = np.zeros((1, 4), dtype=np.bool_), np.zeros(1)
+        self._x, self._P = np.zeros((1, 4)), np.zeros((1, 4, 4))
+        self._innov, self._nis, self._ess = np.zeros((1, 4)), np.zeros(1), np.zeros(1)
+        self._derived, self._flags = np.zeros((1, ND)), np.zeros(1, dtype=np.uint8)
+        self.x, self.P, self.innovation = self._x[0], self._P[0], self._innov[0]
+
+    # counters kept by the kernels
+    @property
+    def steps(self) -> int:
+        return int(self.st[0])
+
+    @property
+    def resamples(self) -> int:
+        return int(self.st[1])
+
+    @property
+    def recoveries(self) -> int:
+        return int(self.st[2])
+
+    @property
+    def divergences(self) -> int:
+        return int(self.st[3])
+
+    @property
+    def ess(self) -> float:
+        return float(self._ess[0])
+
+    def weights(self) -> np.ndarray:
+        """The normalised weights of the current particle set (a new array)."""
+        w = np.exp(self.lw - self.fs[0])
+        return w / w.sum()
+
+    def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803
+        """Draw the prior N(x0, diag(P0)) and restart the step counter (so the streams)."""
+        sd0 = np.sqrt(np.diag(P0)).astype(np.float64)
+        pf_prior(self.model, self.X, self.G, self.lw, np.asarray(x0, np.float64), sd0, self.p,
+                 self.bounds, np.uint64(self.seed))
+        self.st[:] = 0
+        self.fs[0] = math.log(self.n)
+        self.fs[1:] = x0
+        self.x[:] = x0
+        self.P[:] = P0
+
+    def start(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:
+        """Initialise from a first sample (as the UKF does: see initial_estimate)."""
+        self.reset(*initial_estimate(z, present, u, self.p, self.tuning))
+
+    def step(self, u_hold: np.ndarray, z: np.ndarray, present: np.ndarray, dt: float):
+        """One sample; returns (flags, nis). Estimate in ``x``, ``P``, ``innovation``."""
+        self._u[0], self._z[0], self._mask[0], self._dt[0] = u_hold, z, present, dt
+        self._call(self._u, self._u, self._z, self._mask, self._dt, self._x, self._P,
+                   self._innov, self._nis, self._ess, self._derived, self._flags)
+        return int(self._flags[0]), float(self._nis[0])
+
+    def run(self, u_hold, u_now, z, present, dt) -> PfRun:
+        """Many samples in one call: arrays (k, 4), (k, 4), (k, 4), (k, 4) bool, (k,)."""
+        k = z.shape[0]
+        out = PfRun(x=np.empty((k, 4)), P=np.empty((k, 4, 4)), innovation=np.empty((k, 4)),
+                    nis=np.empty(k), derived=np.zeros((k, ND)), flags=np.empty(k, np.uint8),
+                    ess=np.empty(k))
+        self._call(u_hold, u_now, z, present, dt, out.x, out.P, out.innovation, out.nis,
+                   out.ess, out.derived, out.flags)
+        if k:
+            self.x[:], self.P[:] = out.x[-1], out.P[-1]
+            self._ess[0] = out.ess[-1]
+        return out
+
+    def _call(self, u_hold, u_now, z, present, dt, x, P, innov, nis, ess, derived, flags):  # noqa: N803
+        t = self.tuning
+        before = numba.get_num_threads()  # per calling thread in numba
+        if before != self.threads:
+            numba.set_num_threads(self.threads)
+        try:
+            pf_run(self.model, self.X, self.G, self.lw, self.ew, self.cs, self.Xs, self.Gs,
+                   self.idx, self.blk, self.wk, self.st, self.fs, u_hold, u_now, z, present, dt,
+                   self.p, self.qsd, self.rinv, self.bounds, t.method, np.uint64(self.seed),
+                   t.scheme, t.resample_threshold, t.roughening,
+                   x, P, innov, nis, ess, derived, flags)
+        finally:
+            if before != self.threads:
+                numba.set_num_threads(before)
