@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from appliance.bench_pf import bench_pf, format_pf
+from appliance.bench_stats import stats
 from appliance.estimate_cmd import run_estimate
 from appliance.recording import read_recording
 from observers.estimate import prepare
@@ -24,12 +26,6 @@ from observers.tuning import load_tuning
 from observers.ukf import Ukf, parse_sensor_set
 
 REFERENCE = Path(__file__).resolve().parents[1] / "recordings" / "cycle-40s.mcap"
-
-
-def _stats(seconds: list[float], steps: int) -> dict:
-    us = np.array(seconds) / steps * 1e6
-    return {"median": float(np.median(us)), "min": float(us.min()), "max": float(us.max()),
-            "repeats": len(seconds)}
 
 
 def _cpu_model() -> str:
@@ -43,8 +39,9 @@ def _cpu_model() -> str:
 
 
 def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: int = 7,
-              filterpy_steps: int = 2000) -> dict:
-    """Time the whole-run call, the per-sample call and filterpy; returns the report."""
+              filterpy_steps: int = 2000, pf: bool = True) -> dict:
+    """Time the whole-run call, the per-sample call and filterpy (and the particle filter);
+    returns the report."""
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
     rec = read_recording(recording)
@@ -105,7 +102,9 @@ def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: i
     with tempfile.TemporaryDirectory() as d:
         totals = [run_estimate(recording, sensors, Path(d) / "e.csv")
                   for _ in range(max(3, repeats // 2))]
-    whole_s, live_s, fp_s = _stats(whole, n), _stats(live, n), _stats(fp_times, n)
+    whole_s, live_s, fp_s = stats(whole, n), stats(live, n), stats(fp_times, n)
+    pf_rows = bench_pf((u_hold, u_now, z, present, dt), rec.truth, max(3, repeats // 2 + 1)) \
+        if pf else {}
     return {
         "recording": str(recording), "steps": n, "sensors": sensors,
         "ukf_us_per_step": whole_s["median"], "ukf_live_us_per_step": live_s["median"],
@@ -121,6 +120,7 @@ def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: i
                     "numba": __import__("numba").__version__,
                     "filterpy": __import__("filterpy").__version__},
         "integrator": tuning.integrator,
+        **pf_rows,
     }
 
 
@@ -145,4 +145,5 @@ def format_bench(r: dict) -> str:
         f"  estimate -> CSV, total            {r['estimate_total_s']:10.3f} s   (read "
         f"{split['read_s']:.3f}, calc {split['calc_s']:.3f}, write {split['write_s']:.3f})",
         "  the paper: 2.2 us per step (86 ms for 39,992 steps), estimate total 0.654 s",
+        *(format_pf(r) if "pf_scaling" in r else []),
     ])

@@ -34,6 +34,23 @@ def _nonneg(text: str) -> float:
     return x
 
 
+def _count(text: str) -> int:
+    try:
+        return int(float(text)) if float(text).is_integer() else int(text)
+    except (ValueError, OverflowError):
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+
+
+def _seed(text: str) -> int:
+    try:
+        x = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 0 <= x < 2**64:
+        raise argparse.ArgumentTypeError(f"must be in [0, 2^64), got {text}")
+    return x
+
+
 def _twin_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--duration", type=_positive, default=40.0, help="seconds (default 40)")
     ap.add_argument("--seed", type=int, default=1, help="random seed of the sensor models")
@@ -119,7 +136,8 @@ def cmd_demo(a: argparse.Namespace) -> int:
 def cmd_estimate(a: argparse.Namespace) -> int:
     from appliance.estimate_cmd import format_report, run_estimate
 
-    r = run_estimate(a.input, a.sensors, a.out, a.params, a.tuning)
+    r = run_estimate(a.input, a.sensors, a.out, a.params, a.tuning, a.observer, a.particles,
+                     a.seed, a.backend)
     print(json.dumps(r) if a.json else format_report(str(a.input), r))
     return 0
 
@@ -127,7 +145,7 @@ def cmd_estimate(a: argparse.Namespace) -> int:
 def cmd_bench(a: argparse.Namespace) -> int:
     from appliance.bench import REFERENCE, bench_ukf, format_bench
 
-    r = bench_ukf(a.recording or REFERENCE, a.sensors, a.repeats)
+    r = bench_ukf(a.recording or REFERENCE, a.sensors, a.repeats, pf=not a.no_pf)
     print(json.dumps(r, indent=2) if a.json else format_bench(r))
     return 0
 
@@ -155,7 +173,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("estimate", help="estimate the states over a recording")
     sp.add_argument("input", type=Path, help="recording, .mcap or .csv")
-    sp.add_argument("--observer", choices=["ukf"], default="ukf")
+    sp.add_argument("--observer", choices=["ukf", "pf"], default="ukf",
+                    help="ukf (default) or pf, the particle filter")
+    sp.add_argument("--particles", type=_count, help="particle filter: N (default 1024)")
+    sp.add_argument("--seed", type=_seed, help="particle filter: random seed (default 0)")
+    sp.add_argument("--backend", choices=["auto", "serial", "parallel"],
+                    help="particle filter: one thread or all (default auto: by N)")
     sp.add_argument("--sensors", default="gyro1,s2",
                     help="measured channels, e.g. gyro1,s2 (default), all, none")
     sp.add_argument("--out", type=Path, help="write the estimates: OUT.csv or OUT.mcap")
@@ -170,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--sensors", default="gyro1,s2")
     sp.add_argument("--repeats", type=int, default=7, choices=range(1, 1001),
                     metavar="N", help="repeats per timing (default 7)")
+    sp.add_argument("--no-pf", action="store_true", help="leave out the particle filter rows")
     sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("demo", help="simulate the cycle, record it and report on it")

@@ -7,43 +7,71 @@ from pathlib import Path
 
 import numpy as np
 
-from appliance.errors import RecordingError
+from appliance.errors import ConfigError, RecordingError
 from appliance.estimates import ESTIMATE_SCHEMA, ESTIMATE_TOPIC, estimate_table, write_table_csv
 from appliance.files import load
 from appliance.recording import Recording, write_recording
 from appliance.types import STATE_NAMES, STATE_UNITS
 from observers.estimate import estimate, rmse
 from observers.params import load_params
-from observers.tuning import load_tuning
+from observers.pf import ParticleFilter
+from observers.tuning import load_pf_tuning, load_tuning
 from observers.ukf import Ukf, format_sensor_set, parse_sensor_set
 
 #: the paper's UKF RMSE with the gyro1,s2 sensor set (theta1, theta2, omega2)
 PAPER_UKF_RMSE = {"theta1": 0.2174, "theta2": 0.0203, "omega2": 0.1401}
+#: the paper's particle filter RMSE with the same sensor set
+PAPER_PF_RMSE = {"theta1": 0.2684, "theta2": 0.0212, "omega2": 0.1448}
+
+
+def make_observer(observer: str, params_path: Path | None = None,
+                  tuning_path: Path | None = None, particles: int | None = None,
+                  seed: int | None = None, backend: str | None = None):
+    """The UKF or the particle filter, from the parameter and tuning files."""
+    params = load_params(params_path)
+    if observer == "ukf":
+        if particles is not None or seed is not None or backend is not None:
+            raise ConfigError("--particles, --seed and --backend are particle filter options "
+                              "(use --observer pf)")
+        return Ukf(params, load_tuning(tuning_path))
+    if observer == "pf":
+        return ParticleFilter(params, load_pf_tuning(tuning_path), particles, seed, backend)
+    raise ConfigError(f"unknown observer {observer!r}: ukf or pf")
+
+
+def observer_settings(obs) -> dict:
+    """What a report and a written recording say about the observer."""
+    if isinstance(obs, ParticleFilter):
+        return {"observer": "pf", "particles": obs.n, "seed": obs.seed, "backend": obs.backend,
+                "threads": obs.threads, "resampling": obs.tuning.resampling}
+    return {"observer": "ukf"}
 
 
 def run_estimate(input_path: Path, sensors: str, out: Path | None,
-                 params_path: Path | None = None, tuning_path: Path | None = None) -> dict:
+                 params_path: Path | None = None, tuning_path: Path | None = None,
+                 observer: str = "ukf", particles: int | None = None, seed: int | None = None,
+                 backend: str | None = None) -> dict:
     """Estimate over a recording; returns the report (times in s, RMSE per state)."""
     mask = parse_sensor_set(sensors)
     if out is not None and out.suffix.lower() not in (".csv", ".mcap"):
         raise RecordingError(f"{out}: unknown output type '{out.suffix}' (use .csv or .mcap)")
-    ukf = Ukf(load_params(params_path), load_tuning(tuning_path))
+    obs = make_observer(observer, params_path, tuning_path, particles, seed, backend)
     t0 = time.perf_counter()
-    _warm_up(ukf)
+    _warm_up(obs)
     t1 = time.perf_counter()
     rec = load(input_path)
     t2 = time.perf_counter()
-    run = estimate(ukf, rec.sensors, mask)
+    run = estimate(obs, rec.sensors, mask)
     t3 = time.perf_counter()
     if out is not None:
         table = estimate_table(rec.sensors["t_ns"], run)
         if out.suffix.lower() == ".csv":
             write_table_csv(out, table)
         else:
+            tuning = {k: repr(v) for k, v in obs.tuning.__dict__.items()}
             meta = {**rec.metadata, "estimate": {
-                "observer": "ukf", "sensors": format_sensor_set(mask),
-                "source": str(input_path), **{k: repr(v) for k, v in
-                                              ukf.tuning.__dict__.items()}}}
+                **tuning, **observer_settings(obs), "sensors": format_sensor_set(mask),
+                "source": str(input_path)}}
             write_recording(out, Recording(rec.sensors, rec.truth, meta),
                             extra=[(ESTIMATE_TOPIC, ESTIMATE_SCHEMA, table)])
     t4 = time.perf_counter()
@@ -51,19 +79,23 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
     duration = float(rec.sensors["t_ns"][-1] - rec.sensors["t_ns"][0]) * 1e-9
     calc = t3 - t2
     report = {
-        "observer": "ukf", "sensors": format_sensor_set(mask), "steps": n,
+        **observer_settings(obs), "sensors": format_sensor_set(mask), "steps": n,
         "read_s": t2 - t1, "calc_s": calc, "write_s": t4 - t3, "total_s": t4 - t1,
         "startup_s": t1 - t0,
         "steps_per_s": n / calc if calc > 0 else float("inf"),
         "realtime_factor": duration / calc if calc > 0 else float("inf"),
         "rmse": rmse(run, rec.truth) if rec.truth is not None else None,
-        "cholesky_repairs": ukf.repairs, "divergences": ukf.divergences,
-        "truncated_input": rec.truncated,
+        "divergences": obs.divergences, "truncated_input": rec.truncated,
     }
+    if isinstance(obs, ParticleFilter):
+        report.update(resamples=obs.resamples, recoveries=obs.recoveries,
+                      ess_median=float(np.median(run.ess)))
+    else:
+        report["cholesky_repairs"] = obs.repairs
     return report
 
 
-def _warm_up(ukf: Ukf) -> None:
+def _warm_up(obs) -> None:
     """Load the compiled kernels (numba cache) before timing; uses a copy of the filter."""
     from appliance.types import SENSOR_DTYPE
     from observers.estimate import prepare
@@ -75,7 +107,10 @@ def _warm_up(ukf: Ukf) -> None:
     s["s1"], s["s2"] = 1.0, 1.5
     for c in ("p1a", "p1b", "p2a", "p2b"):
         s[c] = 4e6
-    probe = Ukf(ukf.params, ukf.tuning)
+    if isinstance(obs, ParticleFilter):
+        probe = ParticleFilter(obs.params, obs.tuning, particles=16, backend=obs.backend)
+    else:
+        probe = Ukf(obs.params, obs.tuning)
     u_hold, u_now, z, present, dt = prepare(s, np.ones(4, dtype=np.bool_))
     probe.start(z[0], present[0], u_now[0])
     probe.run(u_hold, u_now, z, present, dt)
@@ -83,7 +118,12 @@ def _warm_up(ukf: Ukf) -> None:
 
 
 def format_report(name: str, r: dict) -> str:
-    lines = [f"boomstate estimate: {r['observer']} on {name}, sensors {r['sensors']}, "
+    who = r["observer"]
+    if who == "pf":
+        who = (f"pf ({r['particles']} particles, seed {r['seed']}, {r['resampling']} "
+               f"resampling, {r['backend']} on {r['threads']} thread"
+               f"{'s' if r['threads'] > 1 else ''})")
+    lines = [f"boomstate estimate: {who} on {name}, sensors {r['sensors']}, "
              f"{r['steps']} steps" + ("  (input truncated)" if r["truncated_input"] else ""),
              "                               seconds",
              f"  reading from file          {r['read_s']:8.3f}",
@@ -94,13 +134,19 @@ def format_report(name: str, r: dict) -> str:
              f"  steps per second     {r['steps_per_s']:14,.0f}   real-time factor "
              f"{r['realtime_factor']:,.0f}x",
              f"  (kernel start-up, not in the total: {r['startup_s']:.3f} s)"]
-    if r["cholesky_repairs"] or r["divergences"]:
+    if r["observer"] == "pf":
+        lines.append(f"  resampled on {r['resamples']} steps, median ESS "
+                     f"{r['ess_median']:.0f}, weight collapses recovered {r['recoveries']}, "
+                     f"divergences {r['divergences']}")
+    elif r["cholesky_repairs"] or r["divergences"]:
         lines.append(f"  Cholesky repairs {r['cholesky_repairs']}, divergences "
                      f"{r['divergences']}")
     if r["rmse"]:
-        lines += ["", "RMSE against /truth            this run   paper UKF (gyro1,s2)"]
+        paper_rmse = PAPER_PF_RMSE if r["observer"] == "pf" else PAPER_UKF_RMSE
+        lines += ["", f"RMSE against /truth            this run   paper {r['observer'].upper()} "
+                      "(gyro1,s2)"]
         for s in STATE_NAMES:
-            paper = PAPER_UKF_RMSE.get(s)
+            paper = paper_rmse.get(s)
             lines.append(f"  {s:<8} {STATE_UNITS[s]:<8}         {r['rmse'][s]:10.4f}   "
                          + (f"{paper:.4f}" if paper else "-"))
     return "\n".join(lines)

@@ -6,6 +6,7 @@ import numpy as np
 
 from appliance.errors import RecordingError
 from appliance.types import MEASUREMENT_CHANNELS, PRESSURE_CHANNELS, STATE_NAMES
+from observers.pf import ParticleFilter
 from observers.ukf import Ukf, UkfRun
 
 
@@ -43,11 +44,12 @@ def prepare(sensors: np.ndarray, sensor_mask: np.ndarray):
     return u_hold, u, np.ascontiguousarray(z), present, dt
 
 
-def estimate(ukf: Ukf, sensors: np.ndarray, sensor_mask: np.ndarray) -> UkfRun:
-    """Initialise from the first sample and run the whole recording."""
+def estimate(observer: Ukf | ParticleFilter, sensors: np.ndarray,
+             sensor_mask: np.ndarray) -> UkfRun:
+    """Initialise from the first sample and run the whole recording (UKF or PF)."""
     u_hold, u_now, z, present, dt = prepare(sensors, sensor_mask)
-    ukf.start(z[0], present[0], u_now[0])
-    return ukf.run(u_hold, u_now, z, present, dt)
+    observer.start(z[0], present[0], u_now[0])
+    return observer.run(u_hold, u_now, z, present, dt)
 
 
 def rmse(run: UkfRun, truth: np.ndarray) -> dict[str, float]:

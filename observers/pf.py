@@ -76,7 +76,7 @@ class ParticleFilter:
         self.blk = np.zeros((block_count(n) + 1, K.NB_COLS))
         self.wk = np.zeros(18)
         self.st = np.zeros(4, dtype=np.int64)
-        self.fs = np.zeros(5)
+        self.fs = np.zeros(9)  # [lwc, last estimate (4), pending roughening (4)]
         # one-sample buffers for the live call
         self._u, self._z = np.zeros((1, 4)), np.zeros((1, 4))
         self._mask, self._dt = np.zeros((1, 4), dtype=np.bool_), np.zeros(1)
@@ -118,7 +118,8 @@ class ParticleFilter:
                  self.bounds, np.uint64(self.seed))
         self.st[:] = 0
         self.fs[0] = math.log(self.n)
-        self.fs[1:] = x0
+        self.fs[1:5] = x0
+        self.fs[5:] = 0.0
         self.x[:] = x0
         self.P[:] = P0
 

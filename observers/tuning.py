@@ -70,7 +70,7 @@ class PfTuning:
     max_rate: float
     backend: str = "auto"
     #: with backend auto, the smallest N that runs in parallel over particle blocks
-    parallel_min_particles: int = 4096
+    parallel_min_particles: int = 512
 
     @property
     def method(self) -> int:

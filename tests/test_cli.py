@@ -91,6 +91,37 @@ def test_estimate_json_report_and_csv_output(tmp_path, capsys):
     assert np.isnan(table["innov_s1"]).all() and np.isfinite(table["innov_s2"]).all()
 
 
+def test_estimate_with_the_particle_filter(tmp_path, capsys):
+    src, out = tmp_path / "in.mcap", tmp_path / "est.mcap"
+    assert main(["sim", "--duration", "2", "--out", str(src)]) == 0
+    capsys.readouterr()
+    argv = ["estimate", str(src), "--observer", "pf", "--particles", "300", "--seed", "9",
+            "--json"]
+    assert main(argv) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert (r["observer"], r["particles"], r["seed"], r["steps"]) == ("pf", 300, 9, 2001)
+    assert r["resamples"] > 0 and r["recoveries"] == 0 and r["rmse"]["theta2"] < 1e-3
+    assert main(argv + ["--out", str(out)]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["rmse"] == r["rmse"]  # the seed makes the run
+    with out.open("rb") as fh:
+        from mcap.reader import make_reader
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
+    assert meta["estimate"]["observer"] == "pf" and meta["estimate"]["seed"] == "9"
+    assert main(["estimate", str(src), "--observer", "pf", "--particles", "300"]) == 0
+    text = capsys.readouterr().out
+    assert "pf (300 particles, seed 0" in text and "paper PF" in text
+
+
+@pytest.mark.parametrize("argv_tail,message", [
+    (["--particles", "100"], "particle filter options"),
+    (["--observer", "pf", "--particles", "2"], "particle count must be in"),
+])
+def test_estimate_bad_observer_options_exit_2(capsys, argv_tail, message):
+    assert main(["estimate", str(REFERENCE), *argv_tail]) == 2
+    assert message in capsys.readouterr().err
+
+
 def load_table(path):
     import csv
     with path.open() as fh:

@@ -36,3 +36,8 @@ numba.config.CACHE_DIR = CACHE_DIR
 #: cache=True keeps compiled kernels across processes; error_model="numpy" makes a division by
 #: zero give inf/nan (checked by callers) instead of raising inside the 1 kHz loop.
 kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False, inline="always")
+
+#: the same flags, compiled on its own instead of inlined: for the rare paths of the particle
+#: filter (collapse recovery, roughening, the prior), which would otherwise be compiled again
+#: inside every caller at no gain in speed
+rare_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)

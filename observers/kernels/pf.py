@@ -2,7 +2,8 @@
 
 Symbols: N particles, X (N, 4) their states, G (N, 8) their geometry at the current angles
 [cos th1, sin th1, s1, J1, cos th2, sin th2, s2, J2] (shared by the next step's dynamics and
-this step's measurement), lw (N,) log weights up to a common offset lwc (the log weight of
+this step's measurement; the cosines and sines are carried from step to step by small
+rotations, see rotate), lw (N,) log weights up to a common offset lwc (the log weight of
 particle i is lw[i] - lwc), e (N,) = exp(lw - max lw) the unnormalised weights, qsd (4,) process
 noise as sqrt of a spectral density (the per-step standard deviation is qsd sqrt(dt)), rinv (4,)
 inverse measurement variances, bnd the joint bounds (as for the UKF).
@@ -10,9 +11,11 @@ inverse measurement variances, bnd the joint bounds (as for the UKF).
 One step: propagate every particle (model step + Gaussian process noise + end stops); add the
 Gaussian log-likelihood of the present channels; normalise with log-sum-exp; estimate as the
 weighted mean and covariance; resample when the effective sample size falls below a threshold
-(or always), then optionally roughen. A weight collapse (the best particle's weighted
-likelihood under exp's range, e^-745: every likelihood would underflow) is recovered from by
-redrawing the measured states of every particle around the measurement, and flagged.
+(or always), then optionally roughen (Gordon et al.: a jitter of K (max - min) N^-1/4 per
+component, added with the next step's process noise so that the geometry is computed once).
+A weight collapse (the best particle's weighted likelihood under exp's range, e^-745: every
+likelihood would underflow) is recovered from by redrawing the measured states of every
+particle around the measurement, and flagged.
 
 Work is done in fixed blocks of BLOCK particles, whatever the number of threads: each block
 writes its partial sums into its own row of blk, and rows are combined serially in block
@@ -29,7 +32,7 @@ import numpy as np
 
 from observers.kernels import layout as L
 from observers.kernels.geometry import lift_angle, lift_length_cs, tilt_angle, tilt_length_cs
-from observers.kernels.jit import kernel
+from observers.kernels.jit import kernel, rare_kernel
 from observers.kernels.model import EULER, deriv_cs
 from observers.kernels.philox import (
     STREAM_PRIOR,
@@ -39,10 +42,7 @@ from observers.kernels.philox import (
     draw,
     normal,
 )
-from observers.kernels.resample import (
-    B_TOTAL,
-    block_range,
-)
+from observers.kernels.resample import B_TOTAL, block_range
 from observers.kernels.ukf import CRANE, end_stops, observe, propagate
 
 N = 4
@@ -51,17 +51,17 @@ G_C1, G_S1, G_L1, G_J1, G_C2, G_S2, G_L2, G_J2 = range(NG)
 FLAG_DIVERGED, FLAG_PREDICT_ONLY, FLAG_RESAMPLED, FLAG_RECOVERED = 2, 4, 8, 16
 #: below this the weighted likelihood of every particle underflows a double
 LOG_TINY = -745.0
-# blk columns: totals for resampling, then the pass-1 and pass-2 partial sums
-B_MAX = 2          # largest log weight of the block
-B_PW = 3           # sum of prior weights
-B_PD = 4           # 4: sum w d_c, d = h(x) - z
-B_PDD = 8          # 10: sum w d_a d_b, packed lower triangle
-B_E2 = 18          # sum e^2 (B_TOTAL holds sum e)
-B_EX = 19          # 4: sum e dx, dx = x - shift
-B_EXX = 23         # 10: sum e dx_i dx_j, packed
-B_MIN = 33         # 4: component minima (for roughening)
-B_MAXX = 37        # 4: component maxima
-NB_COLS = 41
+# blk columns after the resampling ones (B_TOTAL, B_OFFSET, B_SCALE): the partial sums
+B_MAX = 3          # largest log weight of the block (its weights are relative to it)
+B_PW = 4           # sum of prior weights
+B_PD = 5           # 4: sum w d_c, d = h(x) - z
+B_PDD = 9          # 10: sum w d_a d_b, packed lower triangle
+B_E2 = 19          # sum e^2 (B_TOTAL holds sum e)
+B_EX = 20          # 4: sum e dx, dx = x - shift
+B_EXX = 24         # 10: sum e dx_i dx_j, packed
+B_MIN = 34         # 4: component minima (for roughening)
+B_MAXX = 38        # 4: component maxima
+NB_COLS = 42
 
 
 @kernel
@@ -83,15 +83,42 @@ def set_geometry(i, X, G, p):
     """G[i] from the angles of particle i."""
     c1, s1 = math.cos(X[i, 0]), math.sin(X[i, 0])
     c2, s2 = math.cos(X[i, 2]), math.sin(X[i, 2])
+    store_geometry(i, G, c1, s1, c2, s2, p)
+
+
+@kernel
+def store_geometry(i, G, c1, s1, c2, s2, p):
     l1, j1 = lift_length_cs(c1, s1, p)
     l2, j2 = tilt_length_cs(c2, s2, p)
     G[i, G_C1], G[i, G_S1], G[i, G_L1], G[i, G_J1] = c1, s1, l1, j1
     G[i, G_C2], G[i, G_S2], G[i, G_L2], G[i, G_J2] = c2, s2, l2, j2
 
 
+#: largest angle step turned by rotation instead of cos and sin: the truncated cos d is
+#: d^6 / 720 < 1.4e-15 too long there, which the renormalisation takes out, leaving a phase
+#: error below 1e-16 per step
+ROTATE_MAX = 1e-2
+
+
 @kernel
-def advance(model, i, X, G, u, dt, p, qsd, bnd, method, seed, step):
-    """Propagate particle i over dt: model step, process noise, end stops (crane)."""
+def rotate(c, s, d, theta):
+    """cos and sin of theta = (angle of (c, s)) + d: for a small step d, (c, s) turned by the
+    Taylor series of cos d and sin d and renormalised (one Newton step keeps |(c, s)| = 1 to
+    rounding, so no error builds up in the norm); else cos and sin of theta afresh."""
+    if abs(d) > ROTATE_MAX:
+        return math.cos(theta), math.sin(theta)
+    d2 = d * d
+    cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0))
+    sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0)))
+    cn, sn = c * cd - s * sd, s * cd + c * sd
+    g = 1.5 - 0.5 * (cn * cn + sn * sn)
+    return cn * g, sn * g
+
+
+@kernel
+def advance(model, i, X, G, u, dt, p, qsd, fs, bnd, method, seed, step):
+    """Propagate particle i over dt: model step, process noise, the roughening jitter left
+    by the last resampling (fs[5:9], zero when none), end stops and rate bounds (crane)."""
     th1, om1, th2, om2 = X[i, 0], X[i, 1], X[i, 2], X[i, 3]
     if model == CRANE and method == EULER:
         d = deriv_cs(G[i, G_C1], G[i, G_S1], G[i, G_J1], G[i, G_C2], G[i, G_S2], G[i, G_J2],
@@ -110,11 +137,20 @@ def advance(model, i, X, G, u, dt, p, qsd, bnd, method, seed, step):
         th2 += qsd[2] * sdt * normal(r[2])
     if qsd[3] > 0.0:
         om2 += qsd[3] * sdt * normal(r[3])
+    if fs[5] > 0.0 or fs[6] > 0.0 or fs[7] > 0.0 or fs[8] > 0.0:
+        r = draw(seed, step, i, STREAM_ROUGHEN)
+        th1 += fs[5] * normal(r[0])
+        om1 += fs[6] * normal(r[1])
+        th2 += fs[7] * normal(r[2])
+        om2 += fs[8] * normal(r[3])
     if model == CRANE:
         th1, om1, th2, om2 = constrain(th1, om1, th2, om2, bnd)
-    X[i, 0], X[i, 1], X[i, 2], X[i, 3] = th1, om1, th2, om2
     if model == CRANE:
-        set_geometry(i, X, G, p)
+        # the geometry at the new angles, from the old by a small rotation: no cos or sin
+        c1, s1 = rotate(G[i, G_C1], G[i, G_S1], th1 - X[i, 0], th1)
+        c2, s2 = rotate(G[i, G_C2], G[i, G_S2], th2 - X[i, 2], th2)
+        store_geometry(i, G, c1, s1, c2, s2, p)
+    X[i, 0], X[i, 1], X[i, 2], X[i, 3] = th1, om1, th2, om2
 
 
 @kernel
@@ -137,16 +173,18 @@ def residuals(model, i, X, G, z, mask, p, rinv):
 
 
 @kernel
-def weigh_block(model, b, X, G, lw, lwc, blk, u, z, mask, dt, p, qsd, rinv, bnd, method, seed,
-                step):
-    """Pass 1 over block b: propagate, add log-likelihoods, prior-weighted measurement sums."""
+def weigh_block(model, b, X, G, lw, fs, ew, cs, blk, u, z, mask, dt, p, qsd, rinv, bnd, method,
+                seed, step):
+    """Block b: propagate, add the log-likelihoods, prior-weighted measurement sums; then,
+    while the block is in cache, its weights relative to its own largest and their moments."""
     lo, hi = block_range(b, X.shape[0])
+    lwc = fs[0]
     for c in range(B_PW, B_PDD + 10):
         blk[b, c] = 0.0
     mx = -math.inf
     for i in range(lo, hi):
         if dt > 0.0:
-            advance(model, i, X, G, u, dt, p, qsd, bnd, method, seed, step)
+            advance(model, i, X, G, u, dt, p, qsd, fs, bnd, method, seed, step)
         d0, d1, d2, d3, ll = residuals(model, i, X, G, z, mask, p, rinv)
         lp = lw[i] - lwc
         if math.isfinite(ll) and lp > -math.inf:
@@ -161,11 +199,11 @@ def weigh_block(model, b, X, G, lw, lwc, blk, u, z, mask, dt, p, qsd, rinv, bnd,
         else:
             lw[i] = -math.inf
         mx = max(mx, lw[i])
-    blk[b, B_MAX] = mx
+    block_moments(b, X, lw, mx, fs, ew, cs, blk)
 
 
-@kernel
-def recover_block(model, b, X, G, lw, blk, z, mask, p, rinv, bnd, seed, step):
+@rare_kernel
+def recover_block(model, b, X, G, lw, fs, ew, cs, blk, z, mask, p, rinv, bnd, seed, step):
     """After a weight collapse: redraw each particle's measured states around the measurement
     (angles through the inverse geometry), keep the rest, and weigh afresh (uniform prior)."""
     lo, hi = block_range(b, X.shape[0])
@@ -192,25 +230,26 @@ def recover_block(model, b, X, G, lw, blk, z, mask, p, rinv, bnd, seed, step):
         ll = residuals(model, i, X, G, z, mask, p, rinv)[4]
         lw[i] = ll if math.isfinite(ll) else -math.inf
         mx = max(mx, lw[i])
-    blk[b, B_MAX] = mx
+    block_moments(b, X, lw, mx, fs, ew, cs, blk)
 
 
 @kernel
-def moments_block(b, X, lw, lmax, shift, ew, cs, blk):
-    """Pass 2 over block b: e = exp(lw - lmax), its running sum, and the shifted moments."""
+def block_moments(b, X, lw, mx, fs, ew, cs, blk):
+    """e = exp(lw - mx) over block b (mx its largest log weight), the running sum, and the
+    moments shifted by the last estimate fs[1:5]; a block with no finite weight sums to 0."""
     lo, hi = block_range(b, X.shape[0])
     for c in range(B_E2, B_EXX + 10):
         blk[b, c] = 0.0
+    blk[b, B_MAX] = mx
     acc = 0.0
     for i in range(lo, hi):
-        e = math.exp(lw[i] - lmax)  # 0 for -inf
+        e = math.exp(lw[i] - mx) if mx > -math.inf else 0.0
         ew[i] = e
         acc += e
         cs[i] = acc
         if e > 0.0:
             blk[b, B_E2] += e * e
-            dx = (X[i, 0] - shift[0], X[i, 1] - shift[1], X[i, 2] - shift[2],
-                  X[i, 3] - shift[3])
+            dx = (X[i, 0] - fs[1], X[i, 1] - fs[2], X[i, 2] - fs[3], X[i, 3] - fs[4])
             for a in range(N):
                 blk[b, B_EX + a] += e * dx[a]
                 for c in range(a + 1):
@@ -248,23 +287,7 @@ def accept_block(b, Xs, Gs, X, G, lw, blk):
         lw[j] = 0.0
 
 
-@kernel
-def roughen_block(model, b, X, G, sd, p, bnd, seed, step):
-    """Jitter of standard deviation sd (4,) on every particle of block b (Gordon et al.)."""
-    lo, hi = block_range(b, X.shape[0])
-    for i in range(lo, hi):
-        r = draw(seed, step, i, STREAM_ROUGHEN)
-        n0, n1, n2, n3 = normal(r[0]), normal(r[1]), normal(r[2]), normal(r[3])
-        th1, om1 = X[i, 0] + sd[0] * n0, X[i, 1] + sd[1] * n1
-        th2, om2 = X[i, 2] + sd[2] * n2, X[i, 3] + sd[3] * n3
-        if model == CRANE:
-            th1, om1, th2, om2 = constrain(th1, om1, th2, om2, bnd)
-        X[i, 0], X[i, 1], X[i, 2], X[i, 3] = th1, om1, th2, om2
-        if model == CRANE:
-            set_geometry(i, X, G, p)
-
-
-@kernel
+@rare_kernel
 def prior_block(model, b, X, G, lw, x0, sd0, p, bnd, seed):
     """Particles of block b drawn from N(x0, diag(sd0^2)), equal weights (step 0's stream)."""
     lo, hi = block_range(b, X.shape[0])

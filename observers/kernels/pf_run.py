@@ -9,7 +9,7 @@ of this kernel is also faster than the same loops compiled without numba's paral
 Work arrays (owned by the caller): X (N, 4), G (N, 8), lw, ew, cs (N,), Xs (N, 4), Gs (N, 8),
 idx (N,) int64, blk (nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the last row holds the
 combined sums), wk (18,) scratch, st (4,) int64 = [step, resamples, recoveries, divergences],
-fs (5,) = [lwc, last estimate (4)].
+fs (9,) = [lwc, last estimate (4), pending roughening jitter (4)].
 """
 
 import math
@@ -17,7 +17,7 @@ import math
 import numba
 import numpy as np
 
-from observers.kernels.jit import CACHE_DIR, kernel
+from observers.kernels.jit import CACHE_DIR, rare_kernel
 from observers.kernels.model import derived
 from observers.kernels.pf import (
     B_E2,
@@ -35,18 +35,17 @@ from observers.kernels.pf import (
     FLAG_RESAMPLED,
     LOG_TINY,
     accept_block,
+    block_moments,
     gather_block,
-    moments_block,
     prior_block,
     recover_block,
-    roughen_block,
     tri,
     weigh_block,
 )
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
 from observers.kernels.resample import (
-    B_OFFSET,
-    B_TOTAL,
+    B_SCALE,
+    BLOCK,
     RESIDUAL,
     SYSTEMATIC,
     block_count,
@@ -59,7 +58,7 @@ from observers.kernels.ukf import CRANE
 assert CACHE_DIR  # the cache folder is set before anything here compiles
 
 
-@kernel
+@rare_kernel
 def combine(blk, nb, c0, c1):
     """Row nb of blk = the sum over blocks of columns c0..c1-1, added in block order."""
     for c in range(c0, c1):
@@ -69,15 +68,25 @@ def combine(blk, nb, c0, c1):
         blk[nb, c] = acc
 
 
-@kernel
-def block_max(blk, nb):
+@rare_kernel
+def scale_blocks(blk, nb):
+    """Put every block's weights on the scale of the largest log weight L (returned): the
+    block scales exp(m_b - L), and row nb = the scaled sums of e^2 and the moments."""
     mx = -math.inf
     for b in range(nb):
         mx = max(mx, blk[b, B_MAX])
+    for b in range(nb):
+        blk[b, B_SCALE] = math.exp(blk[b, B_MAX] - mx) if blk[b, B_MAX] > -math.inf else 0.0
+    for c in range(B_E2, B_EXX + 10):
+        acc = 0.0
+        for b in range(nb):
+            sc = blk[b, B_SCALE]
+            acc += blk[b, c] * (sc * sc if c == B_E2 else sc)
+        blk[nb, c] = acc
     return mx
 
 
-@kernel
+@rare_kernel
 def innovation_nis(blk, nb, z, mask, rinv, wk, out_innov, k):
     """Innovation z - E[h] over the prior weights and NIS with S = Cov[h] + R (present
     channels); absent channels get NaN and drop out of S (identity rows, zero innovation)."""
@@ -122,7 +131,7 @@ def innovation_nis(blk, nb, z, mask, rinv, wk, out_innov, k):
     return nis
 
 
-@kernel
+@rare_kernel
 def write_estimate(blk, nb, total, fs, out_x, out_p, k):
     """Weighted mean and covariance from the shifted moments; False if not finite."""
     ok = total > 0.0
@@ -155,25 +164,27 @@ def pf_run(model, X, G, lw, ew, cs, Xs, Gs, idx, blk, wk, st, fs, u_hold, u_now,
         if not (mk[0] or mk[1] or mk[2] or mk[3]):
             flags |= FLAG_PREDICT_ONLY
         for b in numba.prange(nb):
-            weigh_block(model, b, X, G, lw, fs[0], blk, uk, zk, mk, dtk, p, qsd, rinv, bnd,
-                        method, seed, step)
+            weigh_block(model, b, X, G, lw, fs, ew, cs, blk, uk, zk, mk, dtk, p, qsd, rinv,
+                        bnd, method, seed, step)
+        for a in range(4):
+            fs[5 + a] = 0.0  # a pending roughening jitter is spent
         combine(blk, nb, B_PW, B_PDD + 10)
         nis = innovation_nis(blk, nb, zk, mk, rinv, wk, out_innov, k)
-        lmax = block_max(blk, nb)
+        lmax = scale_blocks(blk, nb)
         if not lmax >= LOG_TINY:
             for b in numba.prange(nb):
-                recover_block(model, b, X, G, lw, blk, zk, mk, p, rinv, bnd, seed, step)
-            lmax = block_max(blk, nb)
+                recover_block(model, b, X, G, lw, fs, ew, cs, blk, zk, mk, p, rinv, bnd, seed,
+                              step)
+            lmax = scale_blocks(blk, nb)
             flags |= FLAG_RECOVERED
             st[2] += 1
             if not lmax > -math.inf:  # nothing finite left: equal weights
-                for i in range(n):
-                    lw[i] = 0.0
-                lmax = 0.0
-        for b in numba.prange(nb):
-            moments_block(b, X, lw, lmax, fs[1:], ew, cs, blk)
-        combine(blk, nb, B_E2, B_EXX + 10)
-        total = block_offsets(blk, B_TOTAL, B_OFFSET, nb)
+                for b in range(nb):
+                    for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
+                        lw[i] = 0.0
+                    block_moments(b, X, lw, 0.0, fs, ew, cs, blk)
+                lmax = scale_blocks(blk, nb)
+        total = block_offsets(blk, nb)
         ess = total * total / blk[nb, B_E2]
         if write_estimate(blk, nb, total, fs, out_x, out_p, k):
             for a in range(4):
@@ -190,10 +201,9 @@ def pf_run(model, X, G, lw, ew, cs, Xs, Gs, idx, blk, wk, st, fs, u_hold, u_now,
             if scheme == SYSTEMATIC:
                 u0 = uniform(draw(seed, step, 0, STREAM_RESAMPLE)[0])
                 for b in numba.prange(nb):
-                    systematic_block(b, cs, blk, B_OFFSET, total, u0, idx)
+                    systematic_block(b, cs, blk, total, u0, idx)
             else:
-                stratified_walk(cs, blk, B_OFFSET, total, seed, step, idx, ew,
-                                scheme == RESIDUAL)
+                stratified_walk(cs, ew, blk, total, seed, step, idx, scheme == RESIDUAL)
             for b in numba.prange(nb):
                 gather_block(b, idx, X, G, Xs, Gs)
             for b in numba.prange(nb):
@@ -201,20 +211,18 @@ def pf_run(model, X, G, lw, ew, cs, Xs, Gs, idx, blk, wk, st, fs, u_hold, u_now,
             fs[0] = math.log(n)
             flags |= FLAG_RESAMPLED
             st[1] += 1
-            if rough > 0.0:
+            if rough > 0.0:  # the jitter is added in the next step's propagation
                 combine_range(blk, nb, wk)
                 scale = rough * n ** -0.25
                 for a in range(4):
-                    wk[a] = scale * (wk[4 + a] - wk[a])
-                for b in numba.prange(nb):
-                    roughen_block(model, b, X, G, wk, p, bnd, seed, step)
+                    fs[5 + a] = scale * (wk[4 + a] - wk[a])
         if model == CRANE:
             derived(out_x[k], u_now[k], p, out_derived[k])
         out_flags[k] = flags
         st[0] += 1
 
 
-@kernel
+@rare_kernel
 def combine_range(blk, nb, wk):
     """wk[0:4] = component minima, wk[4:8] = maxima over all blocks."""
     for a in range(4):
@@ -225,7 +233,7 @@ def combine_range(blk, nb, wk):
         wk[a], wk[4 + a] = lo, hi
 
 
-@kernel
+@rare_kernel
 def pf_prior(model, X, G, lw, x0, sd0, p, bnd, seed):
     """Draw the prior particle set (serial: once per start)."""
     for b in range(block_count(X.shape[0])):

@@ -267,3 +267,22 @@ def test_bad_particle_filter_settings_name_the_problem(params, tmp_path):
                       "resample_threshold = 2")
     with pytest.raises(ConfigError, match=r"pf\.resample_threshold"):
         load_pf_tuning(bad)
+
+
+@numba.njit
+def _rotation_walk(n, seed):
+    np.random.seed(seed)
+    th = 0.3
+    c, s = np.cos(th), np.sin(th)
+    worst = 0.0
+    for _ in range(n):
+        d = np.random.normal() * 3e-3  # a step at 0.5 rad/s plus a roughening jitter
+        th += d
+        c, s = K.rotate(c, s, d, th)
+        worst = max(worst, abs(c - np.cos(th)), abs(s - np.sin(th)))
+    return worst, abs(c * c + s * s - 1.0)
+
+
+def test_rotated_cosines_stay_on_the_angle_over_an_hour_of_steps():
+    worst, norm = _rotation_walk(3_600_000, 1)
+    assert worst < 1e-13 and norm < 1e-15

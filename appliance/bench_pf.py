@@ -1,0 +1,103 @@
+"""The particle filter rows of ``boomstate bench``: N = 1024 on the whole reference run (one
+thread and all threads), the per-sample call, and the scaling in N.
+
+The scaling rows time a prefix of the recording (fewer steps for larger N, so that every row
+takes about as long); the cost of a step hardly depends on where it is, as every step
+propagates and weighs every particle and resampling happens on a steady share of steps.
+"""
+
+from __future__ import annotations
+
+import time
+
+from appliance.bench_stats import stats
+from observers.estimate import rmse
+from observers.params import load_params
+from observers.pf import ParticleFilter, choose_backend
+from observers.tuning import load_pf_tuning
+
+SCALING = ((1_000, 4_000), (10_000, 1_000), (100_000, 150))  # (particles, steps timed)
+
+
+def _time_runs(pf: ParticleFilter, arrays, steps: int, repeats: int) -> list[float]:
+    u_hold, u_now, z, present, dt = (a[:steps] for a in arrays)
+    times = []
+    for _ in range(repeats):
+        pf.start(z[0], present[0], u_now[0])
+        t = time.perf_counter()
+        pf.run(u_hold, u_now, z, present, dt)
+        times.append(time.perf_counter() - t)
+    return times
+
+
+def bench_pf(arrays, truth, repeats: int = 5, scaling=SCALING) -> dict:
+    """Time the particle filter on prepared arrays (u_hold, u_now, z, present, dt)."""
+    params, tuning = load_params(), load_pf_tuning()
+    n_steps = arrays[2].shape[0]
+    chosen = choose_backend(tuning, 1024)
+    rows = {}
+    for backend in ("serial", "parallel"):
+        pf = ParticleFilter(params, tuning, particles=1024, backend=backend)
+        _time_runs(pf, arrays, 50, 1)  # load the kernels
+        reps = repeats if backend == chosen else max(3, repeats // 2)
+        rows[backend] = stats(_time_runs(pf, arrays, n_steps, reps), n_steps)
+    u_hold, u_now, z, present, dt = arrays
+    pf = ParticleFilter(params, tuning, particles=1024)
+    pf.start(z[0], present[0], u_now[0])
+    run = pf.run(u_hold, u_now, z, present, dt)
+    accuracy = rmse(run, truth) if truth is not None else None
+    live_steps = min(n_steps, 5000)
+    live = []
+    for _ in range(3):
+        pf.start(z[0], present[0], u_now[0])
+        step = pf.step
+        t = time.perf_counter()
+        for k in range(live_steps):
+            step(u_hold[k], z[k], present[k], dt[k])
+        live.append(time.perf_counter() - t)
+    table = []
+    for n, steps in scaling:
+        steps = min(steps, n_steps)
+        row = {"particles": n, "steps_timed": steps}
+        for backend in ("serial", "parallel"):
+            pf = ParticleFilter(params, tuning, particles=n, backend=backend)
+            row[backend] = stats(_time_runs(pf, arrays, steps, 3), steps)
+        best = min(("serial", "parallel"), key=lambda b: row[b]["median"])
+        row.update(best=best, us_per_step=row[best]["median"],
+                   ns_per_particle_step=row[best]["median"] / n * 1e3,
+                   auto_backend=choose_backend(tuning, n))
+        table.append(row)
+    return {
+        "pf_particles": 1024, "pf_backend": chosen,
+        "pf_us_per_step": rows[chosen]["median"],
+        "pf_stats": rows,
+        "pf_calc_s": rows[chosen]["median"] * n_steps * 1e-6,
+        "pf_live_us_per_step": stats(live, live_steps)["median"],
+        "pf_live_stats": stats(live, live_steps),
+        "pf_rmse": accuracy,
+        "pf_resampling": tuning.resampling, "pf_roughening": tuning.roughening,
+        "pf_scaling": table,
+    }
+
+
+def format_pf(r: dict) -> list[str]:
+    def row(name, s):
+        return (f"  {name:<34} {s['median']:10.2f} us/step   (min {s['min']:.2f}, max "
+                f"{s['max']:.2f}, {s['repeats']} repeats)")
+
+    lines = ["", f"Particle filter, N = {r['pf_particles']}, {r['pf_resampling']} resampling "
+                 f"(auto picks {r['pf_backend']}):",
+             row("PF, one thread", r["pf_stats"]["serial"]),
+             row("PF, all threads", r["pf_stats"]["parallel"]),
+             row("PF, per-sample call (live path)", r["pf_live_stats"]),
+             f"  40 s data set: {r['pf_calc_s']:.2f} s of calculation (the paper: 78.8 s CPU, "
+             "12.2 s GPU)"]
+    if r["pf_rmse"]:
+        lines.append("  RMSE " + ", ".join(f"{k} {v:.4f}" for k, v in r["pf_rmse"].items()))
+    lines += ["", "  particles   steps   one thread us   all threads us   ns/particle-step"
+                  "   auto"]
+    for t in r["pf_scaling"]:
+        lines.append(f"  {t['particles']:>9,} {t['steps_timed']:>7} "
+                     f"{t['serial']['median']:>15.1f} {t['parallel']['median']:>16.1f} "
+                     f"{t['ns_per_particle_step']:>18.1f}   {t['auto_backend']}")
+    return lines
