@@ -69,13 +69,12 @@ class ParticleFilter:
         self.bounds = joint_bounds(self.p, tuning)
         self.qsd = np.sqrt(np.array(tuning.q, dtype=np.float64))
         self.rinv = 1.0 / np.array(tuning.r_sigma, dtype=np.float64) ** 2
-        self.X, self.Xs = np.zeros((n, 4)), np.zeros((n, 4))
-        self.G, self.Gs = np.zeros((n, K.NG)), np.zeros((n, K.NG))
+        self.XX, self.GG = np.zeros((2, n, 4)), np.zeros((2, n, K.NG))  # two buffers
         self.lw, self.ew, self.cs = np.zeros(n), np.zeros(n), np.zeros(n)
         self.idx = np.zeros(n, dtype=np.int64)
         self.blk = np.zeros((block_count(n) + 1, K.NB_COLS))
         self.wk = np.zeros(18)
-        self.st = np.zeros(4, dtype=np.int64)
+        self.st = np.zeros(5, dtype=np.int64)  # step, counters, current buffer
         self.fs = np.zeros(9)  # [lwc, last estimate (4), pending roughening (4)]
         # one-sample buffers for the live call
         self._u, self._z = np.zeros((1, 4)), np.zeros((1, 4))
@@ -84,6 +83,15 @@ class ParticleFilter:
         self._innov, self._nis, self._ess = np.zeros((1, 4)), np.zeros(1), np.zeros(1)
         self._derived, self._flags = np.zeros((1, ND)), np.zeros(1, dtype=np.uint8)
         self.x, self.P, self.innovation = self._x[0], self._P[0], self._innov[0]
+
+    @property
+    def X(self) -> np.ndarray:  # noqa: N802
+        """The particle states (N, 4), a view of the current buffer."""
+        return self.XX[self.st[4]]
+
+    @property
+    def G(self) -> np.ndarray:  # noqa: N802
+        return self.GG[self.st[4]]
 
     # counters kept by the kernels
     @property
@@ -114,9 +122,9 @@ class ParticleFilter:
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803
         """Draw the prior N(x0, diag(P0)) and restart the step counter (so the streams)."""
         sd0 = np.sqrt(np.diag(P0)).astype(np.float64)
-        pf_prior(self.model, self.X, self.G, self.lw, np.asarray(x0, np.float64), sd0, self.p,
-                 self.bounds, np.uint64(self.seed))
         self.st[:] = 0
+        pf_prior(self.model, self.XX[0], self.GG[0], self.lw, np.asarray(x0, np.float64), sd0,
+                 self.p, self.bounds, np.uint64(self.seed))
         self.fs[0] = math.log(self.n)
         self.fs[1:5] = x0
         self.fs[5:] = 0.0
@@ -153,8 +161,8 @@ class ParticleFilter:
         if before != self.threads:
             numba.set_num_threads(self.threads)
         try:
-            pf_run(self.model, self.X, self.G, self.lw, self.ew, self.cs, self.Xs, self.Gs,
-                   self.idx, self.blk, self.wk, self.st, self.fs, u_hold, u_now, z, present, dt,
+            pf_run(self.model, self.XX, self.GG, self.lw, self.ew, self.cs, self.idx, self.blk,
+                   self.wk, self.st, self.fs, u_hold, u_now, z, present, dt,
                    self.p, self.qsd, self.rinv, self.bounds, t.method, np.uint64(self.seed),
                    t.scheme, t.resample_threshold, t.roughening,
                    x, P, innov, nis, ess, derived, flags)

@@ -42,7 +42,14 @@ from observers.kernels.philox import (
     draw,
     normal,
 )
-from observers.kernels.resample import B_TOTAL, block_range
+from observers.kernels.resample import (
+    B_OFFSET,
+    B_SCALE,
+    B_TOTAL,
+    block_range,
+    systematic_end,
+    systematic_start,
+)
 from observers.kernels.ukf import CRANE, end_stops, observe, propagate
 
 N = 4
@@ -258,33 +265,49 @@ def block_moments(b, X, lw, mx, fs, ew, cs, blk):
 
 
 @kernel
-def gather_block(b, idx, X, G, Xs, Gs):
-    """Offspring of block b into the scratch set."""
-    lo, hi = block_range(b, X.shape[0])
-    for j in range(lo, hi):
-        i = idx[j]
-        for c in range(N):
-            Xs[j, c] = X[i, c]
-        for c in range(NG):
-            Gs[j, c] = G[i, c]
+def copy_particle(i, j, X, G, Xn, Gn, lw, blk, b):
+    """Offspring j = particle i, into the other buffer (Xn, Gn), with equal weight; block b
+    keeps the component ranges of what it copied (for roughening)."""
+    for c in range(N):
+        v = X[i, c]
+        Xn[j, c] = v
+        blk[b, B_MIN + c] = min(blk[b, B_MIN + c], v)
+        blk[b, B_MAXX + c] = max(blk[b, B_MAXX + c], v)
+    for c in range(NG):
+        Gn[j, c] = G[i, c]
+    lw[j] = 0.0
 
 
 @kernel
-def accept_block(b, Xs, Gs, X, G, lw, blk):
-    """The offspring become the particle set with equal weights; block component ranges."""
-    lo, hi = block_range(b, X.shape[0])
+def clear_ranges(b, blk):
     for c in range(N):
         blk[b, B_MIN + c] = math.inf
         blk[b, B_MAXX + c] = -math.inf
+
+
+@kernel
+def systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, lw):
+    """Systematic resampling of block b's particles straight into the other buffer: each
+    particle writes its own offspring range, so blocks never write the same rows."""
+    n = X.shape[0]
+    lo, hi = block_range(b, n)
+    clear_ranges(b, blk)
+    off, sc, scale = blk[b, B_OFFSET], blk[b, B_SCALE], n / total
+    j_lo = systematic_start(b, blk, total, u0, n)
+    for i in range(lo, hi):
+        j_hi = systematic_end(i, n, off, sc, cs, scale, u0)
+        for j in range(j_lo, j_hi):
+            copy_particle(i, j, X, G, Xn, Gn, lw, blk, b)
+        j_lo = max(j_lo, j_hi)
+
+
+@kernel
+def gather_block(b, idx, X, G, Xn, Gn, lw, blk):
+    """Offspring of block b (parents in idx) into the other buffer."""
+    lo, hi = block_range(b, X.shape[0])
+    clear_ranges(b, blk)
     for j in range(lo, hi):
-        for c in range(N):
-            v = Xs[j, c]
-            X[j, c] = v
-            blk[b, B_MIN + c] = min(blk[b, B_MIN + c], v)
-            blk[b, B_MAXX + c] = max(blk[b, B_MAXX + c], v)
-        for c in range(NG):
-            G[j, c] = Gs[j, c]
-        lw[j] = 0.0
+        copy_particle(idx[j], j, X, G, Xn, Gn, lw, blk, b)
 
 
 @rare_kernel

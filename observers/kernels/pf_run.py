@@ -6,10 +6,12 @@ ran a block, so any number of threads gives the same bits. The observer runs it 
 of this kernel is also faster than the same loops compiled without numba's parallel pipeline
 (measured: 170 against 250 ns per particle-step), so there is no separate serial build.
 
-Work arrays (owned by the caller): X (N, 4), G (N, 8), lw, ew, cs (N,), Xs (N, 4), Gs (N, 8),
-idx (N,) int64, blk (nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the last row holds the
-combined sums), wk (18,) scratch, st (4,) int64 = [step, resamples, recoveries, divergences],
-fs (9,) = [lwc, last estimate (4), pending roughening jitter (4)].
+Work arrays (owned by the caller): XX (2, N, 4) and GG (2, N, 8), two buffers of particle
+states and geometry (resampling copies from one into the other; st[4] says which holds the
+set), lw, ew, cs (N,), idx (N,) int64, blk (nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the
+last row holds the combined sums), wk (18,) scratch, st (5,) int64 = [step, resamples,
+recoveries, divergences, current buffer], fs (9,) = [lwc, last estimate (4), pending
+roughening jitter (4)].
 """
 
 import math
@@ -34,11 +36,11 @@ from observers.kernels.pf import (
     FLAG_RECOVERED,
     FLAG_RESAMPLED,
     LOG_TINY,
-    accept_block,
     block_moments,
     gather_block,
     prior_block,
     recover_block,
+    systematic_copy_block,
     tri,
     weigh_block,
 )
@@ -51,7 +53,6 @@ from observers.kernels.resample import (
     block_count,
     block_offsets,
     stratified_walk,
-    systematic_block,
 )
 from observers.kernels.ukf import CRANE
 
@@ -150,15 +151,17 @@ def write_estimate(blk, nb, total, fs, out_x, out_p, k):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def pf_run(model, X, G, lw, ew, cs, Xs, Gs, idx, blk, wk, st, fs, u_hold, u_now, z, mask,
+def pf_run(model, XX, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, mask,
            dt, p, qsd, rinv, bnd, method, seed, scheme, threshold, rough,
            out_x, out_p, out_innov, out_nis, out_ess, out_derived, out_flags):
     """Run k = z.shape[0] steps, the particle set in place (inputs and outputs as for
     ukf_run, plus out_ess (k,)); scheme, threshold and rough as in the [pf] tuning."""
-    n = X.shape[0]
+    n = XX.shape[1]
     nb = block_count(n)
     for k in range(z.shape[0]):
         step = np.uint64(st[0])
+        cur = st[4]
+        X, G, Xn, Gn = XX[cur], GG[cur], XX[1 - cur], GG[1 - cur]
         flags = 0
         zk, mk, uk, dtk = z[k], mask[k], u_hold[k], dt[k]
         if not (mk[0] or mk[1] or mk[2] or mk[3]):
@@ -201,13 +204,12 @@ def pf_run(model, X, G, lw, ew, cs, Xs, Gs, idx, blk, wk, st, fs, u_hold, u_now,
             if scheme == SYSTEMATIC:
                 u0 = uniform(draw(seed, step, 0, STREAM_RESAMPLE)[0])
                 for b in numba.prange(nb):
-                    systematic_block(b, cs, blk, total, u0, idx)
+                    systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, lw)
             else:
                 stratified_walk(cs, ew, blk, total, seed, step, idx, scheme == RESIDUAL)
-            for b in numba.prange(nb):
-                gather_block(b, idx, X, G, Xs, Gs)
-            for b in numba.prange(nb):
-                accept_block(b, Xs, Gs, X, G, lw, blk)
+                for b in numba.prange(nb):
+                    gather_block(b, idx, X, G, Xn, Gn, lw, blk)
+            st[4] = 1 - cur  # the offspring are the particle set now
             fs[0] = math.log(n)
             flags |= FLAG_RESAMPLED
             st[1] += 1

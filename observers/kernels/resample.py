@@ -51,17 +51,29 @@ def block_offsets(blk, nb):
 
 
 @kernel
+def systematic_end(i, n, off, sc, cs, scale, u0):
+    """One past the last offspring of particle i (of a block with offset off, scale sc)."""
+    if i == n - 1:
+        return n
+    return min(n, max(0, int(math.ceil((off + cs[i] * sc) * scale - u0))))
+
+
+@kernel
+def systematic_start(b, blk, total, u0, n):
+    """The first offspring of block b's first particle."""
+    return 0 if b == 0 else min(n, max(0, int(math.ceil(blk[b, B_OFFSET] * n / total - u0))))
+
+
+@kernel
 def systematic_block(b, cs, blk, total, u0, idx):
-    """Offspring of the particles of block b under systematic resampling (see module doc)."""
+    """Parents of the offspring of block b's particles under systematic resampling (see the
+    module doc): idx[j] = i for j in particle i's range."""
     n = cs.shape[0]
     lo, hi = block_range(b, n)
-    off, sc = blk[b, B_OFFSET], blk[b, B_SCALE]
-    scale = n / total
-    j_lo = int(math.ceil(off * scale - u0)) if b > 0 else 0
+    off, sc, scale = blk[b, B_OFFSET], blk[b, B_SCALE], n / total
+    j_lo = systematic_start(b, blk, total, u0, n)
     for i in range(lo, hi):
-        j_hi = n if i == n - 1 else int(math.ceil((off + cs[i] * sc) * scale - u0))
-        j_lo = max(j_lo, 0)
-        j_hi = min(j_hi, n)
+        j_hi = systematic_end(i, n, off, sc, cs, scale, u0)
         for j in range(j_lo, j_hi):
             idx[j] = i
         j_lo = max(j_lo, j_hi)
