@@ -1,9 +1,10 @@
 """The particle filter rows of ``boomstate bench``: N = 1024 on the whole reference run (one
 thread and all threads), the per-sample call, and the scaling in N.
 
-The scaling rows time a prefix of the recording (fewer steps for larger N, so that every row
-takes about as long); the cost of a step hardly depends on where it is, as every step
-propagates and weighs every particle and resampling happens on a steady share of steps.
+The scaling rows time a stretch of the recording (fewer steps for larger N, so that every row
+takes about as long) after an untimed lead-in of LEAD_IN steps, so that the start-up spell
+(a wide cloud, resampled more often) is not in the figures; past it a step costs about the
+same anywhere, as every step propagates and weighs every particle.
 """
 
 from __future__ import annotations
@@ -17,15 +18,21 @@ from observers.pf import ParticleFilter, choose_backend
 from observers.tuning import load_pf_tuning
 
 SCALING = ((1_000, 4_000), (10_000, 1_000), (100_000, 150))  # (particles, steps timed)
+LEAD_IN = 300
 
 
-def _time_runs(pf: ParticleFilter, arrays, steps: int, repeats: int) -> list[float]:
-    u_hold, u_now, z, present, dt = (a[:steps] for a in arrays)
+def _time_runs(pf: ParticleFilter, arrays, steps: int, repeats: int,
+               lead_in: int = 0) -> list[float]:
+    """Seconds for ``steps`` steps after ``lead_in`` untimed ones, per repeat."""
+    u_hold, u_now, z, present, dt = arrays
+    lead = slice(0, lead_in)
+    timed = slice(lead_in, lead_in + steps)
     times = []
     for _ in range(repeats):
         pf.start(z[0], present[0], u_now[0])
+        pf.run(u_hold[lead], u_now[lead], z[lead], present[lead], dt[lead])
         t = time.perf_counter()
-        pf.run(u_hold, u_now, z, present, dt)
+        pf.run(u_hold[timed], u_now[timed], z[timed], present[timed], dt[timed])
         times.append(time.perf_counter() - t)
     return times
 
@@ -57,11 +64,12 @@ def bench_pf(arrays, truth, repeats: int = 5, scaling=SCALING) -> dict:
         live.append(time.perf_counter() - t)
     table = []
     for n, steps in scaling:
-        steps = min(steps, n_steps)
-        row = {"particles": n, "steps_timed": steps}
+        lead_in = min(LEAD_IN, n_steps // 2)
+        steps = min(steps, n_steps - lead_in)
+        row = {"particles": n, "steps_timed": steps, "lead_in_steps": lead_in}
         for backend in ("serial", "parallel"):
             pf = ParticleFilter(params, tuning, particles=n, backend=backend)
-            row[backend] = stats(_time_runs(pf, arrays, steps, 3), steps)
+            row[backend] = stats(_time_runs(pf, arrays, steps, 3, lead_in), steps)
         best = min(("serial", "parallel"), key=lambda b: row[b]["median"])
         row.update(best=best, us_per_step=row[best]["median"],
                    ns_per_particle_step=row[best]["median"] / n * 1e3,
