@@ -75,7 +75,7 @@ class ParticleFilter:
         self.blk = np.zeros((block_count(n) + 1, K.NB_COLS))
         self.wk = np.zeros(18)
         self.st = np.zeros(5, dtype=np.int64)  # step, counters, current buffer
-        self.fs = np.zeros(9)  # [lwc, last estimate (4), pending roughening (4)]
+        self.fs = np.zeros(10)  # lwc, last estimate (4), pending roughening (4), 1 / total
         # one-sample buffers for the live call
         self._u, self._z = np.zeros((1, 4)), np.zeros((1, 4))
         self._mask, self._dt = np.zeros((1, 4), dtype=np.bool_), np.zeros(1)
@@ -123,11 +123,12 @@ class ParticleFilter:
         """Draw the prior N(x0, diag(P0)) and restart the step counter (so the streams)."""
         sd0 = np.sqrt(np.diag(P0)).astype(np.float64)
         self.st[:] = 0
-        pf_prior(self.model, self.XX[0], self.GG[0], self.lw, np.asarray(x0, np.float64), sd0,
-                 self.p, self.bounds, np.uint64(self.seed))
+        pf_prior(self.model, self.XX[0], self.GG[0], self.lw, self.ew, self.blk,
+                 np.asarray(x0, np.float64), sd0, self.p, self.bounds, np.uint64(self.seed))
         self.fs[0] = math.log(self.n)
         self.fs[1:5] = x0
-        self.fs[5:] = 0.0
+        self.fs[5:9] = 0.0
+        self.fs[9] = 1.0 / self.n
         self.x[:] = x0
         self.P[:] = P0
 

@@ -186,6 +186,7 @@ def weigh_block(model, b, X, G, lw, fs, ew, cs, blk, u, z, mask, dt, p, qsd, rin
     while the block is in cache, its weights relative to its own largest and their moments."""
     lo, hi = block_range(b, X.shape[0])
     lwc = fs[0]
+    wscale = blk[b, B_SCALE] * fs[9]  # last step's weights: ew * block scale / total
     for c in range(B_PW, B_PDD + 10):
         blk[b, c] = 0.0
     mx = -math.inf
@@ -195,7 +196,7 @@ def weigh_block(model, b, X, G, lw, fs, ew, cs, blk, u, z, mask, dt, p, qsd, rin
         d0, d1, d2, d3, ll = residuals(model, i, X, G, z, mask, p, rinv)
         lp = lw[i] - lwc
         if math.isfinite(ll) and lp > -math.inf:
-            w = math.exp(lp)
+            w = ew[i] * wscale  # = exp(lp), without the exp
             d = (d0, d1, d2, d3)
             blk[b, B_PW] += w
             for a in range(4):
@@ -265,7 +266,7 @@ def block_moments(b, X, lw, mx, fs, ew, cs, blk):
 
 
 @kernel
-def copy_particle(i, j, X, G, Xn, Gn, lw, blk, b):
+def copy_particle(i, j, X, G, Xn, Gn, lw, ew, blk, b):
     """Offspring j = particle i, into the other buffer (Xn, Gn), with equal weight; block b
     keeps the component ranges of what it copied (for roughening)."""
     for c in range(N):
@@ -276,6 +277,7 @@ def copy_particle(i, j, X, G, Xn, Gn, lw, blk, b):
     for c in range(NG):
         Gn[j, c] = G[i, c]
     lw[j] = 0.0
+    ew[j] = 1.0
 
 
 @kernel
@@ -286,7 +288,7 @@ def clear_ranges(b, blk):
 
 
 @kernel
-def systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, lw):
+def systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, lw, ew):
     """Systematic resampling of block b's particles straight into the other buffer: each
     particle writes its own offspring range, so blocks never write the same rows."""
     n = X.shape[0]
@@ -297,21 +299,21 @@ def systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, lw):
     for i in range(lo, hi):
         j_hi = systematic_end(i, n, off, sc, cs, scale, u0)
         for j in range(j_lo, j_hi):
-            copy_particle(i, j, X, G, Xn, Gn, lw, blk, b)
+            copy_particle(i, j, X, G, Xn, Gn, lw, ew, blk, b)
         j_lo = max(j_lo, j_hi)
 
 
 @kernel
-def gather_block(b, idx, X, G, Xn, Gn, lw, blk):
+def gather_block(b, idx, X, G, Xn, Gn, lw, ew, blk):
     """Offspring of block b (parents in idx) into the other buffer."""
     lo, hi = block_range(b, X.shape[0])
     clear_ranges(b, blk)
     for j in range(lo, hi):
-        copy_particle(idx[j], j, X, G, Xn, Gn, lw, blk, b)
+        copy_particle(idx[j], j, X, G, Xn, Gn, lw, ew, blk, b)
 
 
 @rare_kernel
-def prior_block(model, b, X, G, lw, x0, sd0, p, bnd, seed):
+def prior_block(model, b, X, G, lw, ew, blk, x0, sd0, p, bnd, seed):
     """Particles of block b drawn from N(x0, diag(sd0^2)), equal weights (step 0's stream)."""
     lo, hi = block_range(b, X.shape[0])
     zero = np.uint64(0)
@@ -326,3 +328,5 @@ def prior_block(model, b, X, G, lw, x0, sd0, p, bnd, seed):
         if model == CRANE:
             set_geometry(i, X, G, p)
         lw[i] = 0.0
+        ew[i] = 1.0
+    blk[b, B_SCALE] = 1.0

@@ -10,8 +10,8 @@ Work arrays (owned by the caller): XX (2, N, 4) and GG (2, N, 8), two buffers of
 states and geometry (resampling copies from one into the other; st[4] says which holds the
 set), lw, ew, cs (N,), idx (N,) int64, blk (nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the
 last row holds the combined sums), wk (18,) scratch, st (5,) int64 = [step, resamples,
-recoveries, divergences, current buffer], fs (9,) = [lwc, last estimate (4), pending
-roughening jitter (4)].
+recoveries, divergences, current buffer], fs (10,) = [lwc, last estimate (4), pending
+roughening jitter (4), 1 / the last total weight].
 """
 
 import math
@@ -198,19 +198,23 @@ def pf_run(model, XX, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, ma
             for a in range(4):
                 out_x[k, a] = fs[1 + a]
         fs[0] = lmax + math.log(total)
+        fs[9] = 1.0 / total
         out_nis[k] = nis
         out_ess[k] = ess
         if threshold >= 1.0 or ess < threshold * n or not ess >= 1.0:
             if scheme == SYSTEMATIC:
                 u0 = uniform(draw(seed, step, 0, STREAM_RESAMPLE)[0])
                 for b in numba.prange(nb):
-                    systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, lw)
+                    systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, lw, ew)
             else:
                 stratified_walk(cs, ew, blk, total, seed, step, idx, scheme == RESIDUAL)
                 for b in numba.prange(nb):
-                    gather_block(b, idx, X, G, Xn, Gn, lw, blk)
+                    gather_block(b, idx, X, G, Xn, Gn, lw, ew, blk)
             st[4] = 1 - cur  # the offspring are the particle set now
             fs[0] = math.log(n)
+            fs[9] = 1.0 / n
+            for b in range(nb):
+                blk[b, B_SCALE] = 1.0
             flags |= FLAG_RESAMPLED
             st[1] += 1
             if rough > 0.0:  # the jitter is added in the next step's propagation
@@ -236,9 +240,9 @@ def combine_range(blk, nb, wk):
 
 
 @rare_kernel
-def pf_prior(model, X, G, lw, x0, sd0, p, bnd, seed):
+def pf_prior(model, X, G, lw, ew, blk, x0, sd0, p, bnd, seed):
     """Draw the prior particle set (serial: once per start)."""
     for b in range(block_count(X.shape[0])):
-        prior_block(model, b, X, G, lw, x0, sd0, p, bnd, seed)
+        prior_block(model, b, X, G, lw, ew, blk, x0, sd0, p, bnd, seed)
 
 
