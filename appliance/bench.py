@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from appliance.bench_pf import bench_pf, format_pf
-from appliance.bench_stats import stats
+from appliance.bench_stats import stats, time_live
 from appliance.estimate_cmd import run_estimate
 from appliance.recording import read_recording
 from observers.estimate import prepare
@@ -61,14 +61,7 @@ def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: i
         ukf.run(u_hold, u_now, z, present, dt)
         whole.append(time.perf_counter() - t)
 
-    live = []
-    for _ in range(max(3, repeats // 2)):
-        ukf.start(z[0], present[0], u_now[0])
-        step = ukf.step
-        t = time.perf_counter()
-        for k in range(n):
-            step(u_hold[k], z[k], present[k], dt[k])
-        live.append(time.perf_counter() - t)
+    live = time_live(ukf, (u_hold, u_now, z, present, dt), n, max(3, repeats // 2))
 
     p, method = ukf.p, ukf.method
 

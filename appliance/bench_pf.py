@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 
-from appliance.bench_stats import stats
+from appliance.bench_stats import stats, time_live
 from observers.estimate import rmse
 from observers.params import load_params
 from observers.pf import ParticleFilter, choose_backend
@@ -54,14 +54,7 @@ def bench_pf(arrays, truth, repeats: int = 5, scaling=SCALING) -> dict:
     run = pf.run(u_hold, u_now, z, present, dt)
     accuracy = rmse(run, truth) if truth is not None else None
     live_steps = min(n_steps, 5000)
-    live = []
-    for _ in range(3):
-        pf.start(z[0], present[0], u_now[0])
-        step = pf.step
-        t = time.perf_counter()
-        for k in range(live_steps):
-            step(u_hold[k], z[k], present[k], dt[k])
-        live.append(time.perf_counter() - t)
+    live = time_live(pf, arrays, live_steps, 3)
     table = []
     for n, steps in scaling:
         lead_in = min(LEAD_IN, n_steps // 2)
