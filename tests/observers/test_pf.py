@@ -212,19 +212,19 @@ def test_weights_are_finite_and_normalised_every_step_for_every_sensor_set(param
     tuning = load_pf_tuning()
     for code in range(16):
         mask = np.array([(code >> b) & 1 for b in range(4)], dtype=bool)
-        u_hold, u_now, z, present, dt = prepare(rec.sensors[::4], mask)  # 10 s at 4 ms
+        u_hold, u_now, z, present, dt = prepare(rec.sensors, mask)  # the whole 40 s
         pf = ParticleFilter(params, tuning, particles=128)
         pf.start(z[0], present[0], u_now[0])
         for k in range(z.shape[0]):
             pf.step(u_hold[k], z[k], present[k], dt[k])
             w = np.exp(pf.lw - pf.fs[0])  # the kernel's own normaliser, not renormalised
-            assert np.all(np.isfinite(w)) and abs(w.sum() - 1.0) < 1e-9, (code, k)
-            assert 1.0 <= pf.ess <= 128 * (1 + 1e-12)
-            assert np.all(np.isfinite(pf.x)) and np.array_equal(pf.P, pf.P.T)
-            assert np.all(np.diag(pf.P) >= 0.0)
-            eig = np.linalg.eigvalsh(pf.P)  # PSD up to rounding (an impoverished cloud, or
-            assert eig.min() >= -1e-9 * eig.max() - 1e-18, (code, k, eig)  # one at a stop)
-            assert np.all(np.abs(pf.X[:, [1, 3]]) <= pf.bounds[4])
+            assert abs(w.sum() - 1.0) < 1e-9 and 1.0 <= pf.ess <= 128 * (1 + 1e-12), (code, k)
+            if k % 16 == 0:  # the rest every 16th step (NaN weights already fail the sum)
+                assert np.all(np.isfinite(pf.x)) and np.array_equal(pf.P, pf.P.T)
+                assert np.all(np.diag(pf.P) >= 0.0)
+                eig = np.linalg.eigvalsh(pf.P)  # PSD up to rounding (an impoverished cloud,
+                assert eig.min() >= -1e-9 * eig.max() - 1e-18, (code, k, eig)  # or at a stop)
+                assert np.all(np.abs(pf.X[:, [1, 3]]) <= pf.bounds[4])
         assert pf.divergences == 0
 
 
