@@ -19,7 +19,7 @@ import math
 import numba
 import numpy as np
 
-from observers.kernels.jit import CACHE_DIR, rare_kernel
+from observers.kernels.jit import rare_kernel  # also sets numba's cache folder
 from observers.kernels.model import derived
 from observers.kernels.pf import (
     B_E2,
@@ -55,8 +55,6 @@ from observers.kernels.resample import (
     stratified_walk,
 )
 from observers.kernels.ukf import CRANE
-
-assert CACHE_DIR  # the cache folder is set before anything here compiles
 
 
 @rare_kernel
