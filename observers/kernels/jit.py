@@ -37,7 +37,7 @@ numba.config.CACHE_DIR = CACHE_DIR
 #: zero give inf/nan (checked by callers) instead of raising inside the 1 kHz loop.
 kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False, inline="always")
 
-#: the same flags, compiled on its own instead of inlined: for the rare paths of the particle
-#: filter (collapse recovery, roughening, the prior), which would otherwise be compiled again
-#: inside every caller at no gain in speed
+#: the same flags, compiled on its own instead of inlined: for the particle filter's code that
+#: runs once per step or less (combining block sums, collapse recovery, the prior), which would
+#: otherwise be compiled again inside every caller at no gain in speed
 rare_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)

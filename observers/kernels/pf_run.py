@@ -36,6 +36,8 @@ from observers.kernels.pf import (
     FLAG_RECOVERED,
     FLAG_RESAMPLED,
     LOG_TINY,
+    NB_COLS,
+    NG,
     block_moments,
     gather_block,
     prior_block,
@@ -47,6 +49,7 @@ from observers.kernels.pf import (
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
 from observers.kernels.resample import (
     B_SCALE,
+    B_TOTAL,
     BLOCK,
     RESIDUAL,
     SYSTEMATIC,
@@ -244,3 +247,34 @@ def pf_prior(model, X, G, lw, ew, blk, x0, sd0, p, bnd, seed):
         prior_block(model, b, X, G, lw, ew, blk, x0, sd0, p, bnd, seed)
 
 
+
+
+@rare_kernel
+def resample_indices(scheme, w, seed, step, idx):
+    """Parents of N offspring (idx, (N,)) for weights w (N,) under ``scheme``, by the particle
+    filter's own resampling code: for systematic resampling it copies particle rows, so here
+    each row holds its own index. For tests and tools."""
+    n = w.shape[0]
+    nb = block_count(n)
+    blk = np.zeros((nb, NB_COLS))
+    cs, ew = np.empty(n), w.copy()
+    for b in range(nb):
+        acc = 0.0
+        for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
+            acc += w[i]
+            cs[i] = acc
+        blk[b, B_TOTAL] = acc
+        blk[b, B_SCALE] = 1.0
+    total = block_offsets(blk, nb)
+    if scheme == SYSTEMATIC:
+        X, Xn = np.zeros((n, 4)), np.zeros((n, 4))
+        G, Gn = np.zeros((n, NG)), np.zeros((n, NG))
+        for i in range(n):
+            X[i, 0] = i
+        u0 = uniform(draw(seed, step, 0, STREAM_RESAMPLE)[0])
+        for b in range(nb):
+            systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, np.zeros(n), ew)
+        for j in range(n):
+            idx[j] = int(Xn[j, 0])
+    else:
+        stratified_walk(cs, ew, blk, total, seed, step, idx, scheme == RESIDUAL)

@@ -12,13 +12,12 @@ Systematic resampling places N points (j + u) / N S, one uniform u for the whole
 i gets the points in [C_{i-1}, C_i), i.e. offspring j in [ceil(N C_{i-1} / S - u),
 ceil(N C_i / S - u)), which each block computes on its own (in parallel, as a GPU would from a
 prefix sum). Both ends of an interval are computed from the same numbers as its neighbours',
-so the offspring ranges tile 0..N-1 exactly. Stratified (one uniform per point) and residual
+so the offspring ranges tile 0..N-1 exactly (pf.systematic_copy_block copies each particle
+into its range). Stratified (one uniform per point) and residual
 (floor(N w) copies, then stratified on the remainders) walk the points in one serial pass.
 """
 
 import math
-
-import numpy as np
 
 from observers.kernels.jit import kernel, rare_kernel
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
@@ -64,21 +63,6 @@ def systematic_start(b, blk, total, u0, n):
     return 0 if b == 0 else min(n, max(0, int(math.ceil(blk[b, B_OFFSET] * n / total - u0))))
 
 
-@kernel
-def systematic_block(b, cs, blk, total, u0, idx):
-    """Parents of the offspring of block b's particles under systematic resampling (see the
-    module doc): idx[j] = i for j in particle i's range."""
-    n = cs.shape[0]
-    lo, hi = block_range(b, n)
-    off, sc, scale = blk[b, B_OFFSET], blk[b, B_SCALE], n / total
-    j_lo = systematic_start(b, blk, total, u0, n)
-    for i in range(lo, hi):
-        j_hi = systematic_end(i, n, off, sc, cs, scale, u0)
-        for j in range(j_lo, j_hi):
-            idx[j] = i
-        j_lo = max(j_lo, j_hi)
-
-
 @rare_kernel
 def stratified_walk(cs, ew, blk, total, seed, step, idx, residual):
     """Stratified resampling, or residual resampling (floor(N w) copies, stratified rest) when
@@ -121,28 +105,3 @@ def stratified_walk(cs, ew, blk, total, seed, step, idx, residual):
             b = i // BLOCK
             acc = blk[b, B_OFFSET] + cs[i] * blk[b, B_SCALE]
         idx[k] = i
-
-
-@rare_kernel
-def resample_indices(scheme, w, seed, step, idx):
-    """Parents of N offspring for weights w (N,) under ``scheme``: the same block-wise code
-    the particle filter runs, for tests and tools. Writes idx (N,)."""
-    n = w.shape[0]
-    nb = block_count(n)
-    blk = np.zeros((nb, 3))
-    cs = np.empty(n)
-    for b in range(nb):
-        lo, hi = block_range(b, n)
-        acc = 0.0
-        for i in range(lo, hi):
-            acc += w[i]
-            cs[i] = acc
-        blk[b, B_TOTAL] = acc
-        blk[b, B_SCALE] = 1.0
-    total = block_offsets(blk, nb)
-    if scheme == SYSTEMATIC:
-        u0 = uniform(draw(seed, step, 0, STREAM_RESAMPLE)[0])
-        for b in range(nb):
-            systematic_block(b, cs, blk, total, u0, idx)
-    else:
-        stratified_walk(cs, w, blk, total, seed, step, idx, scheme == RESIDUAL)

@@ -12,8 +12,9 @@ from appliance.errors import ConfigError
 from appliance.recording import read_recording
 from observers.estimate import prepare, rmse
 from observers.kernels import pf as K
+from observers.kernels.pf_run import resample_indices
 from observers.kernels.philox import normal, philox4x32
-from observers.kernels.resample import RESIDUAL, STRATIFIED, SYSTEMATIC, resample_indices
+from observers.kernels.resample import RESIDUAL, STRATIFIED, SYSTEMATIC
 from observers.kernels.ukf import LINEAR
 from observers.pf import ParticleFilter
 from observers.tuning import load_pf_tuning, load_tuning
