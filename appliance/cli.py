@@ -51,6 +51,23 @@ def _seed(text: str) -> int:
     return x
 
 
+def _probability(text: str) -> float:
+    x = _nonneg(text)
+    if x >= 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
+    return x
+
+
+def _config_flags(ap: argparse.ArgumentParser) -> None:
+    """--SECTION-KEY for every configuration option (appliance.config.OPTIONS)."""
+    from appliance.config import OPTIONS, flag_name
+
+    g = ap.add_argument_group("every configuration option (overrides the file)")
+    for section, key, _typ, default, _check, text in OPTIONS:
+        g.add_argument(flag_name(section, key), dest=f"{section}_{key}", metavar="V",
+                       help=f"{text} (default {default!r})")
+
+
 def _twin_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--duration", type=_positive, default=40.0, help="seconds (default 40)")
     ap.add_argument("--seed", type=int, default=1, help="random seed of the sensor models")
@@ -73,6 +90,11 @@ def _settings(a: argparse.Namespace):
 
 
 def cmd_sim(a: argparse.Namespace) -> int:
+    if sum(x is not None for x in (a.out, a.udp, a.can)) != 1:
+        raise BoomstateError("sim: give exactly one of --out FILE, --udp HOST:PORT, "
+                             "--can INTERFACE:CHANNEL")
+    if a.out is None:
+        return _sim_live(a)
     from appliance.files import save
     from appliance.simulation import simulated_recording
     from observers.params import load_params
@@ -85,6 +107,82 @@ def cmd_sim(a: argparse.Namespace) -> int:
     print(f"{a.out}: {rec.sensors.shape[0]} samples, {a.duration:g} s, seed {a.seed} "
           f"(simulated in {t1 - t0:.2f} s, written in {t2 - t1:.2f} s, "
           f"{Path(a.out).stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+def _sim_live(a: argparse.Namespace) -> int:
+    """Play the twin in real time into a running appliance, over UDP or CAN."""
+    import dataclasses
+
+    from appliance.player import LinkFaults, Player
+
+    faults = LinkFaults(loss=a.loss, reorder=a.reorder, duplicate=a.duplicate,
+                        delay_ms=a.delay_ms)
+    settings = dataclasses.replace(_settings(a), duration_s=40.0, rate_hz=a.rate)
+    if a.udp is not None:
+        from appliance.player import udp_sender
+
+        send, close, where = udp_sender(a.udp, single_float=not a.double)
+    else:
+        from drivers.can import can_sender
+
+        if a.batch != 1:
+            raise BoomstateError("sim --can: CAN sends one cycle at a time (no --batch)")
+        send, close, where = can_sender(a.can, a.rate)
+    player = Player(settings, send, a.batch, faults)
+    print(f"boomstate sim: the twin at {a.rate:g} Hz -> {where}, batches of {a.batch}, "
+          f"for {a.duration:g} s (Ctrl-C stops)", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    try:
+        player.play(a.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        close()
+    print(f"sent {player.sent} datagrams in {time.perf_counter() - t0:.1f} s; lost "
+          f"{player.lost}, reordered {player.reordered}, duplicated {player.duplicated}",
+          file=sys.stderr)
+    return 0
+
+
+def _overrides(a: argparse.Namespace) -> dict:
+    from appliance.config import OPTIONS, parse_flag_value
+
+    out = {}
+    for section, key, *_ in OPTIONS:
+        text = getattr(a, f"{section}_{key}", None)
+        if text is not None:
+            out[f"{section}.{key}"] = parse_flag_value(text, section, key)
+    named = {"udp": "input.udp", "can": "input.can", "observer": "observer.kind",
+             "particles": "observer.particles", "sensors": "observer.sensors",
+             "record": "record.dir", "socket": "control.socket"}
+    for flag, name in named.items():
+        v = getattr(a, flag, None)
+        if v is not None:
+            out[name] = v
+    return out
+
+
+def cmd_run(a: argparse.Namespace) -> int:
+    import logging
+    import signal
+    import threading
+
+    from appliance.config import load_config
+    from appliance.runtime import Appliance
+
+    cfg = load_config(a.config, _overrides(a))
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    app = Appliance(cfg)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    app.start()
+    try:
+        app.run(stop)
+    finally:
+        app.stop()
     return 0
 
 
@@ -156,10 +254,37 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"boomstate {__version__}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    sp = sub.add_parser("sim", help="simulate the work cycle on the digital twin")
+    sp = sub.add_parser("sim", help="simulate the work cycle: into a file, or live over "
+                                    "UDP or CAN")
     _twin_args(sp)
-    sp.add_argument("--out", type=Path, required=True, help="FILE.mcap or FILE.csv")
+    sp.add_argument("--out", type=Path, help="FILE.mcap or FILE.csv")
+    sp.add_argument("--udp", metavar="HOST:PORT", help="play in real time to an appliance")
+    sp.add_argument("--can", metavar="INTERFACE:CHANNEL", help="play in real time on a CAN bus")
+    sp.add_argument("--rate", type=_positive, default=1000.0, help="samples per second")
+    sp.add_argument("--batch", type=int, default=1, choices=range(1, 65), metavar="K",
+                    help="samples per datagram, 1..64 (default 1)")
+    sp.add_argument("--loss", type=_probability, default=0.0, help="datagram loss probability")
+    sp.add_argument("--reorder", type=_probability, default=0.0,
+                    help="probability a datagram arrives after the next one")
+    sp.add_argument("--duplicate", type=_probability, default=0.0,
+                    help="probability a datagram arrives twice")
+    sp.add_argument("--delay-ms", type=_nonneg, default=0.0,
+                    help="delay each datagram by a random 0..D ms")
+    sp.add_argument("--double", action="store_true",
+                    help="send 64-bit floats (default 32-bit: more than the sensors resolve)")
     sp.set_defaults(func=cmd_sim)
+
+    sp = sub.add_parser("run", help="run the appliance: sensors in, estimates out, recording")
+    sp.add_argument("--config", type=Path, help="TOML configuration file")
+    sp.add_argument("--udp", metavar="HOST:PORT", help="receive sensor datagrams here")
+    sp.add_argument("--can", metavar="INTERFACE:CHANNEL", help="read CAN frames from here")
+    sp.add_argument("--observer", choices=["ukf", "pf"])
+    sp.add_argument("--particles", type=_count)
+    sp.add_argument("--sensors", help="measured channels, e.g. all, gyro1,s2")
+    sp.add_argument("--record", metavar="DIR", help="record into this folder")
+    sp.add_argument("--socket", metavar="PATH", help="control socket path")
+    _config_flags(sp)
+    sp.set_defaults(func=cmd_run)
 
     sp = sub.add_parser("info", help="what a recording holds")
     sp.add_argument("file", type=Path)
@@ -215,7 +340,7 @@ def _note_cold_cache() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command in ("sim", "estimate", "bench", "demo"):
+    if args.command in ("sim", "estimate", "bench", "demo", "run"):
         _note_cold_cache()
     try:
         return args.func(args)

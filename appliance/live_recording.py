@@ -1,0 +1,102 @@
+"""Reading the appliance's recordings (appliance.recorder) back: every topic into arrays.
+
+A file cut off while being written (power loss, ``kill -9``) is read up to its last complete
+record and marked ``truncated``; a damaged one (bad CRC, broken record) is an error.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mcap.exceptions import EndOfFile, McapError
+from mcap.records import Channel, Message, Metadata
+from mcap.stream_reader import StreamReader
+
+from appliance.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, decode_block, decode_raw
+from appliance.errors import RecordingError
+
+
+@dataclass
+class LiveRecording:
+    """samples and estimates as column dicts (concatenated blocks), raw frames as lists of
+    (receive ns, bytes[, CAN id]), events and diagnostics as lists of dicts."""
+
+    samples: dict[str, np.ndarray]
+    estimates: dict[str, np.ndarray]
+    estimate_crcs: list[tuple[int, int]]  # (first seq of the block, CRC of x and P)
+    raw_udp: list[tuple[int, bytes]]
+    raw_can: list[tuple[int, int, bytes]]
+    events: list[dict]
+    diagnostics: list[dict]
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    truncated: bool = False
+    messages: int = 0
+
+
+def _concat(blocks: list[dict], columns: dict) -> dict[str, np.ndarray]:
+    out = {}
+    for name, (shape, dtype, stored, _) in columns.items():
+        if stored is None:
+            continue
+        parts = [b[name] for b in blocks]
+        out[name] = np.concatenate(parts) if parts else np.zeros((0, *shape), dtype)
+    return out
+
+
+def read_live_recording(path: str | Path) -> LiveRecording:
+    origin = str(path)
+    try:
+        fh = Path(path).open("rb")
+    except OSError as e:
+        raise RecordingError(f"{origin}: cannot read: {e.strerror}") from e
+    topics: dict[int, str] = {}
+    blocks: dict[str, list] = {"/samples": [], "/estimates": []}
+    rec = LiveRecording({}, {}, [], [], [], [], [])
+    with fh:
+        try:
+            for r in StreamReader(fh, validate_crcs=True).records:
+                if isinstance(r, Channel):
+                    topics[r.id] = r.topic
+                elif isinstance(r, Metadata):
+                    rec.metadata[r.name] = dict(r.metadata)
+                elif isinstance(r, Message):
+                    _message(rec, blocks, topics.get(r.channel_id), r.data)
+        except EndOfFile:
+            rec.truncated = True
+        except (McapError, ValueError, KeyError, TypeError) as e:
+            if _cut_off(e):
+                rec.truncated = True
+            else:
+                raise RecordingError(f"{origin}: not a readable recording: {e}") from e
+    rec.samples = _concat(blocks["/samples"], SAMPLE_COLUMNS)
+    rec.estimates = _concat(blocks["/estimates"], ESTIMATE_COLUMNS)
+    rec.estimate_crcs = [(int(b["seq"][0]), b["crc"]) for b in blocks["/estimates"]
+                         if len(b["seq"])]
+    return rec
+
+
+def _cut_off(e: Exception) -> bool:
+    """mcap's stream reader reports a record cut short by the end of the file in several ways
+    (an incomplete read surfaces as a struct or length error)."""
+    return "end of file" in str(e).lower() or isinstance(e.__cause__, EndOfFile)
+
+
+def _message(rec: LiveRecording, blocks: dict, topic: str | None, data: bytes) -> None:
+    rec.messages += 1
+    if topic == "/samples":
+        blocks[topic].append(decode_block(data, SAMPLE_COLUMNS))
+    elif topic == "/estimates":
+        blocks[topic].append(decode_block(data, ESTIMATE_COLUMNS))
+    elif topic == "/raw/udp":
+        recv, frames, _ = decode_raw(data)
+        rec.raw_udp += list(zip(recv.tolist(), frames, strict=True))
+    elif topic == "/raw/can":
+        recv, frames, ids = decode_raw(data)
+        rec.raw_can += list(zip(recv.tolist(), ids.tolist(), frames, strict=True))
+    elif topic == "/events":
+        rec.events.append(json.loads(data))
+    elif topic == "/diagnostics":
+        rec.diagnostics.append(json.loads(data))

@@ -1,0 +1,259 @@
+"""The estimation loop: samples from the ring, in sequence order, one filter step each.
+
+Symbols: z the measured channels (s1, s2, gyro1, gyro2), u the pressures (inputs), t the sensor
+time (ns). Order: samples leave a small reorder buffer (a heap on the sequence number) as soon
+as they are next in line, or when they have waited ``reorder_ms`` for a missing predecessor;
+anything at or below the last processed number is late and dropped. dt comes from the sensor
+timestamps; a sample whose time does not advance, or advances by more than four times what
+its sequence step says (plus 10 ms), is dropped as a bad time (after ``BAD_TIME_RESTART`` of
+them in a row the filter restarts: the sender's clock jumped); a silence longer than
+``max_gap_s`` restarts the filter at that sample.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from appliance.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, Block
+from appliance.ringbuffer import SampleRing
+from appliance.timing import StepTimes
+from appliance.types import CHANNELS
+
+BAD_TIME_RESTART = 50
+NM = 4  # measured channels come first in CHANNELS, pressures after
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    rate_hz: float = 1000.0          # the sender's nominal rate: time steps are checked with it
+    reorder_ms: float = 0.0          # how long a sample waits for a missing predecessor
+    sensor_timeout_ms: float = 100.0  # a channel silent for longer is stale (counted)
+    max_gap_s: float = 1.0           # a longer silence restarts the filter
+    block_rows: int = 100            # samples and estimates are handed on in blocks of this
+
+
+class EstimationLoop:
+    """Owns the observer and runs it on its own thread; commands arrive on ``commands``.
+
+    ``sink(kind, payload)`` receives ``("samples", block)``, ``("estimates", block)`` and
+    ``("event", dict)``; ``on_estimate(loop)`` is called after every step (the 40 Hz output
+    checks its clock there). Everything a snapshot shows is in attributes read by other
+    threads: ``x``, ``sigma``, ``z``, ``u``, ``t_ns``, ``seq``, ``nis``, ``flags``.
+    """
+
+    def __init__(self, ring: SampleRing, counters: dict[str, int], observer, mask: np.ndarray,
+                 settings: LoopSettings = LoopSettings(),
+                 sink: Callable[[str, object], None] | None = None,
+                 on_estimate: Callable[[EstimationLoop], None] | None = None):
+        self.ring, self.counters, self.settings = ring, counters, settings
+        self.observer = observer
+        self.mask = np.array(mask, dtype=np.bool_)
+        self.sink = sink or (lambda kind, payload: None)
+        self.on_estimate = on_estimate
+        self.commands: queue.SimpleQueue = queue.SimpleQueue()
+        self.times = StepTimes()
+        self.samples_block = Block(SAMPLE_COLUMNS, settings.block_rows)
+        self.estimates_block = Block(ESTIMATE_COLUMNS, settings.block_rows)
+        self.heap: list = []
+        self.stats = dict.fromkeys(("processed", "bad_time", "restarts", "waiting",
+                                    "stale_events", "divergences"), 0)
+        self.period_ns = int(round(1e9 / settings.rate_hz))
+        self.timeout_ns = int(settings.sensor_timeout_ms * 1e6)
+        self.started = False
+        self.last_seq, self.last_t = -1, 0
+        self.bad_run = 0
+        self.u = np.full(4, np.nan)
+        self.u_prev = np.full(4, np.nan)
+        self.z = np.full(NM, np.nan)
+        self.last_seen = np.full(len(CHANNELS), -(2**62), np.int64)
+        self.stale = np.zeros(len(CHANNELS), np.bool_)
+        self.present = np.zeros(NM, np.bool_)
+        self.x = np.full(4, np.nan)
+        self.sigma = np.full(4, np.nan)
+        self.t_ns, self.seq, self.nis, self.flags = 0, -1, math.nan, 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="estimator", daemon=True)
+
+    # ---- life cycle -------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the thread after its current step, then hand on the partly filled blocks."""
+        self._stop.set()
+        self.ring.ready.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+        self.flush()
+
+    def flush(self) -> None:
+        if self.samples_block.n:
+            self.sink("samples", self.samples_block.take())
+        if self.estimates_block.n:
+            self.sink("estimates", self.estimates_block.take())
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.ring.ready.wait(self._wait_s())
+            self.ring.ready.clear()
+            self.poll()
+
+    def _wait_s(self) -> float:
+        if not self.heap or self.settings.reorder_ms <= 0:
+            return 0.05
+        due = self.heap[0][1] + self.settings.reorder_ms * 1e6 - time.monotonic_ns()
+        return min(0.05, max(due * 1e-9, 0.0))
+
+    # ---- one pass: commands, then every sample that is due ----------------------------
+
+    def poll(self) -> int:
+        """Apply pending commands, drain the ring, step every sample that is due."""
+        while not self.commands.empty():
+            self.apply(self.commands.get_nowait())
+        self._drain()
+        return self._process_due()
+
+    def _drain(self) -> None:
+        r, blk = self.ring, self.samples_block
+        n = len(r)
+        for k in range(n):
+            i = r.slot(k)
+            recv, seq = int(r.recv_ns[i]), int(r.seq[i])
+            vals = r.values[i].copy()
+            c, j = blk.cols, blk.n
+            c["recv_ns"][j], c["t_ns"][j], c["seq"][j] = recv, r.t_ns[i], seq
+            c["values"][j] = vals
+            blk.n += 1
+            if blk.full:
+                self.sink("samples", blk.take())
+            heapq.heappush(self.heap, (seq, recv, int(r.t_ns[i]), vals))
+        r.release(n)
+
+    def _process_due(self) -> int:
+        done = 0
+        wait_ns = int(self.settings.reorder_ms * 1e6)
+        while self.heap:
+            seq, recv, t, vals = self.heap[0]
+            if seq > self.last_seq + 1 and self.last_seq >= 0 and wait_ns > 0 \
+                    and time.monotonic_ns() - recv < wait_ns:
+                break  # hold it: its predecessor may still come
+            heapq.heappop(self.heap)
+            if seq <= self.last_seq:
+                if seq < self.last_seq - 100_000:  # the sender started over
+                    self._restart("sequence restarted")
+                else:
+                    self.counters["late"] += 1
+                    continue
+            self._step(seq, recv, t, vals)
+            done += 1
+        return done
+
+    # ---- one sample -------------------------------------------------------------------
+
+    def _step(self, seq: int, recv: int, t: int, vals: np.ndarray) -> None:
+        c0 = time.perf_counter_ns()
+        if self.started:
+            dt_ns = t - self.last_t
+            expect = (seq - self.last_seq) * self.period_ns
+            if dt_ns <= 0 or dt_ns > 4 * expect + 10_000_000:
+                self.stats["bad_time"] += 1
+                self.bad_run += 1
+                if self.bad_run >= BAD_TIME_RESTART:
+                    self._restart("the sensor clock jumped")
+                return
+            if dt_ns > self.settings.max_gap_s * 1e9:
+                self._restart(f"a gap of {dt_ns / 1e9:.3f} s")
+        self.bad_run = 0
+        finite = np.isfinite(vals)
+        self.last_seen[finite] = t
+        self._update_stale(t)
+        self.u_prev[:] = self.u
+        np.copyto(self.u, vals[NM:], where=finite[NM:])
+        self.z[:] = vals[:NM]
+        np.logical_and(finite[:NM], self.mask, out=self.present)
+        obs = self.observer
+        if not self.started:
+            if not np.all(np.isfinite(self.u)):
+                self.stats["waiting"] += 1  # no pressure reading yet in some chamber
+                self.last_seq = seq
+                return
+            obs.start(self.z, self.present, self.u)
+            flags, nis = 0, math.nan
+            self.started = True
+        else:
+            flags, nis = obs.step(self.u_prev, self.z, self.present, (t - self.last_t) * 1e-9)
+        self.last_seq, self.last_t = seq, t
+        np.sqrt(np.diagonal(obs.P), out=self.sigma)
+        self.x[:] = obs.x
+        self.t_ns, self.seq, self.nis, self.flags = t, seq, nis, flags
+        done = time.monotonic_ns()
+        compute = time.perf_counter_ns() - c0
+        self.times.add(compute, done - recv)
+        self.stats["processed"] += 1
+        self._record_estimate(recv, done, compute)
+        if self.on_estimate is not None:
+            self.on_estimate(self)
+
+    def _record_estimate(self, recv: int, done: int, compute: int) -> None:
+        blk = self.estimates_block
+        c, j = blk.cols, blk.n
+        c["t_ns"][j], c["seq"][j] = self.t_ns, self.seq
+        c["latency_us"][j], c["compute_us10"][j] = (done - recv) // 1000, compute // 100
+        c["x"][j], c["sigma"][j], c["P"][j] = self.x, self.sigma, self.observer.P
+        c["nis"][j], c["flags"][j] = self.nis, self.flags
+        pr = self.present
+        c["mask"][j] = int(pr[0]) | int(pr[1]) << 1 | int(pr[2]) << 2 | int(pr[3]) << 3
+        blk.n += 1
+        if blk.full:
+            self.sink("estimates", blk.take())
+
+    def _update_stale(self, t: int) -> None:
+        stale = (t - self.last_seen) > self.timeout_ns
+        if np.any(stale != self.stale):
+            for i in np.flatnonzero(stale & ~self.stale):
+                self.stats["stale_events"] += 1
+                self.sink("event", {"event": "sensor_timeout", "channel": CHANNELS[i],
+                                    "seq": self.last_seq + 1})
+            for i in np.flatnonzero(~stale & self.stale):
+                self.sink("event", {"event": "sensor_back", "channel": CHANNELS[i],
+                                    "seq": self.last_seq + 1})
+            self.stale[:] = stale
+
+    def _restart(self, why: str) -> None:
+        self.stats["restarts"] += 1
+        self.started = False
+        self.bad_run = 0
+        self.last_seq = -1
+        self.u[:] = np.nan
+        self.sink("event", {"event": "restart", "reason": why})
+
+    # ---- commands (applied on the loop's own thread, between samples) -----------------
+
+    def apply(self, cmd: tuple) -> None:
+        """("sensors", mask) | ("observer", new observer, description) | ("reset",)."""
+        kind = cmd[0]
+        at = self.last_seq + 1
+        if kind == "sensors":
+            self.mask[:] = cmd[1]
+            self.sink("event", {"event": "sensors", "mask": [bool(b) for b in self.mask],
+                                "seq": at})
+        elif kind == "observer":
+            new = cmd[1]
+            if self.started:
+                new.reset(self.observer.x.copy(), self.observer.P.copy())
+            self.observer = new
+            self.sink("event", {"event": "observer", **cmd[2], "seq": at})
+        elif kind == "reset":
+            self.started = False
+            self.sink("event", {"event": "reset", "seq": at})
+        else:
+            raise ValueError(f"unknown loop command {kind!r}")

@@ -1,0 +1,260 @@
+"""The running appliance: wiring, start order, snapshots, commands and a clean stop.
+
+Start order: recorder, observer (compiled and warmed up), estimation loop, control socket,
+estimate output, and the source last, so the first datagram finds everything in place. Stop
+order is the reverse: the source stops first, the loop steps what is in the ring and hands on
+its blocks, and the recorder finishes the file.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+import threading
+import time
+
+import numpy as np
+
+from appliance.config import Config
+from appliance.control import ControlServer
+from appliance.errors import BoomstateError
+from appliance.estimate_cmd import make_observer
+from appliance.loop import EstimationLoop, LoopSettings
+from appliance.output import EstimateSender, derived_outputs
+from appliance.recorder import Recorder
+from appliance.ringbuffer import SampleRing
+from appliance.types import CHANNELS, MEASUREMENT_CHANNELS, STATE_NAMES
+from drivers.base import COUNTER_NAMES
+from drivers.udp import UdpSource, parse_address
+from observers.kernels.geometry import lift_angle, tilt_angle
+from observers.params import load_params
+from observers.pf import ParticleFilter
+from observers.ukf import format_sensor_set, parse_sensor_set
+
+log = logging.getLogger("boomstate")
+
+#: a plausible resting sample to compile and warm up an observer before data arrives
+WARM_Z = np.array([1.2, 1.3, 0.0, 0.0])
+WARM_U = np.array([9e6, 3e6, 3e6, 4e6])
+
+
+def _path(text: str):
+    return text or None
+
+
+def describe_observer(obs) -> dict:
+    if isinstance(obs, ParticleFilter):
+        return {"observer": "pf", "particles": obs.n, "seed": obs.seed, "backend": obs.backend,
+                "threads": obs.threads}
+    return {"observer": "ukf", "backend": "cpu"}
+
+
+def warm_up(obs) -> None:
+    """One start and step on a made-up sample: loads (or compiles) every kernel the live
+    call uses, so the first real sample is stepped in time."""
+    present = np.ones(4, dtype=np.bool_)
+    obs.start(WARM_Z, present, WARM_U)
+    obs.step(WARM_U, WARM_Z, present, 1e-3)
+
+
+class Appliance:
+    """Everything `boomstate run` runs, built from one Config."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        self.params_path = _path(cfg["observer.params"])
+        self.tuning_path = _path(cfg["observer.tuning"])
+        self.p = load_params(self.params_path).vector()
+        self.ring = SampleRing(cfg["input.ring"])
+        self.recorder = None
+        if cfg["record.dir"]:
+            self.recorder = Recorder(cfg["record.dir"], {"config": _flat(cfg)},
+                                     rotate_s=cfg["record.rotate_minutes"] * 60,
+                                     rotate_bytes=cfg["record.rotate_mb"] * 1e6,
+                                     flush_s=cfg["record.flush_s"], fsync=cfg["record.fsync"])
+        self.observer = self.build_observer(cfg["observer.kind"], cfg["observer.particles"],
+                                            cfg["observer.seed"], cfg["observer.backend"])
+        self.source = self._make_source()
+        settings = LoopSettings(rate_hz=cfg["input.rate_hz"], reorder_ms=cfg["loop.reorder_ms"],
+                                sensor_timeout_ms=cfg["loop.sensor_timeout_ms"],
+                                max_gap_s=cfg["loop.max_gap_s"])
+        self.sender = None
+        if cfg["output.udp"]:
+            host, port = parse_address(cfg["output.udp"])
+            self.sender = EstimateSender(host, port, self.p, cfg["output.rate_hz"])
+        self.loop = EstimationLoop(self.ring, self.source.counters, self.observer,
+                                   parse_sensor_set(cfg["observer.sensors"]), settings,
+                                   sink=self.recorder.put if self.recorder else None,
+                                   on_estimate=self.sender)
+        self.control = ControlServer(cfg["control.socket"], self.snapshot, self.command,
+                                     cfg["control.max_snapshot_hz"])
+        self.started_ns = time.monotonic_ns()
+        self.rates = {"input_rate_hz": 0.0, "estimate_rate_hz": 0.0, "realtime_factor": 0.0}
+        self._last = (time.monotonic_ns(), 0, 0, 0)
+        self.stopping = threading.Event()
+
+    def build_observer(self, kind: str, particles=None, seed=None, backend=None):
+        if kind == "ukf":
+            particles = seed = backend = None
+        obs = make_observer(kind, self.params_path, self.tuning_path, particles, seed, backend)
+        warm_up(obs)
+        return obs
+
+    def _make_source(self):
+        cfg = self.cfg
+        if cfg["input.udp"]:
+            host, port = parse_address(cfg["input.udp"])
+            return UdpSource(self.ring, host, port, list(cfg["input.udp_allow"]) or None,
+                             raw_sink=self.recorder.raw_udp if self.recorder else None)
+        from drivers.can import CanSource
+
+        iface, _, channel = cfg["input.can"].partition(":")
+        return CanSource(self.ring, iface, channel, bitrate=cfg["input.can_bitrate"],
+                         dbc=_path(cfg["input.dbc"]), period_ns=int(1e9 / cfg["input.rate_hz"]),
+                         raw_sink=self.recorder.raw_can if self.recorder else None)
+
+    # ---- life cycle -------------------------------------------------------------------
+
+    def start(self) -> None:
+        sys.setswitchinterval(2e-4)  # a waiting loop thread gets the GIL within 0.2 ms
+        if self.recorder:
+            self.recorder.start(recording=self.cfg["record.enabled"])
+            self.event({"event": "start", "observer": describe_observer(self.observer),
+                        "sensors": self.cfg["observer.sensors"]})
+        self.loop.start()
+        self.control.start()
+        self.source.start()
+        log.info("ready: %s -> %s, sensors %s, control socket %s", self.source.name,
+                 describe_observer(self.observer)["observer"], self.cfg["observer.sensors"],
+                 self.cfg["control.socket"])
+
+    def stop(self) -> None:
+        self.stopping.set()
+        self.source.close()
+        self.loop.stop()
+        self.control.close()
+        if self.sender:
+            self.sender.close()
+        if self.recorder:
+            self.event({"event": "stop"})
+            self.recorder.stop()
+        log.info("stopped after %d samples", self.loop.stats["processed"])
+
+    def run(self, stop: threading.Event) -> None:
+        """Housekeeping once a second until ``stop`` is set: rates and diagnostics."""
+        while not stop.wait(1.0):
+            self.housekeeping()
+
+    def housekeeping(self) -> dict:
+        now = time.monotonic_ns()
+        t0, s0, e0, st0 = self._last
+        samples, steps = self.source.counters["samples"], self.loop.stats["processed"]
+        span = max(now - t0, 1)
+        sensor_span = self.loop.t_ns - st0 if st0 else 0
+        self.rates = {"input_rate_hz": (samples - s0) * 1e9 / span,
+                      "estimate_rate_hz": (steps - e0) * 1e9 / span,
+                      "realtime_factor": sensor_span / span}
+        self._last = (now, samples, steps, self.loop.t_ns)
+        d = self.diagnostics()
+        if self.recorder:
+            self.recorder.diagnostics(d)
+        return d
+
+    def event(self, e: dict) -> None:
+        if self.recorder:
+            self.recorder.put("event", e)
+
+    # ---- what clients see -------------------------------------------------------------
+
+    def diagnostics(self) -> dict:
+        return {"rates": self.rates, "timing": self.loop.times.summary(),
+                "counters": dict(self.source.counters), "loop": dict(self.loop.stats),
+                "backlog": len(self.ring) + len(self.loop.heap),
+                "ring_overflows": self.ring.overflows}
+
+    def snapshot(self) -> dict:
+        lp = self.loop
+        z, u = lp.z.copy(), lp.u.copy()
+        x = lp.x.copy()
+        measured = dict(zip(MEASUREMENT_CHANNELS, _floats(z), strict=True))
+        th1 = float(lift_angle(z[0], self.p)) if math.isfinite(z[0]) else math.nan
+        th2 = float(tilt_angle(z[1], self.p)) if math.isfinite(z[1]) else math.nan
+        om2 = z[3] - z[2] if math.isfinite(z[2]) and math.isfinite(z[3]) else math.nan
+        return {
+            "wall_ns": time.time_ns(), "uptime_s": (time.monotonic_ns() - self.started_ns) / 1e9,
+            "t_ns": lp.t_ns, "seq": lp.seq, "started": lp.started,
+            "state": dict(zip(STATE_NAMES, _floats(x), strict=True)),
+            "sigma": dict(zip(STATE_NAMES, _floats(lp.sigma), strict=True)),
+            "nis": _float(lp.nis), "flags": lp.flags,
+            "measured": measured,
+            "measured_state": dict(zip(STATE_NAMES, _floats([th1, z[2], th2, om2]),
+                                       strict=True)),
+            "pressures": dict(zip(CHANNELS[4:], _floats(u), strict=True)),
+            "derived": {k: _float(v) for k, v in derived_outputs(x, u, self.p).items()},
+            "sensors": {c: bool(b) for c, b in zip(MEASUREMENT_CHANNELS, lp.mask, strict=True)},
+            "stale": [c for c, s in zip(CHANNELS, lp.stale, strict=True) if s],
+            "observer": describe_observer(lp.observer),
+            "source": self.source.name,
+            **self.diagnostics(),
+            "recording": self.recorder.state() if self.recorder else {"recording": False,
+                                                                      "configured": False},
+        }
+
+    def command(self, m: dict) -> dict:
+        """A control-socket command (see README, "Control socket"); raises ValueError."""
+        cmd = m.get("cmd")
+        self.event({"event": "command", **{k: v for k, v in m.items() if k != "id"}})
+        if cmd == "set_sensors":
+            s = m.get("sensors")
+            text = ",".join(s) if isinstance(s, list) else s
+            if not isinstance(text, str):
+                raise ValueError("sensors must be a list of channel names or a string")
+            try:
+                mask = parse_sensor_set(text)
+            except BoomstateError as e:  # an unknown channel
+                raise ValueError(str(e)) from None
+            self.loop.commands.put(("sensors", mask))
+            return {"sensors": format_sensor_set(mask)}
+        if cmd == "set_observer":
+            kind = m.get("observer")
+            if kind not in ("ukf", "pf"):
+                raise ValueError("observer must be 'ukf' or 'pf'")
+            try:
+                obs = self.build_observer(kind, m.get("particles"), m.get("seed"),
+                                          m.get("backend"))
+            except BoomstateError as e:  # a bad particle count, seed or backend
+                raise ValueError(str(e)) from None
+            desc = describe_observer(obs)
+            self.loop.commands.put(("observer", obs, desc))
+            return desc
+        if cmd == "reset":
+            self.loop.commands.put(("reset",))
+            return {}
+        if cmd == "record":
+            action = m.get("action")
+            if self.recorder is None:
+                raise ValueError("recording is not configured: start with --record DIR")
+            if action not in ("start", "stop", "rotate"):
+                raise ValueError("action must be start, stop or rotate")
+            self.recorder.command(action)
+            return {"action": action}
+        if cmd == "status":
+            return {"counters": dict(self.source.counters), "loop": dict(self.loop.stats)}
+        raise ValueError(f"unknown command {cmd!r}")
+
+
+def _float(v) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _floats(a) -> list:
+    return [_float(v) for v in a]
+
+
+def _flat(cfg: Config) -> dict[str, str]:
+    return {k: str(v) for k, v in cfg.values.items()}
+
+
+__all__ = ["Appliance", "COUNTER_NAMES"]

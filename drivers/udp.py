@@ -1,0 +1,115 @@
+"""The UDP source: msgpack datagrams (drivers/udp_wire.py) from the crane into a sample ring."""
+
+from __future__ import annotations
+
+import errno
+import socket
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from appliance.errors import DriverError
+from appliance.ringbuffer import NCH, SampleRing
+from drivers.base import SequenceTracker, new_counters
+from drivers.udp_wire import MAX_BATCH, MAX_DATAGRAM, WireError, decode
+
+#: called with (receive time ns, datagram bytes) for every datagram, good or bad
+RawSink = Callable[[int, bytes], None]
+
+
+def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
+    """'HOST:PORT', ':PORT' or 'PORT' -> (host, port); raises ValueError naming the problem."""
+    host, _, port = text.rpartition(":")
+    host = host.strip("[]") or default_host
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"{text!r} is not HOST:PORT") from None
+    if not 0 <= p <= 65535:
+        raise ValueError(f"port {p} is not in 0..65535")
+    return host, p
+
+
+class UdpSource:
+    """Binds ``host:port`` and decodes every datagram on its own thread into ``ring``.
+
+    ``allow``: sender addresses accepted (None: any). ``raw_sink`` sees every datagram as it
+    arrived (the recorder). Counters: see drivers.base.new_counters.
+    """
+
+    kind = "udp"
+
+    def __init__(self, ring: SampleRing, host: str = "127.0.0.1", port: int = 9870,
+                 allow: list[str] | None = None, raw_sink: RawSink | None = None):
+        self.ring, self.raw_sink = ring, raw_sink
+        self.allow = frozenset(allow) if allow else None
+        self.counters = new_counters()
+        self.tracker = SequenceTracker()
+        self.last_error = ""
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+            self.sock.bind((host, port))
+        except OSError as e:
+            self.sock.close()
+            raise DriverError(f"udp: cannot bind {host}:{port}: {e.strerror}") from e
+        self.sock.settimeout(0.2)
+        self.address = self.sock.getsockname()[:2]
+        self._t = np.zeros(MAX_BATCH, np.int64)
+        self._v = np.full((MAX_BATCH, NCH), np.nan)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="udp-source", daemon=True)
+
+    @property
+    def name(self) -> str:
+        return f"udp:{self.address[0]}:{self.address[1]}"
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        buf = bytearray(MAX_DATAGRAM + 1)
+        view = memoryview(buf)
+        while not self._stop.is_set():
+            try:
+                n, peer = self.sock.recvfrom_into(buf)
+            except TimeoutError:
+                continue
+            except OSError as e:
+                if self._stop.is_set() or e.errno == errno.EBADF:
+                    return
+                self.last_error = str(e)
+                continue
+            now = time.monotonic_ns()
+            self.handle(now, bytes(view[:n]), peer[0])
+
+    def handle(self, recv_ns: int, data: bytes, sender: str) -> None:
+        """One datagram: count it, record it, decode it into the ring (or count why not)."""
+        c = self.counters
+        c["received"] += 1
+        if self.raw_sink is not None:
+            self.raw_sink(recv_ns, data)
+        if self.allow is not None and sender not in self.allow:
+            c["rejected"] += 1
+            return
+        try:
+            seq, k, bad = decode(data, self._t, self._v)
+        except WireError as e:
+            c["malformed"] += 1
+            self.last_error = str(e)
+            return
+        c["bad_values"] += bad
+        c["samples"] += k
+        for j in range(k):
+            if self.tracker.check(seq + j, c) and not self.ring.push(
+                    recv_ns, int(self._t[j]), seq + j, self._v[j]):
+                c["overflows"] += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+        self.sock.close()
