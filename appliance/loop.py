@@ -186,8 +186,10 @@ class EstimationLoop:
                 self.stats["waiting"] += 1  # no pressure reading yet in some chamber
                 self.last_seq = seq
                 return
+            # start, then a step of length 0 with the same sample: what a whole-run call
+            # does with its first row, so live and file estimates agree bit for bit
             obs.start(self.z, self.present, self.u)
-            flags, nis = 0, math.nan
+            flags, nis = obs.step(self.u, self.z, self.present, 0.0)
             self.started = True
         else:
             flags, nis = obs.step(self.u_prev, self.z, self.present, (t - self.last_t) * 1e-9)

@@ -11,16 +11,18 @@ from __future__ import annotations
 import numpy as np
 
 #: counters of a source, in the order snapshots and diagnostics list them
-COUNTER_NAMES = ("received", "samples", "malformed", "bad_values", "rejected", "duplicates",
-                 "out_of_order", "late", "gaps", "overflows", "restarts", "incomplete")
+COUNTER_NAMES = ("received", "samples", "malformed", "unknown", "bad_values", "rejected",
+                 "duplicates", "out_of_order", "late", "gaps", "overflows", "restarts",
+                 "incomplete")
 
 
 def new_counters() -> dict[str, int]:
     """received: frames; samples: samples decoded; malformed: frames dropped as undecodable;
-    bad_values: non-finite or out-of-range values (that channel absent); rejected: senders not
-    allowed; duplicates; out_of_order: arrived below the highest sequence seen; late: dropped
-    by the loop as too old; gaps: sequence numbers never seen; overflows: ring full; restarts:
-    the sender's sequence started over; incomplete: CAN cycles with frames missing."""
+    unknown: CAN frames of ids the DBC does not describe; bad_values: non-finite or
+    out-of-range values (that channel absent); rejected: senders not allowed; duplicates;
+    out_of_order: arrived below the highest sequence seen; late: dropped by the loop as too
+    old; gaps: sequence numbers never seen; overflows: ring full; restarts: the sender's
+    sequence started over; incomplete: CAN cycles with frames missing."""
     return dict.fromkeys(COUNTER_NAMES, 0)
 
 

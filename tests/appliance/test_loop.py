@@ -1,0 +1,175 @@
+"""The estimation loop on samples pushed into its ring: order, timing rules, commands, and
+agreement with the whole-run estimate of the same data."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from appliance.loop import BAD_TIME_RESTART, EstimationLoop, LoopSettings
+from appliance.recording import read_recording
+from appliance.ringbuffer import SampleRing
+from appliance.types import CHANNELS
+from drivers.base import new_counters
+from observers.estimate import estimate
+from observers.params import load_params
+from observers.pf import ParticleFilter
+from observers.tuning import load_pf_tuning, load_tuning
+from observers.ukf import Ukf, parse_sensor_set
+
+REF = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
+
+
+@pytest.fixture(scope="module")
+def sensors():
+    return read_recording(REF).sensors[:3000]
+
+
+def rows(sensors):
+    return np.column_stack([sensors[c] for c in CHANNELS])
+
+
+def make_loop(obs=None, mask="gyro1,s2", n=8192, **settings):
+    obs = obs or Ukf(load_params(), load_tuning())
+    events = []
+    ring = SampleRing(n)
+    loop = EstimationLoop(ring, new_counters(), obs, parse_sensor_set(mask),
+                          LoopSettings(**settings), sink=lambda k, p: events.append((k, p)))
+    return loop, ring, events
+
+
+def push_all(ring, sensors, order=None, t_shift=0):
+    v = rows(sensors)
+    for k in (range(len(sensors)) if order is None else order):
+        ring.push(1000 + k, int(sensors["t_ns"][k]) + t_shift, int(sensors["seq"][k]), v[k])
+
+
+def estimates(events):
+    blocks = [p for k, p in events if k == "estimates"]
+    return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
+
+
+@pytest.mark.parametrize("observer", ["ukf", "pf"])
+def test_live_loop_equals_the_whole_run_estimate_bit_for_bit(sensors, observer):
+    params = load_params()
+    make = (lambda: Ukf(params, load_tuning())) if observer == "ukf" else \
+        (lambda: ParticleFilter(params, load_pf_tuning(), 256, 3))
+    loop, ring, events = make_loop(make())
+    push_all(ring, sensors)
+    assert loop.poll() == len(sensors)
+    loop.flush()
+    live = estimates(events)
+    ref = estimate(make(), sensors, parse_sensor_set("gyro1,s2"))
+    np.testing.assert_array_equal(live["x"], ref.x)
+    np.testing.assert_array_equal(live["P"], ref.P)
+    np.testing.assert_array_equal(live["seq"], sensors["seq"])
+
+
+def test_reordered_samples_within_the_window_are_stepped_in_order(sensors):
+    s = sensors[:200]
+    order = list(range(200))
+    for i in range(10, 190, 20):
+        order[i], order[i + 1] = order[i + 1], order[i]
+    loop, ring, events = make_loop(reorder_ms=50.0)
+    push_all(ring, s, order)
+    loop.poll()
+    loop.flush()
+    np.testing.assert_array_equal(estimates(events)["seq"], s["seq"])
+    assert loop.counters["late"] == 0
+
+
+def test_without_a_window_a_late_sample_is_counted_and_dropped(sensors):
+    s = sensors[:200]
+    order = list(range(200))
+    order[50], order[51] = 51, 50  # 50 arrives after 51: too late once 51 was stepped
+    loop, ring, events = make_loop()
+    for k in order:  # one poll per arrival, as live
+        push_all(ring, s[k:k + 1])
+        loop.poll()
+    loop.flush()
+    seqs = estimates(events)["seq"]
+    assert loop.counters["late"] == 1
+    assert 50 not in seqs and len(seqs) == 199
+
+
+def test_dt_comes_from_sensor_time_and_a_gap_is_predicted_across(sensors):
+    s = sensors[:400].copy()
+    keep = np.r_[0:100, 150:400]  # 50 samples lost: one step of 51 ms
+    loop, ring, events = make_loop(mask="all")
+    push_all(ring, s[keep])
+    loop.poll()
+    assert loop.stats["processed"] == len(keep) and loop.stats["restarts"] == 0
+    loop.flush()
+    est = estimates(events)
+    ref = estimate(Ukf(load_params(), load_tuning()), s[keep], parse_sensor_set("all"))
+    np.testing.assert_array_equal(est["x"], ref.x)  # estimate() takes dt from t_ns too
+
+
+def test_a_silence_longer_than_max_gap_restarts_from_the_next_sample(sensors):
+    s = sensors[:200].copy()
+    s["t_ns"][100:] += 2_000_000_000
+    s["seq"][100:] += 2000
+    loop, ring, events = make_loop(max_gap_s=1.0)
+    push_all(ring, s)
+    loop.poll()
+    assert loop.stats["restarts"] == 1
+    assert any(k == "event" and p["event"] == "restart" for k, p in events)
+    assert loop.stats["processed"] == 200
+
+
+def test_bogus_timestamps_are_dropped_and_a_clock_jump_restarts(sensors):
+    s = sensors[:300].copy()
+    s["t_ns"][50] += 10**15  # one absurd timestamp
+    s["t_ns"][60] -= 10**8   # one that goes backwards
+    loop, ring, _ = make_loop()
+    push_all(ring, s[:100])
+    loop.poll()
+    assert loop.stats["bad_time"] == 2 and loop.stats["processed"] == 98
+    s["t_ns"][100:] += 10**12  # the sender's clock jumps for good
+    push_all(ring, s[100:])
+    loop.poll()
+    assert loop.stats["restarts"] == 1
+    assert loop.stats["bad_time"] == 2 + BAD_TIME_RESTART
+    assert loop.stats["processed"] == 98 + 200 - BAD_TIME_RESTART
+
+
+def test_a_silent_channel_goes_stale_and_comes_back(sensors):
+    s = sensors[:600].copy()
+    s["gyro1"][100:400] = np.nan
+    loop, ring, events = make_loop(sensor_timeout_ms=100.0)
+    push_all(ring, s)
+    loop.poll()
+    ev = [p for k, p in events if k == "event"]
+    assert [e["event"] for e in ev] == ["sensor_timeout", "sensor_back"]
+    assert ev[0]["channel"] == "gyro1" and 199 <= ev[0]["seq"] <= 202
+    assert loop.stats["stale_events"] == 1
+
+
+def test_commands_change_the_mask_and_the_observer_from_the_current_estimate(sensors):
+    loop, ring, events = make_loop()
+    push_all(ring, sensors[:500])
+    loop.poll()
+    x, P = loop.observer.x.copy(), loop.observer.P.copy()
+    pf = ParticleFilter(load_params(), load_pf_tuning(), 512, 1)
+    loop.commands.put(("sensors", parse_sensor_set("all")))
+    loop.commands.put(("observer", pf, {"observer": "pf", "particles": 512}))
+    loop.poll()
+    assert loop.mask.all() and loop.observer is pf
+    np.testing.assert_allclose(pf.X.mean(axis=0), x, atol=5 * np.sqrt(np.diag(P)).max())
+    push_all(ring, sensors[500:1000])
+    loop.poll()
+    loop.flush()
+    est = estimates(events)
+    assert est["mask"][-1] == 0b1111 and est["mask"][0] == 0b0110
+    kinds = [p["event"] for k, p in events if k == "event"]
+    assert kinds == ["sensors", "observer"]
+
+
+def test_a_full_ring_counts_overflows_and_keeps_the_oldest(sensors):
+    ring = SampleRing(16)
+    v = rows(sensors)
+    ok = [ring.push(k, int(sensors["t_ns"][k]), k, v[k]) for k in range(20)]
+    assert ok == [True] * 16 + [False] * 4 and ring.overflows == 4
+    assert [int(ring.seq[ring.slot(k)]) for k in range(16)] == list(range(16))
+    ring.release(16)
+    assert len(ring) == 0 and ring.push(1, 1, 20, v[0])
