@@ -4,10 +4,10 @@ Symbols: z the measured channels (s1, s2, gyro1, gyro2), u the pressures (inputs
 time (ns). Order: samples leave a small reorder buffer (a heap on the sequence number) as soon
 as they are next in line, or when they have waited ``reorder_ms`` for a missing predecessor;
 anything at or below the last processed number is late and dropped. dt comes from the sensor
-timestamps; a sample whose time does not advance, or advances by more than four times what
-its sequence step says (plus 10 ms), is dropped as a bad time (after ``BAD_TIME_RESTART`` of
-them in a row the filter restarts: the sender's clock jumped); a silence longer than
-``max_gap_s`` restarts the filter at that sample.
+timestamps; a sample whose time does not advance, or advances by more than four times or less
+than a quarter of what its sequence step says (give or take 10 ms), is dropped as a bad time
+(after ``BAD_TIME_RESTART`` of them in a row the filter restarts: the sender's clock jumped);
+a silence longer than ``max_gap_s`` restarts the filter at that sample.
 """
 
 from __future__ import annotations
@@ -164,7 +164,7 @@ class EstimationLoop:
         if self.started:
             dt_ns = t - self.last_t
             expect = (seq - self.last_seq) * self.period_ns
-            if dt_ns <= 0 or dt_ns > 4 * expect + 10_000_000:
+            if dt_ns <= 0 or not expect // 4 - 10_000_000 <= dt_ns <= 4 * expect + 10_000_000:
                 self.stats["bad_time"] += 1
                 self.bad_run += 1
                 if self.bad_run >= BAD_TIME_RESTART:

@@ -27,21 +27,33 @@ def new_counters() -> dict[str, int]:
 
 
 class SequenceTracker:
-    """Classifies arriving sequence numbers against a window of the most recent ones."""
+    """Classifies arriving sequence numbers against a window of the most recent ones.
+
+    A number more than ``window`` away from the highest seen is passed on untracked, so one
+    corrupt number cannot derail the bookkeeping; a second one that follows it (within
+    ``CONFIRM``) shows the sender really jumped or started over: tracking restarts there.
+    """
+
+    CONFIRM = 16
 
     def __init__(self, window: int = 4096):
         self.window = window
         self.seen = np.full(window, -1, np.int64)
         self.highest = -1
+        self.candidate = -1
 
     def check(self, seq: int, counters: dict[str, int]) -> bool:
         """Count what ``seq`` is; False for a duplicate (drop it), True to pass it on."""
         w = self.window
-        if self.highest >= 0 and seq < self.highest - w:
-            # far below anything recent: the sender restarted its numbering
-            counters["restarts"] += 1
-            self.seen[:] = -1
-            self.highest = -1
+        if self.highest >= 0 and not self.highest - w <= seq <= self.highest + w:
+            if self.candidate >= 0 and 0 < seq - self.candidate <= self.CONFIRM:
+                counters["restarts"] += 1
+                self.seen[:] = -1
+                self.highest = -1
+            else:
+                self.candidate = seq
+                return True
+        self.candidate = -1
         slot = seq % w
         if self.seen[slot] == seq:
             counters["duplicates"] += 1
@@ -50,8 +62,7 @@ class SequenceTracker:
         if self.highest < 0:
             self.highest = seq
         elif seq > self.highest:
-            if seq > self.highest + 1:
-                counters["gaps"] += min(seq - self.highest - 1, w)
+            counters["gaps"] += seq - self.highest - 1
             self.highest = seq
         else:
             counters["out_of_order"] += 1

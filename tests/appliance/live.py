@@ -1,0 +1,110 @@
+"""Helpers for tests that run the appliance as a user does: a `boomstate run` process."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from appliance.framing import ControlClient
+from appliance.types import CHANNELS
+from drivers.twin import TwinSettings, TwinSource
+from drivers.udp_wire import encode
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class RunningAppliance:
+    """`boomstate run` on a free UDP port, recording into ``tmp/rec``."""
+
+    def __init__(self, tmp: Path, *args: str):
+        self.port = free_udp_port()
+        self.sock_path = str(tmp / "control.sock")
+        self.rec_dir = tmp / "rec"
+        self.log = (tmp / "run.log").open("w+")
+        cmd = [sys.executable, "-m", "appliance.cli", "run", "--udp", f"127.0.0.1:{self.port}",
+               "--socket", self.sock_path, "--record", str(self.rec_dir), *args]
+        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.client = self._connect()
+        self.tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def _connect(self, timeout: float = 240.0) -> ControlClient:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the appliance exited: {self.output()}")
+            if os.path.exists(self.sock_path):
+                try:
+                    return ControlClient(self.sock_path)
+                except OSError:
+                    pass
+            time.sleep(0.05)
+        raise TimeoutError(f"no control socket: {self.output()}")
+
+    def output(self) -> str:
+        if self.log.closed:
+            return self.text
+        self.log.flush()
+        self.log.seek(0)
+        return self.log.read()
+
+    def send(self, data: bytes) -> None:
+        self.tx.sendto(data, ("127.0.0.1", self.port))
+
+    def snapshot(self) -> dict:
+        return self.client.request("snapshot")["snapshot"]
+
+    def wait_processed(self, n: int, timeout: float = 20.0) -> dict:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            s = self.snapshot()
+            if s["loop"]["processed"] >= n:
+                return s
+            time.sleep(0.05)
+        raise TimeoutError(f"processed {s['loop']['processed']} of {n}")
+
+    def stop(self, sig=signal.SIGTERM, timeout: float = 20.0) -> int:
+        self.client.close()
+        self.proc.send_signal(sig)
+        rc = self.proc.wait(timeout)
+        self.tx.close()
+        self.text = self.output()
+        self.log.close()
+        return rc
+
+    def recording(self) -> Path:
+        files = sorted(self.rec_dir.glob("*.mcap"))
+        assert len(files) == 1, files
+        return files[0]
+
+
+def twin_samples(n: int, seed: int = 1):
+    s, _ = TwinSource(TwinSettings(seed=seed)).read(n)
+    return s, np.column_stack([s[c] for c in CHANNELS])
+
+
+def send_paced(app: RunningAppliance, s, vals, start: int, stop: int, rate_hz=1000.0,
+               batch: int = 1) -> None:
+    """Samples start..stop at ``rate_hz`` (batches of ``batch``), as a sensor would."""
+    t0 = time.monotonic()
+    for k in range(start, stop, batch):
+        j = min(k + batch, stop)
+        data = (encode(int(s["seq"][k]), int(s["t_ns"][k]), vals[k], True) if j - k == 1
+                else encode(int(s["seq"][k]), s["t_ns"][k:j], vals[k:j], True))
+        app.send(data)
+        due = t0 + (j - start) / rate_hz
+        while time.monotonic() < due:
+            time.sleep(0.0002)
