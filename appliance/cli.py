@@ -241,10 +241,31 @@ def cmd_estimate(a: argparse.Namespace) -> int:
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
+    if a.live:
+        return _bench_live(a)
     from appliance.bench import REFERENCE, bench_ukf, format_bench
 
     r = bench_ukf(a.recording or REFERENCE, a.sensors, a.repeats, pf=not a.no_pf)
     print(json.dumps(r, indent=2) if a.json else format_bench(r))
+    return 0
+
+
+def _bench_live(a: argparse.Namespace) -> int:
+    from appliance.bench_live import bench_live_can, bench_live_udp, format_live
+
+    runs = [("udp", "ukf"), ("can", "ukf"), ("udp", "pf")] if a.path == "all" else \
+        [(a.path, a.observer)]
+    results = []
+    print(f"boomstate bench --live: the twin at 1 kHz into the appliance, {a.duration:g} s each, "
+          "recording on", file=sys.stderr)
+    for path, observer in runs:
+        r = (bench_live_udp(a.duration, observer, a.particles, a.batch) if path == "udp"
+             else bench_live_can(a.duration, observer, a.particles))
+        results.append(r)
+        if not a.json:
+            print(format_live(r), flush=True)
+    if a.json:
+        print(json.dumps(results, indent=2))
     return 0
 
 
@@ -319,6 +340,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--repeats", type=int, default=7, choices=range(1, 1001),
                     metavar="N", help="repeats per timing (default 7)")
     sp.add_argument("--no-pf", action="store_true", help="leave out the particle filter rows")
+    sp.add_argument("--live", action="store_true",
+                    help="the live appliance: twin -> UDP/CAN -> appliance, with recording")
+    sp.add_argument("--path", choices=["all", "udp", "can"], default="all",
+                    help="--live: which runs (default all: UDP+UKF, CAN+UKF, UDP+PF)")
+    sp.add_argument("--observer", choices=["ukf", "pf"], default="ukf",
+                    help="--live with --path udp|can: the observer")
+    sp.add_argument("--particles", type=_count, default=1024, help="--live: PF particles")
+    sp.add_argument("--batch", type=int, default=1, choices=range(1, 65), metavar="K",
+                    help="--live: samples per datagram")
+    sp.add_argument("--duration", type=_positive, default=60.0,
+                    help="--live: seconds per run (default 60)")
     sp.set_defaults(func=cmd_bench)
 
     sp = sub.add_parser("demo", help="simulate the cycle, record it and report on it")

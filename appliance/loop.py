@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import heapq
 import math
+import os
 import queue
+import selectors
 import threading
 import time
 from collections.abc import Callable
@@ -52,7 +54,8 @@ class EstimationLoop:
     def __init__(self, ring: SampleRing, counters: dict[str, int], observer, mask: np.ndarray,
                  settings: LoopSettings = LoopSettings(),
                  sink: Callable[[str, object], None] | None = None,
-                 on_estimate: Callable[[EstimationLoop], None] | None = None):
+                 on_estimate: Callable[[EstimationLoop], None] | None = None,
+                 pump=None):
         self.ring, self.counters, self.settings = ring, counters, settings
         self.observer = observer
         self.mask = np.array(mask, dtype=np.bool_)
@@ -79,6 +82,17 @@ class EstimationLoop:
         self.x = np.full(4, np.nan)
         self.sigma = np.full(4, np.nan)
         self.t_ns, self.seq, self.nis, self.flags = 0, -1, math.nan, 0
+        # a source with a file descriptor and pump() (UDP) is read on this thread: no hand-over
+        # between threads (a GIL switch and a wake-up per sample); others push from their own
+        self.pump = pump
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        self._sel = selectors.DefaultSelector()
+        self._sel.register(self._wake_r, selectors.EVENT_READ)
+        if pump is not None:
+            self._sel.register(pump.fileno(), selectors.EVENT_READ)
+        else:
+            ring.notify = self.wake  # a source thread's push wakes the loop
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="estimator", daemon=True)
 
@@ -87,13 +101,27 @@ class EstimationLoop:
     def start(self) -> None:
         self._thread.start()
 
+    def command(self, cmd: tuple) -> None:
+        """Queue a command for the loop's thread and wake it (see ``apply``)."""
+        self.commands.put(cmd)
+        self.wake()
+
+    def wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"!")
+        except BlockingIOError:
+            pass  # the pipe is full of wake-ups already
+
     def stop(self) -> None:
         """Stop the thread after its current step, then hand on the partly filled blocks."""
         self._stop.set()
-        self.ring.ready.set()
+        self.wake()
         if self._thread.is_alive():
             self._thread.join(timeout=5.0)
         self.flush()
+        self._sel.close()
+        os.close(self._wake_r)
+        os.close(self._wake_w)
 
     def flush(self) -> None:
         if self.samples_block.n:
@@ -103,8 +131,11 @@ class EstimationLoop:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            self.ring.ready.wait(self._wait_s())
-            self.ring.ready.clear()
+            for key, _ in self._sel.select(self._wait_s()):
+                if key.fd == self._wake_r:
+                    _drain(self._wake_r)
+            if self.pump is not None:
+                self.pump.pump()
             self.poll()
 
     def _wait_s(self) -> float:
@@ -259,3 +290,11 @@ class EstimationLoop:
             self.sink("event", {"event": "reset", "seq": at})
         else:
             raise ValueError(f"unknown loop command {kind!r}")
+
+
+def _drain(fd: int) -> None:
+    try:
+        while os.read(fd, 4096):
+            pass
+    except BlockingIOError:
+        pass

@@ -8,6 +8,7 @@ its blocks, and the recorder finishes the file.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import sys
@@ -86,7 +87,8 @@ class Appliance:
         self.loop = EstimationLoop(self.ring, self.source.counters, self.observer,
                                    parse_sensor_set(cfg["observer.sensors"]), settings,
                                    sink=self.recorder.put if self.recorder else None,
-                                   on_estimate=self.sender)
+                                   on_estimate=self.sender,
+                                   pump=self.source if hasattr(self.source, "pump") else None)
         self.control = ControlServer(cfg["control.socket"], self.snapshot, self.command,
                                      cfg["control.max_snapshot_hz"])
         self.started_ns = time.monotonic_ns()
@@ -118,13 +120,19 @@ class Appliance:
 
     def start(self) -> None:
         sys.setswitchinterval(2e-4)  # a waiting loop thread gets the GIL within 0.2 ms
+        # everything built so far (numba, the observer, the model) lives as long as the
+        # process: keep it out of the collector, whose full passes would otherwise walk
+        # hundreds of thousands of objects and stall the loop for milliseconds
+        gc.collect()
+        gc.freeze()
         if self.recorder:
             self.recorder.start(recording=self.cfg["record.enabled"])
             self.event({"event": "start", "observer": describe_observer(self.observer),
                         "sensors": self.cfg["observer.sensors"]})
         self.loop.start()
         self.control.start()
-        self.source.start()
+        if self.loop.pump is None:
+            self.source.start()  # a source the loop does not read itself has its own thread
         log.info("ready: %s -> %s, sensors %s, control socket %s", self.source.name,
                  describe_observer(self.observer)["observer"], self.cfg["observer.sensors"],
                  self.cfg["control.socket"])
@@ -214,7 +222,7 @@ class Appliance:
                 mask = parse_sensor_set(text)
             except BoomstateError as e:  # an unknown channel
                 raise ValueError(str(e)) from None
-            self.loop.commands.put(("sensors", mask))
+            self.loop.command(("sensors", mask))
             return {"sensors": format_sensor_set(mask)}
         if cmd == "set_observer":
             kind = m.get("observer")
@@ -226,10 +234,10 @@ class Appliance:
             except BoomstateError as e:  # a bad particle count, seed or backend
                 raise ValueError(str(e)) from None
             desc = describe_observer(obs)
-            self.loop.commands.put(("observer", obs, desc))
+            self.loop.command(("observer", obs, desc))
             return desc
         if cmd == "reset":
-            self.loop.commands.put(("reset",))
+            self.loop.command(("reset",))
             return {}
         if cmd == "record":
             action = m.get("action")

@@ -17,6 +17,8 @@ from drivers.udp_wire import MAX_BATCH, MAX_DATAGRAM, WireError, decode
 
 #: called with (receive time ns, datagram bytes) for every datagram, good or bad
 RawSink = Callable[[int, bytes], None]
+#: datagrams read per pump() at most, so a flood cannot keep the consumer from its samples
+PUMP_MAX = 256
 
 
 def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
@@ -33,7 +35,8 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]
 
 
 class UdpSource:
-    """Binds ``host:port`` and decodes every datagram on its own thread into ``ring``.
+    """Binds ``host:port`` and decodes every datagram into ``ring``: on its own thread after
+    ``start()``, or on the consumer's thread through ``pump()``.
 
     ``allow``: sender addresses accepted (None: any). ``raw_sink`` sees every datagram as it
     arrived (the recorder). Counters: see drivers.base.new_counters.
@@ -60,6 +63,8 @@ class UdpSource:
         self.address = self.sock.getsockname()[:2]
         self._t = np.zeros(MAX_BATCH, np.int64)
         self._v = np.full((MAX_BATCH, NCH), np.nan)
+        self._buf = bytearray(MAX_DATAGRAM + 1)
+        self._view = memoryview(self._buf)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="udp-source", daemon=True)
 
@@ -85,6 +90,27 @@ class UdpSource:
                 continue
             now = time.monotonic_ns()
             self.handle(now, bytes(view[:n]), peer[0])
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def pump(self) -> int:
+        """Read every datagram waiting in the socket, without blocking (for a consumer that
+        reads the source on its own thread instead of start()); returns how many."""
+        if self.sock.gettimeout() != 0.0:
+            self.sock.setblocking(False)
+        n = 0
+        while n < PUMP_MAX:
+            try:
+                k, peer = self.sock.recvfrom_into(self._buf)
+            except (BlockingIOError, InterruptedError):
+                return n
+            except OSError as e:
+                self.last_error = str(e)
+                return n
+            self.handle(time.monotonic_ns(), bytes(self._view[:k]), peer[0])
+            n += 1
+        return n
 
     def handle(self, recv_ns: int, data: bytes, sender: str) -> None:
         """One datagram: count it, record it, decode it into the ring (or count why not)."""

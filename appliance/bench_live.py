@@ -1,0 +1,159 @@
+"""``boomstate bench --live``: the twin in real time into a running appliance, then the figures.
+
+UDP: `boomstate run` in its own process, the twin played to it over loopback by this one; the
+appliance's CPU time comes from /proc. CAN: python-can's virtual bus lives inside one process,
+so the appliance runs here and the twin plays from a thread whose own CPU time is taken off
+the process's. Latency (receipt to estimate) and deadline misses
+come from the recording, which holds every step's latency.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from appliance.framing import ControlClient
+from appliance.live_recording import read_live_recording
+from appliance.player import Player, udp_sender
+from drivers.twin import TwinSettings
+
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_s(stat_path: str) -> float:
+    fields = Path(stat_path).read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICK  # utime + stime
+
+
+def _wait_socket(path: str, proc=None, timeout: float = 300.0) -> ControlClient:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError("the appliance exited before it was ready")
+        if os.path.exists(path):
+            try:
+                return ControlClient(path)
+            except OSError:
+                pass
+        time.sleep(0.05)
+    raise TimeoutError("the appliance did not open its control socket")
+
+
+def _settle(client: ControlClient, expect: int, timeout: float = 10.0) -> dict:
+    t0 = time.monotonic()
+    while True:
+        snap = client.request("snapshot")["snapshot"]
+        if snap["loop"]["processed"] >= expect or time.monotonic() - t0 > timeout:
+            return snap
+        time.sleep(0.05)
+
+
+def _report(path: str, observer: str, duration_s: float, sent: int, snap: dict, cpu_s: float,
+            rec_dir: Path) -> dict:
+    files = sorted(rec_dir.glob("*.mcap"))
+    rec = read_live_recording(files[-1])
+    lat = rec.estimates["latency_us"].astype(np.float64)
+    size = sum(f.stat().st_size for f in files)
+    c = snap["counters"]
+    arrived = c["samples"] - c["duplicates"]
+    return {
+        "path": path, "observer": observer, "duration_s": duration_s, "sent": sent,
+        "arrived": arrived, "estimated": len(rec.estimates["seq"]),
+        "lost_in_appliance": arrived - c["late"] - len(rec.estimates["seq"]),
+        "latency_p50_us": float(np.percentile(lat, 50)),
+        "latency_p99_us": float(np.percentile(lat, 99)),
+        "latency_max_us": float(lat.max()),
+        "deadline_misses": int(np.count_nonzero(lat > 1000)),
+        "compute_p50_us": snap["timing"]["compute_p50_us"],
+        "compute_p99_us": snap["timing"]["compute_p99_us"],
+        "cpu_percent_of_one_core": 100.0 * cpu_s / duration_s,
+        "recording_mb_per_min": size / 1e6 / (duration_s / 60.0),
+        "counters": c,
+    }
+
+
+def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: int = 1024,
+                   batch: int = 1) -> dict:
+    with tempfile.TemporaryDirectory(prefix="boomstate-bench-") as tmp:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        s.close()
+        sock, rec_dir = f"{tmp}/control.sock", Path(tmp) / "rec"
+        cmd = [sys.executable, "-m", "appliance.cli", "run", "--udp", f"127.0.0.1:{port}",
+               "--socket", sock, "--record", str(rec_dir), "--observer", observer,
+               "--sensors", "gyro1,s2"]
+        if observer == "pf":
+            cmd += ["--particles", str(particles)]
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            client = _wait_socket(sock, proc)
+            send, close, _ = udp_sender(f"127.0.0.1:{port}", single_float=True)
+            player = Player(TwinSettings(), send, batch)
+            cpu0 = _cpu_s(f"/proc/{proc.pid}/stat")
+            player.play(duration_s)
+            close()
+            snap = _settle(client, player.sent * batch)
+            cpu = _cpu_s(f"/proc/{proc.pid}/stat") - cpu0
+            client.close()
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(30)
+        return _report("udp", observer, duration_s, player.sent * batch, snap, cpu, rec_dir)
+
+
+def bench_live_can(duration_s: float = 60.0, observer: str = "ukf",
+                   particles: int = 1024) -> dict:
+    from appliance.config import load_config
+    from appliance.runtime import Appliance
+    from drivers.can import can_sender
+
+    with tempfile.TemporaryDirectory(prefix="boomstate-bench-") as tmp:
+        sock, rec_dir = f"{tmp}/control.sock", Path(tmp) / "rec"
+        over = {"input.can": "virtual:boomstate-bench", "control.socket": sock,
+                "record.dir": str(rec_dir), "observer.kind": observer,
+                "observer.sensors": "gyro1,s2"}
+        if observer == "pf":
+            over["observer.particles"] = particles
+        app = Appliance(load_config(None, over))
+        send, close, _ = can_sender("virtual:boomstate-bench", 1000.0)
+        player = Player(TwinSettings(), send, 1)
+        sender_cpu = []
+
+        def play():
+            t0 = time.thread_time()
+            player.play(duration_s)
+            sender_cpu.append(time.thread_time() - t0)
+
+        app.start()
+        try:
+            client = _wait_socket(sock)
+            t = threading.Thread(target=play, name="twin")
+            cpu0 = _cpu_s("/proc/self/stat")
+            t.start()
+            t.join()
+            close()
+            cpu = _cpu_s("/proc/self/stat") - cpu0 - sender_cpu[0]
+            snap = _settle(client, player.sent)
+            client.close()
+        finally:
+            app.stop()
+        return _report("can", observer, duration_s, player.sent, snap, cpu, rec_dir)
+
+
+def format_live(r: dict) -> str:
+    return (f"  {r['path']:3s} {r['observer']:3s}: {r['estimated']} of {r['arrived']} arrived "
+            f"samples estimated ({r['lost_in_appliance']} lost inside), latency p50 "
+            f"{r['latency_p50_us']:.0f} us, p99 {r['latency_p99_us']:.0f} us, max "
+            f"{r['latency_max_us']:.0f} us, {r['deadline_misses']} over 1 ms; compute p50 "
+            f"{r['compute_p50_us']:.1f} us; CPU {r['cpu_percent_of_one_core']:.1f}% of a core; "
+            f"recording {r['recording_mb_per_min']:.2f} MB/min")
