@@ -17,6 +17,7 @@ import sys
 import tempfile
 import threading
 import time
+import tty
 from pathlib import Path
 
 import numpy as np
@@ -111,21 +112,35 @@ def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: i
         return _report("udp", observer, duration_s, player.sent * batch, snap, cpu, rec_dir)
 
 
-def bench_live_can(duration_s: float = 60.0, observer: str = "ukf",
-                   particles: int = 1024) -> dict:
+def bench_live_can(duration_s: float = 60.0, observer: str = "ukf", particles: int = 1024,
+                   bus: str = "virtual") -> dict:
+    """CAN on python-can's virtual bus, or ``bus="slcan"``: an slcan adapter emulated on a
+    pseudo-terminal (the twin writes the adapter's ASCII frames; python-can's slcan interface
+    reads them from the terminal, as from a USB-serial adapter)."""
     from appliance.config import load_config
     from appliance.runtime import Appliance
     from drivers.can import can_sender
 
+    pty_fds = None
+    if bus == "slcan":
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        pty_fds = (master, slave)
+        where = f"slcan:{os.ttyname(slave)}"
+    else:
+        where = "virtual:boomstate-bench"
     with tempfile.TemporaryDirectory(prefix="boomstate-bench-") as tmp:
         sock, rec_dir = f"{tmp}/control.sock", Path(tmp) / "rec"
-        over = {"input.can": "virtual:boomstate-bench", "control.socket": sock,
+        over = {"input.can": where, "control.socket": sock,
                 "record.dir": str(rec_dir), "observer.kind": observer,
                 "observer.sensors": "gyro1,s2"}
         if observer == "pf":
             over["observer.particles"] = particles
         app = Appliance(load_config(None, over))
-        send, close, _ = can_sender("virtual:boomstate-bench", 1000.0)
+        if pty_fds is None:
+            send, close, _ = can_sender(where, 1000.0)
+        else:
+            send, close = slcan_adapter(pty_fds)
         player = Player(TwinSettings(), send, 1)
         sender_cpu = []
 
@@ -141,17 +156,48 @@ def bench_live_can(duration_s: float = 60.0, observer: str = "ukf",
             cpu0 = _cpu_s("/proc/self/stat")
             t.start()
             t.join()
-            close()
             cpu = _cpu_s("/proc/self/stat") - cpu0 - sender_cpu[0]
             snap = _settle(client, player.sent)
             client.close()
         finally:
             app.stop()
-        return _report("can", observer, duration_s, player.sent, snap, cpu, rec_dir)
+            close()
+        return _report(f"can/{bus}", observer, duration_s, player.sent, snap, cpu, rec_dir)
+
+
+def slcan_adapter(fds: tuple[int, int]):
+    """(send, close) writing one cycle's frames as an slcan adapter would ("tIIILDD..\\r")."""
+    from drivers.can_layout import load_layout
+
+    layout = load_layout()
+    ids = sorted(layout.frames)
+    master = fds[0]
+    os.set_blocking(master, False)
+
+    def send(seq: int, t_ns: np.ndarray, values: np.ndarray) -> None:
+        out = []
+        for k in range(len(t_ns)):
+            for fid in ids:
+                data = layout.encode(fid, (seq + k) & 0xFF, values[k])
+                out.append(f"t{fid:03X}{len(data)}{data.hex().upper()}\r")
+        try:
+            os.write(master, "".join(out).encode())
+        except BlockingIOError:
+            pass  # the terminal's buffer is full: frames lost, as on an overrun adapter
+        try:
+            os.read(master, 4096)  # whatever the interface wrote to its adapter
+        except BlockingIOError:
+            pass
+
+    def close() -> None:
+        for fd in fds:
+            os.close(fd)
+
+    return send, close
 
 
 def format_live(r: dict) -> str:
-    return (f"  {r['path']:3s} {r['observer']:3s}: {r['estimated']} of {r['arrived']} arrived "
+    return (f"  {r['path']:10s} {r['observer']:3s}: {r['estimated']} of {r['arrived']} arrived "
             f"samples estimated ({r['lost_in_appliance']} lost inside), latency p50 "
             f"{r['latency_p50_us']:.0f} us, p99 {r['latency_p99_us']:.0f} us, max "
             f"{r['latency_max_us']:.0f} us, {r['deadline_misses']} over 1 ms; compute p50 "

@@ -253,14 +253,15 @@ def cmd_bench(a: argparse.Namespace) -> int:
 def _bench_live(a: argparse.Namespace) -> int:
     from appliance.bench_live import bench_live_can, bench_live_udp, format_live
 
-    runs = [("udp", "ukf"), ("can", "ukf"), ("udp", "pf")] if a.path == "all" else \
-        [(a.path, a.observer)]
+    runs = [("udp", "ukf"), ("can", "ukf"), ("slcan", "ukf"), ("udp", "pf")] \
+        if a.path == "all" else [(a.path, a.observer)]
     results = []
     print(f"boomstate bench --live: the twin at 1 kHz into the appliance, {a.duration:g} s each, "
           "recording on", file=sys.stderr)
     for path, observer in runs:
         r = (bench_live_udp(a.duration, observer, a.particles, a.batch) if path == "udp"
-             else bench_live_can(a.duration, observer, a.particles))
+             else bench_live_can(a.duration, observer, a.particles,
+                                 "virtual" if path == "can" else "slcan"))
         results.append(r)
         if not a.json:
             print(format_live(r), flush=True)
@@ -342,8 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-pf", action="store_true", help="leave out the particle filter rows")
     sp.add_argument("--live", action="store_true",
                     help="the live appliance: twin -> UDP/CAN -> appliance, with recording")
-    sp.add_argument("--path", choices=["all", "udp", "can"], default="all",
-                    help="--live: which runs (default all: UDP+UKF, CAN+UKF, UDP+PF)")
+    sp.add_argument("--path", choices=["all", "udp", "can", "slcan"], default="all",
+                    help="--live: which runs (default all: UDP, CAN on the virtual bus and on "
+                         "slcan over a pseudo-terminal with the UKF, UDP with the PF)")
     sp.add_argument("--observer", choices=["ukf", "pf"], default="ukf",
                     help="--live with --path udp|can: the observer")
     sp.add_argument("--particles", type=_count, default=1024, help="--live: PF particles")

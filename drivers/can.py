@@ -164,7 +164,10 @@ class CanSource:
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
         self.assembler.close()
-        self.bus.shutdown()
+        try:
+            self.bus.shutdown()
+        except (can.CanError, OSError) as e:  # the adapter is gone already (unplugged)
+            self.last_error = str(e)
 
 
 def can_sender(target: str, rate_hz: float, bus: can.BusABC | None = None):
