@@ -6,6 +6,7 @@ from pathlib import Path
 
 from appliance.csvfile import read_csv, write_csv
 from appliance.errors import RecordingError
+from appliance.live_recording import as_recording, is_live_recording, read_live_recording
 from appliance.recording import Recording, read_recording, write_recording
 
 
@@ -17,10 +18,17 @@ def _kind(path: Path) -> str:
 
 
 def load(path: str | Path) -> Recording:
-    """Read a recording, MCAP or CSV by its extension."""
+    """Read a recording, MCAP or CSV by its extension (an appliance recording: its decoded
+    samples)."""
     path = Path(path)
     if _kind(path) == ".csv":
         return read_csv(path)
+    if is_live_recording(path):
+        rec = as_recording(read_live_recording(path))
+        if rec.sensors.shape[0] == 0:
+            raise RecordingError(f"{path}: the appliance recorded no samples"
+                                 + (" (the file is cut off)" if rec.truncated else ""))
+        return rec
     return read_recording(path)
 
 

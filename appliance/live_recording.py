@@ -7,6 +7,7 @@ record and marked ``truncated``; a damaged one (bad CRC, broken record) is an er
 from __future__ import annotations
 
 import json
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,6 +18,9 @@ from mcap.stream_reader import StreamReader
 
 from appliance.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, decode_block, decode_raw
 from appliance.errors import RecordingError
+from appliance.recorder import PROFILE
+from appliance.recording import Recording
+from appliance.types import CHANNELS, SENSOR_DTYPE
 
 
 @dataclass
@@ -100,3 +104,32 @@ def _message(rec: LiveRecording, blocks: dict, topic: str | None, data: bytes) -
         rec.events.append(json.loads(data))
     elif topic == "/diagnostics":
         rec.diagnostics.append(json.loads(data))
+
+
+def is_live_recording(path: str | Path) -> bool:
+    """Whether an MCAP file was written by the appliance (its header's profile)."""
+    try:
+        with Path(path).open("rb") as fh:
+            head = fh.read(8 + 9 + 4 + 64)
+    except OSError:
+        return False
+    if len(head) < 21 or head[8] != 0x01:
+        return False
+    (n,) = struct.unpack_from("<I", head, 17)
+    return head[21:21 + n] == PROFILE.encode()
+
+
+def as_recording(rec: LiveRecording) -> Recording:
+    """The decoded samples as an ordinary recording (one row per sequence number, in order),
+    so ``info``, ``convert`` and ``estimate`` work on what the appliance recorded."""
+    s = rec.samples
+    seq, first = np.unique(s["seq"], return_index=True)
+    rows = np.zeros(len(seq), dtype=SENSOR_DTYPE)
+    rows["t_ns"], rows["seq"] = s["t_ns"][first], seq
+    for i, c in enumerate(CHANNELS):
+        rows[c] = s["values"][first, i]
+    topics = {"/samples": len(s["seq"]), "/estimates": len(rec.estimates["seq"]),
+              "/raw/udp": len(rec.raw_udp), "/raw/can": len(rec.raw_can),
+              "/events": len(rec.events), "/diagnostics": len(rec.diagnostics)}
+    return Recording(sensors=rows, metadata=rec.metadata, truncated=rec.truncated,
+                     topics={k: v for k, v in topics.items() if v})

@@ -102,8 +102,8 @@ class Recorder:
         """"start", "stop" or "rotate": carried out on the recorder's thread."""
         if what not in ("start", "stop", "rotate"):
             raise ValueError(f"unknown recorder command {what!r}")
-        if what == "start":
-            self.recording = True
+        if what in ("start", "stop"):  # from now on, puts are kept or dropped
+            self.recording = what == "start"
         self._control.append(what)
 
     def state(self) -> dict:
@@ -151,7 +151,6 @@ class Recorder:
         if what == "start" and self._w is None:
             self._open()
         elif what == "stop":
-            self.recording = False
             self._write_pending()
             self._close()
         elif what == "rotate" and self._w is not None:
@@ -161,10 +160,8 @@ class Recorder:
 
     def _open(self) -> None:
         stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
-        path = self.directory / f"boomstate-{stamp}.mcap"
-        k = 1
-        while path.exists():
-            path = self.directory / f"boomstate-{stamp}-{k}.mcap"
+        k = 0  # names sort in the order written: time, then a counter within the second
+        while (path := self.directory / f"boomstate-{stamp}-{k:03d}.mcap").exists():
             k += 1
         self._fh = path.open("wb")
         w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=4 << 20)

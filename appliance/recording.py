@@ -77,6 +77,7 @@ class Recording:
     truth: np.ndarray | None = None
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: bool = False  # read from a file that was cut off (power loss)
+    topics: dict[str, int] = field(default_factory=dict)  # message counts, when not /sensors
 
 
 def _encode(rows: np.ndarray) -> list[bytes]:

@@ -26,8 +26,8 @@ def summarise(rec: Recording) -> dict:
         "rate_hz": 1e9 / period_ns if n > 1 else float("nan"),
         "gaps": gaps,
         "absent": {c: int(np.isnan(s[c]).sum()) for c in CHANNELS},
-        "topics": {"/sensors": n, **({"/truth": int(rec.truth.shape[0])}
-                                     if rec.truth is not None else {})},
+        "topics": rec.topics or {"/sensors": n, **({"/truth": int(rec.truth.shape[0])}
+                                                   if rec.truth is not None else {})},
         "metadata": rec.metadata,
         "truncated": rec.truncated,
     }

@@ -10,9 +10,15 @@ import msgpack
 import numpy as np
 import pytest
 
+from appliance.cli import main
+from appliance.files import load
 from appliance.live_recording import read_live_recording
 from appliance.types import CHANNELS
 from drivers.udp_wire import encode
+from observers.estimate import estimate
+from observers.params import load_params
+from observers.tuning import load_tuning
+from observers.ukf import Ukf, parse_sensor_set
 from tests.appliance.live import RunningAppliance, send_paced, twin_samples
 
 
@@ -54,9 +60,16 @@ def test_run_estimates_every_sample_obeys_commands_and_finishes_its_file(tmp_pat
     assert events[0] == "start" and "sensors" in events and events[-1] == "stop"
     assert rec.diagnostics and "timing" in rec.diagnostics[-1]
     assert rec.metadata["config"]["observer.sensors"] == "gyro1,s2"
+    # the same samples estimated from the file give the live estimates, up to the toggle
+    offline = estimate(Ukf(load_params(), load_tuning()), load(app.recording()).sensors,
+                       parse_sensor_set("gyro1,s2"))
+    before = int(np.argmax(masks != 0b0110))
+    assert 1500 <= before < 3000
+    np.testing.assert_array_equal(offline.x[:before].astype(np.float32),
+                                  rec.estimates["x"][:before])
 
 
-def test_kill_9_loses_at_most_the_last_second(tmp_path):
+def test_kill_9_loses_at_most_the_last_second(tmp_path, capsys):
     app = RunningAppliance(tmp_path)
     s, vals = twin_samples(4000)
     try:
@@ -70,6 +83,9 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
     assert 4000 - 1300 <= n <= 4000  # flushed every second (and 0.1 s of queueing)
     np.testing.assert_array_equal(rec.samples["seq"], np.arange(n))
     assert len(rec.estimates["seq"]) >= n - 200
+    assert main(["info", str(app.recording())]) == 0
+    out = capsys.readouterr().out
+    assert "TRUNCATED" in out and f"samples   {n}" in out and "/estimates" in out
 
 
 def bad_datagrams(rng):

@@ -1,0 +1,86 @@
+"""Sources under garbage (hypothesis and plain loops): nothing raises, everything is counted
+and handed to the recorder, and every good sample between the garbage comes through."""
+
+import msgpack
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from appliance.ringbuffer import SampleRing
+from drivers.base import new_counters
+from drivers.can import CycleAssembler
+from drivers.can_layout import load_layout
+from drivers.udp import UdpSource
+from drivers.udp_wire import encode
+
+LAYOUT = load_layout()
+VALS = [1.0, 1.5, 0.1, -0.2, 9e6, 3e6, 3e6, 4e6]
+
+garbage = st.one_of(
+    st.binary(max_size=200),
+    st.binary(min_size=8193, max_size=9000),
+    st.builds(msgpack.packb, st.dictionaries(st.sampled_from(["seq", "t_ns", "s1", "gyro2"]),
+                                             st.one_of(st.none(), st.text(max_size=4),
+                                                       st.floats(), st.booleans(),
+                                                       st.integers(-2**63, -1)))),
+    st.builds(lambda d: d[: len(d) // 2], st.just(encode(5, 5, VALS))),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(garbage, max_size=8), st.integers(1, 5))
+def test_udp_garbage_between_good_samples(bad, every):
+    ring = SampleRing(4096)
+    raw = []
+    src = UdpSource(ring, "127.0.0.1", 0, raw_sink=lambda t, d: raw.append(d))
+    try:
+        sent = 0
+        for k in range(40):
+            src.handle(k, encode(k, k * 10**6, VALS), "127.0.0.1")
+            sent += 1
+            if k % every == 0:
+                for d in bad:
+                    src.handle(k, d, "127.0.0.1")
+                    sent += 1
+    finally:
+        src.close()
+    c = src.counters
+    assert c["received"] == sent == len(raw)
+    assert c["malformed"] == sent - 40  # no garbage here has a valid seq: none decodes
+    assert [int(ring.seq[ring.slot(i)]) for i in range(len(ring))] == list(range(40))
+
+
+def test_a_sender_not_allowed_is_rejected_and_still_recorded():
+    ring = SampleRing(16)
+    raw = []
+    src = UdpSource(ring, "127.0.0.1", 0, allow=["10.0.0.7"],
+                    raw_sink=lambda t, d: raw.append(d))
+    try:
+        src.handle(1, encode(1, 1, VALS), "127.0.0.1")
+        src.handle(2, encode(2, 2, VALS), "10.0.0.7")
+    finally:
+        src.close()
+    assert src.counters["rejected"] == 1 and len(ring) == 1 and len(raw) == 2
+
+
+frames = st.one_of(
+    st.tuples(st.integers(0x103, 0x7FF), st.binary(max_size=8)),        # unknown ids
+    st.tuples(st.sampled_from(sorted(LAYOUT.frames)), st.binary(max_size=4)),  # too short
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(frames, max_size=6))
+def test_can_garbage_between_good_cycles(bad):
+    ring = SampleRing(1024)
+    c = new_counters()
+    a = CycleAssembler(LAYOUT, ring, c)
+    for k in range(300):
+        for fid in sorted(LAYOUT.frames):
+            a.frame(k * 10**6, fid, LAYOUT.encode(fid, k & 0xFF, VALS))
+            for f in bad:
+                a.frame(k * 10**6, *f)
+    assert len(ring) == 300 and c["incomplete"] == 0
+    assert [int(ring.seq[ring.slot(i)]) for i in range(300)] == list(range(300))
+    assert c["unknown"] + c["malformed"] == 900 * len(bad)
+    assert not np.isnan(ring.values[ring.slot(299)]).any()
