@@ -41,6 +41,7 @@ ESTIMATE_COLUMNS = {"t_ns": ((), np.int64, np.int64, True),
                     "mask": ((), np.int64, np.uint8, False),
                     "P": ((4, 4), np.float64, None, False)}
 FORMAT = 1
+PAD_WIDTH = 16  # raw frames up to this long are stored as a padded table (CAN: 8)
 #: float32 columns kept to this many mantissa bits (1/4096 relative: ample for a standard
 #: deviation or an NIS, and the dropped bits are noise that zstd cannot compress)
 MANTISSA_BITS = {"sigma": 12, "nis": 12}
@@ -133,12 +134,21 @@ def decode_block(data: bytes, columns: dict) -> dict[str, np.ndarray]:
 
 
 def encode_raw(recv_ns: list[int], frames: list[bytes], ids: list[int] | None = None) -> bytes:
-    """A batch of raw frames: receive times (delta-coded), lengths, the bytes back to back,
-    and for CAN the arbitration ids."""
+    """A batch of raw frames: receive times (delta-coded), lengths, and the bytes: short
+    frames (CAN) as a zero-padded table stored byte position by byte position (a signal's
+    bytes then lie together), longer ones (datagrams) back to back; for CAN also the ids."""
+    lens = np.array([len(f) for f in frames], np.uint16)
     m = {"format": FORMAT, "rows": len(frames),
          "recv_ns": _shuffle(np.diff(np.array(recv_ns, np.int64), prepend=0)),
-         "len": _shuffle(np.array([len(f) for f in frames], np.uint16)),
-         "data": b"".join(frames)}
+         "len": _shuffle(lens)}
+    width = int(lens.max()) if len(frames) else 0
+    if 0 < width <= PAD_WIDTH:
+        table = np.zeros((len(frames), width), np.uint8)
+        for j, f in enumerate(frames):
+            table[j, :len(f)] = np.frombuffer(f, np.uint8)
+        m["table"] = table.T.tobytes()
+    else:
+        m["data"] = b"".join(frames)
     if ids is not None:
         m["id"] = _shuffle(np.array(ids, np.uint32))
     return msgpack.packb(m)
@@ -150,11 +160,20 @@ def decode_raw(data: bytes) -> tuple[np.ndarray, list[bytes], np.ndarray | None]
     if not isinstance(m, dict) or m.get("format") != FORMAT:
         raise ValueError("not a boomstate raw batch")
     recv = np.cumsum(_unshuffle(m["recv_ns"], np.int64))
-    lens = _unshuffle(m["len"], np.uint16)
-    ends = np.cumsum(lens.astype(np.int64))
-    if len(recv) != len(lens) or (ends[-1] if len(ends) else 0) != len(m["data"]):
-        raise ValueError("a raw batch's lengths do not match its bytes")
-    d = m["data"]
-    frames = [d[e - n:e] for e, n in zip(ends.tolist(), lens.tolist(), strict=True)]
+    lens = _unshuffle(m["len"], np.uint16).tolist()
+    if len(recv) != len(lens):
+        raise ValueError("a raw batch has as many lengths as receive times")
+    if "table" in m:
+        width = max(lens) if lens else 0
+        if len(m["table"]) != width * len(lens):
+            raise ValueError("a raw batch's table does not match its lengths")
+        table = np.frombuffer(m["table"], np.uint8).reshape(width, -1).T
+        frames = [table[j, :n].tobytes() for j, n in enumerate(lens)]
+    else:
+        d = m["data"]
+        ends = np.cumsum(np.array(lens, np.int64)).tolist()
+        if (ends[-1] if ends else 0) != len(d):
+            raise ValueError("a raw batch's lengths do not match its bytes")
+        frames = [d[e - n:e] for e, n in zip(ends, lens, strict=True)]
     ids = _unshuffle(m["id"], np.uint32) if "id" in m else None
     return recv, frames, ids

@@ -30,6 +30,7 @@ from appliance.timing import StepTimes
 from appliance.types import CHANNELS
 
 BAD_TIME_RESTART = 50
+STALE_CHECK_NS = 10_000_000
 NM = 4  # measured channels come first in CHANNELS, pressures after
 
 
@@ -78,6 +79,7 @@ class EstimationLoop:
         self.z = np.full(NM, np.nan)
         self.last_seen = np.full(len(CHANNELS), -(2**62), np.int64)
         self.stale = np.zeros(len(CHANNELS), np.bool_)
+        self._stale_due = -(2**62)
         self.present = np.zeros(NM, np.bool_)
         self.x = np.full(4, np.nan)
         self.sigma = np.full(4, np.nan)
@@ -205,8 +207,10 @@ class EstimationLoop:
                 self._restart(f"a gap of {dt_ns / 1e9:.3f} s")
         self.bad_run = 0
         finite = np.isfinite(vals)
-        self.last_seen[finite] = t
-        self._update_stale(t)
+        np.copyto(self.last_seen, t, where=finite)
+        if t >= self._stale_due:  # timeouts are checked every 10 ms of sensor time
+            self._stale_due = t + STALE_CHECK_NS
+            self._update_stale(t)
         self.u_prev[:] = self.u
         np.copyto(self.u, vals[NM:], where=finite[NM:])
         self.z[:] = vals[:NM]

@@ -141,7 +141,8 @@ def test_a_silent_channel_goes_stale_and_comes_back(sensors):
     loop.poll()
     ev = [p for k, p in events if k == "event"]
     assert [e["event"] for e in ev] == ["sensor_timeout", "sensor_back"]
-    assert ev[0]["channel"] == "gyro1" and 199 <= ev[0]["seq"] <= 202
+    assert ev[0]["channel"] == "gyro1" and 200 <= ev[0]["seq"] <= 212  # checked every 10 ms
+    assert 400 <= ev[1]["seq"] <= 412
     assert loop.stats["stale_events"] == 1
 
 
