@@ -65,11 +65,14 @@ def _report(path: str, observer: str, duration_s: float, sent: int, snap: dict, 
     lat = rec.estimates["latency_us"].astype(np.float64)
     size = sum(f.stat().st_size for f in files)
     c = snap["counters"]
-    arrived = c["samples"] - c["duplicates"]
+    # what the source accepted (into the ring, or turned away by a full ring), less what the
+    # loop dropped on purpose (late, bad time), is what must have been estimated
+    arrived = snap["ring_pushed"] + snap["ring_overflows"]
+    dropped = c["late"] + snap["loop"]["bad_time"] + snap["loop"]["waiting"]
     return {
         "path": path, "observer": observer, "duration_s": duration_s, "sent": sent,
         "arrived": arrived, "estimated": len(rec.estimates["seq"]),
-        "lost_in_appliance": arrived - c["late"] - len(rec.estimates["seq"]),
+        "lost_in_appliance": arrived - dropped - len(rec.estimates["seq"]),
         "latency_p50_us": float(np.percentile(lat, 50)),
         "latency_p99_us": float(np.percentile(lat, 99)),
         "latency_max_us": float(lat.max()),

@@ -179,7 +179,7 @@ class Appliance:
         return {"rates": self.rates, "timing": self.loop.times.summary(),
                 "counters": dict(self.source.counters), "loop": dict(self.loop.stats),
                 "backlog": len(self.ring) + len(self.loop.heap),
-                "ring_overflows": self.ring.overflows}
+                "ring_pushed": self.ring.head, "ring_overflows": self.ring.overflows}
 
     def snapshot(self) -> dict:
         lp = self.loop

@@ -64,7 +64,7 @@ class CycleAssembler:
         counter, values = got
         if counter != self.counter:
             if not self.have and counter == self.closed:
-                c["duplicates"] += 1  # a repeated frame of the cycle just sent on
+                c["late"] += 1  # a frame of the cycle just sent on (repeated, or too late)
                 return
             self.close()
             self.counter, self.recv_ns = counter, recv_ns

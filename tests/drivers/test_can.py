@@ -114,7 +114,7 @@ def test_unknown_ids_short_frames_and_duplicates_are_counted():
     for fid, data in frames[1:]:
         a.frame(5, fid, data)
     a.frame(6, *frames[2])  # after the cycle left
-    assert (c["unknown"], c["malformed"], c["duplicates"]) == (1, 1, 2)
+    assert (c["unknown"], c["malformed"], c["duplicates"], c["late"]) == (1, 1, 1, 1)
     assert len(ring) == 1 and c["incomplete"] == 0
 
 
