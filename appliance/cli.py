@@ -128,6 +128,10 @@ def _sim_live(a: argparse.Namespace) -> int:
 
         if a.batch != 1:
             raise BoomstateError("sim --can: CAN sends one cycle at a time (no --batch)")
+        if a.can.startswith("virtual:"):
+            raise BoomstateError("sim --can: python-can's virtual bus reaches only its own "
+                                 "process; use a socketcan device (e.g. vcan0), or "
+                                 "`boomstate bench --live --path can`")
         send, close, where = can_sender(a.can, a.rate)
     player = Player(settings, send, a.batch, faults)
     print(f"boomstate sim: the twin at {a.rate:g} Hz -> {where}, batches of {a.batch}, "
