@@ -72,6 +72,8 @@ OPTIONS = (
     ("input", "udp_allow", list, [], _any, "sender addresses accepted ([]: any)"),
     ("input", "can", str, "", _can, "CAN INTERFACE:CHANNEL ('': off), e.g. socketcan:can0"),
     ("input", "can_bitrate", int, 1_000_000, _range(10_000, 1_000_000), "CAN bit rate (bit/s)"),
+    ("input", "can_cycle_timeout_ms", float, 2.0, _range(0.1, 10_000),
+     "a CAN cycle still missing frames is sent on after this silence (ms)"),
     ("input", "dbc", str, "", _any, "CAN frame layout (default: the shipped drivers/crane.dbc)"),
     ("input", "rate_hz", float, 1000.0, _range(1, 100_000), "the sensors' nominal rate (Hz)"),
     ("input", "ring", int, 8192, _range(16, 1 << 24), "ring buffer capacity (samples)"),

@@ -114,7 +114,8 @@ class Appliance:
         iface, _, channel = cfg["input.can"].partition(":")
         return CanSource(self.ring, iface, channel, bitrate=cfg["input.can_bitrate"],
                          dbc=_path(cfg["input.dbc"]), period_ns=int(1e9 / cfg["input.rate_hz"]),
-                         raw_sink=self.recorder.raw_can if self.recorder else None)
+                         raw_sink=self.recorder.raw_can if self.recorder else None,
+                         cycle_timeout_ns=int(cfg["input.can_cycle_timeout_ms"] * 1e6))
 
     # ---- life cycle -------------------------------------------------------------------
 

@@ -2,10 +2,11 @@
 
 A cycle's frames (drivers/crane.dbc: positions, gyros, pressures) carry the same 8-bit
 counter. A sample leaves as soon as its cycle is complete; a frame of a newer cycle, or
-silence for two periods, closes an incomplete one, whose missing channels are absent (counted
-as ``incomplete``): a lost frame never stalls the stream. The counter is unwrapped into a
-sequence number with the receive time's help (the nearest number with that residue to where
-the clock says the sender should be), and the sensor time is sequence x period.
+silence for the cycle timeout (two periods by default), closes an incomplete one, whose
+missing channels are absent (counted as ``incomplete``): a lost frame never stalls the
+stream. The counter is unwrapped into a sequence number with the receive time's help (the
+nearest number with that residue to where the clock says the sender should be), and the
+sensor time is sequence x period.
 """
 
 from __future__ import annotations
@@ -39,9 +40,10 @@ class CycleAssembler:
     """Frames -> samples (pure bookkeeping, no I/O: the source and tests drive it)."""
 
     def __init__(self, layout: CanLayout, ring: SampleRing, counters: dict[str, int],
-                 period_ns: int = 1_000_000):
+                 period_ns: int = 1_000_000, timeout_ns: int | None = None):
         self.layout, self.ring, self.counters = layout, ring, counters
         self.period_ns = period_ns
+        self.timeout_ns = 2 * period_ns if timeout_ns is None else timeout_ns
         self.want = {fid for fid in layout.frames}
         self.tracker = SequenceTracker()
         self.values = np.full(NCH, np.nan)
@@ -80,8 +82,9 @@ class CycleAssembler:
             self.close()
 
     def idle(self, now_ns: int) -> None:
-        """Called when no frame came for a while: close a cycle that waited two periods."""
-        if self.have and now_ns - self.recv_ns > 2 * self.period_ns:
+        """Called when no frame came for a while: close a cycle that waited ``timeout_ns``
+        (two periods by default) since its last frame."""
+        if self.have and now_ns - self.recv_ns > self.timeout_ns:
             self.close()
 
     def close(self) -> None:
@@ -118,13 +121,15 @@ class CanSource:
 
     def __init__(self, ring: SampleRing, interface: str, channel: str, bitrate: int = 1_000_000,
                  dbc: str | None = None, period_ns: int = 1_000_000,
-                 raw_sink: RawCanSink | None = None, bus: can.BusABC | None = None):
+                 raw_sink: RawCanSink | None = None, bus: can.BusABC | None = None,
+                 cycle_timeout_ns: int | None = None):
         self.layout = load_layout(dbc)
         self.ring, self.raw_sink = ring, raw_sink
         self.counters = new_counters()
         self.interface, self.channel = interface, channel
         self.bus = bus or open_bus(interface, channel, bitrate)
-        self.assembler = CycleAssembler(self.layout, ring, self.counters, period_ns)
+        self.assembler = CycleAssembler(self.layout, ring, self.counters, period_ns,
+                                        cycle_timeout_ns)
         self.last_error = ""
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="can-source", daemon=True)
@@ -137,7 +142,7 @@ class CanSource:
         self._thread.start()
 
     def _run(self) -> None:
-        wait = 2 * self.assembler.period_ns / 1e9
+        wait = self.assembler.timeout_ns / 1e9
         while not self._stop.is_set():
             try:
                 msg = self.bus.recv(timeout=wait)

@@ -15,7 +15,8 @@ from tests.appliance.live import twin_samples
 def test_the_appliance_estimates_can_cycles_and_records_the_frames(tmp_path):
     cfg = load_config(None, {"input.can": "virtual:test-live-can", "record.dir": str(tmp_path),
                              "control.socket": str(tmp_path / "c.sock"),
-                             "observer.sensors": "gyro1,s2"})
+                             "observer.sensors": "gyro1,s2",
+                             "input.can_cycle_timeout_ms": 500.0})  # see test_can.py
     app = Appliance(cfg)
     send, close, _ = can_sender("virtual:test-live-can", 1000.0)
     s, vals = twin_samples(1000)

@@ -130,7 +130,10 @@ def test_a_long_gap_unwraps_by_the_receive_clock():
 def test_the_source_reads_the_virtual_bus_and_the_sender_writes_it():
     ring = SampleRing(256)
     raw = []
-    src = CanSource(ring, "virtual", "test-can-source", raw_sink=lambda *r: raw.append(r))
+    # a generous cycle timeout: a sender thread descheduled mid-cycle on a busy machine
+    # must not split a cycle here (on a bus a cycle's frames come within ~0.3 ms)
+    src = CanSource(ring, "virtual", "test-can-source", raw_sink=lambda *r: raw.append(r),
+                    cycle_timeout_ns=500_000_000)
     send, close, _ = can_sender("virtual:test-can-source", 1000.0)
     src.start()
     try:
