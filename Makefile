@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test lint demo bench recording clean
+.PHONY: venv test lint demo bench recording clean install
 
 venv: $(STAMP)
 
@@ -29,6 +29,34 @@ bench: $(STAMP)
 # regenerate the reference recording (a test checks that it is reproducible)
 recording: $(STAMP)
 	$(BIN)/boomstate sim --duration 40 --seed 1 --out recordings/cycle-40s.mcap
+
+# Install as a service on a Debian-like device (as root): the package into its own venv under
+# PREFIX, the unit, the service user, the example config (kept if one exists), and a warm
+# kernel cache, so the first start is ready in seconds. DESTDIR stages the files only.
+PREFIX ?= /opt/boomstate
+DESTDIR ?=
+install:
+	test -n "$(DESTDIR)" || test "$$(id -u)" = 0 || { echo "make install: run as root"; exit 1; }
+	$(PYTHON) -m venv $(DESTDIR)$(PREFIX)/venv
+	$(DESTDIR)$(PREFIX)/venv/bin/python -m pip install --quiet --upgrade pip
+	$(DESTDIR)$(PREFIX)/venv/bin/python -m pip install --quiet .
+	mkdir -p $(DESTDIR)/etc/systemd/system $(DESTDIR)/usr/lib/sysusers.d $(DESTDIR)/etc/boomstate
+	sed 's#/opt/boomstate#$(PREFIX)#g' systemd/boomstate.service \
+	    > $(DESTDIR)/etc/systemd/system/boomstate.service
+	install -m 0644 systemd/boomstate.sysusers $(DESTDIR)/usr/lib/sysusers.d/boomstate.conf
+	test -e $(DESTDIR)/etc/boomstate/boomstate.toml || \
+	    install -m 0644 systemd/boomstate.toml $(DESTDIR)/etc/boomstate/boomstate.toml
+	$(DESTDIR)$(PREFIX)/venv/bin/boomstate check-config $(DESTDIR)/etc/boomstate/boomstate.toml
+	if [ -z "$(DESTDIR)" ]; then \
+	    systemd-sysusers /usr/lib/sysusers.d/boomstate.conf 2>/dev/null || \
+	        id boomstate >/dev/null 2>&1 || useradd --system --home-dir /var/lib/boomstate \
+	            --shell /usr/sbin/nologin boomstate; \
+	    install -d -o boomstate -g boomstate -m 0750 /var/cache/boomstate; \
+	    runuser -u boomstate -- env BOOMSTATE_CACHE_DIR=/var/cache/boomstate \
+	        $(PREFIX)/venv/bin/boomstate check-config --warm /etc/boomstate/boomstate.toml; \
+	    systemctl daemon-reload 2>/dev/null || true; \
+	    echo "installed: systemctl enable --now boomstate"; \
+	fi
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -173,12 +173,13 @@ def cmd_run(a: argparse.Namespace) -> int:
     import threading
 
     from appliance.config import load_config
+    from appliance.logs import setup_logging
     from appliance.runtime import Appliance
+    from appliance.sdnotify import Notifier
 
     cfg = load_config(a.config, _overrides(a))
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    app = Appliance(cfg)
+    setup_logging(logging.INFO)
+    app = Appliance(cfg, Notifier())
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -251,6 +252,69 @@ def cmd_bench(a: argparse.Namespace) -> int:
 
     r = bench_ukf(a.recording or REFERENCE, a.sensors, a.repeats, pf=not a.no_pf)
     print(json.dumps(r, indent=2) if a.json else format_bench(r))
+    return 0
+
+
+def cmd_check_config(a: argparse.Namespace) -> int:
+    """Validate a configuration file (exit 2 naming the key); --warm also builds what it
+    names: the observer (compiling its kernels into the cache), the CAN layout."""
+    from appliance.config import load_config
+
+    cfg = load_config(a.file)
+    src = cfg["input.udp"] and f"udp {cfg['input.udp']}" or f"can {cfg['input.can']}"
+    print(f"{a.file}: valid: {src}, observer {cfg['observer.kind']}, sensors "
+          f"{cfg['observer.sensors']}, recording "
+          f"{cfg['record.dir'] or 'off'}, control socket {cfg['control.socket']}")
+    if a.warm:
+        from appliance.estimate_cmd import make_observer
+        from appliance.runtime import warm_up
+
+        t0 = time.perf_counter()
+        kind = cfg["observer.kind"]
+        pf = kind == "pf"
+        obs = make_observer(kind, cfg["observer.params"] or None, cfg["observer.tuning"] or None,
+                            cfg["observer.particles"] if pf else None,
+                            cfg["observer.seed"] if pf else None,
+                            cfg["observer.backend"] if pf else None)
+        warm_up(obs)
+        if cfg["input.can"]:
+            from drivers.can_layout import load_layout
+
+            load_layout(cfg["input.dbc"] or None)
+        print(f"  observer built and its kernels cached in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_status(a: argparse.Namespace) -> int:
+    """One snapshot of a running appliance, read over its control socket."""
+    from appliance.config import default_socket
+    from appliance.framing import ControlClient
+
+    path = a.socket or default_socket()
+    try:
+        c = ControlClient(path)
+    except OSError as e:
+        raise BoomstateError(f"no appliance at {path}: {e.strerror}") from None
+    try:
+        snap = c.request("snapshot")["snapshot"]
+    finally:
+        c.close()
+    if a.json:
+        print(json.dumps(snap, indent=2))
+        return 0
+    st, sd, t = snap["state"], snap["sigma"], snap["timing"]
+    on = [k for k, v in snap["sensors"].items() if v]
+    print(f"{snap['source']} -> {snap['observer']['observer']}, sensors "
+          f"{','.join(on) or 'none'}; {snap['rates']['input_rate_hz']:.0f} Hz in, latency p99 "
+          f"{t['latency_p99_us'] or float('nan'):.0f} us, {t['deadline_misses']} late steps")
+    for k in st:
+        v, e = st[k], sd[k]
+        print(f"  {k:7s} {v if v is not None else float('nan'):+.5f} +- "
+              f"{e if e is not None else float('nan'):.5f}")
+    rec = snap["recording"]
+    print(f"  recording: {rec.get('file') or 'off'}"
+          + (f" ({rec['bytes'] / 1e6:.1f} MB)" if rec.get("recording") else ""))
+    print(f"  health: {'ok' if snap['health']['healthy'] else snap['health']['reason']}")
     return 0
 
 
@@ -337,6 +401,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--params", type=Path, help="crane parameter file (default: shipped)")
     sp.add_argument("--tuning", type=Path, help="observer tuning file (default: shipped)")
     sp.set_defaults(func=cmd_estimate)
+
+    sp = sub.add_parser("check-config", help="validate a configuration file")
+    sp.add_argument("file", type=Path)
+    sp.add_argument("--warm", action="store_true",
+                    help="also build the observer, compiling its kernels into the cache")
+    sp.set_defaults(func=cmd_check_config)
+
+    sp = sub.add_parser("status", help="what a running appliance is doing")
+    sp.add_argument("--socket", metavar="PATH", help="control socket (default: per user)")
+    sp.add_argument("--json", action="store_true", help="the whole snapshot as JSON")
+    sp.set_defaults(func=cmd_status)
 
     sp = sub.add_parser("bench", help="time the observers, against filterpy")
     sp.add_argument("--json", action="store_true", help="print one JSON object")

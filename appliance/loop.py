@@ -56,7 +56,7 @@ class EstimationLoop:
                  settings: LoopSettings = LoopSettings(),
                  sink: Callable[[str, object], None] | None = None,
                  on_estimate: Callable[[EstimationLoop], None] | None = None,
-                 pump=None):
+                 pump=None, watchdog: Callable[[EstimationLoop], None] | None = None):
         self.ring, self.counters, self.settings = ring, counters, settings
         self.observer = observer
         self.mask = np.array(mask, dtype=np.bool_)
@@ -87,6 +87,8 @@ class EstimationLoop:
         # a source with a file descriptor and pump() (UDP) is read on this thread: no hand-over
         # between threads (a GIL switch and a wake-up per sample); others push from their own
         self.pump = pump
+        self.watchdog = watchdog  # called on every pass of the loop's thread (and only there)
+        self.last_recv_ns = 0
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
         self._sel = selectors.DefaultSelector()
@@ -139,6 +141,8 @@ class EstimationLoop:
             if self.pump is not None:
                 self.pump.pump()
             self.poll()
+            if self.watchdog is not None:
+                self.watchdog(self)
 
     def _wait_s(self) -> float:
         if not self.heap or self.settings.reorder_ms <= 0:
@@ -194,6 +198,7 @@ class EstimationLoop:
 
     def _step(self, seq: int, recv: int, t: int, vals: np.ndarray) -> None:
         c0 = time.perf_counter_ns()
+        self.last_recv_ns = recv
         if self.started:
             dt_ns = t - self.last_t
             expect = (seq - self.last_seq) * self.period_ns

@@ -25,6 +25,8 @@ from appliance.loop import EstimationLoop, LoopSettings
 from appliance.output import EstimateSender, derived_outputs
 from appliance.recorder import Recorder
 from appliance.ringbuffer import SampleRing
+from appliance.sdnotify import Notifier
+from appliance.service import BadInputLog, Watchdog, status_line
 from appliance.types import CHANNELS, MEASUREMENT_CHANNELS, STATE_NAMES
 from drivers.base import COUNTER_NAMES
 from drivers.udp import UdpSource, parse_address
@@ -62,8 +64,9 @@ def warm_up(obs) -> None:
 class Appliance:
     """Everything `boomstate run` runs, built from one Config."""
 
-    def __init__(self, cfg: Config):
+    def __init__(self, cfg: Config, notifier: Notifier | None = None):
         self.cfg = cfg
+        self.notifier = notifier or Notifier({})
         self.params_path = _path(cfg["observer.params"])
         self.tuning_path = _path(cfg["observer.tuning"])
         self.p = load_params(self.params_path).vector()
@@ -84,11 +87,15 @@ class Appliance:
         if cfg["output.udp"]:
             host, port = parse_address(cfg["output.udp"])
             self.sender = EstimateSender(host, port, self.p, cfg["output.rate_hz"])
+        self.watchdog = Watchdog(self.notifier, cfg["input.rate_hz"],
+                                 cfg["watchdog.require_input_s"], cfg["watchdog.max_backlog_ms"])
         self.loop = EstimationLoop(self.ring, self.source.counters, self.observer,
                                    parse_sensor_set(cfg["observer.sensors"]), settings,
                                    sink=self.recorder.put if self.recorder else None,
                                    on_estimate=self.sender,
-                                   pump=self.source if hasattr(self.source, "pump") else None)
+                                   pump=self.source if hasattr(self.source, "pump") else None,
+                                   watchdog=self.watchdog)
+        self.bad_input = BadInputLog(self.source)
         self.control = ControlServer(cfg["control.socket"], self.snapshot, self.command,
                                      cfg["control.max_snapshot_hz"])
         self.started_ns = time.monotonic_ns()
@@ -134,11 +141,15 @@ class Appliance:
         self.control.start()
         if self.loop.pump is None:
             self.source.start()  # a source the loop does not read itself has its own thread
+        # sockets bound, kernels loaded and warmed up, the loop waiting: a sample sent now is
+        # estimated
+        self.notifier.notify("READY=1", f"STATUS=waiting for samples on {self.source.name}")
         log.info("ready: %s -> %s, sensors %s, control socket %s", self.source.name,
                  describe_observer(self.observer)["observer"], self.cfg["observer.sensors"],
                  self.cfg["control.socket"])
 
     def stop(self) -> None:
+        self.notifier.notify("STOPPING=1")
         self.stopping.set()
         self.source.close()
         self.loop.stop()
@@ -168,6 +179,10 @@ class Appliance:
         d = self.diagnostics()
         if self.recorder:
             self.recorder.diagnostics(d)
+        self.bad_input.update(now / 1e9)
+        self.notifier.notify(f"STATUS={status_line(self)}")
+        if not self.watchdog.healthy:
+            log.warning("not healthy: %s", self.watchdog.reason)
         return d
 
     def event(self, e: dict) -> None:
@@ -208,6 +223,8 @@ class Appliance:
             **self.diagnostics(),
             "recording": self.recorder.state() if self.recorder else {"recording": False,
                                                                       "configured": False},
+            "health": {"healthy": self.watchdog.healthy, "reason": self.watchdog.reason,
+                       "watchdog_pings": self.watchdog.pings},
         }
 
     def command(self, m: dict) -> dict:
