@@ -210,6 +210,15 @@ def cmd_convert(a: argparse.Namespace) -> int:
 
 
 def cmd_demo(a: argparse.Namespace) -> int:
+    if a.report:
+        return _demo_report(a)
+    from appliance.demo_live import run_demo
+
+    return run_demo(Path(a.dir) if a.dir else None, a.sensors, a.observer)
+
+
+def _demo_report(a: argparse.Namespace) -> int:
+    """The batch demo: simulate the cycle, record it, estimate it, report (no terminal UI)."""
     from appliance.demo import demo_report
     from appliance.estimate_cmd import format_report, run_estimate
     from appliance.files import save
@@ -233,6 +242,14 @@ def cmd_demo(a: argparse.Namespace) -> int:
         print(f"\nEstimating with the UKF, {label} ...")
         print(format_report(str(path), run_estimate(path, sensors, out)))
         print(f"  estimates written to {out}")
+    return 0
+
+
+def cmd_tui(a: argparse.Namespace) -> int:
+    from appliance.config import default_socket
+    from tui.app import BoomstateTui
+
+    BoomstateTui(a.socket or default_socket()).run()
     return 0
 
 
@@ -434,10 +451,18 @@ def build_parser() -> argparse.ArgumentParser:
                     help="--live: seconds per run (default 60)")
     sp.set_defaults(func=cmd_bench)
 
-    sp = sub.add_parser("demo", help="simulate the cycle, record it and report on it")
+    sp = sub.add_parser("demo", help="the twin, the appliance and the terminal UI, together")
     _twin_args(sp)
     sp.add_argument("--dir", help="where to keep the recording (default: a temporary folder)")
+    sp.add_argument("--sensors", default="gyro1,s2", help="measured channels at the start")
+    sp.add_argument("--observer", choices=["ukf", "pf"], default="ukf")
+    sp.add_argument("--report", action="store_true",
+                    help="no UI: simulate the cycle, record, estimate and report")
     sp.set_defaults(func=cmd_demo)
+
+    sp = sub.add_parser("tui", help="the terminal UI of a running appliance")
+    sp.add_argument("--socket", metavar="PATH", help="control socket (default: per user)")
+    sp.set_defaults(func=cmd_tui)
     return ap
 
 

@@ -8,6 +8,7 @@ derived outputs (appliance.types.DERIVED_NAMES: strokes, stroke rates, forces, t
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 
@@ -15,6 +16,8 @@ import msgpack
 import numpy as np
 
 from appliance.types import DERIVED_NAMES, STATE_NAMES
+from observers.kernels import layout as L
+from observers.kernels.geometry import tip_position
 from observers.kernels.model import derived
 
 
@@ -25,6 +28,19 @@ def derived_outputs(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> dict[str, fl
     else:
         out[:] = np.nan
     return dict(zip(DERIVED_NAMES, out.tolist(), strict=True))
+
+
+def pose_points(theta1: float, theta2: float, p: np.ndarray) -> list[list[float]] | None:
+    """The crane's outline in the boom plane (m): pillar foot, main boom pivot O1, jib pivot
+    O2, tip T; None when an angle is unknown."""
+    if not (math.isfinite(theta1) and math.isfinite(theta2)):
+        return None
+    c1, s1 = math.cos(theta1), math.sin(theta1)
+    o1x, o1y = float(p[L.O1X]), float(p[L.O1Y])
+    o2x = o1x + c1 * p[L.O2X] - s1 * p[L.O2Y]
+    o2y = o1y + s1 * p[L.O2X] + c1 * p[L.O2Y]
+    tx, ty = tip_position(theta1, theta2, p)
+    return [[o1x, 0.0], [o1x, o1y], [float(o2x), float(o2y)], [float(tx), float(ty)]]
 
 
 def estimate_map(loop, p: np.ndarray) -> dict:

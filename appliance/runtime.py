@@ -22,7 +22,7 @@ from appliance.control import ControlServer
 from appliance.errors import BoomstateError
 from appliance.estimate_cmd import make_observer
 from appliance.loop import EstimationLoop, LoopSettings
-from appliance.output import EstimateSender, derived_outputs
+from appliance.output import EstimateSender, derived_outputs, pose_points
 from appliance.recorder import Recorder
 from appliance.ringbuffer import SampleRing
 from appliance.sdnotify import Notifier
@@ -216,6 +216,8 @@ class Appliance:
                                        strict=True)),
             "pressures": dict(zip(CHANNELS[4:], _floats(u), strict=True)),
             "derived": {k: _float(v) for k, v in derived_outputs(x, u, self.p).items()},
+            "pose": {"estimate": pose_points(float(x[0]), float(x[2]), self.p),
+                     "measured": pose_points(th1, th2, self.p)},
             "sensors": {c: bool(b) for c, b in zip(MEASUREMENT_CHANNELS, lp.mask, strict=True)},
             "stale": [c for c, s in zip(CHANNELS, lp.stale, strict=True) if s],
             "observer": describe_observer(lp.observer),

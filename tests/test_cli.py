@@ -68,7 +68,7 @@ def test_bad_params_file_names_it(tmp_path, capsys):
 
 
 def test_demo_reports_the_run(tmp_path, capsys):
-    assert main(["demo", "--duration", "5", "--dir", str(tmp_path)]) == 0
+    assert main(["demo", "--report", "--duration", "5", "--dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "theta1 from s1" in out and out.count("RMSE against /truth") == 2
     assert (tmp_path / "demo.mcap").stat().st_size > 0

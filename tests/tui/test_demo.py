@@ -1,0 +1,59 @@
+"""`boomstate demo` in tmux, as a person runs it: the screen comes up live, a key toggles a
+sensor, `q` quits and leaves no process behind and a complete recording."""
+
+import os
+import subprocess
+import sys
+import time
+
+from appliance.live_recording import read_live_recording
+
+
+def tmux(*args, check=True) -> subprocess.CompletedProcess:
+    return subprocess.run(["tmux", "-L", f"boomstate-test-{os.getpid()}", *args],
+                          capture_output=True, text=True, check=check)
+
+
+def screen() -> str:
+    return tmux("capture-pane", "-p", "-t", "demo").stdout
+
+
+def wait_screen(cond, timeout=240.0) -> str:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        s = screen()
+        if cond(s):
+            return s
+        time.sleep(0.2)
+    raise TimeoutError(f"the screen never showed it:\n{s}")
+
+
+def seq_on(s: str) -> int:
+    line = s.splitlines()[0]
+    return int(line.split("seq")[1].split()[0]) if "seq" in line else -1
+
+
+def test_demo_runs_live_takes_keys_and_quits_cleanly(tmp_path):
+    cmd = f"{sys.executable} -m appliance.cli demo --dir {tmp_path}"
+    tmux("new-session", "-d", "-s", "demo", "-x", "100", "-y", "30", cmd)
+    try:
+        first = wait_screen(lambda s: "● live" in s and "θ1 rad" in s and seq_on(s) > 0)
+        later = wait_screen(lambda s: seq_on(s) > seq_on(first) + 500, timeout=20)
+        assert "[1]s1 □" in later and "[2]s2 ■" in later  # the demo starts on gyro1,s2
+        tmux("send-keys", "-t", "demo", "1")
+        on = wait_screen(lambda s: "[1]s1 ■" in s, timeout=5)
+        assert "θ1 rad*" not in on  # theta1 is measured now
+        tmux("send-keys", "-t", "demo", "q")
+        t0 = time.monotonic()
+        while tmux("has-session", "-t", "demo", check=False).returncode == 0:
+            assert time.monotonic() - t0 < 30, screen()
+            time.sleep(0.2)
+    finally:
+        tmux("kill-server", check=False)
+    left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
+    assert left.stdout.strip() == ""  # the appliance and the twin are gone
+    files = list((tmp_path / "recordings").glob("*.mcap"))
+    assert len(files) == 1
+    rec = read_live_recording(files[0])
+    assert not rec.truncated and len(rec.estimates["seq"]) > 500
+    assert any(e["event"] == "sensors" for e in rec.events)
