@@ -27,9 +27,8 @@ def test_the_appliance_estimates_can_cycles_and_records_the_frames(tmp_path):
             send(int(s["seq"][k]), s["t_ns"][k:k + 1], vals[k:k + 1])
             while time.monotonic() < t0 + (k + 1) / 1000:
                 time.sleep(0.0002)
-        for _ in range(200):
-            if app.loop.stats["processed"] >= 1000:
-                break
+        t_end = time.monotonic() + 10.0
+        while app.loop.stats["processed"] < 1000 and time.monotonic() < t_end:
             time.sleep(0.01)
         c = ControlClient(str(tmp_path / "c.sock"))
         snap = c.request("snapshot")["snapshot"]

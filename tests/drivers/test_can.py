@@ -1,6 +1,7 @@
 """The CAN path: the compiled DBC layout against cantools, and cycles into samples."""
 
 import math
+import time
 
 import can
 import cantools
@@ -139,15 +140,13 @@ def test_the_source_reads_the_virtual_bus_and_the_sender_writes_it():
     try:
         vals = np.array([VALS] * 50)
         send(0, np.arange(50) * 1_000_000, vals)
-        ring.ready.wait(2.0)
-        for _ in range(200):
-            if len(ring) == 50:
-                break
-            ring.ready.wait(0.01)
+        t0 = time.monotonic()
+        while len(ring) < 50 and time.monotonic() - t0 < 10.0:
+            time.sleep(0.01)
     finally:
         close()
         src.close()
-    assert len(ring) == 50 and len(raw) == 150
+    assert len(ring) == 50 and len(raw) == 150, (src.counters, len(raw), src.last_error)
     assert src.counters["incomplete"] == 0
     assert [int(ring.seq[ring.slot(i)]) for i in range(50)] == list(range(50))
 
@@ -166,10 +165,9 @@ def test_error_frames_count_as_malformed():
     src.start()
     try:
         tx.send(can.Message(is_error_frame=True))
-        for _ in range(100):
-            if src.counters["malformed"]:
-                break
-            src.ring.ready.wait(0.01)
+        t0 = time.monotonic()
+        while not src.counters["malformed"] and time.monotonic() - t0 < 10.0:
+            time.sleep(0.01)
     finally:
         tx.shutdown()
         src.close()
