@@ -153,14 +153,16 @@ def timing(snap: dict) -> Text:
         ("in ", "bold"), f"{r['input_rate_hz']:.0f} Hz  ",
         ("rtf ", "bold"), f"{r['realtime_factor']:.2f}  ",
         ("late ", "bold"), f"{t['deadline_misses']}\n",
-        ("backlog ", "bold"), f"{snap['backlog']}  ",
-        ("drops ", "bold"), f"{drops}  ",
-        ("gaps ", "bold"), f"{c['gaps']}  ",
-        ("obs ", "bold"), f"{name} {obs.get('backend', '')}  ",
+        ("backlog ", "bold"), f"{snap['backlog']} ",
+        ("drops ", "bold"), f"{drops} ",
+        ("gaps ", "bold"), f"{c['gaps']} ",
+        ("obs ", "bold"), f"{name} {obs.get('backend', '')} ",
         ("rec ", "bold"))
     rec = snap["recording"]
     if rec.get("recording"):
-        out.append(f"● {rec['bytes'] / 1e6:.1f} MB {_clock(rec['duration_s'])}", "red")
+        name = (rec.get("file") or "").rsplit("/", 1)[-1]
+        name = name.removeprefix("boomstate-").removesuffix(".mcap")
+        out.append(f"● {name} {rec['bytes'] / 1e6:.1f} MB {_clock(rec['duration_s'])}", "red")
     else:
         out.append("off" if rec.get("configured", True) else "not configured", "dim")
     return out

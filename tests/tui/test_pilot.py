@@ -88,3 +88,26 @@ async def offline(tmp_path):
         assert not tui.connected and "waiting for the appliance" in tui.message
         await pilot.press("1")  # no snapshot yet: nothing to toggle, and no crash
         await pilot.press("q")
+
+
+def test_the_screen_reconnects_when_the_appliance_restarts(tmp_path):
+    asyncio.run(restart(tmp_path))
+
+
+async def restart(tmp_path):
+    first = RunningAppliance(tmp_path)
+    tui = BoomstateTui(first.sock_path)
+    async with tui.run_test(size=(80, 24)) as pilot:
+        await wait_until(pilot, lambda: tui.connected and tui.snap is not None)
+        assert first.stop() == 0
+        await wait_until(pilot, lambda: not tui.connected)
+        assert "lost the appliance" in tui.message or "waiting" in tui.message
+        second = RunningAppliance(tmp_path)  # the same socket path, as after a restart
+        try:
+            await wait_until(pilot, lambda: tui.connected and tui.reconnects >= 1, 60)
+            assert "again" in tui.message
+            up = tui.snap["uptime_s"]
+            await wait_until(pilot, lambda: tui.snap["uptime_s"] != up)  # the new one's
+        finally:
+            assert second.stop() == 0
+        await pilot.press("q")

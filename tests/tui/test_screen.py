@@ -66,7 +66,8 @@ def test_controls_and_timing_say_what_is_on():
     c = fmt.controls(s, 4096).plain
     assert "[1]s1 □" in c and "[2]s2 ■" in c and "PF 4096" in c
     t = fmt.timing(s).plain
-    assert "latency p99" in t and "rec" in t and "\n" in t
+    assert "latency p99" in t and "rec ● 20261213T020000-000 0.6 MB 0:00:07" in t
+    assert max(len(line) for line in t.splitlines()) <= 80
 
 
 def fixed_app():
