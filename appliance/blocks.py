@@ -16,6 +16,7 @@ bit for bit without storing 128 bytes a step.
 from __future__ import annotations
 
 import zlib
+from typing import NamedTuple
 
 import msgpack
 import numpy as np
@@ -133,10 +134,12 @@ def decode_block(data: bytes, columns: dict) -> dict[str, np.ndarray]:
     return out
 
 
-def encode_raw(recv_ns: list[int], frames: list[bytes], ids: list[int] | None = None) -> bytes:
+def encode_raw(recv_ns: list[int], frames: list[bytes], ids: list[int] | None = None,
+               peers: list[str] | None = None) -> bytes:
     """A batch of raw frames: receive times (delta-coded), lengths, and the bytes: short
     frames (CAN) as a zero-padded table stored byte position by byte position (a signal's
-    bytes then lie together), longer ones (datagrams) back to back; for CAN also the ids."""
+    bytes then lie together), longer ones (datagrams) back to back; for CAN also the ids, for
+    datagrams the senders' addresses."""
     lens = np.array([len(f) for f in frames], np.uint16)
     m = {"format": FORMAT, "rows": len(frames),
          "recv_ns": _shuffle(np.diff(np.array(recv_ns, np.int64), prepend=0)),
@@ -151,11 +154,20 @@ def encode_raw(recv_ns: list[int], frames: list[bytes], ids: list[int] | None = 
         m["data"] = b"".join(frames)
     if ids is not None:
         m["id"] = _shuffle(np.array(ids, np.uint32))
+    if peers is not None:
+        m["peer"] = peers
     return msgpack.packb(m)
 
 
-def decode_raw(data: bytes) -> tuple[np.ndarray, list[bytes], np.ndarray | None]:
-    """(receive times, frames, CAN ids or None) of a raw batch; raises ValueError."""
+class RawBatch(NamedTuple):
+    recv_ns: np.ndarray
+    frames: list[bytes]
+    ids: np.ndarray | None  # CAN arbitration ids
+    peers: list[str] | None  # datagram senders
+
+
+def decode_raw(data: bytes) -> RawBatch:
+    """A raw batch back; raises ValueError."""
     m = msgpack.unpackb(data)
     if not isinstance(m, dict) or m.get("format") != FORMAT:
         raise ValueError("not a boomstate raw batch")
@@ -176,4 +188,7 @@ def decode_raw(data: bytes) -> tuple[np.ndarray, list[bytes], np.ndarray | None]
             raise ValueError("a raw batch's lengths do not match its bytes")
         frames = [d[e - n:e] for e, n in zip(ends, lens, strict=True)]
     ids = _unshuffle(m["id"], np.uint32) if "id" in m else None
-    return recv, frames, ids
+    peers = m.get("peer")
+    if peers is not None and len(peers) != len(frames):
+        raise ValueError("a raw batch has as many senders as frames")
+    return RawBatch(recv, frames, ids, peers)

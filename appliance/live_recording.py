@@ -31,7 +31,7 @@ class LiveRecording:
     samples: dict[str, np.ndarray]
     estimates: dict[str, np.ndarray]
     estimate_crcs: list[tuple[int, int]]  # (first seq of the block, CRC of x and P)
-    raw_udp: list[tuple[int, bytes]]
+    raw_udp: list[tuple[int, bytes, str]]  # (receive ns, datagram, sender)
     raw_can: list[tuple[int, int, bytes]]
     events: list[dict]
     diagnostics: list[dict]
@@ -95,11 +95,12 @@ def _message(rec: LiveRecording, blocks: dict, topic: str | None, data: bytes) -
     elif topic == "/estimates":
         blocks[topic].append(decode_block(data, ESTIMATE_COLUMNS))
     elif topic == "/raw/udp":
-        recv, frames, _ = decode_raw(data)
-        rec.raw_udp += list(zip(recv.tolist(), frames, strict=True))
+        b = decode_raw(data)
+        peers = b.peers or [""] * len(b.frames)
+        rec.raw_udp += list(zip(b.recv_ns.tolist(), b.frames, peers, strict=True))
     elif topic == "/raw/can":
-        recv, frames, ids = decode_raw(data)
-        rec.raw_can += list(zip(recv.tolist(), ids.tolist(), frames, strict=True))
+        b = decode_raw(data)
+        rec.raw_can += list(zip(b.recv_ns.tolist(), b.ids.tolist(), b.frames, strict=True))
     elif topic == "/events":
         rec.events.append(json.loads(data))
     elif topic == "/diagnostics":

@@ -72,6 +72,8 @@ class EstimationLoop:
         self.period_ns = int(round(1e9 / settings.rate_hz))
         self.timeout_ns = int(settings.sensor_timeout_ms * 1e6)
         self.started = False
+        self.calls = 0  # samples that reached a step; commands are recorded against it
+        self.schedule: list[tuple[int, tuple]] = []  # (call, command): a replay's commands
         self.last_seq, self.last_t = -1, 0
         self.bad_run = 0
         self.u = np.full(4, np.nan)
@@ -122,6 +124,7 @@ class EstimationLoop:
         self.wake()
         if self._thread.is_alive():
             self._thread.join(timeout=5.0)
+        self.finish()
         self.flush()
         self._sel.close()
         os.close(self._wake_r)
@@ -152,16 +155,22 @@ class EstimationLoop:
 
     # ---- one pass: commands, then every sample that is due ----------------------------
 
-    def poll(self) -> int:
-        """Apply pending commands, drain the ring, step every sample that is due."""
+    def poll(self, now_ns: int | None = None) -> int:
+        """Apply pending commands, drain the ring, step every sample that is due (``now_ns``:
+        the clock for the reorder window, the monotonic clock by default)."""
         while not self.commands.empty():
             self.apply(self.commands.get_nowait())
-        self._drain()
-        return self._process_due()
+        done = self._drain()
+        return done + self._process_due(time.monotonic_ns() if now_ns is None else now_ns)
 
-    def _drain(self) -> None:
+    def _drain(self) -> int:
+        """Take the ring's samples in arrival order. Before each goes into the reorder heap,
+        whatever was due at its receive time is stepped: the order of steps is then a function
+        of the arrivals alone (their order and receive times), not of how many samples one
+        poll happened to find, so a replay of the arrivals steps exactly as the live run."""
         r, blk = self.ring, self.samples_block
         n = len(r)
+        done = 0
         for k in range(n):
             i = r.slot(k)
             recv, seq = int(r.recv_ns[i]), int(r.seq[i])
@@ -172,16 +181,19 @@ class EstimationLoop:
             blk.n += 1
             if blk.full:
                 self.sink("samples", blk.take())
+            if self.heap:
+                done += self._process_due(recv)
             heapq.heappush(self.heap, (seq, recv, int(r.t_ns[i]), vals))
         r.release(n)
+        return done
 
-    def _process_due(self) -> int:
+    def _process_due(self, now_ns: int) -> int:
         done = 0
         wait_ns = int(self.settings.reorder_ms * 1e6)
         while self.heap:
             seq, recv, t, vals = self.heap[0]
             if seq > self.last_seq + 1 and self.last_seq >= 0 and wait_ns > 0 \
-                    and time.monotonic_ns() - recv < wait_ns:
+                    and now_ns - recv < wait_ns:
                 break  # hold it: its predecessor may still come
             heapq.heappop(self.heap)
             if seq <= self.last_seq:
@@ -194,10 +206,17 @@ class EstimationLoop:
             done += 1
         return done
 
+    def finish(self) -> int:
+        """Step everything still held for the reorder window (the end of a stream)."""
+        return self._process_due(2**62)
+
     # ---- one sample -------------------------------------------------------------------
 
     def _step(self, seq: int, recv: int, t: int, vals: np.ndarray) -> None:
         c0 = time.perf_counter_ns()
+        while self.schedule and self.schedule[0][0] <= self.calls:
+            self.apply(self.schedule.pop(0)[1])  # a replayed command, at its recorded step
+        self.calls += 1
         self.last_recv_ns = recv
         if self.started:
             dt_ns = t - self.last_t
@@ -284,19 +303,20 @@ class EstimationLoop:
         """("sensors", mask) | ("observer", new observer, description) | ("reset",)."""
         kind = cmd[0]
         at = self.last_seq + 1
+        step = self.calls
         if kind == "sensors":
             self.mask[:] = cmd[1]
             self.sink("event", {"event": "sensors", "mask": [bool(b) for b in self.mask],
-                                "seq": at})
+                                "seq": at, "step": step})
         elif kind == "observer":
             new = cmd[1]
             if self.started:
                 new.reset(self.observer.x.copy(), self.observer.P.copy())
             self.observer = new
-            self.sink("event", {"event": "observer", **cmd[2], "seq": at})
+            self.sink("event", {"event": "observer", **cmd[2], "seq": at, "step": step})
         elif kind == "reset":
             self.started = False
-            self.sink("event", {"event": "reset", "seq": at})
+            self.sink("event", {"event": "reset", "seq": at, "step": step})
         else:
             raise ValueError(f"unknown loop command {kind!r}")
 

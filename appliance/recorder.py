@@ -90,9 +90,9 @@ class Recorder:
         if self.recording:
             self.q.append(("diagnostics", time.monotonic_ns(), d))
 
-    def raw_udp(self, recv_ns: int, data: bytes) -> None:
+    def raw_udp(self, recv_ns: int, data: bytes, peer: str = "") -> None:
         if self.recording:
-            self.raw["udp"].append((recv_ns, data))
+            self.raw["udp"].append((recv_ns, peer, data))
 
     def raw_can(self, recv_ns: int, can_id: int, data: bytes) -> None:
         if self.recording:
@@ -196,9 +196,11 @@ class Recorder:
             n = len(dq)
             if n:
                 rows = [dq.popleft() for _ in range(n)]
-                ids = [r[1] for r in rows] if kind == "can" else None
+                side = [r[1] for r in rows]  # CAN ids, datagram senders
                 self._add(f"/raw/{kind}", rows[0][0],
-                          encode_raw([r[0] for r in rows], [r[-1] for r in rows], ids))
+                          encode_raw([r[0] for r in rows], [r[-1] for r in rows],
+                                     side if kind == "can" else None,
+                                     side if kind == "udp" else None))
         for _ in range(len(self.q)):
             kind, now, payload = self.q.popleft()
             if kind in ("samples", "estimates"):

@@ -15,8 +15,8 @@ from appliance.ringbuffer import NCH, SampleRing
 from drivers.base import SequenceTracker, new_counters
 from drivers.udp_wire import MAX_BATCH, MAX_DATAGRAM, WireError, decode
 
-#: called with (receive time ns, datagram bytes) for every datagram, good or bad
-RawSink = Callable[[int, bytes], None]
+#: called with (receive time ns, datagram bytes, sender address) for every datagram
+RawSink = Callable[[int, bytes, str], None]
 #: datagrams read per pump() at most, so a flood cannot keep the consumer from its samples
 PUMP_MAX = 256
 
@@ -117,7 +117,7 @@ class UdpSource:
         c = self.counters
         c["received"] += 1
         if self.raw_sink is not None:
-            self.raw_sink(recv_ns, data)
+            self.raw_sink(recv_ns, data, sender)
         if self.allow is not None and sender not in self.allow:
             c["rejected"] += 1
             return

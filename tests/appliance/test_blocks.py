@@ -52,7 +52,9 @@ def test_estimates_keep_float32_state_rounded_sigma_and_a_crc_of_the_full_state(
        st.booleans())
 def test_raw_batches_round_trip(rows, with_ids):
     ids = list(range(len(rows))) if with_ids else None
-    recv, frames, got_ids = decode_raw(encode_raw([r[0] for r in rows], [r[1] for r in rows],
-                                                  ids))
+    peers = [f"10.0.0.{i}" for i in range(len(rows))]
+    recv, frames, got_ids, got_peers = decode_raw(encode_raw(
+        [r[0] for r in rows], [r[1] for r in rows], ids, peers))
+    assert got_peers == peers
     assert recv.tolist() == [r[0] for r in rows] and frames == [r[1] for r in rows]
     assert (got_ids.tolist() if with_ids else got_ids) == ids

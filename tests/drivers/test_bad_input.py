@@ -32,7 +32,7 @@ garbage = st.one_of(
 def test_udp_garbage_between_good_samples(bad, every):
     ring = SampleRing(4096)
     raw = []
-    src = UdpSource(ring, "127.0.0.1", 0, raw_sink=lambda t, d: raw.append(d))
+    src = UdpSource(ring, "127.0.0.1", 0, raw_sink=lambda t, d, peer: raw.append(d))
     try:
         sent = 0
         for k in range(40):
@@ -54,7 +54,7 @@ def test_a_sender_not_allowed_is_rejected_and_still_recorded():
     ring = SampleRing(16)
     raw = []
     src = UdpSource(ring, "127.0.0.1", 0, allow=["10.0.0.7"],
-                    raw_sink=lambda t, d: raw.append(d))
+                    raw_sink=lambda t, d, peer: raw.append(d))
     try:
         src.handle(1, encode(1, 1, VALS), "127.0.0.1")
         src.handle(2, encode(2, 2, VALS), "10.0.0.7")
