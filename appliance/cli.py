@@ -335,6 +335,22 @@ def cmd_status(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_replay(a: argparse.Namespace) -> int:
+    from appliance.replay import ReplayOptions, format_replay, replay
+
+    speed = math.inf if a.speed == "max" else _positive(a.speed)
+    opts = ReplayOptions(speed=speed, observer=a.observer, particles=a.particles, seed=a.seed,
+                         sensors=a.sensors, t_from=a.t_from, t_to=a.t_to)
+    r = replay(a.recording, opts)
+    if a.out is not None:
+        from appliance.replay import write_estimates
+
+        write_estimates(a.out, r)
+    r.pop("estimates")
+    print(json.dumps(r, indent=2) if a.json else format_replay(r))
+    return 0 if r.get("compare", {}).get("identical", True) else 1
+
+
 def _bench_live(a: argparse.Namespace) -> int:
     from appliance.bench_live import bench_live_can, bench_live_udp, format_live
 
@@ -459,6 +475,19 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--report", action="store_true",
                     help="no UI: simulate the cycle, record, estimate and report")
     sp.set_defaults(func=cmd_demo)
+
+    sp = sub.add_parser("replay", help="feed a recording through the live code path again")
+    sp.add_argument("recording", type=Path)
+    sp.add_argument("--speed", default="max", help="1 (recorded pace), 10, ... or max")
+    sp.add_argument("--observer", choices=["ukf", "pf"], help="default: as recorded")
+    sp.add_argument("--particles", type=_count)
+    sp.add_argument("--seed", type=_seed)
+    sp.add_argument("--sensors", help="default: as recorded, with its toggles")
+    sp.add_argument("--from", dest="t_from", type=_nonneg, help="seconds from the start")
+    sp.add_argument("--to", dest="t_to", type=_nonneg, help="seconds from the start")
+    sp.add_argument("--out", type=Path, help="write the estimates: OUT.csv or OUT.mcap")
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.set_defaults(func=cmd_replay)
 
     sp = sub.add_parser("tui", help="the terminal UI of a running appliance")
     sp.add_argument("--socket", metavar="PATH", help="control socket (default: per user)")

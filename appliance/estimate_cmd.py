@@ -85,6 +85,7 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
         "steps_per_s": n / calc if calc > 0 else float("inf"),
         "realtime_factor": duration / calc if calc > 0 else float("inf"),
         "rmse": rmse(run, rec.truth) if rec.truth is not None else None,
+        "rmse_vs_measured": rmse_vs_measured(run, rec.sensors, obs.p, mask),
         "divergences": obs.divergences, "truncated_input": rec.truncated,
     }
     if isinstance(obs, ParticleFilter):
@@ -93,6 +94,29 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
     else:
         report["cholesky_repairs"] = obs.repairs
     return report
+
+
+def rmse_vs_measured(run, sensors: np.ndarray, p: np.ndarray, mask: np.ndarray) -> dict:
+    """RMSE of each state against what the recorded sensors say (angles from the cylinder
+    lengths, rates from the gyros), for the states whose sensors the filter did not use: how
+    good the virtual sensor was, on data without a /truth. NaN where never measured."""
+    from observers.kernels.geometry import angle_readouts
+
+    s1, s2, g1, g2 = (np.ascontiguousarray(sensors[c], dtype=np.float64)
+                      for c in ("s1", "s2", "gyro1", "gyro2"))
+    angles = np.empty((len(s1), 4))
+    angle_readouts(s1, s2, p, angles)
+    meas = {"theta1": angles[:, 0], "omega1": g1, "theta2": angles[:, 1], "omega2": g2 - g1}
+    used = {"theta1": mask[0], "omega1": mask[2], "theta2": mask[1],
+            "omega2": mask[2] and mask[3]}
+    out = {}
+    for i, st in enumerate(STATE_NAMES):
+        if used[st]:
+            continue
+        err = run.x[:, i] - meas[st]
+        ok = np.isfinite(err)
+        out[st] = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else float("nan")
+    return out
 
 
 def _warm_up(obs) -> None:
@@ -141,6 +165,10 @@ def format_report(name: str, r: dict) -> str:
     elif r["cholesky_repairs"] or r["divergences"]:
         lines.append(f"  Cholesky repairs {r['cholesky_repairs']}, divergences "
                      f"{r['divergences']}")
+    if r.get("rmse_vs_measured"):
+        lines += ["", "RMSE against the recorded sensors the filter did not use"]
+        for st, v in r["rmse_vs_measured"].items():
+            lines.append(f"  {st:<8} {STATE_UNITS[st]:<8}         {v:10.4f}")
     if r["rmse"]:
         paper_rmse = PAPER_PF_RMSE if r["observer"] == "pf" else PAPER_UKF_RMSE
         lines += ["", f"RMSE against /truth            this run   paper {r['observer'].upper()} "

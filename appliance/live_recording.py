@@ -30,7 +30,7 @@ class LiveRecording:
 
     samples: dict[str, np.ndarray]
     estimates: dict[str, np.ndarray]
-    estimate_crcs: list[tuple[int, int]]  # (first seq of the block, CRC of x and P)
+    estimate_crcs: list[tuple[int, int, int]]  # per block: first seq, rows, CRC of x and P
     raw_udp: list[tuple[int, bytes, str]]  # (receive ns, datagram, sender)
     raw_can: list[tuple[int, int, bytes]]
     events: list[dict]
@@ -77,8 +77,8 @@ def read_live_recording(path: str | Path) -> LiveRecording:
                 raise RecordingError(f"{origin}: not a readable recording: {e}") from e
     rec.samples = _concat(blocks["/samples"], SAMPLE_COLUMNS)
     rec.estimates = _concat(blocks["/estimates"], ESTIMATE_COLUMNS)
-    rec.estimate_crcs = [(int(b["seq"][0]), b["crc"]) for b in blocks["/estimates"]
-                         if len(b["seq"])]
+    rec.estimate_crcs = [(int(b["seq"][0]), len(b["seq"]), b["crc"])
+                         for b in blocks["/estimates"] if len(b["seq"])]
     return rec
 
 

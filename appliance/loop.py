@@ -93,6 +93,7 @@ class EstimationLoop:
         self.last_recv_ns = 0
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
         self._sel = selectors.DefaultSelector()
         self._sel.register(self._wake_r, selectors.EVENT_READ)
         if pump is not None:
@@ -115,8 +116,8 @@ class EstimationLoop:
     def wake(self) -> None:
         try:
             os.write(self._wake_w, b"!")
-        except BlockingIOError:
-            pass  # the pipe is full of wake-ups already
+        except (BlockingIOError, OSError):
+            pass  # the pipe is full of wake-ups already, or closed at the end
 
     def stop(self) -> None:
         """Stop the thread after its current step, then hand on the partly filled blocks."""
@@ -126,9 +127,16 @@ class EstimationLoop:
             self._thread.join(timeout=5.0)
         self.finish()
         self.flush()
+        self.close()
+
+    def close(self) -> None:
+        """Release the wake-up pipe and selector (a loop driven without its thread)."""
+        if self._wake_r < 0:
+            return
         self._sel.close()
         os.close(self._wake_r)
         os.close(self._wake_w)
+        self._wake_r = self._wake_w = -1
 
     def flush(self) -> None:
         if self.samples_block.n:

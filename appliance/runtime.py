@@ -9,6 +9,7 @@ its blocks, and the recorder finishes the file.
 from __future__ import annotations
 
 import gc
+import json
 import logging
 import math
 import sys
@@ -282,7 +283,8 @@ def _floats(a) -> list:
 
 
 def _flat(cfg: Config) -> dict[str, str]:
-    return {k: str(v) for k, v in cfg.values.items()}
+    """The configuration as recording metadata: each option's value as JSON."""
+    return {k: json.dumps(list(v) if isinstance(v, tuple) else v) for k, v in cfg.values.items()}
 
 
 __all__ = ["Appliance", "COUNTER_NAMES"]

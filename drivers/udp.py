@@ -34,23 +34,56 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]
     return host, p
 
 
-class UdpSource:
-    """Binds ``host:port`` and decodes every datagram into ``ring``: on its own thread after
-    ``start()``, or on the consumer's thread through ``pump()``.
+class UdpDecoder:
+    """Datagrams -> samples into ``ring``: the decoding, counting and sequence bookkeeping of
+    the UDP source without its socket (a replay feeds recorded datagrams through it).
 
     ``allow``: sender addresses accepted (None: any). ``raw_sink`` sees every datagram as it
     arrived (the recorder). Counters: see drivers.base.new_counters.
     """
 
-    kind = "udp"
-
-    def __init__(self, ring: SampleRing, host: str = "127.0.0.1", port: int = 9870,
-                 allow: list[str] | None = None, raw_sink: RawSink | None = None):
+    def __init__(self, ring: SampleRing, allow: list[str] | None = None,
+                 raw_sink: RawSink | None = None):
         self.ring, self.raw_sink = ring, raw_sink
         self.allow = frozenset(allow) if allow else None
         self.counters = new_counters()
         self.tracker = SequenceTracker()
         self.last_error = ""
+        self._t = np.zeros(MAX_BATCH, np.int64)
+        self._v = np.full((MAX_BATCH, NCH), np.nan)
+
+    def handle(self, recv_ns: int, data: bytes, sender: str) -> None:
+        """One datagram: count it, record it, decode it into the ring (or count why not)."""
+        c = self.counters
+        c["received"] += 1
+        if self.raw_sink is not None:
+            self.raw_sink(recv_ns, data, sender)
+        if self.allow is not None and sender not in self.allow:
+            c["rejected"] += 1
+            return
+        try:
+            seq, k, bad = decode(data, self._t, self._v)
+        except WireError as e:
+            c["malformed"] += 1
+            self.last_error = str(e)
+            return
+        c["bad_values"] += bad
+        c["samples"] += k
+        for j in range(k):
+            if self.tracker.check(seq + j, c) and not self.ring.push(
+                    recv_ns, int(self._t[j]), seq + j, self._v[j]):
+                c["overflows"] += 1
+
+
+class UdpSource(UdpDecoder):
+    """Binds ``host:port`` and decodes every datagram into ``ring``: on its own thread after
+    ``start()``, or on the consumer's thread through ``pump()``."""
+
+    kind = "udp"
+
+    def __init__(self, ring: SampleRing, host: str = "127.0.0.1", port: int = 9870,
+                 allow: list[str] | None = None, raw_sink: RawSink | None = None):
+        super().__init__(ring, allow, raw_sink)
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
@@ -61,8 +94,6 @@ class UdpSource:
             raise DriverError(f"udp: cannot bind {host}:{port}: {e.strerror}") from e
         self.sock.settimeout(0.2)
         self.address = self.sock.getsockname()[:2]
-        self._t = np.zeros(MAX_BATCH, np.int64)
-        self._v = np.full((MAX_BATCH, NCH), np.nan)
         self._buf = bytearray(MAX_DATAGRAM + 1)
         self._view = memoryview(self._buf)
         self._stop = threading.Event()
@@ -111,28 +142,6 @@ class UdpSource:
             self.handle(time.monotonic_ns(), bytes(self._view[:k]), peer[0])
             n += 1
         return n
-
-    def handle(self, recv_ns: int, data: bytes, sender: str) -> None:
-        """One datagram: count it, record it, decode it into the ring (or count why not)."""
-        c = self.counters
-        c["received"] += 1
-        if self.raw_sink is not None:
-            self.raw_sink(recv_ns, data, sender)
-        if self.allow is not None and sender not in self.allow:
-            c["rejected"] += 1
-            return
-        try:
-            seq, k, bad = decode(data, self._t, self._v)
-        except WireError as e:
-            c["malformed"] += 1
-            self.last_error = str(e)
-            return
-        c["bad_values"] += bad
-        c["samples"] += k
-        for j in range(k):
-            if self.tracker.check(seq + j, c) and not self.ring.push(
-                    recv_ns, int(self._t[j]), seq + j, self._v[j]):
-                c["overflows"] += 1
 
     def close(self) -> None:
         self._stop.set()

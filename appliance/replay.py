@@ -1,0 +1,300 @@
+"""`boomstate replay`: a recording fed through the live appliance's own code path again.
+
+The recorded raw datagrams (or CAN frames) go, with their receive times and in their order,
+through the same decoder, ring buffer and estimation loop as live, at the recorded pace
+(scaled) or as fast as possible. With no observer or sensor options the recorded
+configuration applies, and every recorded command (sensor set, observer switch, reset) at the
+step it took effect: the loop's order of steps depends on the arrivals alone, so the replay
+steps exactly as the live run did and its estimates are the recorded ones, bit for bit (the
+float32 columns and each block's CRC of the full float64 state and covariance). Where they
+differ, the first difference is reported. A simulated recording (``/sensors``) is encoded into
+datagrams first and replayed the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from appliance.blocks import ESTIMATE_COLUMNS, decode_block, encode_block
+from appliance.config import Config, load_config
+from appliance.errors import RecordingError
+from appliance.estimate_cmd import make_observer
+from appliance.live_recording import LiveRecording, is_live_recording, read_live_recording
+from appliance.loop import EstimationLoop, LoopSettings
+from appliance.ringbuffer import SampleRing
+from appliance.types import CHANNELS
+from drivers.base import new_counters
+from drivers.can import CycleAssembler
+from drivers.can_layout import load_layout
+from drivers.udp import UdpDecoder
+from drivers.udp_wire import encode
+from observers.ukf import format_sensor_set, parse_sensor_set
+
+#: columns that a replay must reproduce (latency and compute time are the machine's, not
+#: the filter's)
+COMPARED = ("seq", "t_ns", "x", "sigma", "nis", "flags", "mask")
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    speed: float = math.inf        # 1 = recorded pace; inf = as fast as possible
+    observer: str | None = None    # None: as recorded (with its switches)
+    particles: int | None = None
+    seed: int | None = None
+    sensors: str | None = None     # None: as recorded (with its toggles)
+    t_from: float | None = None    # seconds from the first frame
+    t_to: float | None = None
+
+    @property
+    def as_recorded(self) -> bool:
+        return self.observer is None and self.sensors is None and self.t_from is None \
+            and self.t_to is None
+
+
+def recorded_config(rec: LiveRecording, origin: str) -> Config:
+    meta = rec.metadata.get("config")
+    if not meta:
+        return load_config()
+    try:
+        values = {k: json.loads(v) for k, v in meta.items()}
+    except json.JSONDecodeError as e:
+        raise RecordingError(f"{origin}: its config metadata is not JSON: {e}") from None
+    keep = {k: v for k, v in values.items() if not k.startswith(("control.", "record.",
+                                                                  "output."))}
+    return load_config(None, keep)
+
+
+def _frames(rec: LiveRecording, opts: ReplayOptions):
+    """(kind, [(recv_ns, payload...)]) within the time window."""
+    if rec.raw_udp:
+        kind, frames = "udp", rec.raw_udp
+    elif rec.raw_can:
+        kind, frames = "can", rec.raw_can
+    else:
+        raise RecordingError("the recording holds no raw frames to replay")
+    t0 = frames[0][0]
+    lo = t0 + int((opts.t_from or 0) * 1e9)
+    hi = t0 + int(opts.t_to * 1e9) if opts.t_to is not None else 2**63
+    return kind, [f for f in frames if lo <= f[0] <= hi]
+
+
+def _simulated_as_live(path: Path) -> LiveRecording:
+    """A simulated recording's samples as the datagrams a sensor would have sent, received
+    one per sample period."""
+    from appliance.files import load
+
+    r = load(path)
+    s = r.sensors
+    vals = np.column_stack([s[c] for c in CHANNELS])
+    frames = [(int(s["t_ns"][k]) + 1_000_000_000, encode(int(s["seq"][k]), int(s["t_ns"][k]),
+                                                          vals[k]), "")
+              for k in range(len(s))]
+    return LiveRecording({}, {}, [], frames, [], [], [], metadata=r.metadata,
+                         truncated=r.truncated)
+
+
+def _schedule(rec: LiveRecording, opts: ReplayOptions, build) -> list[tuple[int, tuple]]:
+    out = []
+    for e in rec.events:
+        kind = e.get("event")
+        if "step" not in e:
+            continue
+        if kind == "sensors" and opts.sensors is None:
+            out.append((e["step"], ("sensors", np.array(e["mask"], dtype=np.bool_))))
+        elif kind == "observer" and opts.observer is None:
+            obs = build(e["observer"], e.get("particles"), e.get("seed"), e.get("backend"))
+            out.append((e["step"], ("observer", obs, {k: v for k, v in e.items()
+                                                      if k not in ("event", "seq", "step",
+                                                                   "recv_ns")})))
+        elif kind == "reset":
+            out.append((e["step"], ("reset",)))
+    return sorted(out, key=lambda x: x[0])
+
+
+def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
+    """Replay ``path``; returns a report with timing, counts and, for a replay as recorded,
+    whether (and where first) the estimates differ."""
+    path = Path(path)
+    t_read = time.perf_counter()
+    rec = read_live_recording(path) if is_live_recording(path) else _simulated_as_live(path)
+    cfg = recorded_config(rec, str(path))
+    kind, frames = _frames(rec, opts)
+    read_s = time.perf_counter() - t_read
+
+    def build(kind_, particles=None, seed=None, backend=None):
+        pf = kind_ == "pf"
+        return make_observer(kind_, cfg["observer.params"] or None,
+                             cfg["observer.tuning"] or None, particles if pf else None,
+                             seed if pf else None, backend if pf else None)
+
+    if opts.observer is None:
+        obs = build(cfg["observer.kind"], cfg["observer.particles"], cfg["observer.seed"],
+                    cfg["observer.backend"])
+    else:
+        obs = build(opts.observer, opts.particles, opts.seed)
+    sensors = cfg["observer.sensors"] if opts.sensors is None else opts.sensors
+    ring = SampleRing(max(cfg["input.ring"], 16))
+    blocks: list[dict] = []
+    events: list[dict] = []
+
+    def sink(k, payload):
+        if k == "estimates":
+            blocks.append(payload)
+        elif k == "event":
+            events.append(payload)
+
+    settings = LoopSettings(rate_hz=cfg["input.rate_hz"], reorder_ms=cfg["loop.reorder_ms"],
+                            sensor_timeout_ms=cfg["loop.sensor_timeout_ms"],
+                            max_gap_s=cfg["loop.max_gap_s"])
+    if kind == "udp":
+        src = UdpDecoder(ring, list(cfg["input.udp_allow"]) or None)
+        counters = src.counters
+    else:
+        counters = new_counters()
+        period = int(1e9 / cfg["input.rate_hz"])
+        asm = CycleAssembler(load_layout(cfg["input.dbc"] or None), ring, counters, period,
+                             int(cfg["input.can_cycle_timeout_ms"] * 1e6))
+    loop = EstimationLoop(ring, counters, obs, parse_sensor_set(sensors), settings, sink=sink)
+    loop.schedule = _schedule(rec, opts, build)
+    t_calc = time.perf_counter()
+    late_ns = _feed(kind, frames, opts.speed, loop, src if kind == "udp" else asm)
+    loop.finish()
+    loop.flush()
+    calc_s = time.perf_counter() - t_calc
+    loop.close()
+    span_s = (frames[-1][0] - frames[0][0]) / 1e9 if len(frames) > 1 else 0.0
+    report = {"recording": str(path), "frames": len(frames), "source": kind,
+              "steps": loop.stats["processed"], "read_s": read_s, "calc_s": calc_s,
+              "recorded_span_s": span_s,
+              "realtime_factor": span_s / calc_s if calc_s > 0 else math.inf,
+              "observer": loop.observer.name,
+              "sensors": format_sensor_set(loop.mask), "counters": counters,
+              "pace_error_mean_us": late_ns / 1e3, "truncated": rec.truncated,
+              "estimates": _concat(blocks)}
+    if opts.as_recorded and rec.estimates.get("seq") is not None and len(rec.estimates["seq"]):
+        report["compare"] = compare(rec, blocks, partial=rec.truncated)
+    return report
+
+
+def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> float:
+    """Every frame through the source and the loop; returns the mean lateness of a paced
+    replay against the recorded receive times (ns; 0 for max speed)."""
+    paced = math.isfinite(speed)
+    wall0 = time.monotonic_ns()
+    rec0 = frames[0][0] if frames else 0
+    late = 0
+    for f in frames:
+        recv = f[0]
+        if paced:
+            due = wall0 + int((recv - rec0) / speed)
+            while (left := due - time.monotonic_ns()) > 0:
+                time.sleep(min(left, 5_000_000) / 1e9 if left > 200_000 else 0)
+            late += time.monotonic_ns() - due
+        if kind == "udp":
+            src.handle(recv, f[1], f[2])
+        else:
+            if src.have and recv - src.recv_ns > 2 * src.timeout_ns:
+                src.idle(recv)  # the source's receive timeout would have closed it
+            src.frame(recv, f[1], f[2])
+        loop.poll(now_ns=recv)
+    if kind == "can":
+        src.close()
+        loop.poll(now_ns=frames[-1][0] if frames else 0)
+    return late / len(frames) if paced and frames else 0.0
+
+
+def _concat(blocks: list[dict]) -> dict[str, np.ndarray]:
+    if not blocks:
+        return {}
+    return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
+
+
+def compare(rec: LiveRecording, blocks: list[dict], partial: bool = False) -> dict:
+    """The replayed blocks, encoded as the recorder would, against the recorded ones: the
+    same rows and bytes of every compared column, and the same CRC of x and P per block.
+    ``partial`` (a file cut off): only the steps both hold are compared."""
+    mine = [decode_block(encode_block(b, ESTIMATE_COLUMNS), ESTIMATE_COLUMNS) for b in blocks]
+    got = {k: np.concatenate([b[k] for b in mine]) if mine else np.zeros(0) for k in COMPARED}
+    want = {k: rec.estimates[k] for k in COMPARED}
+    n = min(len(got["seq"]), len(want["seq"]))
+    out = {"recorded_steps": int(len(want["seq"])), "replayed_steps": int(len(got["seq"])),
+           "identical": True, "first_difference": None}
+    for k in COMPARED:
+        a, b = np.ascontiguousarray(got[k][:n]), np.ascontiguousarray(want[k][:n])
+        same = (a.view(np.uint8).reshape(n, -1) == b.view(np.uint8).reshape(n, -1)).all(axis=1)
+        if not same.all():
+            i = int(np.argmin(same))
+            out["identical"] = False
+            d = out["first_difference"]
+            if d is None or i < d["step"]:
+                out["first_difference"] = {"step": i, "seq": int(want["seq"][i]), "column": k,
+                                           "recorded": np.asarray(b[i]).tolist(),
+                                           "replayed": np.asarray(a[i]).tolist()}
+    crcs_mine = [(int(b["seq"][0]), len(b["seq"]), b["crc"]) for b in mine if len(b["seq"])]
+    for i, (x, y) in enumerate(zip(crcs_mine, rec.estimate_crcs, strict=False)):
+        if x[:2] != y[:2]:  # a block cut short (a truncated file): nothing more to compare
+            break
+        if x[2] != y[2] and out["identical"]:
+            out["identical"] = False
+            out["first_difference"] = {"block": i, "seq": x[0],
+                                       "column": "full-precision x or P (CRC)"}
+            break
+    out["compared_steps"] = n
+    if len(got["seq"]) != len(want["seq"]) and out["identical"] and not partial:
+        out["identical"] = False
+        out["first_difference"] = {"step": n, "column": "number of steps"}
+    return out
+
+
+def format_replay(r: dict) -> str:
+    lines = [f"{r['recording']}: {r['frames']} {r['source']} frames, {r['steps']} steps, "
+             f"observer {r['observer']}, sensors {r['sensors']}",
+             f"  read {r['read_s']:.3f} s, replay {r['calc_s']:.3f} s for "
+             f"{r['recorded_span_s']:.1f} s recorded ({r['realtime_factor']:.1f}x real time)"]
+    c = r.get("compare")
+    if c is not None:
+        if c["identical"]:
+            lines.append(f"  identical: the {c['replayed_steps']} replayed estimates are the "
+                         "recorded ones, bit for bit")
+        else:
+            lines.append(f"  DIFFERENT from the recording: first at {c['first_difference']}")
+    return "\n".join(lines)
+
+
+def write_estimates(out: Path, r: dict) -> None:
+    """The replayed estimates as CSV (t_ns, seq, states, sigmas, nis, flags, mask) or as an
+    MCAP column-block topic like the appliance's."""
+    e = r["estimates"]
+    suffix = out.suffix.lower()
+    if suffix == ".csv":
+        from appliance.types import STATE_NAMES
+
+        head = ["t_ns", "seq", *STATE_NAMES, *(f"sigma_{s}" for s in STATE_NAMES), "nis",
+                "flags", "mask"]
+        rows = np.column_stack([e["t_ns"], e["seq"], e["x"], e["sigma"], e["nis"],
+                                e["flags"], e["mask"]]) if e else np.zeros((0, len(head)))
+        try:
+            with out.open("w") as fh:
+                fh.write(",".join(head) + "\n")
+                for row in rows:
+                    fh.write(",".join(repr(int(v)) if i in (0, 1, 11, 12) else repr(float(v))
+                                      for i, v in enumerate(row)) + "\n")
+        except OSError as err:
+            raise RecordingError(f"{out}: cannot write: {err.strerror}") from err
+    elif suffix == ".mcap":
+        from appliance.recorder import Recorder
+
+        rec = Recorder(out.parent, {"replay": {"of": r["recording"]}}, fsync=False)
+        rec.start()
+        for k in range(0, len(e.get("seq", [])), 100):
+            rec.put("estimates", {n: v[k:k + 100] for n, v in e.items()})
+        rec.stop()
+        Path(rec.files[-1]).rename(out)
+    else:
+        raise RecordingError(f"{out}: unknown output type '{out.suffix}' (use .csv or .mcap)")

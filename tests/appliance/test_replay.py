@@ -1,0 +1,125 @@
+"""Replay: a live run's recording fed through the live code path again gives the recorded
+estimates bit for bit (UKF and PF, with toggles, switches and a faulty link); differences are
+located; cut-off files replay; a paced replay keeps the recorded time."""
+
+import json
+import shutil
+import time
+
+import numpy as np
+import pytest
+
+from appliance.cli import main
+from appliance.live_recording import read_live_recording
+from appliance.replay import ReplayOptions, compare, replay
+from drivers.udp_wire import encode
+from tests.appliance.live import RunningAppliance, twin_samples
+
+
+def faulty_live_run(tmp_path, *args) -> RunningAppliance:
+    """2.5 s of the twin with duplicates, reordering and loss; commands on the way."""
+    app = RunningAppliance(tmp_path, "--loop-reorder-ms", "2", *args)
+    s, vals = twin_samples(2500)
+    rng = np.random.default_rng(3)
+    order = [k for k in range(2500) if rng.random() > 0.01]  # 1 % lost
+    for i in range(10, len(order) - 1, 97):
+        order[i], order[i + 1] = order[i + 1], order[i]  # reordered
+    try:
+        t0 = time.monotonic()
+        for n, k in enumerate(order):
+            d = encode(int(s["seq"][k]), int(s["t_ns"][k]), vals[k], True)
+            app.send(d)
+            if n % 131 == 0:
+                app.send(d)  # duplicated
+            if n == 800:
+                assert app.client.request("set_sensors", sensors="all")["ok"]
+            if n == 1500:
+                r = app.client.request("set_observer", observer="pf", particles=256, seed=9)
+                assert r["ok"]
+            if n == 2000:
+                assert app.client.request("set_sensors", sensors="gyro1")["ok"]
+            while time.monotonic() < t0 + (n + 1) / 1000:
+                time.sleep(0.0002)
+        app.wait_processed(len(order) - 5)
+    finally:
+        assert app.stop() == 0
+    return app
+
+
+@pytest.fixture(scope="module")
+def live_ukf(tmp_path_factory):
+    return faulty_live_run(tmp_path_factory.mktemp("live-ukf"), "--sensors", "gyro1,s2")
+
+
+def test_replay_of_a_live_run_gives_its_estimates_bit_for_bit(live_ukf):
+    r = replay(live_ukf.recording())
+    c = r["compare"]
+    assert c["identical"], c
+    assert c["replayed_steps"] == c["recorded_steps"] > 2400
+    rec = read_live_recording(live_ukf.recording())
+    assert [e["event"] for e in rec.events if e["event"] in ("sensors", "observer")] == \
+        ["sensors", "observer", "sensors"]
+    assert r["observer"] == "pf" and r["sensors"] == "gyro1"
+
+
+def test_replay_of_a_particle_filter_run_is_exact_too(tmp_path):
+    app = faulty_live_run(tmp_path, "--observer", "pf", "--particles", "512", "--sensors",
+                          "s2,gyro1")
+    c = replay(app.recording())["compare"]
+    assert c["identical"], c
+
+
+def test_a_difference_is_located(live_ukf):
+    rec = read_live_recording(live_ukf.recording())
+    blocks = []
+    replay_report = replay(live_ukf.recording())
+    e = replay_report["estimates"]
+    for k in range(0, len(e["seq"]), 100):
+        blocks.append({n: v[k:k + 100].copy() for n, v in e.items()})
+    blocks[3]["sigma"][17, 1] *= 1.01
+    c = compare(rec, blocks)
+    assert not c["identical"] and c["first_difference"]["step"] == 317
+    assert c["first_difference"]["column"] == "sigma"
+    blocks[3]["sigma"][17, 1] /= 1.01
+    blocks[5]["P"][40, 2, 2] = np.nextafter(blocks[5]["P"][40, 2, 2], 1.0)  # one ulp
+    c = compare(rec, blocks)
+    assert not c["identical"] and c["first_difference"]["block"] == 5
+
+
+def test_re_estimation_with_other_options_writes_a_file(live_ukf, tmp_path, capsys):
+    out = tmp_path / "again.csv"
+    assert main(["replay", str(live_ukf.recording()), "--observer", "ukf", "--sensors",
+                 "all", "--out", str(out)]) == 0
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("t_ns,seq,theta1") and len(lines) > 2400
+    assert "identical" not in capsys.readouterr().out  # other options: nothing to compare
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_file_cut_off_anywhere_replays_up_to_its_last_complete_chunk(live_ukf, tmp_path,
+                                                                       seed):
+    src = live_ukf.recording()
+    data = src.read_bytes()
+    cut = int(np.random.default_rng(seed).integers(len(data) // 4, len(data) - 100))
+    f = tmp_path / "cut.mcap"
+    f.write_bytes(data[:cut])
+    r = replay(f)
+    assert r["truncated"] and r["steps"] < 2500
+    assert r["compare"]["identical"], r["compare"]
+
+
+def test_a_paced_replay_keeps_the_recorded_time(live_ukf, tmp_path):
+    shutil.copy(live_ukf.recording(), tmp_path / "r.mcap")
+    t0 = time.monotonic()
+    r = replay(tmp_path / "r.mcap", ReplayOptions(speed=1.0, t_to=1.0))
+    wall = time.monotonic() - t0
+    assert 0.95 <= r["recorded_span_s"] <= 1.0
+    assert r["recorded_span_s"] <= wall < r["recorded_span_s"] + 1.0
+    assert r["pace_error_mean_us"] < 500  # each frame within half a millisecond, on average
+
+
+def test_estimate_scores_the_virtual_sensors_against_the_recorded_ones(live_ukf, capsys):
+    assert main(["estimate", str(live_ukf.recording()), "--sensors", "gyro1,s2", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert set(r["rmse_vs_measured"]) == {"theta1", "omega2"}  # what gyro1,s2 leaves out
+    assert 0 < r["rmse_vs_measured"]["theta1"] < 0.2 and r["rmse"] is None
