@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -22,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from appliance.demo_live import free_udp_port
 from appliance.framing import ControlClient
 from appliance.live_recording import read_live_recording
 from appliance.player import Player, udp_sender
@@ -88,10 +88,7 @@ def _report(path: str, observer: str, duration_s: float, sent: int, snap: dict, 
 def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: int = 1024,
                    batch: int = 1) -> dict:
     with tempfile.TemporaryDirectory(prefix="boomstate-bench-") as tmp:
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-        s.close()
+        port = free_udp_port()
         sock, rec_dir = f"{tmp}/control.sock", Path(tmp) / "rec"
         cmd = [sys.executable, "-m", "appliance.cli", "run", "--udp", f"127.0.0.1:{port}",
                "--socket", sock, "--record", str(rec_dir), "--observer", observer,

@@ -18,7 +18,8 @@ from pathlib import Path
 from appliance.errors import BoomstateError
 
 
-def _free_port() -> int:
+def free_udp_port() -> int:
+    """A UDP port on the loopback that nothing uses right now."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
@@ -42,7 +43,7 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
 
     d = directory or Path(tempfile.mkdtemp(prefix="boomstate-demo-"))
     d.mkdir(parents=True, exist_ok=True)
-    port, sock = _free_port(), str(d / "control.sock")
+    port, sock = free_udp_port(), str(d / "control.sock")
     log = (d / "appliance.log").open("w")
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     py = [sys.executable, "-m", "appliance.cli"]

@@ -77,11 +77,15 @@ def plot(hist: History, state: str, width: int, height: int) -> Text:
         c = col(t[k])
         if math.isfinite(est[k]):
             canvas[row(est[k])][c], styles[row(est[k])][c] = "●", "bold cyan"
+    return _to_text(canvas, styles)
+
+
+def _to_text(canvas: list[list[str]], styles: list[list[str]]) -> Text:
     out = Text()
-    for r in range(height):
-        for c in range(width):
-            out.append(canvas[r][c], styles[r][c] or None)
-        if r < height - 1:
+    for r, (chars, st) in enumerate(zip(canvas, styles, strict=True)):
+        for ch, style in zip(chars, st, strict=True):
+            out.append(ch, style or None)
+        if r < len(canvas) - 1:
             out.append("\n")
     return out
 
@@ -129,13 +133,7 @@ def crane(snap: dict, width: int, height: int) -> Text:
             continue
         for a, b in zip(pts, pts[1:], strict=False):
             _line(canvas, styles, a, b, ch, style, scale)
-    out = Text()
-    for r in range(height):
-        for c in range(width):
-            out.append(canvas[r][c], styles[r][c] or None)
-        if r < height - 1:
-            out.append("\n")
-    return out
+    return _to_text(canvas, styles)
 
 
 def timing(snap: dict) -> Text:

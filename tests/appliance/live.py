@@ -12,18 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
+from appliance.demo_live import free_udp_port
 from appliance.framing import ControlClient
 from appliance.types import CHANNELS
 from drivers.twin import TwinSettings, TwinSource
 from drivers.udp_wire import encode
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class RunningAppliance:
