@@ -28,6 +28,7 @@ from appliance.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, Block
 from appliance.ringbuffer import SampleRing
 from appliance.timing import StepTimes
 from appliance.types import CHANNELS
+from observers.kernels.sample import store_estimate, take_sample
 
 BAD_TIME_RESTART = 50
 STALE_CHECK_NS = 10_000_000
@@ -238,15 +239,11 @@ class EstimationLoop:
             if dt_ns > self.settings.max_gap_s * 1e9:
                 self._restart(f"a gap of {dt_ns / 1e9:.3f} s")
         self.bad_run = 0
-        finite = np.isfinite(vals)
-        np.copyto(self.last_seen, t, where=finite)
+        take_sample(vals, self.mask, t, self.u, self.u_prev, self.z, self.present,
+                    self.last_seen)
         if t >= self._stale_due:  # timeouts are checked every 10 ms of sensor time
             self._stale_due = t + STALE_CHECK_NS
             self._update_stale(t)
-        self.u_prev[:] = self.u
-        np.copyto(self.u, vals[NM:], where=finite[NM:])
-        self.z[:] = vals[:NM]
-        np.logical_and(finite[:NM], self.mask, out=self.present)
         obs = self.observer
         if not self.started:
             if not np.all(np.isfinite(self.u)):
@@ -261,8 +258,8 @@ class EstimationLoop:
         else:
             flags, nis = obs.step(self.u_prev, self.z, self.present, (t - self.last_t) * 1e-9)
         self.last_seq, self.last_t = seq, t
-        np.sqrt(np.diagonal(obs.P), out=self.sigma)
-        self.x[:] = obs.x
+        c, j = self.estimates_block.cols, self.estimates_block.n
+        store_estimate(obs.x, obs.P, self.x, self.sigma, c["x"][j], c["sigma"][j], c["P"][j])
         self.t_ns, self.seq, self.nis, self.flags = t, seq, nis, flags
         done = time.monotonic_ns()
         compute = time.perf_counter_ns() - c0
@@ -277,8 +274,7 @@ class EstimationLoop:
         c, j = blk.cols, blk.n
         c["t_ns"][j], c["seq"][j] = self.t_ns, self.seq
         c["latency_us"][j], c["compute_us10"][j] = (done - recv) // 1000, compute // 100
-        c["x"][j], c["sigma"][j], c["P"][j] = self.x, self.sigma, self.observer.P
-        c["nis"][j], c["flags"][j] = self.nis, self.flags
+        c["nis"][j], c["flags"][j] = self.nis, self.flags  # x, sigma, P: store_estimate
         pr = self.present
         c["mask"][j] = int(pr[0]) | int(pr[1]) << 1 | int(pr[2]) << 2 | int(pr[3]) << 3
         blk.n += 1

@@ -4,13 +4,11 @@ The producer (a driver's receive thread) writes a row and then advances ``head``
 (the estimation loop) reads rows below ``head`` and then advances ``tail``. Each index has one
 writer, and CPython's GIL orders the row write before the index store, so no lock is needed.
 A full ring drops the new sample and counts an overflow: the loop is behind, and the newest
-data would have to wait behind the backlog anyway. ``ready`` is set and ``notify`` called
-after each push, so a consumer on another thread can sleep until data arrives.
+data would have to wait behind the backlog anyway. ``notify`` (when set) is called after each
+push, so a consumer on another thread can sleep until data arrives.
 """
 
 from __future__ import annotations
-
-import threading
 
 import numpy as np
 
@@ -22,7 +20,7 @@ NCH = len(CHANNELS)
 class SampleRing:
     """Rows: receive time (monotonic ns), sensor time (ns), sequence, channels (NaN: absent).
 
-    ``capacity`` samples, allocated once (clear ``ready`` before draining, never after).
+    ``capacity`` samples, allocated once.
     """
 
     def __init__(self, capacity: int = 4096):
@@ -36,7 +34,6 @@ class SampleRing:
         self.head = 0  # written by the producer only
         self.tail = 0  # written by the consumer only
         self.overflows = 0
-        self.ready = threading.Event()
         self.notify = None  # called after every push (the consumer's wake-up), if set
 
     def push(self, recv_ns: int, t_ns: int, seq: int, values) -> bool:
@@ -51,7 +48,6 @@ class SampleRing:
         self.seq[i] = seq
         self.values[i] = values
         self.head = h + 1
-        self.ready.set()
         if self.notify is not None:
             self.notify()
         return True

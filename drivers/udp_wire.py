@@ -102,9 +102,12 @@ def decode(data: bytes, out_t: np.ndarray, out_values: np.ndarray) -> tuple[int,
                 bad += b
         return seq, k, bad
     out_t[0] = _int(t, "t_ns", MAX_T_NS)
-    row = [math.nan] * len(CHANNELS)
-    for c, name in enumerate(CHANNELS):
-        row[c], b = _value(m.get(name), name)
+    row = [m.get(name) for name in CHANNELS]
+    for c in range(len(row)):  # the common case inline: a float in range
+        x = row[c]
+        if type(x) is float and -MAX_ABS_VALUE <= x <= MAX_ABS_VALUE:
+            continue
+        row[c], b = _value(x, CHANNELS[c])
         bad += b
     out_values[0] = row
     return seq, 1, bad
