@@ -69,7 +69,7 @@ class EstimationLoop:
         self.estimates_block = Block(ESTIMATE_COLUMNS, settings.block_rows)
         self.heap: list = []
         self.stats = dict.fromkeys(("processed", "bad_time", "restarts", "waiting",
-                                    "stale_events", "divergences"), 0)
+                                    "stale_events"), 0)
         self.period_ns = int(round(1e9 / settings.rate_hz))
         self.timeout_ns = int(settings.sensor_timeout_ms * 1e6)
         self.started = False

@@ -29,7 +29,6 @@ from appliance.ringbuffer import SampleRing
 from appliance.sdnotify import Notifier
 from appliance.service import BadInputLog, Watchdog, status_line
 from appliance.types import CHANNELS, MEASUREMENT_CHANNELS, STATE_NAMES
-from drivers.base import COUNTER_NAMES
 from drivers.udp import UdpSource, parse_address
 from observers.kernels.geometry import lift_angle, tilt_angle
 from observers.params import load_params
@@ -52,6 +51,16 @@ def describe_observer(obs) -> dict:
         return {"observer": "pf", "particles": obs.n, "seed": obs.seed, "backend": obs.backend,
                 "threads": obs.threads}
     return {"observer": "ukf", "backend": "cpu"}
+
+
+def observer_health(obs) -> dict:
+    """The observer's own counters: divergences, and Cholesky repairs or PF recoveries."""
+    out = {"divergences": obs.divergences}
+    if isinstance(obs, ParticleFilter):
+        out.update(resamples=obs.resamples, recoveries=obs.recoveries, ess=obs.ess)
+    else:
+        out["cholesky_repairs"] = obs.repairs
+    return out
 
 
 def warm_up(obs) -> None:
@@ -222,6 +231,7 @@ class Appliance:
             "sensors": {c: bool(b) for c, b in zip(MEASUREMENT_CHANNELS, lp.mask, strict=True)},
             "stale": [c for c, s in zip(CHANNELS, lp.stale, strict=True) if s],
             "observer": describe_observer(lp.observer),
+            "observer_health": observer_health(lp.observer),
             "source": self.source.name,
             **self.diagnostics(),
             "recording": self.recorder.state() if self.recorder else {"recording": False,
@@ -285,6 +295,3 @@ def _floats(a) -> list:
 def _flat(cfg: Config) -> dict[str, str]:
     """The configuration as recording metadata: each option's value as JSON."""
     return {k: json.dumps(list(v) if isinstance(v, tuple) else v) for k, v in cfg.values.items()}
-
-
-__all__ = ["Appliance", "COUNTER_NAMES"]
