@@ -1,9 +1,11 @@
 """The estimation loop: samples from the ring, in sequence order, one filter step each.
 
 Symbols: z the measured channels (s1, s2, gyro1, gyro2), u the pressures (inputs), t the sensor
-time (ns). Order: samples leave a small reorder buffer (a heap on the sequence number) as soon
-as they are next in line, or when they have waited ``reorder_ms`` for a missing predecessor;
-anything at or below the last processed number is late and dropped. dt comes from the sensor
+time (ns). Order: samples go through a small reorder buffer (a heap on the sequence number) and
+leave it when next in line, or when they have waited ``reorder_ms`` (by receive times) for a
+missing predecessor; before a sample enters, whatever was due at its receipt is stepped, so
+the order of steps follows from the arrivals alone and a replay repeats it exactly. A sample
+at or below the last processed number is late and dropped. dt comes from the sensor
 timestamps; a sample whose time does not advance, or advances by more than four times or less
 than a quarter of what its sequence step says (give or take 10 ms), is dropped as a bad time
 (after ``BAD_TIME_RESTART`` of them in a row the filter restarts: the sender's clock jumped);
