@@ -336,11 +336,21 @@ def cmd_status(a: argparse.Namespace) -> int:
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
+    import dataclasses
+
     from appliance.replay import ReplayOptions, format_replay, replay
 
-    speed = math.inf if a.speed == "max" else _positive(a.speed)
+    try:
+        speed = math.inf if a.speed == "max" else _positive(a.speed)
+    except argparse.ArgumentTypeError as e:
+        raise BoomstateError(f"--speed: {e} (a factor such as 1 or 10, or max)") from None
     opts = ReplayOptions(speed=speed, observer=a.observer, particles=a.particles, seed=a.seed,
                          sensors=a.sensors, t_from=a.t_from, t_to=a.t_to)
+    if a.tui:
+        from appliance.replay import replay_with_tui
+
+        return replay_with_tui(a.recording, dataclasses.replace(
+            opts, speed=1.0 if a.speed == "max" else speed))
     r = replay(a.recording, opts)
     if a.out is not None:
         from appliance.replay import write_estimates
@@ -487,6 +497,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--to", dest="t_to", type=_nonneg, help="seconds from the start")
     sp.add_argument("--out", type=Path, help="write the estimates: OUT.csv or OUT.mcap")
     sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.add_argument("--tui", action="store_true",
+                    help="watch it in the terminal UI (space pause, . step, [ ] speed, "
+                         "left/right seek)")
     sp.set_defaults(func=cmd_replay)
 
     sp = sub.add_parser("tui", help="the terminal UI of a running appliance")

@@ -306,7 +306,8 @@ class EstimationLoop:
     # ---- commands (applied on the loop's own thread, between samples) -----------------
 
     def apply(self, cmd: tuple) -> None:
-        """("sensors", mask) | ("observer", new observer, description) | ("reset",)."""
+        """("sensors", mask) | ("observer", new observer, description) | ("reset",) |
+        ("seek",) (a replay moved: drop what waits and restart the filter)."""
         kind = cmd[0]
         at = self.last_seq + 1
         step = self.calls
@@ -323,6 +324,9 @@ class EstimationLoop:
         elif kind == "reset":
             self.started = False
             self.sink("event", {"event": "reset", "seq": at, "step": step})
+        elif kind == "seek":  # a replay jumped: start afresh, whatever the numbers say
+            self.heap.clear()
+            self._restart("replay seek")
         else:
             raise ValueError(f"unknown loop command {kind!r}")
 

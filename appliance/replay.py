@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,7 +71,7 @@ def recorded_config(rec: LiveRecording, origin: str) -> Config:
     return load_config(None, keep)
 
 
-def _frames(rec: LiveRecording, opts: ReplayOptions):
+def recorded_frames(rec: LiveRecording, opts: ReplayOptions):
     """(kind, [(recv_ns, payload...)]) within the time window."""
     if rec.raw_udp:
         kind, frames = "udp", rec.raw_udp
@@ -84,7 +85,7 @@ def _frames(rec: LiveRecording, opts: ReplayOptions):
     return kind, [f for f in frames if lo <= f[0] <= hi]
 
 
-def _simulated_as_live(path: Path) -> LiveRecording:
+def simulated_as_live(path: Path) -> LiveRecording:
     """A simulated recording's samples as the datagrams a sensor would have sent, received
     one per sample period."""
     from appliance.files import load
@@ -122,9 +123,9 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
     whether (and where first) the estimates differ."""
     path = Path(path)
     t_read = time.perf_counter()
-    rec = read_live_recording(path) if is_live_recording(path) else _simulated_as_live(path)
+    rec = read_live_recording(path) if is_live_recording(path) else simulated_as_live(path)
     cfg = recorded_config(rec, str(path))
-    kind, frames = _frames(rec, opts)
+    kind, frames = recorded_frames(rec, opts)
     read_s = time.perf_counter() - t_read
 
     def build(kind_, particles=None, seed=None, backend=None):
@@ -298,3 +299,62 @@ def write_estimates(out: Path, r: dict) -> None:
         Path(rec.files[-1]).rename(out)
     else:
         raise RecordingError(f"{out}: unknown output type '{out.suffix}' (use .csv or .mcap)")
+
+
+def replay_with_tui(path: str | Path, opts: ReplayOptions = ReplayOptions(speed=1.0)) -> int:
+    """The appliance on a recording, with the ordinary terminal UI attached (pause, step,
+    speed and seek keys added); the recorded configuration, or the options' observer and
+    sensors."""
+    import tempfile
+
+    from appliance.runtime import Appliance
+    from drivers.replay import ReplaySource
+    from tui.app import BoomstateTui
+
+    path = Path(path)
+    rec = read_live_recording(path) if is_live_recording(path) else simulated_as_live(path)
+    cfg = recorded_config(rec, str(path))
+    kind, frames = recorded_frames(rec, opts)
+    sock = str(Path(tempfile.mkdtemp(prefix="boomstate-replay-")) / "control.sock")
+    over = {f"{s}.{k}": (list(v) if isinstance(v, tuple) else v)
+            for (s, k), v in ((tuple(n.split(".")), v) for n, v in cfg.values.items())
+            if s not in ("control", "record")}
+    over["control.socket"] = sock
+    if opts.observer is not None:
+        over["observer.kind"] = opts.observer
+        if opts.particles is not None:
+            over["observer.particles"] = opts.particles
+    if opts.sensors is not None:
+        over["observer.sensors"] = opts.sensors
+    holder: dict = {}
+
+    def make_source(ring: SampleRing) -> ReplaySource:
+        if kind == "udp":
+            dec = UdpDecoder(ring, list(cfg["input.udp_allow"]) or None)
+            feed, counters, owner = (lambda now, f: dec.handle(now, f[1], f[2])), \
+                dec.counters, dec
+        else:
+            counters = new_counters()
+            owner = CycleAssembler(load_layout(cfg["input.dbc"] or None), ring, counters,
+                                   int(1e9 / cfg["input.rate_hz"]),
+                                   int(cfg["input.can_cycle_timeout_ms"] * 1e6))
+            feed = lambda now, f: owner.frame(now, f[1], f[2])  # noqa: E731
+        return ReplaySource(frames, feed, counters, path.name,
+                            speed=opts.speed if math.isfinite(opts.speed) else 1.0,
+                            on_seek=lambda: holder["app"].loop.command(("seek",)),
+                            tracker_owner=owner)
+
+    app = Appliance(load_config(None, over), source_factory=make_source)
+    holder["app"] = app
+    app.start()
+    done = threading.Event()
+    housekeeping = threading.Thread(target=app.run, args=(done,), name="housekeeping",
+                                    daemon=True)
+    housekeeping.start()
+    try:
+        BoomstateTui(sock).run()
+    finally:
+        done.set()
+        housekeeping.join(timeout=2.0)
+        app.stop()
+    return 0

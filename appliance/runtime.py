@@ -74,7 +74,8 @@ def warm_up(obs) -> None:
 class Appliance:
     """Everything `boomstate run` runs, built from one Config."""
 
-    def __init__(self, cfg: Config, notifier: Notifier | None = None):
+    def __init__(self, cfg: Config, notifier: Notifier | None = None, source_factory=None):
+        """``source_factory(ring)``: a source other than the configured one (a replay)."""
         self.cfg = cfg
         self.notifier = notifier or Notifier({})
         self.params_path = _path(cfg["observer.params"])
@@ -89,7 +90,7 @@ class Appliance:
                                      flush_s=cfg["record.flush_s"], fsync=cfg["record.fsync"])
         self.observer = self.build_observer(cfg["observer.kind"], cfg["observer.particles"],
                                             cfg["observer.seed"], cfg["observer.backend"])
-        self.source = self._make_source()
+        self.source = source_factory(self.ring) if source_factory else self._make_source()
         settings = LoopSettings(rate_hz=cfg["input.rate_hz"], reorder_ms=cfg["loop.reorder_ms"],
                                 sensor_timeout_ms=cfg["loop.sensor_timeout_ms"],
                                 max_gap_s=cfg["loop.max_gap_s"])
@@ -238,6 +239,7 @@ class Appliance:
                                                                       "configured": False},
             "health": {"healthy": self.watchdog.healthy, "reason": self.watchdog.reason,
                        "watchdog_pings": self.watchdog.pings},
+            **({"replay": self.source.state()} if hasattr(self.source, "state") else {}),
         }
 
     def command(self, m: dict) -> dict:
@@ -278,6 +280,10 @@ class Appliance:
                 raise ValueError("action must be start, stop or rotate")
             self.recorder.command(action)
             return {"action": action}
+        if cmd == "replay":
+            if not hasattr(self.source, "control"):
+                raise ValueError("not a replay: this appliance reads live input")
+            return self.source.control(m.get("action"), m.get("value"))
         if cmd == "status":
             return {"counters": dict(self.source.counters), "loop": dict(self.loop.stats)}
         raise ValueError(f"unknown command {cmd!r}")

@@ -70,6 +70,13 @@ class BoomstateTui(App):
         Binding("n", "rotate", "new file"),
         Binding("z", "reset", "reset"),
         Binding("q", "quit", "quit"),
+        # replay mode: the appliance runs on a recording
+        Binding("space", "replay('toggle')", "pause", show=False),
+        Binding("full_stop", "replay('step')", "step", show=False, key_display="."),
+        Binding("left_square_bracket", "replay('slower')", "slower", show=False),
+        Binding("right_square_bracket", "replay('faster')", "faster", show=False),
+        Binding("left", "seek(-5)", "-5 s", show=False),
+        Binding("right", "seek(5)", "+5 s", show=False),
     ]
 
     def __init__(self, socket_path: str | None, **kw):
@@ -168,7 +175,9 @@ class BoomstateTui(App):
         s = self.snap
         state = ("● live" if self.connected else "○ offline") if self.socket_path else "—"
         top = Text.assemble(("boomstate ", "bold"), f"{state}  ")
-        if s:
+        if s and "replay" in s:
+            top.append(fmt.replay_line(s["replay"]) + f"  seq {s['seq']}  ", "bold magenta")
+        elif s:
             top.append(f"{s['source']}  t {s['t_ns'] / 1e9:8.1f} s  seq {s['seq']}  ")
             if not s["health"]["healthy"]:
                 top.append(f"unhealthy: {s['health']['reason']}  ", "bold red")
@@ -219,3 +228,9 @@ class BoomstateTui(App):
 
     def action_reset(self) -> None:
         self.send("reset")
+
+    def action_replay(self, action: str) -> None:
+        self.send("replay", action=action)
+
+    def action_seek(self, seconds: int) -> None:
+        self.send("replay", action="seek_by", value=seconds)

@@ -187,3 +187,10 @@ def controls(snap: dict, pf_particles: int) -> Text:
 def _clock(s: float) -> str:
     s = int(s)
     return f"{s // 3600:d}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+def replay_line(r: dict) -> str:
+    """The replay's place and pace: "REPLAY ⏸ 12.3/40.0 s x1" (space ⏯ . step [ ] speed ←→)."""
+    mark = "end" if r["ended"] else ("⏸" if r["paused"] else "▶")
+    return (f"REPLAY {mark} {r['position_s']:.1f}/{r['length_s']:.1f} s x{r['speed']:g} "
+            "(space . [ ] ← →)")

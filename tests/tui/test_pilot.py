@@ -4,12 +4,15 @@ import asyncio
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from appliance.framing import ControlClient
 from tests.appliance.live import RunningAppliance
 from tui.app import BoomstateTui
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
@@ -111,3 +114,55 @@ async def restart(tmp_path):
         finally:
             assert second.stop() == 0
         await pilot.press("q")
+
+
+def test_replay_mode_pauses_steps_changes_speed_and_seeks(tmp_path):
+    asyncio.run(replay_mode(tmp_path))
+
+
+async def replay_mode(tmp_path):
+    from appliance.config import load_config
+    from appliance.replay import ReplayOptions, recorded_frames, simulated_as_live
+    from appliance.runtime import Appliance
+    from drivers.replay import ReplaySource
+    from drivers.udp import UdpDecoder
+
+    rec = simulated_as_live(ROOT / "recordings" / "cycle-40s.mcap")
+    _, frames = recorded_frames(rec, ReplayOptions(t_to=20.0))
+    holder = {}
+
+    def source(ring):
+        dec = UdpDecoder(ring)
+        return ReplaySource(frames, lambda now, f: dec.handle(now, f[1], f[2]), dec.counters,
+                            "cycle", on_seek=lambda: holder["app"].loop.command(("seek",)),
+                            tracker_owner=dec)
+
+    sock = str(tmp_path / "c.sock")
+    app = Appliance(load_config(None, {"control.socket": sock, "input.udp": "127.0.0.1:0"}),
+                    source_factory=source)
+    holder["app"] = app
+    app.start()
+    try:
+        tui = BoomstateTui(sock)
+        async with tui.run_test(size=(100, 30)) as pilot:
+            await wait_until(pilot, lambda: tui.snap is not None and tui.snap["started"])
+            assert "REPLAY ▶" in str(tui.query_one("#top").render())
+            await pilot.press("space")
+            await wait_until(pilot, lambda: tui.snap["replay"]["paused"])
+            await pilot.pause(0.3)
+            seq = tui.snap["seq"]
+            await pilot.pause(0.3)
+            assert tui.snap["seq"] == seq  # paused: nothing moves
+            await pilot.press("full_stop", "full_stop", "full_stop")
+            await wait_until(pilot, lambda: tui.snap["seq"] == seq + 3)  # three frames on
+            await pilot.press("right_square_bracket")
+            await wait_until(pilot, lambda: tui.snap["replay"]["speed"] == 2.0)
+            pos = tui.snap["replay"]["position_s"]
+            await pilot.press("right")
+            await wait_until(pilot, lambda: tui.snap["replay"]["position_s"] >= pos + 4.9)
+            await pilot.press("space")  # play on from there: the filter restarted at the seek
+            await wait_until(pilot, lambda: tui.snap["seq"] > seq + 5000)
+            assert tui.snap["started"] and not tui.snap["replay"]["paused"]
+            await pilot.press("q")
+    finally:
+        app.stop()
