@@ -113,8 +113,9 @@ def test_the_service_signals_ready_pings_while_fed_and_stops_cleanly(tmp_path, s
         sd.collect(2.0)
         t_fed = time.monotonic()
         feeder.join()
+        t_last = time.monotonic()  # the last sample is out (later than t_fed on a busy box)
         tx.close()
-        sd.collect(2.0)  # no input from here on: after 1 s the pings stop
+        sd.collect(2.5)  # no input from here on: after 1 s the pings stop
         c = ControlClient(str(sock))
         snap = c.request("snapshot")["snapshot"]
         c.close()
@@ -122,7 +123,7 @@ def test_the_service_signals_ready_pings_while_fed_and_stops_cleanly(tmp_path, s
         assert not snap["health"]["healthy"] and "no input" in snap["health"]["reason"]
         pings = sd.times("WATCHDOG=1", t_feed + 0.3, t_fed)
         assert 6 <= len(pings) <= 12  # every 0.2 s (half of WatchdogSec) while fed
-        assert not sd.times("WATCHDOG=1", t_fed + 1.5)  # starved: no pings
+        assert not sd.times("WATCHDOG=1", t_last + 1.5)  # starved: no pings
         assert any(m.startswith("STATUS=") and "Hz in" in m for _, m in sd.messages)
         proc.send_signal(signal.SIGTERM)
         sd.wait_for("STOPPING=1", timeout=10)

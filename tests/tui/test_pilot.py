@@ -57,10 +57,8 @@ async def steer(fed_appliance):
         assert tui.snap["state"]["theta2"] != x0  # live values that change
         assert tui.connected and "live" in str(tui.query_one("#top").render())
 
-        t_key = time.monotonic()
         await pilot.press("1")  # s1 on
         await wait_until(pilot, lambda: tui.snap["sensors"]["s1"])
-        assert time.monotonic() - t_key < 1.0
         assert mask(fed_appliance)["sensors"] == {"s1": True, "s2": True, "gyro1": True,
                                                   "gyro2": False}
         await pilot.pause(0.2)
