@@ -74,6 +74,7 @@ class EstimationLoop:
                                     "stale_events"), 0)
         self.period_ns = int(round(1e9 / settings.rate_hz))
         self.timeout_ns = int(settings.sensor_timeout_ms * 1e6)
+        self.wait_ns = int(settings.reorder_ms * 1e6)
         self.started = False
         self.calls = 0  # samples that reached a step; commands are recorded against it
         self.schedule: list[tuple[int, tuple]] = []  # (call, command): a replay's commands
@@ -184,38 +185,47 @@ class EstimationLoop:
         done = 0
         for k in range(n):
             i = r.slot(k)
-            recv, seq = int(r.recv_ns[i]), int(r.seq[i])
-            vals = r.values[i].copy()
+            recv, seq, t = int(r.recv_ns[i]), int(r.seq[i]), int(r.t_ns[i])
+            vals = r.values[i]
             c, j = blk.cols, blk.n
-            c["recv_ns"][j], c["t_ns"][j], c["seq"][j] = recv, r.t_ns[i], seq
+            c["recv_ns"][j], c["t_ns"][j], c["seq"][j] = recv, t, seq
             c["values"][j] = vals
             blk.n += 1
             if blk.full:
                 self.sink("samples", blk.take())
             if self.heap:
                 done += self._process_due(recv)
-            heapq.heappush(self.heap, (seq, recv, int(r.t_ns[i]), vals))
+            if not self.heap and not self._held(seq, recv, recv):
+                done += self._take(seq, recv, t, vals)  # due at once: no trip through the heap
+            else:
+                heapq.heappush(self.heap, (seq, recv, t, vals.copy()))
         r.release(n)
         return done
 
+    def _held(self, seq: int, recv: int, now_ns: int) -> bool:
+        """Whether a sample waits for a missing predecessor (within the reorder window)."""
+        return seq > self.last_seq + 1 and self.last_seq >= 0 and self.wait_ns > 0 \
+            and now_ns - recv < self.wait_ns
+
     def _process_due(self, now_ns: int) -> int:
         done = 0
-        wait_ns = int(self.settings.reorder_ms * 1e6)
         while self.heap:
             seq, recv, t, vals = self.heap[0]
-            if seq > self.last_seq + 1 and self.last_seq >= 0 and wait_ns > 0 \
-                    and now_ns - recv < wait_ns:
-                break  # hold it: its predecessor may still come
+            if self._held(seq, recv, now_ns):
+                break
             heapq.heappop(self.heap)
-            if seq <= self.last_seq:
-                if seq < self.last_seq - 100_000:  # the sender started over
-                    self._restart("sequence restarted")
-                else:
-                    self.counters["late"] += 1
-                    continue
-            self._step(seq, recv, t, vals)
-            done += 1
+            done += self._take(seq, recv, t, vals)
         return done
+
+    def _take(self, seq: int, recv: int, t: int, vals: np.ndarray) -> int:
+        """Step a sample that is due, or drop it as late; returns the steps done (0 or 1)."""
+        if seq <= self.last_seq:
+            if seq >= self.last_seq - 100_000:
+                self.counters["late"] += 1
+                return 0
+            self._restart("sequence restarted")  # far below: the sender started over
+        self._step(seq, recv, t, vals)
+        return 1
 
     def finish(self) -> int:
         """Step everything still held for the reorder window (the end of a stream)."""
