@@ -35,20 +35,6 @@ def _cpu_s(stat_path: str) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK  # utime + stime
 
 
-def _wait_socket(path: str, proc=None, timeout: float = 300.0) -> ControlClient:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if proc is not None and proc.poll() is not None:
-            raise RuntimeError("the appliance exited before it was ready")
-        if os.path.exists(path):
-            try:
-                return ControlClient(path)
-            except OSError:
-                pass
-        time.sleep(0.05)
-    raise TimeoutError("the appliance did not open its control socket")
-
-
 def _settle(client: ControlClient, expect: int, timeout: float = 10.0) -> dict:
     t0 = time.monotonic()
     while True:
@@ -97,7 +83,7 @@ def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: i
             cmd += ["--particles", str(particles)]
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            client = _wait_socket(sock, proc)
+            client = ControlClient.when_up(sock, proc)
             send, close, _ = udp_sender(f"127.0.0.1:{port}", single_float=True)
             player = Player(TwinSettings(), send, batch)
             cpu0 = _cpu_s(f"/proc/{proc.pid}/stat")
@@ -151,7 +137,7 @@ def bench_live_can(duration_s: float = 60.0, observer: str = "ukf", particles: i
 
         app.start()
         try:
-            client = _wait_socket(sock)
+            client = ControlClient.when_up(sock)
             t = threading.Thread(target=play, name="twin")
             cpu0 = _cpu_s("/proc/self/stat")
             t.start()

@@ -283,8 +283,7 @@ def cmd_check_config(a: argparse.Namespace) -> int:
           f"{cfg['observer.sensors']}, recording "
           f"{cfg['record.dir'] or 'off'}, control socket {cfg['control.socket']}")
     if a.warm:
-        from appliance.estimate_cmd import make_observer
-        from appliance.runtime import warm_up
+        from appliance.estimate_cmd import make_observer, warm_up
 
         t0 = time.perf_counter()
         kind = cfg["observer.kind"]

@@ -12,10 +12,10 @@ import socket
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 from appliance.errors import BoomstateError
+from appliance.framing import ControlClient
 
 
 def free_udp_port() -> int:
@@ -55,13 +55,10 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
             py + ["run", "--udp", f"127.0.0.1:{port}", "--socket", sock, "--record",
                   str(d / "recordings"), "--sensors", sensors, "--observer", observer],
             stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-        t0 = time.monotonic()
-        while not os.path.exists(sock):
-            if appliance.poll() is not None:
-                raise BoomstateError(f"the appliance did not start: see {d / 'appliance.log'}")
-            if time.monotonic() - t0 > 600:
-                raise BoomstateError("the appliance took over 10 minutes to start")
-            time.sleep(0.1)
+        try:
+            ControlClient.when_up(sock, appliance, timeout=600).close()
+        except (ConnectionError, TimeoutError) as e:
+            raise BoomstateError(f"{e}: see {d / 'appliance.log'}") from None
         twin = subprocess.Popen(py + ["sim", "--udp", f"127.0.0.1:{port}", "--duration", "1e6"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                 start_new_session=True)

@@ -40,11 +40,11 @@ def make_observer(observer: str, params_path: Path | None = None,
 
 
 def observer_settings(obs) -> dict:
-    """What a report and a written recording say about the observer."""
+    """What a report, a recording, an event and a snapshot say about the observer."""
     if isinstance(obs, ParticleFilter):
         return {"observer": "pf", "particles": obs.n, "seed": obs.seed, "backend": obs.backend,
                 "threads": obs.threads, "resampling": obs.tuning.resampling}
-    return {"observer": "ukf"}
+    return {"observer": "ukf", "backend": "cpu"}
 
 
 def run_estimate(input_path: Path, sensors: str, out: Path | None,
@@ -57,7 +57,7 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
         raise RecordingError(f"{out}: unknown output type '{out.suffix}' (use .csv or .mcap)")
     obs = make_observer(observer, params_path, tuning_path, particles, seed, backend)
     t0 = time.perf_counter()
-    _warm_up(obs)
+    warm_up(obs)
     t1 = time.perf_counter()
     rec = load(input_path)
     t2 = time.perf_counter()
@@ -119,8 +119,9 @@ def rmse_vs_measured(run, sensors: np.ndarray, p: np.ndarray, mask: np.ndarray) 
     return out
 
 
-def _warm_up(obs) -> None:
-    """Load the compiled kernels (numba cache) before timing; uses a copy of the filter."""
+def warm_up(obs) -> None:
+    """Load (or compile) every kernel the whole-run and the per-sample call use, on a small
+    copy of the filter, so that neither a timing nor the first live sample pays for it."""
     from appliance.types import SENSOR_DTYPE
     from observers.estimate import prepare
 

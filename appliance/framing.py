@@ -6,8 +6,10 @@ over MAX_FRAME bytes are a protocol error: the connection is closed.
 
 from __future__ import annotations
 
+import os
 import socket
 import struct
+import time
 
 import msgpack
 
@@ -64,6 +66,23 @@ class ControlClient:
         self.pending: list[dict] = []
         self.snapshots: list[dict] = []
         self._id = 0
+
+    @classmethod
+    def when_up(cls, path: str, proc=None, timeout: float = 300.0) -> ControlClient:
+        """Connect as soon as an appliance starting up opens ``path``; ConnectionError when
+        its process ``proc`` exits first, TimeoutError after ``timeout`` seconds."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if proc is not None and proc.poll() is not None:
+                raise ConnectionError(f"the appliance exited (code {proc.returncode}) before "
+                                      f"it opened {path}")
+            if os.path.exists(path):
+                try:
+                    return cls(path)
+                except OSError:
+                    pass  # bound but not listening yet, or a stale file
+            time.sleep(0.05)
+        raise TimeoutError(f"no appliance opened {path} within {timeout:.0f} s")
 
     def send(self, msg: dict) -> None:
         self.sock.sendall(pack(msg))

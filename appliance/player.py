@@ -75,12 +75,12 @@ class Player:
     def _send_due(self, line: list, until_ns: int | None) -> None:
         while line and (until_ns is None or line[0][0] <= until_ns):
             at, _, seq, t, vals = heapq.heappop(line)
-            _sleep_until(at)
+            sleep_until(at)
             self.send(seq, t, vals)
             self.sent += 1
 
 
-def _sleep_until(due_ns: int) -> None:
+def sleep_until(due_ns: int) -> None:
     """Sleep to within ~0.1 ms of ``due_ns`` (short sleeps on Linux overshoot by ~60 us)."""
     while True:
         left = due_ns - time.monotonic_ns()

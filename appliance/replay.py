@@ -28,6 +28,7 @@ from appliance.errors import RecordingError
 from appliance.estimate_cmd import make_observer
 from appliance.live_recording import LiveRecording, is_live_recording, read_live_recording
 from appliance.loop import EstimationLoop, LoopSettings
+from appliance.player import sleep_until
 from appliance.ringbuffer import SampleRing
 from appliance.types import CHANNELS
 from drivers.base import new_counters
@@ -153,18 +154,11 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
     settings = LoopSettings(rate_hz=cfg["input.rate_hz"], reorder_ms=cfg["loop.reorder_ms"],
                             sensor_timeout_ms=cfg["loop.sensor_timeout_ms"],
                             max_gap_s=cfg["loop.max_gap_s"])
-    if kind == "udp":
-        src = UdpDecoder(ring, list(cfg["input.udp_allow"]) or None)
-        counters = src.counters
-    else:
-        counters = new_counters()
-        period = int(1e9 / cfg["input.rate_hz"])
-        asm = CycleAssembler(load_layout(cfg["input.dbc"] or None), ring, counters, period,
-                             int(cfg["input.can_cycle_timeout_ms"] * 1e6))
+    dec, counters = _decoder(kind, cfg, ring)
     loop = EstimationLoop(ring, counters, obs, parse_sensor_set(sensors), settings, sink=sink)
     loop.schedule = _schedule(rec, opts, build)
     t_calc = time.perf_counter()
-    late_ns = _feed(kind, frames, opts.speed, loop, src if kind == "udp" else asm)
+    late_ns = _feed(kind, frames, opts.speed, loop, dec)
     loop.finish()
     loop.flush()
     calc_s = time.perf_counter() - t_calc
@@ -194,20 +188,35 @@ def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> f
         recv = f[0]
         if paced:
             due = wall0 + int((recv - rec0) / speed)
-            while (left := due - time.monotonic_ns()) > 0:
-                time.sleep(min(left, 5_000_000) / 1e9 if left > 200_000 else 0)
+            sleep_until(due)
             late += time.monotonic_ns() - due
-        if kind == "udp":
-            src.handle(recv, f[1], f[2])
-        else:
-            if src.have and recv - src.recv_ns > 2 * src.timeout_ns:
-                src.idle(recv)  # the source's receive timeout would have closed it
-            src.frame(recv, f[1], f[2])
+        _deliver(kind, src, recv, f)
         loop.poll(now_ns=recv)
     if kind == "can":
         src.close()
         loop.poll(now_ns=frames[-1][0] if frames else 0)
     return late / len(frames) if paced and frames else 0.0
+
+
+def _decoder(kind: str, cfg: Config, ring: SampleRing):
+    """(the live source's decoder for ``kind``, its counters), built from the configuration."""
+    if kind == "udp":
+        dec = UdpDecoder(ring, list(cfg["input.udp_allow"]) or None)
+        return dec, dec.counters
+    counters = new_counters()
+    return CycleAssembler(load_layout(cfg["input.dbc"] or None), ring, counters,
+                          int(1e9 / cfg["input.rate_hz"]),
+                          int(cfg["input.can_cycle_timeout_ms"] * 1e6)), counters
+
+
+def _deliver(kind: str, dec, recv_ns: int, f: tuple) -> None:
+    """One recorded frame into its decoder, as the live source hands it over."""
+    if kind == "udp":
+        dec.handle(recv_ns, f[1], f[2])
+        return
+    if dec.have and recv_ns - dec.recv_ns > 2 * dec.timeout_ns:
+        dec.idle(recv_ns)  # the source's receive timeout would have closed it
+    dec.frame(recv_ns, f[1], f[2])
 
 
 def _concat(blocks: list[dict]) -> dict[str, np.ndarray]:
@@ -329,20 +338,11 @@ def replay_with_tui(path: str | Path, opts: ReplayOptions = ReplayOptions(speed=
     holder: dict = {}
 
     def make_source(ring: SampleRing) -> ReplaySource:
-        if kind == "udp":
-            dec = UdpDecoder(ring, list(cfg["input.udp_allow"]) or None)
-            feed, counters, owner = (lambda now, f: dec.handle(now, f[1], f[2])), \
-                dec.counters, dec
-        else:
-            counters = new_counters()
-            owner = CycleAssembler(load_layout(cfg["input.dbc"] or None), ring, counters,
-                                   int(1e9 / cfg["input.rate_hz"]),
-                                   int(cfg["input.can_cycle_timeout_ms"] * 1e6))
-            feed = lambda now, f: owner.frame(now, f[1], f[2])  # noqa: E731
-        return ReplaySource(frames, feed, counters, path.name,
-                            speed=opts.speed if math.isfinite(opts.speed) else 1.0,
+        dec, counters = _decoder(kind, cfg, ring)
+        return ReplaySource(frames, lambda now, f: _deliver(kind, dec, now, f), counters,
+                            path.name, speed=opts.speed if math.isfinite(opts.speed) else 1.0,
                             on_seek=lambda: holder["app"].loop.command(("seek",)),
-                            tracker_owner=owner)
+                            tracker_owner=dec)
 
     app = Appliance(load_config(None, over), source_factory=make_source)
     holder["app"] = app

@@ -16,12 +16,10 @@ import sys
 import threading
 import time
 
-import numpy as np
-
 from appliance.config import Config
 from appliance.control import ControlServer
 from appliance.errors import BoomstateError
-from appliance.estimate_cmd import make_observer
+from appliance.estimate_cmd import make_observer, observer_settings, warm_up
 from appliance.loop import EstimationLoop, LoopSettings
 from appliance.output import EstimateSender, derived_outputs, pose_points
 from appliance.recorder import Recorder
@@ -37,20 +35,8 @@ from observers.ukf import format_sensor_set, parse_sensor_set
 
 log = logging.getLogger("boomstate")
 
-#: a plausible resting sample to compile and warm up an observer before data arrives
-WARM_Z = np.array([1.2, 1.3, 0.0, 0.0])
-WARM_U = np.array([9e6, 3e6, 3e6, 4e6])
-
-
 def _path(text: str):
     return text or None
-
-
-def describe_observer(obs) -> dict:
-    if isinstance(obs, ParticleFilter):
-        return {"observer": "pf", "particles": obs.n, "seed": obs.seed, "backend": obs.backend,
-                "threads": obs.threads}
-    return {"observer": "ukf", "backend": "cpu"}
 
 
 def observer_health(obs) -> dict:
@@ -61,14 +47,6 @@ def observer_health(obs) -> dict:
     else:
         out["cholesky_repairs"] = obs.repairs
     return out
-
-
-def warm_up(obs) -> None:
-    """One start and step on a made-up sample: loads (or compiles) every kernel the live
-    call uses, so the first real sample is stepped in time."""
-    present = np.ones(4, dtype=np.bool_)
-    obs.start(WARM_Z, present, WARM_U)
-    obs.step(WARM_U, WARM_Z, present, 1e-3)
 
 
 class Appliance:
@@ -146,7 +124,7 @@ class Appliance:
         gc.freeze()
         if self.recorder:
             self.recorder.start(recording=self.cfg["record.enabled"])
-            self.event({"event": "start", "observer": describe_observer(self.observer),
+            self.event({"event": "start", "observer": observer_settings(self.observer),
                         "sensors": self.cfg["observer.sensors"]})
         self.loop.start()
         self.control.start()
@@ -156,7 +134,7 @@ class Appliance:
         # estimated
         self.notifier.notify("READY=1", f"STATUS=waiting for samples on {self.source.name}")
         log.info("ready: %s -> %s, sensors %s, control socket %s", self.source.name,
-                 describe_observer(self.observer)["observer"], self.cfg["observer.sensors"],
+                 observer_settings(self.observer)["observer"], self.cfg["observer.sensors"],
                  self.cfg["control.socket"])
 
     def stop(self) -> None:
@@ -231,7 +209,7 @@ class Appliance:
                      "measured": pose_points(th1, th2, self.p)},
             "sensors": {c: bool(b) for c, b in zip(MEASUREMENT_CHANNELS, lp.mask, strict=True)},
             "stale": [c for c, s in zip(CHANNELS, lp.stale, strict=True) if s],
-            "observer": describe_observer(lp.observer),
+            "observer": observer_settings(lp.observer),
             "observer_health": observer_health(lp.observer),
             "source": self.source.name,
             **self.diagnostics(),
@@ -266,7 +244,7 @@ class Appliance:
                                           m.get("backend"))
             except BoomstateError as e:  # a bad particle count, seed or backend
                 raise ValueError(str(e)) from None
-            desc = describe_observer(obs)
+            desc = observer_settings(obs)
             self.loop.command(("observer", obs, desc))
             return desc
         if cmd == "reset":

@@ -35,17 +35,10 @@ class RunningAppliance:
         self.tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
     def _connect(self, timeout: float = 240.0) -> ControlClient:
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"the appliance exited: {self.output()}")
-            if os.path.exists(self.sock_path):
-                try:
-                    return ControlClient(self.sock_path)
-                except OSError:
-                    pass
-            time.sleep(0.05)
-        raise TimeoutError(f"no control socket: {self.output()}")
+        try:
+            return ControlClient.when_up(self.sock_path, self.proc, timeout)
+        except (ConnectionError, TimeoutError) as e:
+            raise RuntimeError(f"{e}: {self.output()}") from None
 
     def output(self) -> str:
         if self.log.closed:
