@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from appliance.errors import ConfigError, RecordingError
-from appliance.estimates import ESTIMATE_SCHEMA, ESTIMATE_TOPIC, estimate_table, write_table_csv
+from appliance.estimates import ESTIMATE_SCHEMA, ESTIMATE_TOPIC, estimate_table, write_run_csv
 from appliance.files import load
 from appliance.recording import Recording, write_recording
 from appliance.types import STATE_NAMES, STATE_UNITS
@@ -58,16 +58,17 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
     obs = make_observer(observer, params_path, tuning_path, particles, seed, backend)
     t0 = time.perf_counter()
     warm_up(obs)
+    warm_up_files()
     t1 = time.perf_counter()
     rec = load(input_path)
     t2 = time.perf_counter()
     run = estimate(obs, rec.sensors, mask)
     t3 = time.perf_counter()
     if out is not None:
-        table = estimate_table(rec.sensors["t_ns"], run)
         if out.suffix.lower() == ".csv":
-            write_table_csv(out, table)
+            write_run_csv(out, rec.sensors["t_ns"], run)
         else:
+            table = estimate_table(rec.sensors["t_ns"], run)
             tuning = {k: repr(v) for k, v in obs.tuning.__dict__.items()}
             meta = {**rec.metadata, "estimate": {
                 **tuning, **observer_settings(obs), "sensors": format_sensor_set(mask),
@@ -140,6 +141,14 @@ def warm_up(obs) -> None:
     probe.start(z[0], present[0], u_now[0])
     probe.run(u_hold, u_now, z, present, dt)
     probe.step(u_hold[1], z[1], present[1], dt[1])
+
+
+def warm_up_files() -> None:
+    """Load the recording reader's and the CSV writer's kernels (see warm_up)."""
+    from appliance import csv_splice, json_rows, mcap_scan
+
+    for module in (mcap_scan, json_rows, csv_splice):
+        module.warm()
 
 
 def format_report(name: str, r: dict) -> str:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from appliance.csv_splice import csv_body
+from appliance.csv_splice import write_lines
 from appliance.errors import RecordingError
 from appliance.types import (
     DERIVED_NAMES,
@@ -65,20 +65,36 @@ ESTIMATE_SCHEMA = {
 
 def write_table_csv(path: str | Path, rows: np.ndarray) -> None:
     """A structured array of integer and float columns as CSV with a header (integer columns
-    first); NaN as an empty cell; floats in their shortest exact form (orjson, spliced into
-    lines by a numba kernel)."""
+    first); NaN as an empty cell; floats in their shortest exact form."""
     names = rows.dtype.names
     ints = [n for n in names if rows.dtype[n].kind == "i"]
     floats = [n for n in names if rows.dtype[n].kind == "f"]
     if not ints or not floats or len(ints) + len(floats) != len(names):
         raise RecordingError("a CSV table needs integer and float columns only")
-    body = b""
-    if len(rows):
-        body = csv_body(np.column_stack([rows[n] for n in ints]).astype(np.int64),
-                        np.column_stack([rows[n] for n in floats]).astype(np.float64))
+    _write_blocks_csv(path, ints, np.column_stack([rows[n] for n in ints]),
+                      floats, np.column_stack([rows[n] for n in floats]))
+
+
+#: the float columns of ESTIMATE_DTYPE in the order of an observer run's arrays
+_RUN_FLOATS = [n for n in ESTIMATE_DTYPE.names if ESTIMATE_DTYPE[n].kind == "f"]
+
+
+def write_run_csv(path: str | Path, t_ns: np.ndarray, run) -> None:
+    """An observer run as the estimate CSV (the columns of ESTIMATE_DTYPE, integers first),
+    straight from the run's arrays: the same file as write_table_csv(estimate_table(...))."""
+    floats = np.hstack([run.x, run.sigma, run.nis[:, None], run.derived, run.innovation])
+    _write_blocks_csv(path, ["t_ns", "flags"], np.column_stack([t_ns, run.flags]),
+                      _RUN_FLOATS, floats)
+
+
+def _write_blocks_csv(path, int_names, int_block, float_names, float_block) -> None:
+    """Two 2-D blocks with the same row count as CSV lines under one header row (orjson
+    prints the numbers, a numba kernel splices the lines: appliance.csv_splice)."""
+    int_block = np.ascontiguousarray(int_block, dtype=np.int64)
+    float_block = np.ascontiguousarray(float_block, dtype=np.float64)
     try:
         with Path(path).open("wb") as fh:
-            fh.write(",".join(ints + floats).encode() + b"\n")
-            fh.write(body)
+            fh.write(",".join(list(int_names) + list(float_names)).encode() + b"\n")
+            write_lines(fh, int_block, float_block)
     except OSError as e:
         raise RecordingError(f"{path}: cannot write: {e.strerror}") from e

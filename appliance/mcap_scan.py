@@ -53,8 +53,16 @@ def gather_payloads(data, starts, ends, ops, count, channel, out):
         if m > 0:
             out[w] = 44  # ','
             w += 1
-        for i in range(s + 22, ends[k]):
-            out[w] = data[i]
-            w += 1
+        out[w:w + ends[k] - s - 22] = data[s + 22:ends[k]]
+        w += ends[k] - s - 22
         m += 1
     return m, w
+
+
+def warm() -> None:
+    """Load both kernels (from the cache, or compile them) with the reader's argument types,
+    so that the first file read does not pay for it."""
+    data = np.frombuffer(bytes(9), np.uint8)  # one record with no content
+    starts, ends, ops = np.empty(2, np.int64), np.empty(2, np.int64), np.empty(2, np.uint8)
+    gather_payloads(data, starts, ends, ops, scan_records(data, starts, ends, ops), 0,
+                    np.empty(9, np.uint8))

@@ -23,6 +23,7 @@ from mcap.writer import CompressionType, Writer
 
 from appliance import __version__
 from appliance.errors import RecordingError
+from appliance.json_rows import PARSE_THREADS, RowReader, parallel, read_rows
 from appliance.mcap_scan import gather_payloads, scan_records
 from appliance.types import (
     CHANNEL_UNITS,
@@ -124,8 +125,12 @@ def write_recording(path: str | Path, rec: Recording, log_time_ns: np.ndarray | 
 
 def _decode(runs: list[tuple[int, bytes]], dtype: np.dtype, topic: str,
             origin: str) -> np.ndarray:
-    """Runs of comma-separated JSON messages -> structured array, in one parse; names the
-    message and field on error."""
+    """Runs of comma-separated JSON messages -> structured array: our own writer's form in one
+    numba pass (appliance.json_rows), anything else in one JSON parse that names the message
+    and field of an error."""
+    fast = read_rows(runs, dtype)
+    if fast is not None:
+        return fast
     try:
         rows = orjson.loads(b"[" + b",".join(r for _, r in runs) + b"]")
     except orjson.JSONDecodeError as e:
@@ -183,9 +188,20 @@ def _metadata(content: bytes) -> tuple[str, dict[str, str]]:
     return name, out
 
 
-def _chunk_messages(content: bytes, topics: dict[int, str], out: dict[str, list[bytes]]):
-    """Split one chunk record's content; appends, per wanted topic, the chunk's messages as one
-    comma-separated run of JSON payloads (and their count)."""
+@dataclass
+class _Chunk:
+    """A chunk record decompressed and split into its records (see mcap_scan)."""
+
+    data: bytes
+    starts: np.ndarray
+    ends: np.ndarray
+    ops: np.ndarray
+    count: int
+
+
+def _open_chunk(content: bytes) -> _Chunk:
+    """Decompress and check one chunk record's content and find its records (no Python
+    object per record; run on the reader's threads)."""
     _, _, usize, crc = struct.unpack_from("<QQQI", content, 0)
     compression, pos = _string(content, 28)
     (dlen,) = struct.unpack_from("<Q", content, pos)
@@ -200,13 +216,20 @@ def _chunk_messages(content: bytes, topics: dict[int, str], out: dict[str, list[
         raise RecordingError(f"unsupported chunk compression {compression!r}")
     if len(data) != usize or (crc and zlib.crc32(data) != crc):
         raise RecordingError("a chunk fails its CRC check (the file is damaged)")
-    buf = np.frombuffer(data, dtype=np.uint8)
     cap = len(data) // 9 + 1
     starts, ends = np.empty(cap, np.int64), np.empty(cap, np.int64)
     ops = np.empty(cap, np.uint8)
-    count = scan_records(buf, starts, ends, ops)
+    count = scan_records(np.frombuffer(data, dtype=np.uint8), starts, ends, ops)
     if count < 0:
         raise RecordingError("a record runs past the end of its chunk")
+    return _Chunk(data, starts, ends, ops, count)
+
+
+def _chunk_messages(chunk: _Chunk, topics: dict[int, str], out: dict[str, list[bytes]]):
+    """Learn the chunk's channels; append, per wanted topic, the chunk's messages as one
+    comma-separated run of JSON payloads (and their count)."""
+    data, starts, ops, count = chunk.data, chunk.starts, chunk.ops, chunk.count
+    buf = np.frombuffer(data, dtype=np.uint8)
     for k in np.flatnonzero(ops[:count] == Opcode.CHANNEL):
         (cid,) = struct.unpack_from("<H", data, starts[k])
         topics[cid], _ = _string(data, int(starts[k]) + 4)
@@ -219,10 +242,74 @@ def _chunk_messages(content: bytes, topics: dict[int, str], out: dict[str, list[
     for cid, topic in topics.items():
         if topic not in out or cid not in used:
             continue
-        m, w = gather_payloads(buf, starts, ends, ops, count, cid, scratch)
+        m, w = gather_payloads(buf, starts, chunk.ends, ops, count, cid, scratch)
         if m < 0:
             raise RecordingError("a message record is too short")
         out[topic].append((m, scratch[:w].tobytes()))
+
+
+def _fast_chunks(records: list[tuple[int, bytes]], topics: dict[int, str],
+                 wanted: dict[str, np.dtype]) -> dict[str, np.ndarray] | None:
+    """The wanted topics of a file whose channels are all known before its second chunk
+    (our writer's files), read a chunk at a time on the reader's threads: each thread
+    decompresses, splits and parses its share of chunks into small tables with buffers it
+    reuses, so the whole file is never held as text. None when the file is not in that form
+    (a channel or message outside the chunks, a message not in RowReader's form): the caller
+    reads it the general way."""
+    chunks = [c for op, c in records if op == Opcode.CHUNK]
+    seen_chunk = False
+    for op, _ in records:
+        seen_chunk = seen_chunk or op == Opcode.CHUNK
+        if op == Opcode.MESSAGE or op == Opcode.CHANNEL and seen_chunk:
+            return None
+    if not chunks:
+        return None
+    first = _open_chunk(chunks[0])
+    _chunk_messages(first, topics, {})  # learns its channels
+    known = dict(topics)
+    readers = {t: RowReader(d) for t, d in wanted.items()}
+    cids = {cid: t for cid, t in known.items() if t in wanted}
+
+    def read_share(share: list[bytes]) -> list[dict[str, np.ndarray]] | None:
+        scratch, out = np.empty(0, np.uint8), []
+        for content in share:
+            chunk = first if content is chunks[0] else _open_chunk(content)
+            ops = chunk.ops[:chunk.count]
+            buf = np.frombuffer(chunk.data, np.uint8)
+            for k in np.flatnonzero(ops == Opcode.CHANNEL):
+                (cid,) = struct.unpack_from("<H", chunk.data, chunk.starts[k])
+                if known.get(cid) != _string(chunk.data, int(chunk.starts[k]) + 4)[0]:
+                    return None
+            at = chunk.starts[:chunk.count][ops == Opcode.MESSAGE]
+            ids = set(np.unique(buf[at].astype(np.int64) | (buf[at + 1].astype(np.int64) << 8))
+                      .tolist())
+            if ids - set(known):
+                raise RecordingError(f"a message refers to unknown channel {min(ids - set(known))}")
+            if scratch.shape[0] < len(chunk.data):
+                scratch = np.empty(len(chunk.data), np.uint8)
+            tables = {}
+            for cid, topic in cids.items():
+                if cid not in ids:
+                    continue
+                m, w = gather_payloads(buf, chunk.starts, chunk.ends, chunk.ops, chunk.count,
+                                       cid, scratch)
+                if m < 0:
+                    raise RecordingError("a message record is too short")
+                ints, floats = readers[topic].tables(m)
+                if not readers[topic].parse(scratch[:w], ints, floats):
+                    return None
+                tables[topic] = readers[topic].rows(ints, floats)
+            out.append(tables)
+        return out
+
+    parts = max(1, min(PARSE_THREADS, len(chunks)))
+    step = -(-len(chunks) // parts)
+    shares = parallel(read_share, [chunks[a:a + step] for a in range(0, len(chunks), step)])
+    if any(s is None for s in shares):
+        return None
+    pieces = [t for share in shares for t in share]
+    return {topic: np.concatenate([p[topic] for p in pieces if topic in p])
+            for topic in wanted if any(topic in p for p in pieces)}
 
 
 class _Truncated(Exception):
@@ -268,34 +355,52 @@ def read_recording(path: str | Path) -> Recording:
     metadata: dict[str, dict[str, str]] = {}
     topics: dict[int, str] = {}
     truncated = False
+    records: list[tuple[int, bytes]] = []
     with fh:
         try:
-            for op, content in _records(fh, size):
-                if op == Opcode.CHUNK:
-                    _chunk_messages(content, topics, datas)
-                elif op == Opcode.CHANNEL:
-                    (cid,) = struct.unpack_from("<H", content, 0)
-                    topics[cid], _ = _string(content, 4)
-                elif op == Opcode.METADATA:
-                    name, values = _metadata(content)
-                    metadata[name] = values
-                elif op == Opcode.MESSAGE:
-                    (cid,) = struct.unpack_from("<H", content, 0)
-                    if topics.get(cid) in datas:
-                        datas[topics[cid]].append((1, content[22:]))
+            records.extend(_records(fh, size))
         except _Truncated:
             truncated = True
-        except (struct.error, UnicodeDecodeError, zstandard.ZstdError, OSError) as e:
+        except (struct.error, UnicodeDecodeError, OSError) as e:
             raise RecordingError(f"{origin}: not a readable MCAP file: {e}") from e
         except RecordingError as e:
             raise RecordingError(f"{origin}: {e}") from e
-    if not datas[SENSORS_TOPIC]:
+    try:
+        for op, content in records:
+            if op == Opcode.METADATA:
+                name, values = _metadata(content)
+                metadata[name] = values
+            elif op == Opcode.CHANNEL:
+                (cid,) = struct.unpack_from("<H", content, 0)
+                topics[cid], _ = _string(content, 4)
+        fast = _fast_chunks(records, dict(topics), {SENSORS_TOPIC: SENSOR_DTYPE,
+                                                    TRUTH_TOPIC: TRUTH_DTYPE})
+        topics = {}
+        for op, content in [] if fast is not None else records:
+            if op == Opcode.CHUNK:
+                _chunk_messages(_open_chunk(content), topics, datas)
+            elif op == Opcode.CHANNEL:
+                (cid,) = struct.unpack_from("<H", content, 0)
+                topics[cid], _ = _string(content, 4)
+            elif op == Opcode.MESSAGE:
+                (cid,) = struct.unpack_from("<H", content, 0)
+                if topics.get(cid) in datas:
+                    datas[topics[cid]].append((1, content[22:]))
+    except (struct.error, UnicodeDecodeError, zstandard.ZstdError) as e:
+        raise RecordingError(f"{origin}: not a readable MCAP file: {e}") from e
+    except RecordingError as e:
+        raise RecordingError(f"{origin}: {e}") from e
+    if fast is not None:
+        sensors, truth = fast.get(SENSORS_TOPIC), fast.get(TRUTH_TOPIC)
+    else:
+        sensors = (_decode(datas[SENSORS_TOPIC], SENSOR_DTYPE, SENSORS_TOPIC, origin)
+                   if datas[SENSORS_TOPIC] else None)
+        truth = (_decode(datas[TRUTH_TOPIC], TRUTH_DTYPE, TRUTH_TOPIC, origin)
+                 if datas[TRUTH_TOPIC] else None)
+    if sensors is None:
         raise RecordingError(f"{origin}: no {SENSORS_TOPIC} messages"
                              + (" (the file is cut off before its first chunk)"
                                 if truncated else ""))
-    sensors = _decode(datas[SENSORS_TOPIC], SENSOR_DTYPE, SENSORS_TOPIC, origin)
-    truth = (_decode(datas[TRUTH_TOPIC], TRUTH_DTYPE, TRUTH_TOPIC, origin)
-             if datas[TRUTH_TOPIC] else None)
     if truth is not None and truth.shape[0] != sensors.shape[0] and truncated:
         n = min(truth.shape[0], sensors.shape[0])  # the cut fell between the pair of a sample
         sensors, truth = sensors[:n], truth[:n]

@@ -61,3 +61,28 @@ def test_estimate_schema_names_every_column():
     assert set(ESTIMATE_SCHEMA["properties"]) == set(ESTIMATE_DTYPE.names)
     assert ESTIMATE_SCHEMA["properties"]["sigma_theta1"]["description"] == "[rad]"
     assert ESTIMATE_SCHEMA["properties"]["force1_n"]["description"] == "[N]"
+
+
+def test_run_csv_equals_the_table_csv_across_pieces(tmp_path, monkeypatch):
+    """The estimate writer prints a run a piece of rows at a time straight from its arrays:
+    the same bytes as the table of that run, wherever the pieces are cut."""
+    from types import SimpleNamespace
+
+    from appliance import csv_splice
+    from appliance.estimates import estimate_table, write_run_csv
+
+    rng = np.random.default_rng(1)
+    n = 1001
+    run = SimpleNamespace(x=rng.normal(size=(n, 4)), sigma=rng.random((n, 4)),
+                          nis=rng.random(n), flags=rng.integers(0, 8, n).astype(np.uint8),
+                          derived=rng.normal(size=(n, 8)) * 1e4,
+                          innovation=np.where(rng.random((n, 4)) < 0.5, np.nan, 1e-3))
+    t_ns = np.arange(n, dtype=np.int64) * 1_000_000
+    whole = tmp_path / "whole.csv"
+    write_table_csv(whole, estimate_table(t_ns, run))
+    for rows in (1, 7, 1000, 4096):
+        monkeypatch.setattr(csv_splice, "PIECE_ROWS", rows)
+        f = tmp_path / f"run{rows}.csv"
+        write_run_csv(f, t_ns, run)
+        assert f.read_bytes() == whole.read_bytes(), rows
+    assert len(read_back(whole)) == n
