@@ -4,7 +4,10 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test lint demo bench recording clean install
+.PHONY: all venv cuda test lint demo bench recording clean install
+
+# `make`: the venv and the particle filter's C libraries (the CUDA one where nvcc is installed)
+all: venv cuda
 
 venv: $(STAMP)
 
@@ -17,7 +20,17 @@ $(STAMP): pyproject.toml
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
-test: lint
+# the host build always (its parity tests run everywhere); the CUDA library where nvcc is on
+# the PATH, so that a compile error fails the tests
+cuda:
+	$(MAKE) --no-print-directory -C observers/cuda host
+	@if command -v nvcc >/dev/null 2>&1; then \
+	    $(MAKE) --no-print-directory -C observers/cuda device; \
+	else \
+	    echo "nvcc not found: the CUDA particle filter is not built (every CPU feature works without it)"; \
+	fi
+
+test: lint cuda
 	$(BIN)/python -m pytest -q
 
 demo: $(STAMP)
@@ -32,7 +45,8 @@ recording: $(STAMP)
 
 # Install as a service on a Debian-like device (as root): the package into its own venv under
 # PREFIX, the unit, the service user, the example config (kept if one exists), and a warm
-# kernel cache, so the first start is ready in seconds. DESTDIR stages the files only.
+# kernel cache, so the first start is ready in seconds; the CUDA library when `make` built it.
+# DESTDIR stages the files only.
 PREFIX ?= /opt/boomstate
 DESTDIR ?=
 install:
@@ -40,6 +54,9 @@ install:
 	$(PYTHON) -m venv $(DESTDIR)$(PREFIX)/venv
 	$(DESTDIR)$(PREFIX)/venv/bin/python -m pip install --quiet --upgrade pip
 	$(DESTDIR)$(PREFIX)/venv/bin/python -m pip install --quiet .
+	if [ -f observers/cuda/build/libboomstate_pf.so ]; then \
+	    install -D -m 0755 observers/cuda/build/libboomstate_pf.so \
+	        $(DESTDIR)$(PREFIX)/lib/libboomstate_pf.so; fi
 	mkdir -p $(DESTDIR)/etc/systemd/system $(DESTDIR)/usr/lib/sysusers.d $(DESTDIR)/etc/boomstate
 	sed 's#/opt/boomstate#$(PREFIX)#g' systemd/boomstate.service \
 	    > $(DESTDIR)/etc/systemd/system/boomstate.service
@@ -59,4 +76,4 @@ install:
 	fi
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache observers/cuda/build

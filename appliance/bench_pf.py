@@ -41,7 +41,7 @@ def bench_pf(arrays, truth, repeats: int = 5, scaling=SCALING) -> dict:
     """Time the particle filter on prepared arrays (u_hold, u_now, z, present, dt)."""
     params, tuning = load_params(), load_pf_tuning()
     n_steps = arrays[2].shape[0]
-    chosen = choose_backend(tuning, 1024)
+    chosen = choose_backend(tuning, 1024, "cpu")  # the GPU has its own: bench --gpu
     rows = {}
     for backend in ("serial", "parallel"):
         pf = ParticleFilter(params, tuning, particles=1024, backend=backend)
@@ -49,7 +49,7 @@ def bench_pf(arrays, truth, repeats: int = 5, scaling=SCALING) -> dict:
         reps = repeats if backend == chosen else max(3, repeats // 2)
         rows[backend] = stats(_time_runs(pf, arrays, n_steps, reps), n_steps)
     u_hold, u_now, z, present, dt = arrays
-    pf = ParticleFilter(params, tuning, particles=1024)
+    pf = ParticleFilter(params, tuning, particles=1024, backend="cpu")
     pf.start(z[0], present[0], u_now[0])
     run = pf.run(u_hold, u_now, z, present, dt)
     accuracy = rmse(run, truth) if truth is not None else None
@@ -66,7 +66,7 @@ def bench_pf(arrays, truth, repeats: int = 5, scaling=SCALING) -> dict:
         best = min(("serial", "parallel"), key=lambda b: row[b]["median"])
         row.update(best=best, us_per_step=row[best]["median"],
                    ns_per_particle_step=row[best]["median"] / n * 1e3,
-                   auto_backend=choose_backend(tuning, n))
+                   auto_backend=choose_backend(tuning, n, "cpu"))
         table.append(row)
     return {
         "pf_particles": 1024, "pf_backend": chosen,

@@ -265,6 +265,13 @@ def cmd_estimate(a: argparse.Namespace) -> int:
 def cmd_bench(a: argparse.Namespace) -> int:
     if a.live:
         return _bench_live(a)
+    if a.gpu:
+        from appliance.bench import REFERENCE
+        from appliance.bench_gpu import bench_gpu, format_gpu
+
+        r = bench_gpu(a.recording or REFERENCE, a.sensors, build=not a.no_build)
+        print(json.dumps(r, indent=2) if a.json else format_gpu(r))
+        return 0 if r["parity"]["ok"] else 1
     from appliance.bench import REFERENCE, bench_ukf, format_bench
 
     r = bench_ukf(a.recording or REFERENCE, a.sensors, a.repeats, pf=not a.no_pf)
@@ -434,8 +441,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ukf (default) or pf, the particle filter")
     sp.add_argument("--particles", type=_count, help="particle filter: N (default 1024)")
     sp.add_argument("--seed", type=_seed, help="particle filter: random seed (default 0)")
-    sp.add_argument("--backend", choices=["auto", "serial", "parallel"],
-                    help="particle filter: one thread or all (default auto: by N)")
+    sp.add_argument("--backend", choices=["auto", "cpu", "serial", "parallel", "cuda"],
+                    help="particle filter: cpu (one thread or all, by N), serial, parallel, "
+                         "cuda (the GPU library); default auto: cuda where there is a GPU, "
+                         "else cpu")
     sp.add_argument("--sensors", default="gyro1,s2",
                     help="measured channels, e.g. gyro1,s2 (default), all, none")
     sp.add_argument("--out", type=Path, help="write the estimates: OUT.csv or OUT.mcap")
@@ -464,6 +473,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-pf", action="store_true", help="leave out the particle filter rows")
     sp.add_argument("--live", action="store_true",
                     help="the live appliance: twin -> UDP/CAN -> appliance, with recording")
+    sp.add_argument("--gpu", action="store_true",
+                    help="the device check of the CUDA particle filter: build, parity with "
+                         "the CPU filter, timings (needs nvcc and an NVIDIA GPU)")
+    sp.add_argument("--no-build", action="store_true",
+                    help="--gpu: use the library as built (no make)")
     sp.add_argument("--path", choices=["all", "udp", "can", "slcan"], default="all",
                     help="--live: which runs (default all: UDP, CAN on the virtual bus and on "
                          "slcan over a pseudo-terminal with the UKF, UDP with the PF)")

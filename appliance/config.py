@@ -80,7 +80,7 @@ OPTIONS = (
     ("observer", "kind", str, "ukf", _choice("ukf", "pf"), "ukf or pf"),
     ("observer", "particles", int, 1024, _range(16, 10_000_000), "particle count (pf)"),
     ("observer", "seed", int, 0, _range(0, 2**63 - 1), "random seed (pf)"),
-    ("observer", "backend", str, "auto", _choice("auto", "serial", "parallel"),
+    ("observer", "backend", str, "auto", _choice("auto", "cpu", "serial", "parallel", "cuda"),
      "particle filter backend"),
     ("observer", "sensors", str, "all", _sensors, "measured channels: all, none or s1,gyro1,.."),
     ("observer", "params", str, "", _any, "crane parameter file (default: shipped)"),

@@ -1,8 +1,10 @@
 """The particle filter observer: owns the particle set and work arrays, calls the kernels.
 
-Backends: "serial" runs the kernel on one thread, "parallel" on all of numba's threads; "auto"
+Backends: "serial" runs the kernel on one thread, "parallel" on all of numba's threads; "cpu"
 picks parallel from the tuning's parallel_min_particles up (and on a machine with more than one
-core). Both give the same bits.
+core); serial and parallel give the same bits. "cuda" runs the same algorithm, with the same
+random streams, in the CUDA C library (observers/cuda: it agrees with the CPU to rounding per
+step, not bit for bit); "auto" is cuda where the library loads and a GPU is present, else cpu.
 
 ``step`` is the live per-sample call (no allocation: it copies the sample into one-row buffers
 and runs the same loop as ``run``); ``run`` processes a batch or a whole recording in one
@@ -37,13 +39,19 @@ class PfRun(UkfRun):
 
 
 def choose_backend(tuning: PfTuning, n: int, backend: str | None = None) -> str:
-    """'serial' or 'parallel' for n particles: as asked, or by the tuning's threshold."""
+    """'serial', 'parallel' or 'cuda' for n particles: as asked, or by the tuning (auto: the
+    GPU where there is one; cpu: parallel from parallel_min_particles up)."""
     b = backend or tuning.backend
     if b == "auto":
+        from observers.cuda.binding import gpu_available
+
+        b = "cuda" if gpu_available() else "cpu"
+    if b == "cpu":
         return "parallel" if n >= tuning.parallel_min_particles and (os.cpu_count() or 1) > 1 \
             else "serial"
-    if b not in ("serial", "parallel"):
-        raise ConfigError(f"unknown particle filter backend {b!r}: auto, serial or parallel")
+    if b not in ("serial", "parallel", "cuda"):
+        raise ConfigError(f"unknown particle filter backend {b!r}: auto, cpu, serial, parallel "
+                          "or cuda")
     return b
 
 
@@ -63,16 +71,17 @@ class ParticleFilter:
             raise ConfigError(f"seed must be in [0, 2^64), got {seed}")
         self.params, self.tuning, self.n, self.seed = params, tuning, n, seed
         self.backend = choose_backend(tuning, n, backend)
-        self.threads = 1 if self.backend == "serial" else numba.config.NUMBA_NUM_THREADS
+        self.threads = numba.config.NUMBA_NUM_THREADS if self.backend == "parallel" else 1
         self.model = CRANE
         self.p = params.vector()
         self.bounds = joint_bounds(self.p, tuning)
         self.qsd = np.sqrt(np.array(tuning.q, dtype=np.float64))
         self.rinv = 1.0 / np.array(tuning.r_sigma, dtype=np.float64) ** 2
-        self.XX, self.GG = np.zeros((2, n, 4)), np.zeros((2, n, K.NG))  # two buffers
-        self.lw, self.ew, self.cs = np.zeros(n), np.zeros(n), np.zeros(n)
-        self.idx = np.zeros(n, dtype=np.int64)
-        self.blk = np.zeros((block_count(n) + 1, K.NB_COLS))
+        m = 0 if self.backend == "cuda" else n  # on the GPU the library owns the set
+        self.XX, self.GG = np.zeros((2, m, 4)), np.zeros((2, m, K.NG))  # two buffers
+        self.lw, self.ew, self.cs = np.zeros(m), np.zeros(m), np.zeros(m)
+        self.idx = np.zeros(m, dtype=np.int64)
+        self.blk = np.zeros((block_count(m) + 1, K.NB_COLS))
         self.wk = np.zeros(18)
         self.st = np.zeros(5, dtype=np.int64)  # step, counters, current buffer
         self.fs = np.zeros(10)  # lwc, last estimate (4), pending roughening (4), 1 / total
@@ -83,10 +92,26 @@ class ParticleFilter:
         self._innov, self._nis, self._ess = np.zeros((1, 4)), np.zeros(1), np.zeros(1)
         self._derived, self._flags = np.zeros((1, ND)), np.zeros(1, dtype=np.uint8)
         self.x, self.P, self.innovation = self._x[0], self._P[0], self._innov[0]
+        self.engine = self._engine() if self.backend == "cuda" else None
+        self.device = self.engine.device if self.engine is not None else ""
+        if self.engine is not None:  # the library keeps the counters and scalars
+            self.st, self.fs = self.engine.st[0], self.engine.fs[0]
+
+    def _engine(self):
+        from observers.cuda.binding import Engine
+
+        t = self.tuning
+        if t.resampling != "systematic":
+            raise ConfigError(f"the cuda particle filter resamples systematically only, not "
+                              f"{t.resampling!r}")
+        return Engine(self.n, self.p, self.qsd, self.rinv, self.bounds, t.method,
+                      t.resample_threshold, t.roughening, [self.seed])
 
     @property
     def X(self) -> np.ndarray:  # noqa: N802
-        """The particle states (N, 4), a view of the current buffer."""
+        """The particle states (N, 4), a view of the current buffer (a copy from the GPU)."""
+        if self.engine is not None:
+            return self.engine.particles()[0]
         return self.XX[self.st[4]]
 
     @property
@@ -116,12 +141,18 @@ class ParticleFilter:
 
     def weights(self) -> np.ndarray:
         """The normalised weights of the current particle set (a new array)."""
-        w = np.exp(self.lw - self.fs[0])
+        lw = self.engine.particles()[1] if self.engine is not None else self.lw
+        w = np.exp(lw - self.fs[0])
         return w / w.sum()
 
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803
         """Draw the prior N(x0, diag(P0)) and restart the step counter (so the streams)."""
         sd0 = np.sqrt(np.diag(P0)).astype(np.float64)
+        if self.engine is not None:
+            self.engine.reset(np.asarray(x0, np.float64), sd0)
+            self.x[:] = x0
+            self.P[:] = P0
+            return
         self.st[:] = 0
         pf_prior(self.model, self.XX[0], self.GG[0], self.lw, self.ew, self.blk,
                  np.asarray(x0, np.float64), sd0, self.p, self.bounds, np.uint64(self.seed))
@@ -157,6 +188,10 @@ class ParticleFilter:
         return out
 
     def _call(self, u_hold, u_now, z, present, dt, x, P, innov, nis, ess, derived, flags):  # noqa: N803
+        if self.engine is not None:
+            self.engine.run(u_hold, u_now, z, present, dt, x, P, innov, nis, ess, derived,
+                            flags)
+            return
         t = self.tuning
         before = numba.get_num_threads()  # per calling thread in numba
         if before != self.threads:

@@ -50,7 +50,7 @@ class UkfTuning:
 
 
 RESAMPLING = {"systematic": 0, "stratified": 1, "residual": 2}
-BACKENDS = ("auto", "serial", "parallel")
+BACKENDS = ("auto", "cpu", "serial", "parallel", "cuda")
 
 
 @dataclass(frozen=True)

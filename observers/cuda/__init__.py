@@ -1,0 +1,1 @@
+"""The optional CUDA C particle filter (see binding.py) and its host build for the tests."""

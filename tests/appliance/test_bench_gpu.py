@@ -1,0 +1,49 @@
+"""The GPU device check's own code, run here on the host build of the library (the same C API
+on one CPU thread) with small sizes: every row, fleet and live call is made and reported.
+Its figures mean something only on a GPU (`boomstate bench --gpu`)."""
+
+from pathlib import Path
+
+import pytest
+
+from appliance import bench_gpu
+from appliance.recording import read_recording, write_recording
+from observers.cuda import binding
+
+
+@pytest.fixture
+def short_recording(tmp_path):
+    ref = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
+    rec = read_recording(ref)
+    rec.sensors, rec.truth = rec.sensors[:300], rec.truth[:300]
+    f = tmp_path / "short.mcap"
+    write_recording(f, rec)
+    return f
+
+
+def test_device_check_runs_end_to_end_on_the_host_build(short_recording, monkeypatch):
+    if not binding.HOST_LIBRARY.exists():
+        pytest.skip("the host build is made by `make` (make -C observers/cuda host)")
+    monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(binding.HOST_LIBRARY))
+    monkeypatch.setattr(binding, "gpu_available", lambda: True)
+    monkeypatch.setattr(bench_gpu, "ROWS", ((256, "block"), (512, "graph")))
+    monkeypatch.setattr(bench_gpu, "FLEETS", (3,))
+    monkeypatch.setattr(bench_gpu, "LIVE", ((64, 50),))
+    monkeypatch.setattr(bench_gpu, "FLEET_STEPS", 40)
+    monkeypatch.setattr(bench_gpu, "ROW_BUDGET_S", 1e-3)  # every row times a stretch
+    r = bench_gpu.bench_gpu(short_recording, build=False)
+    assert r["device"] == "host" and r["steps"] == 300
+    assert r["parity"]["ok"]  # the host build is the numba filter to rounding
+    assert max(r["parity"]["max_diff_over_sigma"].values()) < 1e-6
+    assert [row["particles"] for row in r["rows"]] == [256, 512]
+    assert all(0 < row["steps_timed"] <= 300 and row["us_per_step"] > 0 for row in r["rows"])
+    assert r["fleets"][0]["filters"] == 3 and r["fleets"][0]["diverged"] == 0
+    assert r["live"][0]["calls"] == 50 and r["live"][0]["p99_us"] >= r["live"][0]["p50_us"]
+    text = bench_gpu.format_gpu(r)
+    assert "Parity with the numba filter" in text and "OK" in text and "fleet" in text
+
+
+def test_without_a_gpu_it_says_so(short_recording, monkeypatch):
+    monkeypatch.setattr(binding, "gpu_available", lambda: False)
+    with pytest.raises(bench_gpu.ObserverError, match="no NVIDIA GPU"):
+        bench_gpu.bench_gpu(short_recording, build=False)

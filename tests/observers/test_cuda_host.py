@@ -1,0 +1,270 @@
+"""The CUDA particle filter's shared code, compiled for the host (observers/cuda/pf_host.cpp):
+its model, likelihood and Philox against the numba kernels, and the whole filter through the
+observer against the numba filter. The same source is what the GPU runs; the kernels
+themselves are checked on a GPU (test_cuda_device.py, `boomstate bench --gpu`)."""
+
+import ctypes
+import re
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from appliance.errors import ConfigError, ObserverError
+from appliance.recording import read_recording
+from observers.cuda import binding
+from observers.estimate import prepare
+from observers.kernels import layout as L
+from observers.kernels.geometry import lift_angle, lift_length, tilt_angle, tilt_length
+from observers.kernels.model import EULER, HEUN, RK4, deriv, derived, step
+from observers.kernels.philox import draw, normal, philox4x32
+from observers.pf import ParticleFilter
+from observers.tuning import load_pf_tuning
+from observers.ukf import parse_sensor_set
+
+ROOT = Path(__file__).resolve().parents[2]
+CUDA_DIR = ROOT / "observers" / "cuda"
+REFERENCE = ROOT / "recordings" / "cycle-40s.mcap"
+U64 = np.uint64
+D = ctypes.POINTER(ctypes.c_double)
+U32 = ctypes.POINTER(ctypes.c_uint32)
+
+
+@pytest.fixture(scope="module")
+def host_lib():
+    """The host build (made here if `make` has not made it yet)."""
+    if not binding.HOST_LIBRARY.exists():
+        subprocess.run(["make", "-C", str(CUDA_DIR), "host"], check=True, capture_output=True)
+    lib = binding.load(binding.HOST_LIBRARY)
+    lib.bsh_step.argtypes = [D, D, ctypes.c_int, ctypes.c_double, D, ctypes.c_int, D]
+    lib.bsh_deriv.argtypes = [D, D, ctypes.c_int, D, D]
+    lib.bsh_geometry.argtypes = [D, ctypes.c_int, D, D]
+    lib.bsh_derived.argtypes = [D, D, ctypes.c_int, D, D]
+    lib.bsh_angles.argtypes = [D, D, ctypes.c_int, D, D]
+    lib.bsh_loglik.argtypes = [D, ctypes.c_int, D, ctypes.POINTER(ctypes.c_uint8), D, D, D]
+    lib.bsh_philox.argtypes = [U32, U32, U32]
+    lib.bsh_draw.argtypes = [ctypes.c_uint64, ctypes.c_uint64, ctypes.c_uint32,
+                             ctypes.c_uint32, U32]
+    lib.bsh_normals.argtypes = [U32, ctypes.c_int, D]
+    return lib
+
+
+@pytest.fixture
+def host_backend(monkeypatch, host_lib):
+    """ParticleFilter(backend="cuda") runs on the host build."""
+    monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(binding.HOST_LIBRARY))
+
+
+def ptr(a, kind=D):
+    return a.ctypes.data_as(kind)
+
+
+def states(rng, k):
+    """Random states over the crane's working range, and pressures."""
+    x = np.column_stack([rng.uniform(-0.3, 1.2, k), rng.normal(0, 0.3, k),
+                         rng.uniform(-2.6, -0.3, k), rng.normal(0, 0.3, k)])
+    u = rng.uniform(1e6, 2e7, (k, 4))
+    return np.ascontiguousarray(x), np.ascontiguousarray(u)
+
+
+def test_parameter_indices_match_the_layout():
+    text = (CUDA_DIR / "crane.cuh").read_text()
+    names = re.search(r"enum \{\s*(GRAV.*?)NP_USED", text, re.S).group(1)
+    names = [n.strip() for n in names.replace("\n", " ").split(",") if n.strip()]
+    for i, name in enumerate(names):
+        assert getattr(L, name) == i, name
+
+
+def test_philox_is_bit_exact(host_lib):
+    rng = np.random.default_rng(1)
+    for _ in range(2000):
+        c = rng.integers(0, 2**32, 4, dtype=np.uint64)
+        k = rng.integers(0, 2**32, 2, dtype=np.uint64)
+        out = np.zeros(4, np.uint32)
+        host_lib.bsh_philox(ptr(c.astype(np.uint32), U32), ptr(k.astype(np.uint32), U32),
+                            ptr(out, U32))
+        assert out.tolist() == [int(w) for w in philox4x32(*c, *k)]
+    for seed, stepno, particle, stream in [(0, 0, 0, 0), (2**64 - 1, 2**40 + 3, 70000, 4),
+                                           (12345, 99, 1023, 1)]:
+        out = np.zeros(4, np.uint32)
+        host_lib.bsh_draw(seed, stepno, particle, stream, ptr(out, U32))
+        assert out.tolist() == [int(w) for w in draw(U64(seed), U64(stepno), particle, stream)]
+
+
+def test_normals_equal_numba(host_lib):
+    rng = np.random.default_rng(2)
+    words = np.concatenate([rng.integers(0, 2**32, 20000, dtype=np.uint64),
+                            [0, 1, 2**31, 2**32 - 1]]).astype(np.uint32)
+    out = np.empty(len(words))
+    host_lib.bsh_normals(ptr(words, U32), len(words), ptr(out))
+    want = np.array([normal(U64(w)) for w in words])
+    np.testing.assert_allclose(out, want, rtol=1e-15, atol=0)
+
+
+@pytest.mark.parametrize("method", [EULER, HEUN, RK4])
+def test_model_step_equals_numba(host_lib, p, method):
+    x, u = states(np.random.default_rng(3 + method), 300)
+    out = np.empty_like(x)
+    host_lib.bsh_step(ptr(x), ptr(u), len(x), 1e-3, ptr(p), method, ptr(out))
+    want = np.empty(4)
+    for i in range(len(x)):
+        step(x[i], u[i], 1e-3, p, method, want)
+        np.testing.assert_allclose(out[i], want, rtol=1e-12, atol=1e-12)
+
+
+def test_derivative_geometry_and_outputs_equal_numba(host_lib, p):
+    x, u = states(np.random.default_rng(4), 300)
+    d, g, dv = np.empty_like(x), np.empty((len(x), 8)), np.empty((len(x), 8))
+    host_lib.bsh_deriv(ptr(x), ptr(u), len(x), ptr(p), ptr(d))
+    host_lib.bsh_geometry(ptr(x), len(x), ptr(p), ptr(g))
+    host_lib.bsh_derived(ptr(x), ptr(u), len(x), ptr(p), ptr(dv))
+    want = np.empty(8)
+    for i in range(len(x)):
+        np.testing.assert_allclose(d[i], deriv(*x[i], *u[i], p), rtol=1e-12, atol=1e-12)
+        s1, j1 = lift_length(x[i, 0], p)
+        s2, j2 = tilt_length(x[i, 2], p)
+        np.testing.assert_allclose(g[i, [2, 3, 6, 7]], [s1, j1, s2, j2], rtol=1e-12)
+        np.testing.assert_allclose(g[i, [0, 1, 4, 5]], [np.cos(x[i, 0]), np.sin(x[i, 0]),
+                                                        np.cos(x[i, 2]), np.sin(x[i, 2])])
+        derived(x[i], u[i], p, want)
+        np.testing.assert_allclose(dv[i], want, rtol=1e-12, atol=1e-12)
+    s1 = np.array([lift_length(t, p)[0] for t in x[:, 0]])
+    s2 = np.array([tilt_length(t, p)[0] for t in x[:, 2]])
+    angles = np.empty((len(x), 2))
+    host_lib.bsh_angles(ptr(s1), ptr(s2), len(x), ptr(p), ptr(angles))
+    np.testing.assert_allclose(angles[:, 0], [lift_angle(s, p) for s in s1], rtol=1e-12)
+    np.testing.assert_allclose(angles[:, 1], [tilt_angle(s, p) for s in s2], rtol=1e-12)
+
+
+def test_log_likelihood_equals_a_direct_sum(host_lib, p):
+    x, _ = states(np.random.default_rng(5), 200)
+    rinv = 1.0 / np.array([1e-4, 1e-4, 2e-3, 2e-3]) ** 2
+    z = np.array([1.1, 1.6, 0.01, -0.02])
+    for mask in ([1, 1, 1, 1], [0, 1, 1, 0], [0, 0, 0, 0]):
+        m = np.array(mask, np.uint8)
+        out = np.empty(len(x))
+        host_lib.bsh_loglik(ptr(x), len(x), ptr(z), ptr(m, ctypes.POINTER(ctypes.c_uint8)),
+                            ptr(p), ptr(rinv), ptr(out))
+        h = np.column_stack([[lift_length(t, p)[0] for t in x[:, 0]],
+                             [tilt_length(t, p)[0] for t in x[:, 2]], x[:, 1],
+                             x[:, 1] + x[:, 3]])
+        want = -0.5 * (((h - z) ** 2 * rinv) * m).sum(axis=1)
+        np.testing.assert_allclose(out, want, rtol=1e-9, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def reference_arrays():
+    rec = read_recording(REFERENCE)
+    return rec.sensors[:3000]
+
+
+def masks_changing_every_step(k):
+    """Every one of the 16 sensor sets, one after the other."""
+    return np.array([[(j >> c) & 1 for c in range(4)] for j in range(k)], bool)
+
+
+@pytest.mark.parametrize("n", [256, 1024])
+def test_whole_filter_equals_the_numba_filter(host_backend, params, reference_arrays, n):
+    """The same algorithm and streams: with one block of 256 (the numba filter's sums in the
+    same order) the very same bits; with 1024 (four blocks summed in another order) the same
+    to rounding, with the sensor set changing at every step."""
+    tuning = load_pf_tuning()
+    s = reference_arrays
+    u_hold, u_now, z, present, dt = prepare(s, np.ones(4, bool))
+    present = present & masks_changing_every_step(len(s))
+    cpu = ParticleFilter(params, tuning, particles=n, backend="serial")
+    gpu_code = ParticleFilter(params, tuning, particles=n, backend="cuda")
+    assert gpu_code.engine.kind == "host"
+    runs = []
+    for f in (cpu, gpu_code):
+        f.start(z[0], present[0], u_now[0])
+        runs.append(f.run(u_hold, u_now, z, present, dt))
+    a, b = runs
+    assert np.array_equal(a.flags, b.flags)
+    assert (cpu.steps, cpu.resamples, cpu.recoveries) == (gpu_code.steps, gpu_code.resamples,
+                                                          gpu_code.recoveries)
+    if n == 256:
+        for name in ("x", "P", "innovation", "nis", "ess", "derived"):
+            assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    else:
+        assert np.max(np.abs(a.x - b.x) / np.maximum(a.sigma, 1e-9)) < 1e-6
+        np.testing.assert_allclose(b.P, a.P, rtol=1e-6, atol=1e-18)
+    np.testing.assert_allclose(gpu_code.X, cpu.X, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(gpu_code.weights(), cpu.weights(), rtol=1e-6, atol=1e-12)
+
+
+def test_live_steps_equal_one_run(host_backend, params, reference_arrays):
+    """The per-sample call continues the same filter as a whole-run call."""
+    tuning = load_pf_tuning()
+    s = reference_arrays[:400]
+    u_hold, u_now, z, present, dt = prepare(s, parse_sensor_set("gyro1,s2"))
+    whole = ParticleFilter(params, tuning, particles=256, backend="cuda")
+    live = ParticleFilter(params, tuning, particles=256, backend="cuda")
+    for f in (whole, live):
+        f.start(z[0], present[0], u_now[0])
+    run = whole.run(u_hold, u_now, z, present, dt)
+    for k in range(len(s)):
+        live.step(u_hold[k], z[k], present[k], dt[k])
+    assert np.array_equal(live.x, run.x[-1]) and np.array_equal(live.P, run.P[-1])
+    assert live.steps == whole.steps == len(s)
+
+
+def test_a_fleet_is_independent_filters(host_lib, params, reference_arrays):
+    """Three filters in one handle (their own seeds and sensor sets) give what three
+    handles of one filter give."""
+    tuning = load_pf_tuning()
+    s = reference_arrays[:300]
+    probe = ParticleFilter(params, tuning, particles=64, backend="serial")
+    seeds, sets = [0, 7, 2**63 + 5], ["gyro1,s2", "all", "s1"]
+    arrays = [prepare(s, parse_sensor_set(m)) for m in sets]
+    common = (64, probe.p, probe.qsd, probe.rinv, probe.bounds, tuning.method,
+              tuning.resample_threshold, tuning.roughening)
+    fleet = binding.Engine(*common, seeds, library=binding.HOST_LIBRARY)
+    x0, sd0 = np.zeros((3, 4)), np.full((3, 4), 0.05)
+    x0[:, 0], x0[:, 2] = 0.3, -1.7
+    fleet.reset(x0, sd0)
+    k = len(s)
+    stack = [np.stack([a[i] for a in arrays]) for i in range(5)]
+    out = [np.empty((3, k, 4)), np.empty((3, k, 4, 4)), np.empty((3, k, 4)), np.empty((3, k)),
+           np.empty((3, k)), np.empty((3, k, 8)), np.empty((3, k), np.uint8)]
+    fleet.run(*stack, *out)
+    for f in range(3):
+        one = binding.Engine(*common, [seeds[f]], library=binding.HOST_LIBRARY)
+        one.reset(x0[f], sd0[f])
+        single = [np.empty(a.shape[1:], a.dtype) for a in out]
+        one.run(*[a[f] for a in stack], *single)
+        for a, b in zip(out, single, strict=True):
+            assert np.array_equal(a[f], b, equal_nan=True)
+        assert np.array_equal(one.st[0], fleet.st[f])
+        one.close()
+    fleet.close()
+
+
+def test_bad_arguments_are_named(host_lib, params):
+    tuning = load_pf_tuning()
+    probe = ParticleFilter(params, tuning, particles=64, backend="serial")
+    args = (probe.p, probe.qsd, probe.rinv, probe.bounds, tuning.method, 0.5, 0.1, [0])
+    with pytest.raises(ObserverError, match="particle count 8"):
+        binding.Engine(8, *args, library=binding.HOST_LIBRARY)
+    with pytest.raises(ObserverError, match="resample threshold"):
+        binding.Engine(64, *args[:5], 1.5, 0.1, [0], library=binding.HOST_LIBRARY)
+    with pytest.raises(ObserverError, match="not built"):
+        binding.load(CUDA_DIR / "build" / "no-such-library.so")
+
+
+def test_backends_are_picked_and_refused_clearly(params, monkeypatch):
+    tuning = load_pf_tuning()
+    monkeypatch.setattr(binding, "gpu_available", lambda: False)
+    assert ParticleFilter(params, tuning, particles=64, backend="auto").backend == "serial"
+    assert ParticleFilter(params, tuning, particles=4096, backend="cpu").backend in (
+        "serial", "parallel")
+    with pytest.raises(ConfigError, match="unknown particle filter backend"):
+        ParticleFilter(params, tuning, particles=64, backend="opencl")
+    stratified = tuning.with_values(resampling="stratified")
+    monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(binding.HOST_LIBRARY))
+    with pytest.raises(ConfigError, match="systematically"):
+        ParticleFilter(params, stratified, particles=64, backend="cuda")
+    monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(CUDA_DIR / "build" / "missing.so"))
+    with pytest.raises(ObserverError, match="not built"):
+        ParticleFilter(params, tuning, particles=64, backend="cuda")
