@@ -71,7 +71,7 @@ def write_table_csv(path: str | Path, rows: np.ndarray) -> None:
     floats = [n for n in names if rows.dtype[n].kind == "f"]
     if not ints or not floats or len(ints) + len(floats) != len(names):
         raise RecordingError("a CSV table needs integer and float columns only")
-    _write_blocks_csv(path, ints, np.column_stack([rows[n] for n in ints]),
+    write_blocks_csv(path, ints, np.column_stack([rows[n] for n in ints]),
                       floats, np.column_stack([rows[n] for n in floats]))
 
 
@@ -83,11 +83,11 @@ def write_run_csv(path: str | Path, t_ns: np.ndarray, run) -> None:
     """An observer run as the estimate CSV (the columns of ESTIMATE_DTYPE, integers first),
     straight from the run's arrays: the same file as write_table_csv(estimate_table(...))."""
     floats = np.hstack([run.x, run.sigma, run.nis[:, None], run.derived, run.innovation])
-    _write_blocks_csv(path, ["t_ns", "flags"], np.column_stack([t_ns, run.flags]),
+    write_blocks_csv(path, ["t_ns", "flags"], np.column_stack([t_ns, run.flags]),
                       _RUN_FLOATS, floats)
 
 
-def _write_blocks_csv(path, int_names, int_block, float_names, float_block) -> None:
+def write_blocks_csv(path, int_names, int_block, float_names, float_block) -> None:
     """Two 2-D blocks with the same row count as CSV lines under one header row (orjson
     prints the numbers, a numba kernel splices the lines: appliance.csv_splice)."""
     int_block = np.ascontiguousarray(int_block, dtype=np.int64)

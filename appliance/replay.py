@@ -25,7 +25,7 @@ import numpy as np
 from appliance.blocks import ESTIMATE_COLUMNS, decode_block, encode_block
 from appliance.config import Config, load_config
 from appliance.errors import RecordingError
-from appliance.estimate_cmd import make_observer
+from appliance.estimate_cmd import make_observer, warm_up, warm_up_files
 from appliance.live_recording import LiveRecording, is_live_recording, read_live_recording
 from appliance.loop import EstimationLoop, LoopSettings
 from appliance.player import sleep_until
@@ -93,10 +93,9 @@ def simulated_as_live(path: Path) -> LiveRecording:
 
     r = load(path)
     s = r.sensors
-    vals = np.column_stack([s[c] for c in CHANNELS])
-    frames = [(int(s["t_ns"][k]) + 1_000_000_000, encode(int(s["seq"][k]), int(s["t_ns"][k]),
-                                                          vals[k]), "")
-              for k in range(len(s))]
+    rows = np.column_stack([s[c] for c in CHANNELS]).tolist()  # Python floats: fast to pack
+    frames = [(t + 1_000_000_000, encode(q, t, row), "")
+              for q, t, row in zip(s["seq"].tolist(), s["t_ns"].tolist(), rows, strict=True)]
     return LiveRecording({}, {}, [], frames, [], [], [], metadata=r.metadata,
                          truncated=r.truncated)
 
@@ -123,6 +122,8 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
     """Replay ``path``; returns a report with timing, counts and, for a replay as recorded,
     whether (and where first) the estimates differ."""
     path = Path(path)
+    t_start = time.perf_counter()
+    warm_up_files()  # kernel start-up (as for estimate): not in the read or replay times
     t_read = time.perf_counter()
     rec = read_live_recording(path) if is_live_recording(path) else simulated_as_live(path)
     cfg = recorded_config(rec, str(path))
@@ -141,6 +142,9 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
     else:
         obs = build(opts.observer, opts.particles, opts.seed)
     sensors = cfg["observer.sensors"] if opts.sensors is None else opts.sensors
+    t_warm = time.perf_counter()
+    warm_up(obs)
+    startup_s = (time.perf_counter() - t_warm) + (t_read - t_start)
     ring = SampleRing(max(cfg["input.ring"], 16))
     blocks: list[dict] = []
     events: list[dict] = []
@@ -166,6 +170,7 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
     span_s = (frames[-1][0] - frames[0][0]) / 1e9 if len(frames) > 1 else 0.0
     report = {"recording": str(path), "frames": len(frames), "source": kind,
               "steps": loop.stats["processed"], "read_s": read_s, "calc_s": calc_s,
+              "startup_s": startup_s,
               "recorded_span_s": span_s,
               "realtime_factor": span_s / calc_s if calc_s > 0 else math.inf,
               "observer": loop.observer.name,
@@ -266,7 +271,8 @@ def format_replay(r: dict) -> str:
     lines = [f"{r['recording']}: {r['frames']} {r['source']} frames, {r['steps']} steps, "
              f"observer {r['observer']}, sensors {r['sensors']}",
              f"  read {r['read_s']:.3f} s, replay {r['calc_s']:.3f} s for "
-             f"{r['recorded_span_s']:.1f} s recorded ({r['realtime_factor']:.1f}x real time)"]
+             f"{r['recorded_span_s']:.1f} s recorded ({r['realtime_factor']:.1f}x real time; "
+             f"kernel start-up {r['startup_s']:.2f} s before)"]
     c = r.get("compare")
     if c is not None:
         if c["identical"]:
@@ -278,25 +284,22 @@ def format_replay(r: dict) -> str:
 
 
 def write_estimates(out: Path, r: dict) -> None:
-    """The replayed estimates as CSV (t_ns, seq, states, sigmas, nis, flags, mask) or as an
-    MCAP column-block topic like the appliance's."""
+    """The replayed estimates as CSV (t_ns, seq, flags, mask, states, sigmas, nis: integers
+    first, as the estimate CSV) or as an MCAP column-block topic like the appliance's."""
     e = r["estimates"]
     suffix = out.suffix.lower()
     if suffix == ".csv":
+        from appliance.estimates import write_blocks_csv
         from appliance.types import STATE_NAMES
 
-        head = ["t_ns", "seq", *STATE_NAMES, *(f"sigma_{s}" for s in STATE_NAMES), "nis",
-                "flags", "mask"]
-        rows = np.column_stack([e["t_ns"], e["seq"], e["x"], e["sigma"], e["nis"],
-                                e["flags"], e["mask"]]) if e else np.zeros((0, len(head)))
-        try:
-            with out.open("w") as fh:
-                fh.write(",".join(head) + "\n")
-                for row in rows:
-                    fh.write(",".join(repr(int(v)) if i in (0, 1, 11, 12) else repr(float(v))
-                                      for i, v in enumerate(row)) + "\n")
-        except OSError as err:
-            raise RecordingError(f"{out}: cannot write: {err.strerror}") from err
+        ints = ["t_ns", "seq", "flags", "mask"]
+        floats = [*STATE_NAMES, *(f"sigma_{s}" for s in STATE_NAMES), "nis"]
+        if e:
+            int_block = np.column_stack([e[k] for k in ints])
+            float_block = np.column_stack([e["x"], e["sigma"], e["nis"]])
+        else:
+            int_block, float_block = np.zeros((0, 4), np.int64), np.zeros((0, 9))
+        write_blocks_csv(out, ints, int_block, floats, float_block)
     elif suffix == ".mcap":
         from appliance.recorder import Recorder
 

@@ -91,7 +91,11 @@ def test_re_estimation_with_other_options_writes_a_file(live_ukf, tmp_path, caps
     assert main(["replay", str(live_ukf.recording()), "--observer", "ukf", "--sensors",
                  "all", "--out", str(out)]) == 0
     lines = out.read_text().splitlines()
-    assert lines[0].startswith("t_ns,seq,theta1") and len(lines) > 2400
+    assert lines[0].startswith("t_ns,seq,flags,mask,theta1") and len(lines) > 2400
+    r = replay(live_ukf.recording(), ReplayOptions(observer="ukf", sensors="all"))
+    first = lines[1].split(",")
+    e = r["estimates"]
+    assert int(first[0]) == e["t_ns"][0] and float(first[4]) == e["x"][0, 0]
     assert "identical" not in capsys.readouterr().out  # other options: nothing to compare
 
 
