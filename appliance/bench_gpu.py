@@ -32,6 +32,7 @@ CUDA_DIR = Path(__file__).resolve().parents[1] / "observers" / "cuda"
 #: the parity bound: the largest |x_gpu - x_cpu| / sigma_cpu over the run and the states
 PARITY_SIGMA = 0.05
 FLEET_STEPS = 2000
+GRAPH_PARITY_STEPS = 4000
 #: the seconds a single timed row may take; longer rows time a stretch
 ROW_BUDGET_S = 45.0
 SENSOR_SETS = ("gyro1,s2", "all", "s1,s2", "gyro1,gyro2", "s2", "none")
@@ -160,7 +161,15 @@ def bench_gpu(recording: Path, sensors: str = "gyro1,s2", build: bool = True) ->
         "cpu_seconds": cpu_s, "gpu_seconds": gpu_s, "cpu_backend": cpu.backend,
         "resamples_cpu": cpu.resamples, "resamples_gpu": gpu.resamples,
     }
-    parity["ok"] = max(parity["max_diff_over_sigma"].values()) <= PARITY_SIGMA
+    # the large-N path too, on a stretch: N = 16,384 on both
+    steps = min(k, GRAPH_PARITY_STEPS)
+    _, cpu_big = _timed_run(ParticleFilter(params, tuning, particles=16_384, backend="cpu"),
+                            arrays, steps)
+    _, gpu_big = _timed_run(_gpu_filter(params, tuning, 16_384, "graph"), arrays, steps)
+    big = np.abs(gpu_big.x - cpu_big.x) / np.maximum(cpu_big.sigma, 1e-12)
+    parity["graph_path_max_diff_over_sigma"] = float(big.max())
+    parity["graph_path_steps"] = steps
+    parity["ok"] = max(*parity["max_diff_over_sigma"].values(), float(big.max())) <= PARITY_SIGMA
 
     rows = [_row(params, tuning, arrays, n, path) for n, path in ROWS]
     by_set = [prepare(rec.sensors[:FLEET_STEPS], parse_sensor_set(s)) for s in SENSOR_SETS]
@@ -197,6 +206,8 @@ def format_gpu(r: dict) -> str:
                      f"{p['max_diff_over_sigma'][s]:13.3e} {rc:10.4f} {rg:10.4f}")
     lines += [f"  whole recording: CPU {p['cpu_seconds']:.2f} s, GPU {p['gpu_seconds']:.3f} s; "
               f"resampled {p['resamples_cpu']} / {p['resamples_gpu']} times",
+              f"  the graph path, N = 16,384 over {p['graph_path_steps']} steps: max "
+              f"{p['graph_path_max_diff_over_sigma']:.3e} sigma",
               "",
               "  particles   path    steps timed   us/step   40 s recording   x real time"]
     for row in r["rows"]:

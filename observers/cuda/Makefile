@@ -8,7 +8,7 @@ CUDA_ARCH ?= -gencode arch=compute_80,code=sm_80 -gencode arch=compute_90,code=s
              -gencode arch=compute_90,code=compute_90
 HEADERS  := crane.cuh philox.cuh pf_filter.cuh pf_common.h boomstate_pf.h
 # no contraction into FMA on the host: the numba kernels do not contract either
-HOST_FLAGS := -std=c++17 -O2 -fPIC -shared -Wall -Wextra -ffp-contract=off -fno-fast-math
+HOST_FLAGS := -std=c++20 -O2 -fPIC -shared -pthread -Wall -Wextra -ffp-contract=off -fno-fast-math
 
 .PHONY: all host device clean
 
@@ -18,11 +18,11 @@ host: $(BUILD)/libboomstate_pf_host.so
 
 device: $(BUILD)/libboomstate_pf.so
 
-$(BUILD)/libboomstate_pf_host.so: pf_host.cpp $(HEADERS)
+$(BUILD)/libboomstate_pf_host.so: pf_host.cpp pf_graph.cuh $(HEADERS)
 	mkdir -p $(BUILD)
 	$(CXX) $(HOST_FLAGS) -o $@ pf_host.cpp
 
-$(BUILD)/libboomstate_pf.so: pf_cuda.cu team.cuh $(HEADERS)
+$(BUILD)/libboomstate_pf.so: pf_cuda.cu team.cuh pf_graph.cuh $(HEADERS)
 	mkdir -p $(BUILD)
 	$(NVCC) -std=c++17 -O3 -shared -Xcompiler -fPIC -cudart static $(CUDA_ARCH) -o $@ pf_cuda.cu
 

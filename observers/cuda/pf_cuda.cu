@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "pf_common.h"
+#include "pf_graph.cuh"
 #include "team.cuh"
 
 using namespace bs;
@@ -24,44 +25,14 @@ namespace {
 
 const int BLOCK_THREADS = 256;     // team size of the block path
 const int GRAPH_THREADS = 256;     // threads per block of the graph path's particle kernels
-const int GRAPH_PER_THREAD = 4;    // particles per thread there
 const int COMBINE_THREADS = 1024;  // the single-block combining kernels
 const int BLOCK_PATH_MAX_N = 4096;  // auto: the block path up to here (and for fleets)
-
-// columns of a graph-path block's row of partial sums
-enum { C_ACC = 0, C_MAX = 15, C_MO = 16, C_TOTAL = 31, C_RANGE = 32, NCOLS = 40 };
 
 #define CUDA_TRY(call)                                                                      \
     do {                                                                                    \
         cudaError_t e_ = (call);                                                            \
         if (e_ != cudaSuccess) return fail("%s: %s", #call, cudaGetErrorString(e_));       \
     } while (0)
-
-// what the graph path's kernels share between them, in device memory
-struct Ctl {
-    int t;               // step within the run
-    int recover, equal, resample;
-    uint8_t flags;
-    double mx, total, u0;
-};
-
-struct RunIO {  // device arrays of a run of k steps (filters, k, ...)
-    const double *u_hold, *u_now, *z, *dt;
-    const uint8_t* mask;
-    double *x, *P, *innov, *nis, *ess, *derived;
-    uint8_t* flags;
-};
-
-__device__ inline PfIn input_at(const RunIO& io, size_t r) {
-    PfIn in = {&io.u_hold[4 * r], &io.z[4 * r], &io.mask[4 * r], io.dt[r]};
-    return in;
-}
-
-__device__ inline PfOut output_at(const RunIO& io, size_t r) {
-    PfOut out = {&io.x[4 * r], &io.P[16 * r], &io.innov[4 * r], &io.nis[r], &io.ess[r],
-                 &io.flags[r]};
-    return out;
-}
 
 // ---- block path ----
 
@@ -88,282 +59,56 @@ block_run_kernel(PfModel m, PfState* states, int k, RunIO io) {
     }
 }
 
-// ---- graph path: one filter over the whole GPU ----
+// ---- graph path: one filter over the whole GPU (the phases of pf_graph.cuh) ----
 
-__device__ inline void segment(int n, int* lo, int* hi) {
-    int i0 = (blockIdx.x * blockDim.x + threadIdx.x) * GRAPH_PER_THREAD;
-    *lo = min(n, i0);
-    *hi = min(n, i0 + GRAPH_PER_THREAD);
+#define PARTICLE_KERNEL __global__ void __launch_bounds__(GRAPH_THREADS)
+#define COMBINE_KERNEL __global__ void __launch_bounds__(COMBINE_THREADS)
+#define TEAM __shared__ TeamShared sh; BlockTeam team = {&sh}
+
+PARTICLE_KERNEL g_weigh(PfModel m, PfState* s, Ctl* ctl, RunIO io, double* blk) {
+    TEAM;
+    graph_weigh(team, blockIdx.x, m, *s, *ctl, io, blk);
 }
 
-__global__ void __launch_bounds__(GRAPH_THREADS)
-g_weigh(PfModel m, PfState* sp, Ctl* ctl, RunIO io, double* blk) {
-    __shared__ TeamShared sh;
-    BlockTeam team = {&sh};
-    PfState& s = *sp;
-    PfIn in = input_at(io, ctl->t);
-    int lo, hi;
-    segment(m.n, &lo, &hi);
-    double* X = s.X[s.st[4]];
-    double* G = s.G[s.st[4]];
-    double acc[16] = {0};
-    double mx = -INFINITY, lwc = s.fs[0], wscale = s.fs[9];
-    for (int i = lo; i < hi; ++i) {
-        if (in.dt > 0.0) advance(m, s, &X[4 * i], &G[NG * i], (uint32_t)i, in.u, in.dt);
-        double d[4];
-        double ll = residuals(m, &X[4 * i], &G[NG * i], in, d);
-        double lp = s.lw[i] - lwc;
-        if (is_finite(ll) && lp > -INFINITY) {
-            double w = s.ew[i] * wscale;
-            acc[0] += w;
-            for (int a = 0; a < 4; ++a) {
-                acc[1 + a] += w * d[a];
-                for (int c = 0; c <= a; ++c) acc[5 + tri(a, c)] += w * d[a] * d[c];
-            }
-            s.lw[i] = lp + ll;
-        } else {
-            s.lw[i] = -INFINITY;
-        }
-        mx = fmax(mx, s.lw[i]);
-    }
-    team.sum(acc, 15);
-    team.max(&mx, 1);
-    if (threadIdx.x == 0) {
-        for (int c = 0; c < 15; ++c) blk[NCOLS * blockIdx.x + C_ACC + c] = acc[c];
-        blk[NCOLS * blockIdx.x + C_MAX] = mx;
-    }
+COMBINE_KERNEL g_combine_weights(PfModel m, Ctl* ctl, RunIO io, const double* blk, int nb) {
+    TEAM;
+    graph_combine_weights(team, m, *ctl, io, blk, nb);
 }
 
-// the single-block combination of nb rows: column c0..c0+k-1 by op
-template <class Op>
-__device__ void combine_rows(BlockTeam& team, const double* blk, int nb, int c0, int k,
-                             double* v, Op op, double identity) {
-    for (int a = 0; a < k; ++a) v[a] = identity;
-    for (int b = threadIdx.x; b < nb; b += blockDim.x)
-        for (int a = 0; a < k; ++a) v[a] = op(v[a], blk[NCOLS * b + c0 + a]);
-    team.reduce(v, k, op, identity);
-}
-
-__global__ void __launch_bounds__(COMBINE_THREADS)
-g_combine_weights(PfModel m, PfState* sp, Ctl* ctl, RunIO io, const double* blk, int nb) {
-    __shared__ TeamShared sh;
-    BlockTeam team = {&sh};
-    double acc[15], mx;
-    combine_rows(team, blk, nb, C_ACC, 15, acc, SumOp(), 0.0);
-    combine_rows(team, blk, nb, C_MAX, 1, &mx, MaxOp(), -INFINITY);
-    if (threadIdx.x == 0) {
-        PfIn in = input_at(io, ctl->t);
-        PfOut out = output_at(io, ctl->t);
-        *out.nis = innovation_nis(acc, m, in, out.innov);
-        ctl->mx = mx;
-        ctl->recover = !(mx >= LOG_TINY);
-        ctl->equal = 0;
-        ctl->flags = in.mask[0] || in.mask[1] || in.mask[2] || in.mask[3] ? 0 : FLAG_PREDICT_ONLY;
-    }
-}
-
-__global__ void __launch_bounds__(GRAPH_THREADS)
-g_recover(PfModel m, PfState* sp, Ctl* ctl, RunIO io, double* blk) {
+PARTICLE_KERNEL g_recover(PfModel m, PfState* s, Ctl* ctl, RunIO io, double* blk) {
     if (!ctl->recover) return;
-    __shared__ TeamShared sh;
-    BlockTeam team = {&sh};
-    PfState& s = *sp;
-    PfIn in = input_at(io, ctl->t);
-    int lo, hi;
-    segment(m.n, &lo, &hi);
-    double* X = s.X[s.st[4]];
-    double* G = s.G[s.st[4]];
-    double mx = -INFINITY;
-    for (int i = lo; i < hi; ++i) {
-        s.lw[i] = recover(m, s, &X[4 * i], &G[NG * i], (uint32_t)i, in);
-        mx = fmax(mx, s.lw[i]);
-    }
-    team.max(&mx, 1);
-    if (threadIdx.x == 0) blk[NCOLS * blockIdx.x + C_MAX] = mx;
+    TEAM;
+    graph_recover(team, blockIdx.x, m, *s, *ctl, io, blk);
 }
 
-__global__ void __launch_bounds__(COMBINE_THREADS)
-g_combine_recovered(PfState* sp, Ctl* ctl, const double* blk, int nb) {
+COMBINE_KERNEL g_combine_recovered(PfState* s, Ctl* ctl, const double* blk, int nb) {
     if (!ctl->recover) return;
-    __shared__ TeamShared sh;
-    BlockTeam team = {&sh};
-    double mx;
-    combine_rows(team, blk, nb, C_MAX, 1, &mx, MaxOp(), -INFINITY);
-    if (threadIdx.x == 0) {
-        ctl->flags |= FLAG_RECOVERED;
-        sp->st[2] += 1;
-        ctl->equal = !(mx > -INFINITY);
-        ctl->mx = ctl->equal ? 0.0 : mx;
-    }
+    TEAM;
+    graph_combine_recovered(team, *s, *ctl, blk, nb);
 }
 
-__global__ void __launch_bounds__(GRAPH_THREADS)
-g_moments(PfModel m, PfState* sp, Ctl* ctl, double* blk, double* tscan) {
-    __shared__ TeamShared sh;
-    BlockTeam team = {&sh};
-    PfState& s = *sp;
-    int lo, hi;
-    segment(m.n, &lo, &hi);
-    const double* X = s.X[s.st[4]];
-    const double mx = ctl->mx;
-    double mo[15] = {0}, mine = 0.0;
-    for (int i = lo; i < hi; ++i) {
-        if (ctl->equal) s.lw[i] = 0.0;
-        double e = mx > -INFINITY ? exp(s.lw[i] - mx) : 0.0;
-        s.ew[i] = e;
-        mine += e;
-        if (e > 0.0) {
-            mo[0] += e * e;
-            double dx[4] = {X[4 * i] - s.fs[1], X[4 * i + 1] - s.fs[2], X[4 * i + 2] - s.fs[3],
-                            X[4 * i + 3] - s.fs[4]};
-            for (int a = 0; a < 4; ++a) {
-                mo[1 + a] += e * dx[a];
-                for (int c = 0; c <= a; ++c) mo[5 + tri(a, c)] += e * dx[a] * dx[c];
-            }
-        }
-    }
-    team.sum(mo, 15);
-    const double* off = team.scan(mine);
-    tscan[(size_t)(blockDim.x + 1) * blockIdx.x + threadIdx.x] = off[threadIdx.x];
-    if (threadIdx.x == 0) {
-        tscan[(size_t)(blockDim.x + 1) * blockIdx.x + blockDim.x] = off[blockDim.x];
-        for (int c = 0; c < 15; ++c) blk[NCOLS * blockIdx.x + C_MO + c] = mo[c];
-        blk[NCOLS * blockIdx.x + C_TOTAL] = off[blockDim.x];
-    }
+PARTICLE_KERNEL g_moments(PfModel m, PfState* s, Ctl* ctl, double* blk, double* tscan) {
+    TEAM;
+    graph_moments(team, blockIdx.x, m, *s, *ctl, blk, tscan);
 }
 
-__global__ void __launch_bounds__(COMBINE_THREADS)
-g_estimate(PfModel m, PfState* sp, Ctl* ctl, RunIO io, const double* blk, int nb,
-           double* boff) {
-    __shared__ TeamShared sh;
-    BlockTeam team = {&sh};
-    PfState& s = *sp;
-    double mo[15];
-    combine_rows(team, blk, nb, C_MO, 15, mo, SumOp(), 0.0);
-    // block offsets: each thread a run of blocks, then the scan of the runs
-    const int per = (nb + blockDim.x - 1) / blockDim.x;
-    const int b0 = min(nb, (int)threadIdx.x * per), b1 = min(nb, b0 + per);
-    double mine = 0.0;
-    for (int b = b0; b < b1; ++b) mine += blk[NCOLS * b + C_TOTAL];
-    const double* off = team.scan(mine);
-    double c = off[threadIdx.x];
-    for (int b = b0; b < b1; ++b) {
-        boff[b] = c;
-        c += blk[NCOLS * b + C_TOTAL];
-    }
-    if (threadIdx.x == 0) boff[nb] = off[blockDim.x];
-    if (threadIdx.x != 0) return;
-    const double total = off[blockDim.x];
-    PfOut out = output_at(io, ctl->t);
-    double ess = total * total / mo[0];
-    bool ok = total > 0.0;
-    double xhat[4];
-    for (int a = 0; a < 4; ++a) {
-        double ma = mo[1 + a] / total;
-        xhat[a] = s.fs[1 + a] + ma;
-        ok = ok && is_finite(xhat[a]);
-        for (int cc = 0; cc <= a; ++cc) {
-            double v = mo[5 + tri(a, cc)] / total - ma * (mo[1 + cc] / total);
-            if (a == cc) v = fmax(v, 0.0);
-            out.P[4 * a + cc] = v;
-            out.P[4 * cc + a] = v;
-            ok = ok && is_finite(v);
-        }
-    }
-    if (!ok) {
-        ctl->flags |= FLAG_DIVERGED;
-        s.st[3] += 1;
-    }
-    for (int a = 0; a < 4; ++a) {
-        out.x[a] = ok ? xhat[a] : s.fs[1 + a];
-        if (ok) s.fs[1 + a] = xhat[a];
-        s.fs[5 + a] = 0.0;
-    }
-    *out.ess = ess;
-    s.fs[0] = ctl->mx + log(total);
-    s.fs[9] = 1.0 / total;
-    ctl->total = total;
-    ctl->resample = m.threshold >= 1.0 || ess < m.threshold * m.n || !(ess >= 1.0);
-    ctl->u0 = uniform(draw(s.seed, (uint64_t)s.st[0], 0, STREAM_RESAMPLE).w[0]);
-    derived(out.x, &io.u_now[4 * ctl->t], m.p, &io.derived[ND * ctl->t]);
+COMBINE_KERNEL g_estimate(PfModel m, PfState* s, Ctl* ctl, RunIO io, const double* blk,
+                          int nb, double* boff) {
+    TEAM;
+    graph_estimate(team, m, *s, *ctl, io, blk, nb, boff);
 }
 
-__global__ void __launch_bounds__(GRAPH_THREADS)
-g_resample(PfModel m, PfState* sp, const Ctl* ctl, double* blk, const double* tscan,
-           const double* boff, int nb) {
+PARTICLE_KERNEL g_resample(PfModel m, PfState* s, Ctl* ctl, double* blk, const double* tscan,
+                           const double* boff) {
     if (!ctl->resample) return;
-    __shared__ TeamShared sh;
-    BlockTeam team = {&sh};
-    PfState& s = *sp;
-    const int n = m.n, cur = (int)s.st[4];
-    int lo, hi;
-    segment(n, &lo, &hi);
-    const double* X = s.X[cur];
-    const double* G = s.G[cur];
-    double* Xn = s.X[1 - cur];
-    double* Gn = s.G[1 - cur];
-    const double scale = n / ctl->total, u0 = ctl->u0;
-    const double* ts = &tscan[(size_t)(blockDim.x + 1) * blockIdx.x];
-    const double base = boff[blockIdx.x];
-    const bool first = blockIdx.x == 0 && threadIdx.x == 0;
-    const bool last_in_block = threadIdx.x + 1 == blockDim.x;
-    double start = base + ts[threadIdx.x];
-    double end = last_in_block ? boff[blockIdx.x + 1] : base + ts[threadIdx.x + 1];
-    int j_lo = first ? 0 : offspring_bound(start * scale - u0, 0, n);
-    int j_end = hi >= n ? n : offspring_bound(end * scale - u0, 0, n);
-    double rng[8] = {INFINITY, INFINITY, INFINITY, INFINITY,
-                     -INFINITY, -INFINITY, -INFINITY, -INFINITY};
-    double c = start;
-    for (int i = lo; i < hi; ++i) {
-        c += s.ew[i];
-        int j_hi = i == hi - 1 ? j_end : offspring_bound(c * scale - u0, 0, j_end);
-        for (int j = j_lo; j < j_hi; ++j) {
-            for (int a = 0; a < 4; ++a) {
-                double v = X[4 * i + a];
-                Xn[4 * j + a] = v;
-                rng[a] = fmin(rng[a], v);
-                rng[4 + a] = fmax(rng[4 + a], v);
-            }
-            for (int a = 0; a < NG; ++a) Gn[NG * j + a] = G[NG * i + a];
-        }
-        j_lo = max(j_lo, j_hi);
-    }
-    for (int j = lo; j < hi; ++j) {
-        s.lw[j] = 0.0;
-        s.ew[j] = 1.0;
-    }
-    team.min(rng, 4);
-    team.max(rng + 4, 4);
-    if (threadIdx.x == 0)
-        for (int a = 0; a < 8; ++a) blk[NCOLS * blockIdx.x + C_RANGE + a] = rng[a];
+    TEAM;
+    graph_resample(team, blockIdx.x, m, *s, *ctl, blk, tscan, boff);
 }
 
-__global__ void __launch_bounds__(COMBINE_THREADS)
-g_finish(PfModel m, PfState* sp, Ctl* ctl, RunIO io, const double* blk, int nb) {
-    __shared__ TeamShared sh;
-    BlockTeam team = {&sh};
-    PfState& s = *sp;
-    if (ctl->resample) {
-        double lo[4], hi[4];
-        combine_rows(team, blk, nb, C_RANGE, 4, lo, MinOp(), INFINITY);
-        combine_rows(team, blk, nb, C_RANGE + 4, 4, hi, MaxOp(), -INFINITY);
-        if (threadIdx.x == 0) {
-            s.st[4] = 1 - s.st[4];
-            s.fs[0] = log((double)m.n);
-            s.fs[9] = 1.0 / m.n;
-            s.st[1] += 1;
-            if (m.rough > 0.0) {
-                double k = m.rough * pow((double)m.n, -0.25);
-                for (int a = 0; a < 4; ++a) s.fs[5 + a] = k * (hi[a] - lo[a]);
-            }
-            ctl->flags |= FLAG_RESAMPLED;
-        }
-    }
-    if (threadIdx.x == 0) {
-        io.flags[ctl->t] = ctl->flags;
-        s.st[0] += 1;
-        ctl->t += 1;
-    }
+COMBINE_KERNEL g_finish(PfModel m, PfState* s, Ctl* ctl, RunIO io, const double* blk,
+                        int nb) {
+    TEAM;
+    graph_finish(team, m, *s, *ctl, io, blk, nb);
 }
 
 int device_count() {
@@ -462,20 +207,17 @@ int build_graph(bs_pf* pf, size_t k) {
     const int nb = pf->nb;
     cudaGraph_t g;
     CUDA_TRY(cudaStreamBeginCapture(pf->stream, cudaStreamCaptureModeThreadLocal));
-    g_weigh<<<nb, GRAPH_THREADS, 0, pf->stream>>>(m, pf->d_states, pf->d_ctl, io, pf->d_blk);
-    g_combine_weights<<<1, COMBINE_THREADS, 0, pf->stream>>>(m, pf->d_states, pf->d_ctl, io,
-                                                              pf->d_blk, nb);
-    g_recover<<<nb, GRAPH_THREADS, 0, pf->stream>>>(m, pf->d_states, pf->d_ctl, io, pf->d_blk);
-    g_combine_recovered<<<1, COMBINE_THREADS, 0, pf->stream>>>(pf->d_states, pf->d_ctl,
-                                                                pf->d_blk, nb);
-    g_moments<<<nb, GRAPH_THREADS, 0, pf->stream>>>(m, pf->d_states, pf->d_ctl, pf->d_blk,
-                                                     pf->d_tscan);
-    g_estimate<<<1, COMBINE_THREADS, 0, pf->stream>>>(m, pf->d_states, pf->d_ctl, io,
-                                                       pf->d_blk, nb, pf->d_boff);
-    g_resample<<<nb, GRAPH_THREADS, 0, pf->stream>>>(m, pf->d_states, pf->d_ctl, pf->d_blk,
-                                                      pf->d_tscan, pf->d_boff, nb);
-    g_finish<<<1, COMBINE_THREADS, 0, pf->stream>>>(m, pf->d_states, pf->d_ctl, io, pf->d_blk,
-                                                     nb);
+    cudaStream_t st = pf->stream;
+    PfState* s = pf->d_states;
+    g_weigh<<<nb, GRAPH_THREADS, 0, st>>>(m, s, pf->d_ctl, io, pf->d_blk);
+    g_combine_weights<<<1, COMBINE_THREADS, 0, st>>>(m, pf->d_ctl, io, pf->d_blk, nb);
+    g_recover<<<nb, GRAPH_THREADS, 0, st>>>(m, s, pf->d_ctl, io, pf->d_blk);
+    g_combine_recovered<<<1, COMBINE_THREADS, 0, st>>>(s, pf->d_ctl, pf->d_blk, nb);
+    g_moments<<<nb, GRAPH_THREADS, 0, st>>>(m, s, pf->d_ctl, pf->d_blk, pf->d_tscan);
+    g_estimate<<<1, COMBINE_THREADS, 0, st>>>(m, s, pf->d_ctl, io, pf->d_blk, nb, pf->d_boff);
+    g_resample<<<nb, GRAPH_THREADS, 0, st>>>(m, s, pf->d_ctl, pf->d_blk, pf->d_tscan,
+                                             pf->d_boff);
+    g_finish<<<1, COMBINE_THREADS, 0, st>>>(m, s, pf->d_ctl, io, pf->d_blk, nb);
     CUDA_TRY(cudaStreamEndCapture(pf->stream, &g));
     cudaError_t e = cudaGraphInstantiate(&pf->graph, g, 0);
     cudaGraphDestroy(g);
@@ -555,8 +297,7 @@ static int create_device(bs_pf* pf, const double* p, int np, const uint64_t* see
     CUDA_TRY(cudaMemcpy(pf->d_states, pf->states.data(), sizeof(PfState) * pf->filters,
                         cudaMemcpyHostToDevice));
     if (pf->filters == 1) {  // the graph path's work arrays
-        const int per_block = GRAPH_THREADS * GRAPH_PER_THREAD;
-        pf->nb = (pf->n + per_block - 1) / per_block;
+        pf->nb = graph_teams(pf->n);
         CUDA_TRY(cudaMalloc(&pf->d_blk, sizeof(double) * NCOLS * pf->nb));
         CUDA_TRY(cudaMalloc(&pf->d_tscan, sizeof(double) * (GRAPH_THREADS + 1) * pf->nb));
         CUDA_TRY(cudaMalloc(&pf->d_boff, sizeof(double) * (pf->nb + 1)));

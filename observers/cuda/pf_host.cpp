@@ -5,9 +5,12 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include <barrier>
+#include <thread>
 #include <vector>
 
 #include "pf_common.h"
+#include "pf_graph.cuh"
 
 using namespace bs;
 
@@ -28,15 +31,117 @@ struct HostTeam {
     }
 };
 
+// a team of host threads, as a CUDA block is one: the tests run it to check the team logic
+// (segments, the scan's offsets and the resampling's tiling, rank 0's writes between syncs)
+// with more than one member, which one thread cannot
+struct TeamHub {
+    explicit TeamHub(int n) : size(n), bar(n), red(16 * n), off(n + 1) {}
+    int size;
+    std::barrier<> bar;
+    std::vector<double> red;  // a row of 16 per member
+    std::vector<double> off;
+};
+
+struct ThreadTeam {
+    TeamHub* hub;
+    int r;
+    int rank() const { return r; }
+    int size() const { return hub->size; }
+    void sync() { hub->bar.arrive_and_wait(); }
+
+    template <class Op>
+    void reduce(double* v, int k, Op op) {
+        for (int a = 0; a < k; ++a) hub->red[16 * r + a] = v[a];
+        sync();
+        for (int a = 0; a < k; ++a) {  // every member adds in the same order: the same sum
+            double acc = hub->red[a];
+            for (int m = 1; m < hub->size; ++m) acc = op(acc, hub->red[16 * m + a]);
+            v[a] = acc;
+        }
+        sync();  // all have read the rows before they are written again
+    }
+    void sum(double* v, int k) { reduce(v, k, [](double a, double b) { return a + b; }); }
+    void max(double* v, int k) { reduce(v, k, [](double a, double b) { return fmax(a, b); }); }
+    void min(double* v, int k) { reduce(v, k, [](double a, double b) { return fmin(a, b); }); }
+    const double* scan(double mine) {
+        hub->red[16 * r] = mine;
+        sync();
+        if (r == 0) {
+            hub->off[0] = 0.0;
+            for (int m = 0; m < hub->size; ++m) hub->off[m + 1] = hub->off[m] + hub->red[16 * m];
+        }
+        sync();
+        return hub->off.data();
+    }
+};
+
 }  // namespace
 
 struct bs_pf {
     int n, filters, path;
+    int team = 1;  // host threads per filter (bsh_set_team)
     std::vector<double> p;
     PfModel model;
     std::vector<PfState> states;
     std::vector<std::vector<double>> mem;  // per filter: X0, X1, G0, G1, lw, ew
 };
+
+namespace {
+
+// run `body(team)` on pf->team host threads as one team (or on this thread)
+template <class Body>
+void on_team(int size, Body body) {
+    if (size == 1) {
+        HostTeam team;
+        body(team);
+        return;
+    }
+    TeamHub hub(size);
+    std::vector<std::thread> members;
+    for (int m = 0; m < size; ++m)
+        members.emplace_back([&, m] {
+            ThreadTeam team = {&hub, m};
+            body(team);
+        });
+    for (std::thread& t : members) t.join();
+}
+
+// the graph path's phases (pf_graph.cuh) as the GPU runs them, team after team, with a sync
+// where a kernel would end
+void run_graph_path(bs_pf* pf, PfState& s, int k, const double* u_hold, const double* u_now,
+                    const double* z, const uint8_t* mask, const double* dt, double* x, double* P,
+                    double* innov, double* nis, double* ess, double* derived_out,
+                    uint8_t* flags) {
+    const int nb = graph_teams(pf->n), size = pf->team;
+    std::vector<double> blk((size_t)NCOLS * nb), tscan((size_t)(size + 1) * nb), boff(nb + 1);
+    Ctl ctl = {};
+    RunIO io = {u_hold, u_now, z, dt, mask, x, P, innov, nis, ess, derived_out, flags};
+    const PfModel& m = pf->model;
+    on_team(size, [&](auto& team) {
+        for (int t = 0; t < k; ++t) {
+            for (int b = 0; b < nb; ++b) graph_weigh(team, b, m, s, ctl, io, blk.data());
+            team.sync();
+            graph_combine_weights(team, m, ctl, io, blk.data(), nb);
+            team.sync();
+            for (int b = 0; b < nb; ++b) graph_recover(team, b, m, s, ctl, io, blk.data());
+            team.sync();
+            graph_combine_recovered(team, s, ctl, blk.data(), nb);
+            team.sync();
+            for (int b = 0; b < nb; ++b) graph_moments(team, b, m, s, ctl, blk.data(),
+                                                       tscan.data());
+            team.sync();
+            graph_estimate(team, m, s, ctl, io, blk.data(), nb, boff.data());
+            team.sync();
+            for (int b = 0; b < nb; ++b)
+                graph_resample(team, b, m, s, ctl, blk.data(), tscan.data(), boff.data());
+            team.sync();
+            graph_finish(team, m, s, ctl, io, blk.data(), nb);
+            team.sync();
+        }
+    });
+}
+
+}  // namespace
 
 extern "C" {
 
@@ -88,16 +193,24 @@ int bs_pf_reset(bs_pf* pf, const double* x0, const double* sd0) {
 int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const double* z,
               const uint8_t* mask, const double* dt, double* x, double* P, double* innov,
               double* nis, double* ess, double* derived_out, uint8_t* flags) {
-    HostTeam team;
     for (int f = 0; f < pf->filters; ++f) {
         PfState& s = pf->states[f];
-        for (int t = 0; t < k; ++t) {
-            size_t r = (size_t)f * k + t;
-            PfIn in = {&u_hold[4 * r], &z[4 * r], &mask[4 * r], dt[r]};
-            PfOut out = {&x[4 * r], &P[16 * r], &innov[4 * r], &nis[r], &ess[r], &flags[r]};
-            pf_step(team, pf->model, s, in, out);
-            derived(&x[4 * r], &u_now[4 * r], pf->model.p, &derived_out[ND * r]);
+        auto steps = [&](auto& team) {
+            for (int t = 0; t < k; ++t) {
+                size_t r = (size_t)f * k + t;
+                PfIn in = {&u_hold[4 * r], &z[4 * r], &mask[4 * r], dt[r]};
+                PfOut out = {&x[4 * r], &P[16 * r], &innov[4 * r], &nis[r], &ess[r], &flags[r]};
+                pf_step(team, pf->model, s, in, out);
+                if (team.rank() == 0)
+                    derived(&x[4 * r], &u_now[4 * r], pf->model.p, &derived_out[ND * r]);
+            }
+        };
+        if (pf->path == 2) {
+            run_graph_path(pf, s, k, u_hold, u_now, z, mask, dt, x, P, innov, nis, ess,
+                           derived_out, flags);
+            continue;
         }
+        on_team(pf->team, steps);
     }
     return 0;
 }
@@ -119,7 +232,8 @@ int bs_pf_particles(bs_pf* pf, int filter, double* X, double* lw) {
 
 int bs_pf_set_path(bs_pf* pf, int path) {
     if (path < 0 || path > 2) return fail("unknown path %d", path);
-    pf->path = path == 0 ? 1 : path;  // one thread: every path is the same loop
+    if (path == 2 && pf->filters > 1) return fail("the graph path runs one filter, not a fleet");
+    pf->path = path == 0 ? 1 : path;  // auto: the block path (the host has no large-N path)
     return 0;
 }
 
@@ -127,7 +241,14 @@ int bs_pf_path(bs_pf* pf) { return pf->path; }
 
 void bs_pf_destroy(bs_pf* pf) { delete pf; }
 
-// ---- the shared functions one by one, for the parity tests ----
+// ---- for the tests ----
+
+// run the filters' steps on a team of `threads` host threads each (1: the plain loop)
+int bsh_set_team(bs_pf* pf, int threads) {
+    if (threads < 1 || threads > 64) return fail("team of %d threads: 1 to 64", threads);
+    pf->team = threads;
+    return 0;
+}
 
 void bsh_philox(const uint32_t* c, const uint32_t* key, uint32_t* out) {
     U4 r = philox4x32(c[0], c[1], c[2], c[3], key[0], key[1]);

@@ -30,11 +30,13 @@ def test_device_check_runs_end_to_end_on_the_host_build(short_recording, monkeyp
     monkeypatch.setattr(bench_gpu, "FLEETS", (3,))
     monkeypatch.setattr(bench_gpu, "LIVE", ((64, 50),))
     monkeypatch.setattr(bench_gpu, "FLEET_STEPS", 40)
+    monkeypatch.setattr(bench_gpu, "GRAPH_PARITY_STEPS", 60)
     monkeypatch.setattr(bench_gpu, "ROW_BUDGET_S", 1e-3)  # every row times a stretch
     r = bench_gpu.bench_gpu(short_recording, build=False)
     assert r["device"] == "host" and r["steps"] == 300
     assert r["parity"]["ok"]  # the host build is the numba filter to rounding
     assert max(r["parity"]["max_diff_over_sigma"].values()) < 1e-6
+    assert r["parity"]["graph_path_max_diff_over_sigma"] < 1e-6
     assert [row["particles"] for row in r["rows"]] == [256, 512]
     assert all(0 < row["steps_timed"] <= 300 and row["us_per_step"] > 0 for row in r["rows"])
     assert r["fleets"][0]["filters"] == 3 and r["fleets"][0]["diverged"] == 0

@@ -268,3 +268,86 @@ def test_backends_are_picked_and_refused_clearly(params, monkeypatch):
     monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(CUDA_DIR / "build" / "missing.so"))
     with pytest.raises(ObserverError, match="not built"):
         ParticleFilter(params, tuning, particles=64, backend="cuda")
+
+
+@pytest.mark.parametrize("threads", [4, 7])
+def test_a_team_of_threads_is_the_same_filter(host_backend, host_lib, params,
+                                              reference_arrays, threads):
+    """The team logic a CUDA block runs (segments of particles per member, the scan of their
+    weights, resampling ranges read from one table of offsets, rank 0 writing between
+    syncs) with several members, here host threads: 7 gives uneven segments. The same filter
+    as the numba one to rounding: a resampling range off by one particle would not be."""
+    host_lib.bsh_set_team.argtypes = [ctypes.c_void_p, ctypes.c_int]
+    tuning = load_pf_tuning()
+    s = reference_arrays[:1500]
+    u_hold, u_now, z, present, dt = prepare(s, np.ones(4, bool))
+    present = present & masks_changing_every_step(len(s))
+    cpu = ParticleFilter(params, tuning, particles=1000, backend="serial")
+    team = ParticleFilter(params, tuning, particles=1000, backend="cuda")
+    assert host_lib.bsh_set_team(team.engine.handle, threads) == 0
+    runs = []
+    for f in (cpu, team):
+        f.start(z[0], present[0], u_now[0])
+        runs.append(f.run(u_hold, u_now, z, present, dt))
+    a, b = runs
+    assert np.array_equal(a.flags, b.flags) and cpu.resamples == team.resamples > 100
+    assert np.max(np.abs(a.x - b.x) / np.maximum(a.sigma, 1e-9)) < 1e-6
+    np.testing.assert_allclose(np.sort(team.X, axis=0), np.sort(cpu.X, axis=0), rtol=1e-9,
+                               atol=1e-12)
+    assert host_lib.bsh_set_team(team.engine.handle, 0) == -1
+
+
+@pytest.mark.parametrize("threads", [1, 4])
+def test_the_graph_path_is_the_same_filter(host_backend, host_lib, params, reference_arrays,
+                                           threads):
+    """The large-N path's eight phases (pf_graph.cuh), run team after team as the GPU runs
+    them block after block: 2,500 particles make three teams, the last one short, so the
+    offsets between teams and the resampling ranges that cross them are exercised."""
+    host_lib.bsh_set_team.argtypes = [ctypes.c_void_p, ctypes.c_int]
+    tuning = load_pf_tuning()
+    s = reference_arrays[:800]
+    u_hold, u_now, z, present, dt = prepare(s, np.ones(4, bool))
+    present = present & masks_changing_every_step(len(s))
+    cpu = ParticleFilter(params, tuning, particles=2500, backend="serial")
+    graph = ParticleFilter(params, tuning, particles=2500, backend="cuda")
+    graph.engine.set_path("graph")
+    assert graph.engine.path == "graph"
+    assert host_lib.bsh_set_team(graph.engine.handle, threads) == 0
+    runs = []
+    for f in (cpu, graph):
+        f.start(z[0], present[0], u_now[0])
+        runs.append(f.run(u_hold, u_now, z, present, dt))
+    a, b = runs
+    assert np.array_equal(a.flags, b.flags) and cpu.resamples == graph.resamples > 50
+    assert np.max(np.abs(a.x - b.x) / np.maximum(a.sigma, 1e-9)) < 1e-6
+    for name in ("innovation", "nis", "ess", "derived"):
+        np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-6, atol=1e-12,
+                                   err_msg=name)
+    np.testing.assert_allclose(np.sort(graph.X, axis=0), np.sort(cpu.X, axis=0), rtol=1e-9,
+                               atol=1e-12)
+    assert graph.steps == len(s)
+
+
+@pytest.mark.parametrize("path, threads", [("block", 1), ("block", 3), ("graph", 2)])
+def test_weight_collapse_is_recovered_the_same_way(host_backend, host_lib, params,
+                                                   reference_arrays, path, threads):
+    """A measurement far off every particle (a cylinder sensor jumping by 5 cm) collapses the
+    weights: the redraw around the measurement, and what follows, as in the numba filter."""
+    host_lib.bsh_set_team.argtypes = [ctypes.c_void_p, ctypes.c_int]
+    tuning = load_pf_tuning()
+    s = reference_arrays[:600].copy()
+    s["s2"][300:305] += 0.05
+    u_hold, u_now, z, present, dt = prepare(s, parse_sensor_set("gyro1,s2"))
+    cpu = ParticleFilter(params, tuning, particles=1500, backend="serial")
+    other = ParticleFilter(params, tuning, particles=1500, backend="cuda")
+    other.engine.set_path(path)
+    assert host_lib.bsh_set_team(other.engine.handle, threads) == 0
+    runs = []
+    for f in (cpu, other):
+        f.start(z[0], present[0], u_now[0])
+        runs.append(f.run(u_hold, u_now, z, present, dt))
+    a, b = runs
+    assert cpu.recoveries > 0 and (cpu.recoveries, cpu.resamples) == (other.recoveries,
+                                                                     other.resamples)
+    assert np.array_equal(a.flags, b.flags)
+    np.testing.assert_allclose(b.x, a.x, rtol=1e-9, atol=1e-9)

@@ -1,0 +1,334 @@
+// The particle filter step of pf_filter.cuh split into eight phases over many teams, for one
+// filter with a large N on the whole GPU (pf_cuda.cu replays them as a CUDA graph). Each
+// "particle" phase runs on nb teams (CUDA blocks), team b owning particles [b B, (b + 1) B)
+// with B = GRAPH_BLOCK_PARTICLES, in segments per member; each "combine" phase runs on one
+// team over the nb rows of partial sums. The host build runs the same phases, team after team
+// (pf_host.cpp), so that the tests check this path as well.
+//
+// What pf_step does in registers between its syncs, this path keeps in device memory: Ctl (the
+// step's scalars), blk (nb, NCOLS) partial sums, tscan (nb, team size + 1) the members' scan
+// within each team, boff (nb + 1) the teams' offsets. The resampling ranges tile 0..N-1
+// exactly for the same reason as in pf_step: every end is read from one table.
+#pragma once
+
+#include "pf_filter.cuh"
+
+namespace bs {
+
+const int GRAPH_BLOCK_PARTICLES = 1024;
+// columns of a team's row of partial sums
+enum { C_ACC = 0, C_MAX = 15, C_MO = 16, C_TOTAL = 31, C_RANGE = 32, NCOLS = 40 };
+enum { OP_SUM, OP_MAX, OP_MIN };
+
+struct Ctl {
+    int t;  // step within the run
+    int recover, equal, resample;
+    uint8_t flags;
+    double mx, total, u0;
+};
+
+struct RunIO {  // arrays of a run of k steps (filters, k, ...)
+    const double *u_hold, *u_now, *z, *dt;
+    const uint8_t* mask;
+    double *x, *P, *innov, *nis, *ess, *derived;
+    uint8_t* flags;
+};
+
+HD PfIn input_at(const RunIO& io, size_t r) {
+    PfIn in = {&io.u_hold[4 * r], &io.z[4 * r], &io.mask[4 * r], io.dt[r]};
+    return in;
+}
+
+HD PfOut output_at(const RunIO& io, size_t r) {
+    PfOut out = {&io.x[4 * r], &io.P[16 * r], &io.innov[4 * r], &io.nis[r], &io.ess[r],
+                 &io.flags[r]};
+    return out;
+}
+
+// the particles of member `rank` of team b
+template <class Team>
+HD void member_segment(const Team& team, int n, int b, int* lo, int* hi) {
+    const int base = b * GRAPH_BLOCK_PARTICLES;
+    const int per = (GRAPH_BLOCK_PARTICLES + team.size() - 1) / team.size();
+    const int a = base + team.rank() * per;
+    const int end = base + GRAPH_BLOCK_PARTICLES < n ? base + GRAPH_BLOCK_PARTICLES : n;
+    *lo = a < end ? a : end;
+    *hi = a + per < end ? a + per : end;
+}
+
+HD int graph_teams(int n) { return (n + GRAPH_BLOCK_PARTICLES - 1) / GRAPH_BLOCK_PARTICLES; }
+
+template <class Team>
+HD void team_op(Team& team, double* v, int k, int op) {
+    if (op == OP_SUM) team.sum(v, k);
+    else if (op == OP_MAX) team.max(v, k);
+    else team.min(v, k);
+}
+
+// v = op over the nb rows of columns c0..c0+k-1, on one team
+template <class Team>
+HD void combine_rows(Team& team, const double* blk, int nb, int c0, int k, double* v, int op) {
+    const double id = op == OP_SUM ? 0.0 : op == OP_MAX ? -INFINITY : INFINITY;
+    for (int a = 0; a < k; ++a) v[a] = id;
+    for (int b = team.rank(); b < nb; b += team.size())
+        for (int a = 0; a < k; ++a) {
+            double x = blk[NCOLS * b + c0 + a];
+            v[a] = op == OP_SUM ? v[a] + x : op == OP_MAX ? fmax(v[a], x) : fmin(v[a], x);
+        }
+    team_op(team, v, k, op);
+}
+
+// 1. propagate and weigh team b's particles; its prior-weighted sums and largest log weight
+template <class Team>
+HD void graph_weigh(Team& team, int b, const PfModel& m, PfState& s, const Ctl& ctl,
+                    const RunIO& io, double* blk) {
+    PfIn in = input_at(io, ctl.t);
+    int lo, hi;
+    member_segment(team, m.n, b, &lo, &hi);
+    double* X = s.X[s.st[4]];
+    double* G = s.G[s.st[4]];
+    double acc[15] = {0};
+    double mx = -INFINITY, lwc = s.fs[0], wscale = s.fs[9];
+    for (int i = lo; i < hi; ++i) {
+        if (in.dt > 0.0) advance(m, s, &X[4 * i], &G[NG * i], (uint32_t)i, in.u, in.dt);
+        double d[4];
+        double ll = residuals(m, &X[4 * i], &G[NG * i], in, d);
+        double lp = s.lw[i] - lwc;
+        if (is_finite(ll) && lp > -INFINITY) {
+            double w = s.ew[i] * wscale;
+            acc[0] += w;
+            for (int a = 0; a < 4; ++a) {
+                acc[1 + a] += w * d[a];
+                for (int c = 0; c <= a; ++c) acc[5 + tri(a, c)] += w * d[a] * d[c];
+            }
+            s.lw[i] = lp + ll;
+        } else {
+            s.lw[i] = -INFINITY;
+        }
+        mx = fmax(mx, s.lw[i]);
+    }
+    team.sum(acc, 15);
+    team.max(&mx, 1);
+    if (team.rank() == 0) {
+        for (int c = 0; c < 15; ++c) blk[NCOLS * b + C_ACC + c] = acc[c];
+        blk[NCOLS * b + C_MAX] = mx;
+    }
+}
+
+// 2. innovation, NIS, the largest log weight; a collapse to recover from
+template <class Team>
+HD void graph_combine_weights(Team& team, const PfModel& m, Ctl& ctl, const RunIO& io,
+                              const double* blk, int nb) {
+    double acc[15], mx;
+    combine_rows(team, blk, nb, C_ACC, 15, acc, OP_SUM);
+    combine_rows(team, blk, nb, C_MAX, 1, &mx, OP_MAX);
+    team.sync();  // every member has read ctl.t before rank 0 writes ctl
+    if (team.rank() == 0) {
+        PfIn in = input_at(io, ctl.t);
+        PfOut out = output_at(io, ctl.t);
+        *out.nis = innovation_nis(acc, m, in, out.innov);
+        ctl.mx = mx;
+        ctl.recover = !(mx >= LOG_TINY);
+        ctl.equal = 0;
+        ctl.flags = in.mask[0] || in.mask[1] || in.mask[2] || in.mask[3] ? 0 : FLAG_PREDICT_ONLY;
+    }
+}
+
+// 3. after a collapse: redraw team b's particles around the measurement
+template <class Team>
+HD void graph_recover(Team& team, int b, const PfModel& m, PfState& s, const Ctl& ctl,
+                      const RunIO& io, double* blk) {
+    if (!ctl.recover) return;
+    PfIn in = input_at(io, ctl.t);
+    int lo, hi;
+    member_segment(team, m.n, b, &lo, &hi);
+    double* X = s.X[s.st[4]];
+    double* G = s.G[s.st[4]];
+    double mx = -INFINITY;
+    for (int i = lo; i < hi; ++i) {
+        s.lw[i] = recover(m, s, &X[4 * i], &G[NG * i], (uint32_t)i, in);
+        mx = fmax(mx, s.lw[i]);
+    }
+    team.max(&mx, 1);
+    if (team.rank() == 0) blk[NCOLS * b + C_MAX] = mx;
+}
+
+// 4. the largest log weight after a recovery
+template <class Team>
+HD void graph_combine_recovered(Team& team, PfState& s, Ctl& ctl, const double* blk, int nb) {
+    if (!ctl.recover) return;
+    double mx;
+    combine_rows(team, blk, nb, C_MAX, 1, &mx, OP_MAX);
+    if (team.rank() == 0) {
+        ctl.flags |= FLAG_RECOVERED;
+        s.st[2] += 1;
+        ctl.equal = !(mx > -INFINITY);
+        ctl.mx = ctl.equal ? 0.0 : mx;
+    }
+}
+
+// 5. team b's weights relative to the largest, their moments, the scan of its members' sums
+template <class Team>
+HD void graph_moments(Team& team, int b, const PfModel& m, PfState& s, const Ctl& ctl,
+                      double* blk, double* tscan) {
+    int lo, hi;
+    member_segment(team, m.n, b, &lo, &hi);
+    const double* X = s.X[s.st[4]];
+    const double mx = ctl.mx;
+    double mo[15] = {0}, mine = 0.0;
+    for (int i = lo; i < hi; ++i) {
+        if (ctl.equal) s.lw[i] = 0.0;
+        double e = mx > -INFINITY ? exp(s.lw[i] - mx) : 0.0;
+        s.ew[i] = e;
+        mine += e;
+        if (e > 0.0) {
+            mo[0] += e * e;
+            double dx[4] = {X[4 * i] - s.fs[1], X[4 * i + 1] - s.fs[2], X[4 * i + 2] - s.fs[3],
+                            X[4 * i + 3] - s.fs[4]};
+            for (int a = 0; a < 4; ++a) {
+                mo[1 + a] += e * dx[a];
+                for (int c = 0; c <= a; ++c) mo[5 + tri(a, c)] += e * dx[a] * dx[c];
+            }
+        }
+    }
+    team.sum(mo, 15);
+    const double* off = team.scan(mine);
+    const int size = team.size();
+    double* ts = &tscan[(size_t)(size + 1) * b];
+    ts[team.rank()] = off[team.rank()];
+    if (team.rank() == 0) {
+        ts[size] = off[size];
+        for (int c = 0; c < 15; ++c) blk[NCOLS * b + C_MO + c] = mo[c];
+        blk[NCOLS * b + C_TOTAL] = off[size];
+    }
+}
+
+// 6. the estimate, ESS and the resampling decision; the teams' offsets
+template <class Team>
+HD void graph_estimate(Team& team, const PfModel& m, PfState& s, Ctl& ctl, const RunIO& io,
+                       const double* blk, int nb, double* boff) {
+    double mo[15];
+    combine_rows(team, blk, nb, C_MO, 15, mo, OP_SUM);
+    const int per = (nb + team.size() - 1) / team.size();
+    const int b0 = team.rank() * per < nb ? team.rank() * per : nb;
+    const int b1 = b0 + per < nb ? b0 + per : nb;
+    double mine = 0.0;
+    for (int b = b0; b < b1; ++b) mine += blk[NCOLS * b + C_TOTAL];
+    const double* off = team.scan(mine);
+    double c = off[team.rank()];
+    for (int b = b0; b < b1; ++b) {
+        boff[b] = c;
+        c += blk[NCOLS * b + C_TOTAL];
+    }
+    const double total = off[team.size()];
+    team.sync();  // every member has read s.fs and ctl before rank 0 writes them
+    if (team.rank() != 0) return;
+    boff[nb] = total;
+    PfOut out = output_at(io, ctl.t);
+    double ess = total * total / mo[0];
+    bool ok = total > 0.0;
+    double xhat[4];
+    for (int a = 0; a < 4; ++a) {
+        double ma = mo[1 + a] / total;
+        xhat[a] = s.fs[1 + a] + ma;
+        ok = ok && is_finite(xhat[a]);
+        for (int cc = 0; cc <= a; ++cc) {
+            double v = mo[5 + tri(a, cc)] / total - ma * (mo[1 + cc] / total);
+            if (a == cc) v = fmax(v, 0.0);
+            out.P[4 * a + cc] = v;
+            out.P[4 * cc + a] = v;
+            ok = ok && is_finite(v);
+        }
+    }
+    if (!ok) {
+        ctl.flags |= FLAG_DIVERGED;
+        s.st[3] += 1;
+    }
+    for (int a = 0; a < 4; ++a) {
+        out.x[a] = ok ? xhat[a] : s.fs[1 + a];
+        if (ok) s.fs[1 + a] = xhat[a];
+        s.fs[5 + a] = 0.0;  // a pending roughening jitter is spent
+    }
+    *out.ess = ess;
+    s.fs[0] = ctl.mx + log(total);
+    s.fs[9] = 1.0 / total;
+    ctl.total = total;
+    ctl.resample = m.threshold >= 1.0 || ess < m.threshold * m.n || !(ess >= 1.0);
+    ctl.u0 = uniform(draw(s.seed, (uint64_t)s.st[0], 0, STREAM_RESAMPLE).w[0]);
+    derived(out.x, &io.u_now[4 * ctl.t], m.p, &io.derived[ND * ctl.t]);
+}
+
+// 7. systematic resampling of team b's particles into the other buffer
+template <class Team>
+HD void graph_resample(Team& team, int b, const PfModel& m, PfState& s, const Ctl& ctl,
+                       double* blk, const double* tscan, const double* boff) {
+    if (!ctl.resample) return;
+    const int n = m.n, cur = (int)s.st[4], rank = team.rank(), size = team.size();
+    int lo, hi;
+    member_segment(team, n, b, &lo, &hi);
+    const double* X = s.X[cur];
+    const double* G = s.G[cur];
+    double* Xn = s.X[1 - cur];
+    double* Gn = s.G[1 - cur];
+    const double scale = n / ctl.total, u0 = ctl.u0;
+    const double* ts = &tscan[(size_t)(size + 1) * b];
+    const double start = boff[b] + ts[rank];
+    const double end = rank + 1 == size ? boff[b + 1] : boff[b] + ts[rank + 1];
+    int j_lo = b == 0 && rank == 0 ? 0 : offspring_bound(start * scale - u0, 0, n);
+    int j_end = hi >= n ? n : offspring_bound(end * scale - u0, 0, n);
+    double rng[8] = {INFINITY, INFINITY, INFINITY, INFINITY,
+                     -INFINITY, -INFINITY, -INFINITY, -INFINITY};
+    double c = start;
+    for (int i = lo; i < hi; ++i) {
+        c += s.ew[i];
+        int j_hi = i == hi - 1 ? j_end : offspring_bound(c * scale - u0, 0, j_end);
+        for (int j = j_lo; j < j_hi; ++j) {
+            for (int a = 0; a < 4; ++a) {
+                double v = X[4 * i + a];
+                Xn[4 * j + a] = v;
+                rng[a] = fmin(rng[a], v);
+                rng[4 + a] = fmax(rng[4 + a], v);
+            }
+            for (int a = 0; a < NG; ++a) Gn[NG * j + a] = G[NG * i + a];
+        }
+        j_lo = j_hi > j_lo ? j_hi : j_lo;
+    }
+    // a member reads only its own particles' weights: its own can be reset now
+    for (int j = lo; j < hi; ++j) {
+        s.lw[j] = 0.0;
+        s.ew[j] = 1.0;
+    }
+    team.min(rng, 4);
+    team.max(rng + 4, 4);
+    if (rank == 0)
+        for (int a = 0; a < 8; ++a) blk[NCOLS * b + C_RANGE + a] = rng[a];
+}
+
+// 8. the resampled set's scalars and roughening; the flags; the next step
+template <class Team>
+HD void graph_finish(Team& team, const PfModel& m, PfState& s, Ctl& ctl, const RunIO& io,
+                     const double* blk, int nb) {
+    double lo[4], hi[4];
+    if (ctl.resample) {
+        combine_rows(team, blk, nb, C_RANGE, 4, lo, OP_MIN);
+        combine_rows(team, blk, nb, C_RANGE + 4, 4, hi, OP_MAX);
+    }
+    team.sync();  // every member has read ctl before rank 0 changes it
+    if (team.rank() != 0) return;
+    if (ctl.resample) {
+        s.st[4] = 1 - s.st[4];
+        s.fs[0] = log((double)m.n);
+        s.fs[9] = 1.0 / m.n;
+        s.st[1] += 1;
+        if (m.rough > 0.0) {
+            double k = m.rough * pow((double)m.n, -0.25);
+            for (int a = 0; a < 4; ++a) s.fs[5 + a] = k * (hi[a] - lo[a]);
+        }
+        ctl.flags |= FLAG_RESAMPLED;
+    }
+    io.flags[ctl.t] = ctl.flags;
+    s.st[0] += 1;
+    ctl.t += 1;
+}
+
+}  // namespace bs
