@@ -43,7 +43,8 @@ def observer_settings(obs) -> dict:
     """What a report, a recording, an event and a snapshot say about the observer."""
     if isinstance(obs, ParticleFilter):
         return {"observer": "pf", "particles": obs.n, "seed": obs.seed, "backend": obs.backend,
-                "threads": obs.threads, "resampling": obs.tuning.resampling}
+                "threads": obs.threads, "resampling": obs.tuning.resampling,
+                **({"device": obs.device} if obs.backend == "cuda" else {})}
     return {"observer": "ukf", "backend": "cpu"}
 
 
@@ -154,9 +155,10 @@ def warm_up_files() -> None:
 def format_report(name: str, r: dict) -> str:
     who = r["observer"]
     if who == "pf":
+        where = (f"on {r.get('device') or 'the GPU'}" if r["backend"] == "cuda" else
+                 f"on {r['threads']} thread{'s' if r['threads'] > 1 else ''}")
         who = (f"pf ({r['particles']} particles, seed {r['seed']}, {r['resampling']} "
-               f"resampling, {r['backend']} on {r['threads']} thread"
-               f"{'s' if r['threads'] > 1 else ''})")
+               f"resampling, {r['backend']} {where})")
     lines = [f"boomstate estimate: {who} on {name}, sensors {r['sensors']}, "
              f"{r['steps']} steps" + ("  (input truncated)" if r["truncated_input"] else ""),
              "                               seconds",

@@ -122,6 +122,9 @@ class Engine:
 
     @property
     def device(self) -> str:
+        """The GPU's name, or what runs the host build."""
+        if self.kind == "host":
+            return "the host build (one CPU thread)"
         return self.lib.bs_pf_device_name().decode(errors="replace")
 
     def set_path(self, path: str) -> None:
