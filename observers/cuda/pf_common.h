@@ -57,6 +57,19 @@ inline PfModel make_model(const double* p, int n, const double* qsd, const doubl
     return m;
 }
 
+// doubles per particle in a filter's block of memory: X twice, G twice, lw, ew
+const size_t PARTICLE_DOUBLES = 4 + 4 + NG + NG + 2;
+
+// point s's arrays into `at` (n * PARTICLE_DOUBLES doubles)
+inline void lay_out(PfState& s, double* at, size_t n) {
+    s.X[0] = at;
+    s.X[1] = at + 4 * n;
+    s.G[0] = at + 8 * n;
+    s.G[1] = at + (8 + NG) * n;
+    s.lw = at + (8 + 2 * NG) * n;
+    s.ew = s.lw + n;
+}
+
 // the scalars of a freshly reset filter (ParticleFilter.reset)
 HD void reset_scalars(PfState& s, const double* x0, int n) {
     for (int a = 0; a < 5; ++a) s.st[a] = 0;

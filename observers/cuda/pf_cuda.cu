@@ -276,19 +276,13 @@ static int create_device(bs_pf* pf, const double* p, int np, const uint64_t* see
     CUDA_TRY(cudaMalloc(&pf->d_p, np * sizeof(double)));
     CUDA_TRY(cudaMemcpy(pf->d_p, p, np * sizeof(double), cudaMemcpyHostToDevice));
     pf->model.p = pf->d_p;
-    const size_t n = pf->n, per_filter = n * (4 + 4 + NG + NG + 2);
+    const size_t n = pf->n, per_filter = n * PARTICLE_DOUBLES;
     CUDA_TRY(cudaMalloc(&pf->d_particles, per_filter * pf->filters * sizeof(double)));
     CUDA_TRY(cudaMemset(pf->d_particles, 0, per_filter * pf->filters * sizeof(double)));
     pf->states.resize(pf->filters);
     for (int f = 0; f < pf->filters; ++f) {
         PfState& s = pf->states[f];
-        double* at = pf->d_particles + per_filter * f;
-        s.X[0] = at; at += 4 * n;
-        s.X[1] = at; at += 4 * n;
-        s.G[0] = at; at += NG * n;
-        s.G[1] = at; at += NG * n;
-        s.lw = at; at += n;
-        s.ew = at;
+        lay_out(s, pf->d_particles + per_filter * f, n);
         s.seed = seeds[f];
         double zero[4] = {0, 0, 0, 0};
         reset_scalars(s, zero, pf->n);

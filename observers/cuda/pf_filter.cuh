@@ -230,24 +230,13 @@ HD double recover(const PfModel& m, PfState& s, double* x, double* g, uint32_t i
     return is_finite(ll) ? ll : -INFINITY;
 }
 
-// One step for the team. Team provides: rank(), size(), sync(), sum(v, k) (all-reduce of k
-// doubles in place), max(v, k), min(v, k), and scan(total, offsets): offsets[0..size] =
-// exclusive prefix of each member's total (offsets[size] = the grand total), visible to all.
-// Only rank 0 writes the outputs and the filter's scalars; every member computes them.
-template <class Team>
-HD void pf_step(Team& team, const PfModel& m, PfState& s, const PfIn& in, const PfOut& out) {
-    const int n = m.n, rank = team.rank(), size = team.size();
-    const int per = (n + size - 1) / size;
-    const int lo = rank * per < n ? rank * per : n;
-    const int hi = lo + per < n ? lo + per : n;
-    const int cur = (int)s.st[4];
-    double* X = s.X[cur];
-    double* G = s.G[cur];
-    uint8_t flags = 0;
-    if (!(in.mask[0] || in.mask[1] || in.mask[2] || in.mask[3])) flags |= FLAG_PREDICT_ONLY;
+// ---- the pieces of a step on a range of particles, shared by pf_step and pf_graph.cuh ----
 
-    // propagate and weigh; prior-weighted sums of d and d d^T
-    double acc[15] = {0}, mx = -INFINITY, lwc = s.fs[0], wscale = s.fs[9];
+// propagate and weigh particles [lo, hi): acc[15] += the prior-weighted sums of d and d d^T
+// (d = h(x) - z), mx = max(mx, the new log weights)
+HD void weigh_range(const PfModel& m, PfState& s, double* X, double* G, const PfIn& in, int lo,
+                    int hi, double* acc, double* mx) {
+    const double lwc = s.fs[0], wscale = s.fs[9];
     for (int i = lo; i < hi; ++i) {
         double* x = &X[4 * i];
         double* g = &G[NG * i];
@@ -266,30 +255,26 @@ HD void pf_step(Team& team, const PfModel& m, PfState& s, const PfIn& in, const 
         } else {
             s.lw[i] = -INFINITY;
         }
-        mx = fmax(mx, s.lw[i]);
+        *mx = fmax(*mx, s.lw[i]);
     }
-    team.sum(acc, 15);
-    team.max(&mx, 1);
-    double innov[4];
-    double nis = innovation_nis(acc, m, in, innov);
+}
 
-    if (!(mx >= LOG_TINY)) {  // weight collapse: redraw around the measurement
-        mx = -INFINITY;
-        for (int i = lo; i < hi; ++i) {
-            s.lw[i] = recover(m, s, &X[4 * i], &G[NG * i], (uint32_t)i, in);
-            mx = fmax(mx, s.lw[i]);
-        }
-        team.max(&mx, 1);
-        flags |= FLAG_RECOVERED;
-        if (!(mx > -INFINITY)) {  // nothing finite left: equal weights
-            for (int i = lo; i < hi; ++i) s.lw[i] = 0.0;
-            mx = 0.0;
-        }
-    }
-
-    // weights relative to the largest, their moments (shifted by the last estimate)
-    double mo[15] = {0}, mine = 0.0;
+// after a weight collapse: redraw [lo, hi) around the measurement; mx = max(mx, log weights)
+HD void recover_range(const PfModel& m, PfState& s, double* X, double* G, const PfIn& in,
+                      int lo, int hi, double* mx) {
     for (int i = lo; i < hi; ++i) {
+        s.lw[i] = recover(m, s, &X[4 * i], &G[NG * i], (uint32_t)i, in);
+        *mx = fmax(*mx, s.lw[i]);
+    }
+}
+
+// e = exp(lw - mx) of [lo, hi) into ew (lw set to 0 first when `equal`); mo[15] += sum e^2,
+// sum e dx, sum e dx dx^T with dx = x - the last estimate; returns sum e
+HD double moments_range(PfState& s, const double* X, int lo, int hi, double mx, bool equal,
+                        double* mo) {
+    double mine = 0.0;
+    for (int i = lo; i < hi; ++i) {
+        if (equal) s.lw[i] = 0.0;
         double e = mx > -INFINITY ? exp(s.lw[i] - mx) : 0.0;
         s.ew[i] = e;
         mine += e;
@@ -303,29 +288,126 @@ HD void pf_step(Team& team, const PfModel& m, PfState& s, const PfIn& in, const 
             }
         }
     }
-    team.sum(mo, 15);
-    const double* off = team.scan(mine);  // off[rank], off[rank + 1]; off[size] = total
-    double total = off[size];
-    double ess = total * total / mo[0];
-    double xhat[4], P[16];
+    return mine;
+}
+
+// the weighted mean and covariance from the shifted moments; false if not finite
+HD bool estimate_from(const double* mo, double total, const double* last, double* xhat,
+                      double* P) {
     bool ok = total > 0.0;
     for (int a = 0; a < 4; ++a) {
         double ma = mo[1 + a] / total;
-        xhat[a] = s.fs[1 + a] + ma;
+        xhat[a] = last[a] + ma;
         ok = ok && is_finite(xhat[a]);
         for (int c = 0; c <= a; ++c) {
             double v = mo[5 + tri(a, c)] / total - ma * (mo[1 + c] / total);
-            if (a == c) v = fmax(v, 0.0);
+            if (a == c) v = fmax(v, 0.0);  // a variance is never negative
             P[4 * a + c] = v;
             P[4 * c + a] = v;
             ok = ok && is_finite(v);
         }
     }
+    return ok;
+}
+
+HD bool resample_due(const PfModel& m, double ess) {
+    return m.threshold >= 1.0 || ess < m.threshold * m.n || !(ess >= 1.0);
+}
+
+// systematic resampling of [lo, hi) whose cumulative weight starts at `start`: offspring
+// [j_lo, j_end) of the range, copied into the other buffer; rng[8] = the component minima
+// and maxima of what was copied; lw, ew of [lo, hi) reset (each range reads only its own)
+HD void resample_range(PfState& s, int cur, int lo, int hi, double start, int j_lo, int j_end,
+                       double scale, double u0, double* rng) {
+    const double* X = s.X[cur];
+    const double* G = s.G[cur];
+    double* Xn = s.X[1 - cur];
+    double* Gn = s.G[1 - cur];
+    for (int a = 0; a < 4; ++a) {
+        rng[a] = INFINITY;
+        rng[4 + a] = -INFINITY;
+    }
+    double c = start;
+    for (int i = lo; i < hi; ++i) {
+        c += s.ew[i];
+        int j_hi = i == hi - 1 ? j_end : offspring_bound(c * scale - u0, 0, j_end);
+        for (int j = j_lo; j < j_hi; ++j) {
+            for (int a = 0; a < 4; ++a) {
+                double v = X[4 * i + a];
+                Xn[4 * j + a] = v;
+                rng[a] = fmin(rng[a], v);
+                rng[4 + a] = fmax(rng[4 + a], v);
+            }
+            for (int a = 0; a < NG; ++a) Gn[NG * j + a] = G[NG * i + a];
+        }
+        j_lo = j_hi > j_lo ? j_hi : j_lo;
+    }
+    for (int j = lo; j < hi; ++j) {
+        s.lw[j] = 0.0;
+        s.ew[j] = 1.0;
+    }
+}
+
+// the scalars of a resampled set (equal weights) and the roughening jitter for the next step
+HD void after_resampling(const PfModel& m, PfState& s, const double* lo, const double* hi) {
+    s.st[4] = 1 - s.st[4];
+    s.fs[0] = log((double)m.n);
+    s.fs[9] = 1.0 / m.n;
+    s.st[1] += 1;
+    if (m.rough > 0.0) {
+        double k = m.rough * pow((double)m.n, -0.25);
+        for (int a = 0; a < 4; ++a) s.fs[5 + a] = k * (hi[a] - lo[a]);
+    }
+}
+
+// One step for the team. Team provides: rank(), size(), sync(), sum(v, k) (all-reduce of k
+// doubles in place), max(v, k), min(v, k), and scan(total, offsets): offsets[0..size] =
+// exclusive prefix of each member's total (offsets[size] = the grand total), visible to all.
+// Only rank 0 writes the outputs and the filter's scalars; every member computes them.
+template <class Team>
+HD void pf_step(Team& team, const PfModel& m, PfState& s, const PfIn& in, const PfOut& out) {
+    const int n = m.n, rank = team.rank(), size = team.size();
+    const int per = (n + size - 1) / size;
+    const int lo = rank * per < n ? rank * per : n;
+    const int hi = lo + per < n ? lo + per : n;
+    const int cur = (int)s.st[4];
+    double* X = s.X[cur];
+    double* G = s.G[cur];
+    uint8_t flags = 0;
+    if (!(in.mask[0] || in.mask[1] || in.mask[2] || in.mask[3])) flags |= FLAG_PREDICT_ONLY;
+
+    // propagate and weigh; prior-weighted sums of d and d d^T
+    double acc[15] = {0}, mx = -INFINITY;
+    weigh_range(m, s, X, G, in, lo, hi, acc, &mx);
+    team.sum(acc, 15);
+    team.max(&mx, 1);
+    double innov[4];
+    double nis = innovation_nis(acc, m, in, innov);
+
+    bool equal = false;
+    if (!(mx >= LOG_TINY)) {  // weight collapse: redraw around the measurement
+        mx = -INFINITY;
+        recover_range(m, s, X, G, in, lo, hi, &mx);
+        team.max(&mx, 1);
+        flags |= FLAG_RECOVERED;
+        equal = !(mx > -INFINITY);  // nothing finite left: equal weights
+        if (equal) mx = 0.0;
+    }
+
+    // weights relative to the largest, their moments (shifted by the last estimate)
+    double mo[15] = {0};
+    double mine = moments_range(s, X, lo, hi, mx, equal, mo);
+    team.sum(mo, 15);
+    const double* off = team.scan(mine);  // off[rank], off[rank + 1]; off[size] = total
+    double total = off[size];
+    double ess = total * total / mo[0];
+    double xhat[4], P[16];
+    bool ok = estimate_from(mo, total, &s.fs[1], xhat, P);
     if (!ok) {
         flags |= FLAG_DIVERGED;
         for (int a = 0; a < 4; ++a) xhat[a] = s.fs[1 + a];
     }
-    bool resample = m.threshold >= 1.0 || ess < m.threshold * n || !(ess >= 1.0);
+    bool resample = resample_due(m, ess);
     team.sync();  // every member has read fs before rank 0 changes it
     if (rank == 0) {
         for (int a = 0; a < 4; ++a) {
@@ -345,46 +427,15 @@ HD void pf_step(Team& team, const PfModel& m, PfState& s, const PfIn& in, const 
 
     if (resample) {
         double u0 = uniform(draw(s.seed, (uint64_t)s.st[0], 0, STREAM_RESAMPLE).w[0]);
-        double* Xn = s.X[1 - cur];
-        double* Gn = s.G[1 - cur];
         double scale = n / total;
-        double rng[8] = {INFINITY, INFINITY, INFINITY, INFINITY,
-                         -INFINITY, -INFINITY, -INFINITY, -INFINITY};
-        double c = off[rank];
         int j_lo = rank == 0 ? 0 : offspring_bound(off[rank] * scale - u0, 0, n);
         int j_end = rank + 1 >= size || hi >= n
                         ? n : offspring_bound(off[rank + 1] * scale - u0, 0, n);
-        for (int i = lo; i < hi; ++i) {
-            c += s.ew[i];
-            int j_hi = i == hi - 1 ? j_end : offspring_bound(c * scale - u0, 0, j_end);
-            for (int j = j_lo; j < j_hi; ++j) {
-                for (int a = 0; a < 4; ++a) {
-                    double v = X[4 * i + a];
-                    Xn[4 * j + a] = v;
-                    rng[a] = fmin(rng[a], v);
-                    rng[4 + a] = fmax(rng[4 + a], v);
-                }
-                for (int a = 0; a < NG; ++a) Gn[NG * j + a] = G[NG * i + a];
-            }
-            j_lo = j_hi > j_lo ? j_hi : j_lo;
-        }
-        team.sync();  // every offspring is written before lw, ew are reset
-        for (int j = lo; j < hi; ++j) {
-            s.lw[j] = 0.0;
-            s.ew[j] = 1.0;
-        }
+        double rng[8];
+        resample_range(s, cur, lo, hi, off[rank], j_lo, j_end, scale, u0, rng);
         team.min(rng, 4);
         team.max(rng + 4, 4);
-        if (rank == 0) {
-            s.st[4] = 1 - cur;
-            s.fs[0] = log((double)n);
-            s.fs[9] = 1.0 / n;
-            s.st[1] += 1;
-            if (m.rough > 0.0) {
-                double k = m.rough * pow((double)n, -0.25);
-                for (int a = 0; a < 4; ++a) s.fs[5 + a] = k * (rng[4 + a] - rng[a]);
-            }
-        }
+        if (rank == 0) after_resampling(m, s, rng, rng + 4);
         flags |= FLAG_RESAMPLED;
     }
     if (rank == 0) {

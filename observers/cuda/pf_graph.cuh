@@ -87,26 +87,8 @@ HD void graph_weigh(Team& team, int b, const PfModel& m, PfState& s, const Ctl& 
     member_segment(team, m.n, b, &lo, &hi);
     double* X = s.X[s.st[4]];
     double* G = s.G[s.st[4]];
-    double acc[15] = {0};
-    double mx = -INFINITY, lwc = s.fs[0], wscale = s.fs[9];
-    for (int i = lo; i < hi; ++i) {
-        if (in.dt > 0.0) advance(m, s, &X[4 * i], &G[NG * i], (uint32_t)i, in.u, in.dt);
-        double d[4];
-        double ll = residuals(m, &X[4 * i], &G[NG * i], in, d);
-        double lp = s.lw[i] - lwc;
-        if (is_finite(ll) && lp > -INFINITY) {
-            double w = s.ew[i] * wscale;
-            acc[0] += w;
-            for (int a = 0; a < 4; ++a) {
-                acc[1 + a] += w * d[a];
-                for (int c = 0; c <= a; ++c) acc[5 + tri(a, c)] += w * d[a] * d[c];
-            }
-            s.lw[i] = lp + ll;
-        } else {
-            s.lw[i] = -INFINITY;
-        }
-        mx = fmax(mx, s.lw[i]);
-    }
+    double acc[15] = {0}, mx = -INFINITY;
+    weigh_range(m, s, X, G, in, lo, hi, acc, &mx);
     team.sum(acc, 15);
     team.max(&mx, 1);
     if (team.rank() == 0) {
@@ -145,10 +127,7 @@ HD void graph_recover(Team& team, int b, const PfModel& m, PfState& s, const Ctl
     double* X = s.X[s.st[4]];
     double* G = s.G[s.st[4]];
     double mx = -INFINITY;
-    for (int i = lo; i < hi; ++i) {
-        s.lw[i] = recover(m, s, &X[4 * i], &G[NG * i], (uint32_t)i, in);
-        mx = fmax(mx, s.lw[i]);
-    }
+    recover_range(m, s, X, G, in, lo, hi, &mx);
     team.max(&mx, 1);
     if (team.rank() == 0) blk[NCOLS * b + C_MAX] = mx;
 }
@@ -174,23 +153,8 @@ HD void graph_moments(Team& team, int b, const PfModel& m, PfState& s, const Ctl
     int lo, hi;
     member_segment(team, m.n, b, &lo, &hi);
     const double* X = s.X[s.st[4]];
-    const double mx = ctl.mx;
-    double mo[15] = {0}, mine = 0.0;
-    for (int i = lo; i < hi; ++i) {
-        if (ctl.equal) s.lw[i] = 0.0;
-        double e = mx > -INFINITY ? exp(s.lw[i] - mx) : 0.0;
-        s.ew[i] = e;
-        mine += e;
-        if (e > 0.0) {
-            mo[0] += e * e;
-            double dx[4] = {X[4 * i] - s.fs[1], X[4 * i + 1] - s.fs[2], X[4 * i + 2] - s.fs[3],
-                            X[4 * i + 3] - s.fs[4]};
-            for (int a = 0; a < 4; ++a) {
-                mo[1 + a] += e * dx[a];
-                for (int c = 0; c <= a; ++c) mo[5 + tri(a, c)] += e * dx[a] * dx[c];
-            }
-        }
-    }
+    double mo[15] = {0};
+    double mine = moments_range(s, X, lo, hi, ctl.mx, ctl.equal, mo);
     team.sum(mo, 15);
     const double* off = team.scan(mine);
     const int size = team.size();
@@ -226,20 +190,8 @@ HD void graph_estimate(Team& team, const PfModel& m, PfState& s, Ctl& ctl, const
     boff[nb] = total;
     PfOut out = output_at(io, ctl.t);
     double ess = total * total / mo[0];
-    bool ok = total > 0.0;
     double xhat[4];
-    for (int a = 0; a < 4; ++a) {
-        double ma = mo[1 + a] / total;
-        xhat[a] = s.fs[1 + a] + ma;
-        ok = ok && is_finite(xhat[a]);
-        for (int cc = 0; cc <= a; ++cc) {
-            double v = mo[5 + tri(a, cc)] / total - ma * (mo[1 + cc] / total);
-            if (a == cc) v = fmax(v, 0.0);
-            out.P[4 * a + cc] = v;
-            out.P[4 * cc + a] = v;
-            ok = ok && is_finite(v);
-        }
-    }
+    bool ok = estimate_from(mo, total, &s.fs[1], xhat, out.P);
     if (!ok) {
         ctl.flags |= FLAG_DIVERGED;
         s.st[3] += 1;
@@ -253,7 +205,7 @@ HD void graph_estimate(Team& team, const PfModel& m, PfState& s, Ctl& ctl, const
     s.fs[0] = ctl.mx + log(total);
     s.fs[9] = 1.0 / total;
     ctl.total = total;
-    ctl.resample = m.threshold >= 1.0 || ess < m.threshold * m.n || !(ess >= 1.0);
+    ctl.resample = resample_due(m, ess);
     ctl.u0 = uniform(draw(s.seed, (uint64_t)s.st[0], 0, STREAM_RESAMPLE).w[0]);
     derived(out.x, &io.u_now[4 * ctl.t], m.p, &io.derived[ND * ctl.t]);
 }
@@ -266,38 +218,14 @@ HD void graph_resample(Team& team, int b, const PfModel& m, PfState& s, const Ct
     const int n = m.n, cur = (int)s.st[4], rank = team.rank(), size = team.size();
     int lo, hi;
     member_segment(team, n, b, &lo, &hi);
-    const double* X = s.X[cur];
-    const double* G = s.G[cur];
-    double* Xn = s.X[1 - cur];
-    double* Gn = s.G[1 - cur];
     const double scale = n / ctl.total, u0 = ctl.u0;
     const double* ts = &tscan[(size_t)(size + 1) * b];
     const double start = boff[b] + ts[rank];
     const double end = rank + 1 == size ? boff[b + 1] : boff[b] + ts[rank + 1];
-    int j_lo = b == 0 && rank == 0 ? 0 : offspring_bound(start * scale - u0, 0, n);
-    int j_end = hi >= n ? n : offspring_bound(end * scale - u0, 0, n);
-    double rng[8] = {INFINITY, INFINITY, INFINITY, INFINITY,
-                     -INFINITY, -INFINITY, -INFINITY, -INFINITY};
-    double c = start;
-    for (int i = lo; i < hi; ++i) {
-        c += s.ew[i];
-        int j_hi = i == hi - 1 ? j_end : offspring_bound(c * scale - u0, 0, j_end);
-        for (int j = j_lo; j < j_hi; ++j) {
-            for (int a = 0; a < 4; ++a) {
-                double v = X[4 * i + a];
-                Xn[4 * j + a] = v;
-                rng[a] = fmin(rng[a], v);
-                rng[4 + a] = fmax(rng[4 + a], v);
-            }
-            for (int a = 0; a < NG; ++a) Gn[NG * j + a] = G[NG * i + a];
-        }
-        j_lo = j_hi > j_lo ? j_hi : j_lo;
-    }
-    // a member reads only its own particles' weights: its own can be reset now
-    for (int j = lo; j < hi; ++j) {
-        s.lw[j] = 0.0;
-        s.ew[j] = 1.0;
-    }
+    const int j_lo = b == 0 && rank == 0 ? 0 : offspring_bound(start * scale - u0, 0, n);
+    const int j_end = hi >= n ? n : offspring_bound(end * scale - u0, 0, n);
+    double rng[8];
+    resample_range(s, cur, lo, hi, start, j_lo, j_end, scale, u0, rng);
     team.min(rng, 4);
     team.max(rng + 4, 4);
     if (rank == 0)
@@ -316,14 +244,7 @@ HD void graph_finish(Team& team, const PfModel& m, PfState& s, Ctl& ctl, const R
     team.sync();  // every member has read ctl before rank 0 changes it
     if (team.rank() != 0) return;
     if (ctl.resample) {
-        s.st[4] = 1 - s.st[4];
-        s.fs[0] = log((double)m.n);
-        s.fs[9] = 1.0 / m.n;
-        s.st[1] += 1;
-        if (m.rough > 0.0) {
-            double k = m.rough * pow((double)m.n, -0.25);
-            for (int a = 0; a < 4; ++a) s.fs[5 + a] = k * (hi[a] - lo[a]);
-        }
+        after_resampling(m, s, lo, hi);
         ctl.flags |= FLAG_RESAMPLED;
     }
     io.flags[ctl.t] = ctl.flags;

@@ -165,15 +165,9 @@ bs_pf* bs_pf_create(int n, int filters, const double* p, int np, const double* q
     pf->mem.resize(filters);
     for (int f = 0; f < filters; ++f) {
         std::vector<double>& m = pf->mem[f];
-        m.assign((size_t)n * (4 + 4 + NG + NG + 2), 0.0);
+        m.assign((size_t)n * PARTICLE_DOUBLES, 0.0);
         PfState& s = pf->states[f];
-        double* at = m.data();
-        s.X[0] = at; at += 4 * (size_t)n;
-        s.X[1] = at; at += 4 * (size_t)n;
-        s.G[0] = at; at += NG * (size_t)n;
-        s.G[1] = at; at += NG * (size_t)n;
-        s.lw = at; at += n;
-        s.ew = at;
+        lay_out(s, m.data(), n);
         s.seed = seeds[f];
         double zero[4] = {0, 0, 0, 0};
         reset_scalars(s, zero, n);

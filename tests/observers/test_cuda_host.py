@@ -159,6 +159,16 @@ def reference_arrays():
     return rec.sensors[:3000]
 
 
+def run_both(filters, arrays):
+    """Each filter started on the first sample and run over all of them: their runs."""
+    u_hold, u_now, z, present, dt = arrays
+    runs = []
+    for f in filters:
+        f.start(z[0], present[0], u_now[0])
+        runs.append(f.run(u_hold, u_now, z, present, dt))
+    return runs
+
+
 def masks_changing_every_step(k):
     """Every one of the 16 sensor sets, one after the other."""
     return np.array([[(j >> c) & 1 for c in range(4)] for j in range(k)], bool)
@@ -176,11 +186,7 @@ def test_whole_filter_equals_the_numba_filter(host_backend, params, reference_ar
     cpu = ParticleFilter(params, tuning, particles=n, backend="serial")
     gpu_code = ParticleFilter(params, tuning, particles=n, backend="cuda")
     assert gpu_code.engine.kind == "host"
-    runs = []
-    for f in (cpu, gpu_code):
-        f.start(z[0], present[0], u_now[0])
-        runs.append(f.run(u_hold, u_now, z, present, dt))
-    a, b = runs
+    a, b = run_both((cpu, gpu_code), (u_hold, u_now, z, present, dt))
     assert np.array_equal(a.flags, b.flags)
     assert (cpu.steps, cpu.resamples, cpu.recoveries) == (gpu_code.steps, gpu_code.resamples,
                                                           gpu_code.recoveries)
@@ -285,11 +291,7 @@ def test_a_team_of_threads_is_the_same_filter(host_backend, host_lib, params,
     cpu = ParticleFilter(params, tuning, particles=1000, backend="serial")
     team = ParticleFilter(params, tuning, particles=1000, backend="cuda")
     assert host_lib.bsh_set_team(team.engine.handle, threads) == 0
-    runs = []
-    for f in (cpu, team):
-        f.start(z[0], present[0], u_now[0])
-        runs.append(f.run(u_hold, u_now, z, present, dt))
-    a, b = runs
+    a, b = run_both((cpu, team), (u_hold, u_now, z, present, dt))
     assert np.array_equal(a.flags, b.flags) and cpu.resamples == team.resamples > 100
     assert np.max(np.abs(a.x - b.x) / np.maximum(a.sigma, 1e-9)) < 1e-6
     np.testing.assert_allclose(np.sort(team.X, axis=0), np.sort(cpu.X, axis=0), rtol=1e-9,
@@ -313,11 +315,7 @@ def test_the_graph_path_is_the_same_filter(host_backend, host_lib, params, refer
     graph.engine.set_path("graph")
     assert graph.engine.path == "graph"
     assert host_lib.bsh_set_team(graph.engine.handle, threads) == 0
-    runs = []
-    for f in (cpu, graph):
-        f.start(z[0], present[0], u_now[0])
-        runs.append(f.run(u_hold, u_now, z, present, dt))
-    a, b = runs
+    a, b = run_both((cpu, graph), (u_hold, u_now, z, present, dt))
     assert np.array_equal(a.flags, b.flags) and cpu.resamples == graph.resamples > 50
     assert np.max(np.abs(a.x - b.x) / np.maximum(a.sigma, 1e-9)) < 1e-6
     for name in ("innovation", "nis", "ess", "derived"):
@@ -342,11 +340,7 @@ def test_weight_collapse_is_recovered_the_same_way(host_backend, host_lib, param
     other = ParticleFilter(params, tuning, particles=1500, backend="cuda")
     other.engine.set_path(path)
     assert host_lib.bsh_set_team(other.engine.handle, threads) == 0
-    runs = []
-    for f in (cpu, other):
-        f.start(z[0], present[0], u_now[0])
-        runs.append(f.run(u_hold, u_now, z, present, dt))
-    a, b = runs
+    a, b = run_both((cpu, other), (u_hold, u_now, z, present, dt))
     assert cpu.recoveries > 0 and (cpu.recoveries, cpu.resamples) == (other.recoveries,
                                                                      other.resamples)
     assert np.array_equal(a.flags, b.flags)
