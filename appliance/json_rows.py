@@ -17,6 +17,7 @@ every decimal of up to 19 digits (Mushtak and Lemire, "Fast number parsing witho
 
 import math
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
@@ -259,6 +260,7 @@ def _groups(runs: list[tuple[int, bytes]], parts: int) -> list[tuple[int, int, b
 
 
 _pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
 
 
 def parallel(fn, items: list) -> list:
@@ -267,9 +269,10 @@ def parallel(fn, items: list) -> list:
     global _pool
     if len(items) <= 1 or PARSE_THREADS == 1:
         return [fn(x) for x in items]
-    if _pool is None:
-        _pool = ThreadPoolExecutor(max_workers=PARSE_THREADS,
-                                   thread_name_prefix="boomstate-json")
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=PARSE_THREADS,
+                                       thread_name_prefix="boomstate-reader")
     return list(_pool.map(fn, items))
 
 

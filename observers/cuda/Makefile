@@ -3,9 +3,10 @@
 NVCC     ?= nvcc
 CXX      ?= g++
 BUILD    := build
-# Ampere and Hopper binaries, and PTX that newer GPUs compile at load
-CUDA_ARCH ?= -gencode arch=compute_80,code=sm_80 -gencode arch=compute_90,code=sm_90 \
-             -gencode arch=compute_90,code=compute_90
+# binaries for Ampere (sm_80), Jetson Orin (sm_87) and Hopper (sm_90), and Turing-level PTX
+# that any other GPU from sm_75 up compiles when the library loads
+CUDA_ARCH ?= -gencode arch=compute_80,code=sm_80 -gencode arch=compute_87,code=sm_87 \
+             -gencode arch=compute_90,code=sm_90 -gencode arch=compute_75,code=compute_75
 HEADERS  := crane.cuh philox.cuh pf_filter.cuh pf_common.h boomstate_pf.h
 # no contraction into FMA on the host: the numba kernels do not contract either
 HOST_FLAGS := -std=c++20 -O2 -fPIC -shared -pthread -Wall -Wextra -ffp-contract=off -fno-fast-math

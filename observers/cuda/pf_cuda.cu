@@ -111,10 +111,17 @@ COMBINE_KERNEL g_finish(PfModel m, PfState* s, Ctl* ctl, RunIO io, const double*
     graph_finish(team, m, *s, *ctl, io, blk, nb);
 }
 
+// GPUs seen, 0 when none (or no driver), or when this build holds no code the device can run
+// (an architecture older than the build's PTX): then `auto` stays on the CPU
 int device_count() {
     int n = 0;
     if (cudaGetDeviceCount(&n) != cudaSuccess) {
-        cudaGetLastError();  // no driver or no device: clear the sticky error
+        cudaGetLastError();  // no driver or no device: clear the error
+        return 0;
+    }
+    cudaFuncAttributes attr;
+    if (n > 0 && cudaFuncGetAttributes(&attr, block_run_kernel) != cudaSuccess) {
+        cudaGetLastError();
         return 0;
     }
     return n;
