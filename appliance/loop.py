@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from appliance.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, Block
+from appliance.loop_kernels import take_run
+from appliance.loop_kernels import warm as warm_loop_kernels
 from appliance.ringbuffer import SampleRing
 from appliance.timing import StepTimes
 from appliance.types import CHANNELS
@@ -34,6 +36,8 @@ from observers.kernels.sample import store_estimate, take_sample
 
 BAD_TIME_RESTART = 50
 STALE_CHECK_NS = 10_000_000
+#: the batch path: runs of at least BATCH_MIN samples, at most BATCH_MAX at a time
+BATCH_MIN, BATCH_MAX = 4, 512
 NM = 4  # measured channels come first in CHANNELS, pressures after
 
 
@@ -50,9 +54,10 @@ class EstimationLoop:
     """Owns the observer and runs it on its own thread; commands arrive on ``commands``.
 
     ``sink(kind, payload)`` receives ``("samples", block)``, ``("estimates", block)`` and
-    ``("event", dict)``; ``on_estimate(loop)`` is called after every step (the 40 Hz output
-    checks its clock there). Everything a snapshot shows is in attributes read by other
-    threads: ``x``, ``sigma``, ``z``, ``u``, ``t_ns``, ``seq``, ``nis``, ``flags``.
+    ``("event", dict)``; ``on_estimate(loop)`` is called after every step, or run of steps
+    (the 40 Hz output checks its clock there). Everything a snapshot shows is in attributes
+    read by other threads: ``x``, ``sigma``, ``z``, ``u``, ``t_ns``, ``seq``, ``nis``,
+    ``flags``.
     """
 
     def __init__(self, ring: SampleRing, counters: dict[str, int], observer, mask: np.ndarray,
@@ -106,6 +111,7 @@ class EstimationLoop:
             ring.notify = self.wake  # a source thread's push wakes the loop
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="estimator", daemon=True)
+        warm_loop_kernels()
 
     # ---- life cycle -------------------------------------------------------------------
 
@@ -179,12 +185,24 @@ class EstimationLoop:
         """Take the ring's samples in arrival order. Before each goes into the reorder heap,
         whatever was due at its receive time is stepped: the order of steps is then a function
         of the arrivals alone (their order and receive times), not of how many samples one
-        poll happened to find, so a replay of the arrivals steps exactly as the live run."""
+        poll happened to find, so a replay of the arrivals steps exactly as the live run.
+        A run of samples that are next in line with nothing to decide between them (see
+        _run_length) is stepped by one whole-run call of the observer: the same bits as one
+        step each, without the Python of a step per sample (a backlog, a replay)."""
         r, blk = self.ring, self.samples_block
         n = len(r)
         done = 0
-        for k in range(n):
+        k = retry = 0
+        while k < n:
+            if k >= retry and n - k >= BATCH_MIN:
+                m = self._run_length(k, n)
+                if m >= BATCH_MIN:
+                    done += self._step_run(k, m)
+                    k += m
+                    continue
+                retry = k + m + 1  # past the sample that ended the run: one at a time there
             i = r.slot(k)
+            k += 1
             recv, seq, t = int(r.recv_ns[i]), int(r.seq[i]), int(r.t_ns[i])
             vals = r.values[i]
             c, j = blk.cols, blk.n
@@ -201,6 +219,104 @@ class EstimationLoop:
                 heapq.heappush(self.heap, (seq, recv, t, vals.copy()))
         r.release(n)
         return done
+
+    def _slots(self, k: int, m: int) -> np.ndarray:
+        r = self.ring
+        return (r.tail + k + np.arange(m)) % r.capacity
+
+    def _run_length(self, k: int, n: int) -> int:
+        """How many samples from the k-th unread one on can be stepped as one run: the filter
+        is running, nothing waits in the heap, each is next in sequence, its time step is good
+        and within max_gap (what _take and _step would check), and no replayed command falls
+        inside. 0 when fewer than BATCH_MIN."""
+        if self.heap or not self.started:
+            return 0
+        m = min(n - k, BATCH_MAX)
+        if self.schedule:
+            m = min(m, self.schedule[0][0] - self.calls)
+            if m < BATCH_MIN:
+                return 0
+        r, idx = self.ring, self._slots(k, m)
+        seq, t = r.seq[idx], r.t_ns[idx]
+        dt = np.diff(t, prepend=self.last_t)
+        lo = self.period_ns // 4 - 10_000_000
+        hi = min(4 * self.period_ns + 10_000_000, self.settings.max_gap_s * 1e9)
+        good = ((np.diff(seq, prepend=self.last_seq) == 1) & (dt > 0) & (dt >= lo)
+                & (dt <= hi))
+        return m if good.all() else int(np.argmin(good))
+
+    def _step_run(self, k: int, m: int) -> int:
+        """Step the m samples from the k-th unread one on (see _run_length) in one call."""
+        c0 = time.perf_counter_ns()
+        r = self.ring
+        idx = self._slots(k, m)
+        recv, t, seq, vals = r.recv_ns[idx], r.t_ns[idx], r.seq[idx], r.values[idx]
+        self._append_samples(recv, t, seq, vals)
+        u_hold, u_now, z = np.empty((m, 4)), np.empty((m, 4)), np.empty((m, NM))
+        present = np.empty((m, NM), np.bool_)
+        changes, change_at = np.empty((m, len(CHANNELS)), np.bool_), np.empty(m, np.int64)
+        before = self.stale.copy()
+        due = np.array([self._stale_due], np.int64)
+        nc = take_run(vals, t, self.mask, self.u, self.last_seen, self.stale, due,
+                      self.timeout_ns, STALE_CHECK_NS, u_hold, u_now, z, present, changes,
+                      change_at)
+        self._stale_due = int(due[0])
+        for c in range(nc):  # the timeout events, as _update_stale sends them
+            self._stale_events(before, changes[c], int(seq[change_at[c]]))
+            before = changes[c]
+        dt = np.diff(t, prepend=self.last_t) * 1e-9
+        run = self.observer.run(u_hold, u_now, z, present, dt)
+        self.u_prev[:], self.z[:], self.present[:] = u_hold[-1], z[-1], present[-1]
+        self.calls += m
+        self.bad_run = 0
+        self.last_seq, self.last_t = int(seq[-1]), int(t[-1])
+        self.last_recv_ns = int(recv[-1])
+        done = time.monotonic_ns()
+        compute = (time.perf_counter_ns() - c0) // m
+        var = np.diagonal(run.P, axis1=1, axis2=2)
+        sigma = np.sqrt(np.where(var >= 0.0, var, np.nan))  # as store_estimate
+        self._append_estimates(run, t, seq, sigma, present, (done - recv) // 1000,
+                               compute // 100)
+        self.x[:], self.sigma[:] = run.x[-1], sigma[-1]
+        self.t_ns, self.seq = self.last_t, self.last_seq
+        self.nis, self.flags = float(run.nis[-1]), int(run.flags[-1])
+        for j in range(m):
+            self.times.add(compute, done - int(recv[j]))
+        self.stats["processed"] += m
+        if self.on_estimate is not None:
+            self.on_estimate(self)
+        return m
+
+    def _append_samples(self, recv, t, seq, vals) -> None:
+        blk, a = self.samples_block, 0
+        while a < len(t):
+            j = blk.n
+            b = min(len(t), a + blk.rows - j)
+            c = blk.cols
+            c["recv_ns"][j:j + b - a], c["t_ns"][j:j + b - a] = recv[a:b], t[a:b]
+            c["seq"][j:j + b - a], c["values"][j:j + b - a] = seq[a:b], vals[a:b]
+            blk.n += b - a
+            if blk.full:
+                self.sink("samples", blk.take())
+            a = b
+
+    def _append_estimates(self, run, t, seq, sigma, present, latency_us, compute_us10) -> None:
+        blk, a = self.estimates_block, 0
+        bits = present @ (1 << np.arange(NM))
+        while a < len(t):
+            j = blk.n
+            b = min(len(t), a + blk.rows - j)
+            rows, c = slice(j, j + b - a), blk.cols
+            c["t_ns"][rows], c["seq"][rows] = t[a:b], seq[a:b]
+            c["latency_us"][rows] = latency_us[a:b]
+            c["compute_us10"][rows] = compute_us10
+            c["x"][rows], c["sigma"][rows], c["P"][rows] = run.x[a:b], sigma[a:b], run.P[a:b]
+            c["nis"][rows], c["flags"][rows], c["mask"][rows] = (run.nis[a:b], run.flags[a:b],
+                                                                 bits[a:b])
+            blk.n += b - a
+            if blk.full:
+                self.sink("estimates", blk.take())
+            a = b
 
     def _held(self, seq: int, recv: int, now_ns: int) -> bool:
         """Whether a sample waits for a missing predecessor (within the reorder window)."""
@@ -296,14 +412,15 @@ class EstimationLoop:
     def _update_stale(self, t: int) -> None:
         stale = (t - self.last_seen) > self.timeout_ns
         if np.any(stale != self.stale):
-            for i in np.flatnonzero(stale & ~self.stale):
-                self.stats["stale_events"] += 1
-                self.sink("event", {"event": "sensor_timeout", "channel": CHANNELS[i],
-                                    "seq": self.last_seq + 1})
-            for i in np.flatnonzero(~stale & self.stale):
-                self.sink("event", {"event": "sensor_back", "channel": CHANNELS[i],
-                                    "seq": self.last_seq + 1})
+            self._stale_events(self.stale, stale, self.last_seq + 1)
             self.stale[:] = stale
+
+    def _stale_events(self, before: np.ndarray, after: np.ndarray, seq: int) -> None:
+        for i in np.flatnonzero(after & ~before):
+            self.stats["stale_events"] += 1
+            self.sink("event", {"event": "sensor_timeout", "channel": CHANNELS[i], "seq": seq})
+        for i in np.flatnonzero(~after & before):
+            self.sink("event", {"event": "sensor_back", "channel": CHANNELS[i], "seq": seq})
 
     def _restart(self, why: str) -> None:
         self.stats["restarts"] += 1

@@ -34,13 +34,15 @@ from appliance.types import CHANNELS
 from drivers.base import new_counters
 from drivers.can import CycleAssembler
 from drivers.can_layout import load_layout
+from drivers.replay import SampleFeeder
 from drivers.udp import UdpDecoder
-from drivers.udp_wire import encode
 from observers.ukf import format_sensor_set, parse_sensor_set
 
 #: columns that a replay must reproduce (latency and compute time are the machine's, not
 #: the filter's)
 COMPARED = ("seq", "t_ns", "x", "sigma", "nis", "flags", "mask")
+#: frames delivered between two polls of a replay as fast as possible
+MAX_CHUNK = 512
 
 
 @dataclass(frozen=True)
@@ -73,13 +75,19 @@ def recorded_config(rec: LiveRecording, origin: str) -> Config:
 
 
 def recorded_frames(rec: LiveRecording, opts: ReplayOptions):
-    """(kind, [(recv_ns, payload...)]) within the time window."""
+    """(kind, [(recv_ns, payload...)]) within the time window: the raw datagrams or CAN frames
+    where the recording has them, else its samples (kind "samples": (recv_ns, t_ns, seq,
+    values))."""
     if rec.raw_udp:
         kind, frames = "udp", rec.raw_udp
     elif rec.raw_can:
         kind, frames = "can", rec.raw_can
+    elif rec.samples and len(rec.samples.get("t_ns", ())):
+        s = rec.samples
+        kind, frames = "samples", list(zip(s["recv_ns"].tolist(), s["t_ns"].tolist(),
+                                           s["seq"].tolist(), s["values"], strict=True))
     else:
-        raise RecordingError("the recording holds no raw frames to replay")
+        raise RecordingError("the recording holds no raw frames or samples to replay")
     t0 = frames[0][0]
     lo = t0 + int((opts.t_from or 0) * 1e9)
     hi = t0 + int(opts.t_to * 1e9) if opts.t_to is not None else 2**63
@@ -87,16 +95,15 @@ def recorded_frames(rec: LiveRecording, opts: ReplayOptions):
 
 
 def simulated_as_live(path: Path) -> LiveRecording:
-    """A simulated recording's samples as the datagrams a sensor would have sent, received
-    one per sample period."""
+    """A simulated recording's samples as the appliance would have received them, one per
+    sample period (a recording of samples: there are no frames to decode)."""
     from appliance.files import load
 
     r = load(path)
     s = r.sensors
-    rows = np.column_stack([s[c] for c in CHANNELS]).tolist()  # Python floats: fast to pack
-    frames = [(t + 1_000_000_000, encode(q, t, row), "")
-              for q, t, row in zip(s["seq"].tolist(), s["t_ns"].tolist(), rows, strict=True)]
-    return LiveRecording({}, {}, [], frames, [], [], [], metadata=r.metadata,
+    samples = {"recv_ns": s["t_ns"] + 1_000_000_000, "t_ns": s["t_ns"], "seq": s["seq"],
+               "values": np.column_stack([s[c] for c in CHANNELS])}
+    return LiveRecording(samples, {}, [], [], [], [], [], metadata=r.metadata,
                          truncated=r.truncated)
 
 
@@ -184,19 +191,23 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
 
 def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> float:
     """Every frame through the source and the loop; returns the mean lateness of a paced
-    replay against the recorded receive times (ns; 0 for max speed)."""
+    replay against the recorded receive times (ns; 0 for max speed). As fast as possible the
+    loop is polled after a chunk of frames (within the ring's room), which steps exactly as
+    a poll after each: its order of steps follows from the arrivals alone."""
     paced = math.isfinite(speed)
+    chunk = 1 if paced else max(1, min(MAX_CHUNK, loop.ring.capacity // 2))
     wall0 = time.monotonic_ns()
     rec0 = frames[0][0] if frames else 0
     late = 0
-    for f in frames:
+    for n, f in enumerate(frames, start=1):
         recv = f[0]
         if paced:
             due = wall0 + int((recv - rec0) / speed)
             sleep_until(due)
             late += time.monotonic_ns() - due
         _deliver(kind, src, recv, f)
-        loop.poll(now_ns=recv)
+        if n % chunk == 0 or n == len(frames):
+            loop.poll(now_ns=recv)
     if kind == "can":
         src.close()
         loop.poll(now_ns=frames[-1][0] if frames else 0)
@@ -208,6 +219,9 @@ def _decoder(kind: str, cfg: Config, ring: SampleRing):
     if kind == "udp":
         dec = UdpDecoder(ring, list(cfg["input.udp_allow"]) or None)
         return dec, dec.counters
+    if kind == "samples":
+        feeder = SampleFeeder(ring)
+        return feeder, feeder.counters
     counters = new_counters()
     return CycleAssembler(load_layout(cfg["input.dbc"] or None), ring, counters,
                           int(1e9 / cfg["input.rate_hz"]),
@@ -218,6 +232,9 @@ def _deliver(kind: str, dec, recv_ns: int, f: tuple) -> None:
     """One recorded frame into its decoder, as the live source hands it over."""
     if kind == "udp":
         dec.handle(recv_ns, f[1], f[2])
+        return
+    if kind == "samples":
+        dec.handle(recv_ns, f[1], f[2], f[3])
         return
     if dec.have and recv_ns - dec.recv_ns > 2 * dec.timeout_ns:
         dec.idle(recv_ns)  # the source's receive timeout would have closed it

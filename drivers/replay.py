@@ -12,9 +12,27 @@ import threading
 import time
 from collections.abc import Callable
 
-from drivers.base import SequenceTracker
+from drivers.base import SequenceTracker, new_counters
 
 SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 50.0)
+
+
+class SampleFeeder:
+    """Recorded samples (a simulated recording, or an appliance recording without raw frames)
+    into the ring, with the sequence bookkeeping and counters a decoder keeps: a recording
+    of samples has no frames to decode. Frames: (receive ns, sensor ns, seq, values row)."""
+
+    def __init__(self, ring):
+        self.ring = ring
+        self.counters = new_counters()
+        self.tracker = SequenceTracker()
+
+    def handle(self, recv_ns: int, t_ns: int, seq: int, values) -> None:
+        c = self.counters
+        c["received"] += 1
+        c["samples"] += 1
+        if self.tracker.check(seq, c) and not self.ring.push(recv_ns, t_ns, seq, values):
+            c["overflows"] += 1
 
 
 class ReplaySource:

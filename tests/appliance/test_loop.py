@@ -174,3 +174,54 @@ def test_a_full_ring_counts_overflows_and_keeps_the_oldest(sensors):
     assert [int(ring.seq[ring.slot(k)]) for k in range(16)] == list(range(16))
     ring.release(16)
     assert len(ring) == 0 and ring.push(1, 1, 20, v[0])
+
+
+def feed(loop, ring, sensors, per_poll, recv0=1000):
+    """Push the samples (receive times recv0 + k ns) and poll after every ``per_poll`` of
+    them (the loop's clock is the last receive time)."""
+    v = rows(sensors)
+    for k in range(len(sensors)):
+        ring.push(recv0 + k, int(sensors["t_ns"][k]), int(sensors["seq"][k]), v[k])
+        if (k + 1) % per_poll == 0 or k == len(sensors) - 1:
+            loop.poll(now_ns=recv0 + k)
+    loop.finish()
+    loop.flush()
+
+
+@pytest.mark.parametrize("observer", ["ukf", "pf"])
+def test_runs_of_samples_step_as_one_sample_at_a_time(sensors, observer):
+    """The batch path (a run of due samples in one whole-run call) against one sample per
+    poll, on data with what ends a run: a channel silent past its timeout and back, a lost
+    sample, a duplicate, a time step that is bad, a gap that restarts the filter, and replayed
+    commands. The same steps, estimates (x, P, sigma, NIS, flags, mask) and events."""
+    s = sensors[:3000].copy()
+    s["gyro1"][300:520] = np.nan  # silent for 220 ms: a timeout and its return
+    s["t_ns"][1500] = s["t_ns"][1499]  # a time that does not advance
+    s["t_ns"][1700:] += 300_000_000  # the sender's clock jumps: 50 bad times, a restart
+    s = np.delete(s, [700, 1201, *range(1900, 2500)])  # two samples lost, then 0.6 s
+    s = np.insert(s, 900, s[900])  # a duplicate (late)
+    params = load_params()
+
+    def make():
+        return Ukf(params, load_tuning()) if observer == "ukf" else \
+            ParticleFilter(params, load_pf_tuning(), 256, 3, "serial")
+
+    results, runs = [], []
+    for per_poll in (1, 7, 600):
+        loop, ring, events = make_loop(make(), max_gap_s=0.5, sensor_timeout_ms=100)
+        step_run = loop._step_run
+        loop._step_run = lambda k, m, f=step_run, p=per_poll: runs.append((p, m)) or f(k, m)
+        loop.schedule = [(1000, ("sensors", parse_sensor_set("all"))),
+                         (1100, ("sensors", parse_sensor_set("gyro1,s2")))]
+        feed(loop, ring, s, per_poll)
+        results.append((estimates(events), [p for k, p in events if k == "event"],
+                        dict(loop.stats), loop.calls))
+    assert not [m for p, m in runs if p == 1]  # one at a time: never a run
+    assert sum(m for p, m in runs if p == 600) > 2000  # most of the 2,398 stepped in runs
+    one = results[0]
+    assert one[2]["restarts"] == 2 and one[2]["bad_time"] == 51 and one[2]["stale_events"] >= 1
+    assert any(e["event"] == "sensor_back" for e in one[1])
+    for est, ev, stats, calls in results[1:]:
+        for name in ("t_ns", "seq", "x", "P", "sigma", "nis", "flags", "mask"):
+            assert np.array_equal(est[name], one[0][name], equal_nan=True), name
+        assert ev == one[1] and stats == one[2] and calls == one[3]

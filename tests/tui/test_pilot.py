@@ -122,17 +122,18 @@ async def replay_mode(tmp_path):
     from appliance.config import load_config
     from appliance.replay import ReplayOptions, recorded_frames, simulated_as_live
     from appliance.runtime import Appliance
-    from drivers.replay import ReplaySource
-    from drivers.udp import UdpDecoder
+    from drivers.replay import ReplaySource, SampleFeeder
 
     rec = simulated_as_live(ROOT / "recordings" / "cycle-40s.mcap")
-    _, frames = recorded_frames(rec, ReplayOptions(t_to=20.0))
+    kind, frames = recorded_frames(rec, ReplayOptions(t_to=20.0))
+    assert kind == "samples"
     holder = {}
 
     def source(ring):
-        dec = UdpDecoder(ring)
-        return ReplaySource(frames, lambda now, f: dec.handle(now, f[1], f[2]), dec.counters,
-                            "cycle", on_seek=lambda: holder["app"].loop.command(("seek",)),
+        dec = SampleFeeder(ring)
+        return ReplaySource(frames, lambda now, f: dec.handle(now, f[1], f[2], f[3]),
+                            dec.counters, "cycle",
+                            on_seek=lambda: holder["app"].loop.command(("seek",)),
                             tracker_owner=dec)
 
     sock = str(tmp_path / "c.sock")
