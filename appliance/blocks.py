@@ -61,6 +61,20 @@ class Block:
     def full(self) -> bool:
         return self.n >= self.rows
 
+    def extend(self, columns: dict, n: int, emit) -> None:
+        """Append n rows (each column an array of n rows, or one value for all of them),
+        handing every block that fills to ``emit`` (its rows taken, as ``take`` gives them)."""
+        a = 0
+        while a < n:
+            j = self.n
+            b = min(n, a + self.rows - j)
+            for k, v in columns.items():
+                self.cols[k][j:j + b - a] = v[a:b] if isinstance(v, np.ndarray) else v
+            self.n += b - a
+            if self.full:
+                emit(self.take())
+            a = b
+
     def take(self) -> dict[str, np.ndarray]:
         """The filled rows as copies; the block starts over."""
         out = {k: v[:self.n].copy() for k, v in self.cols.items()}

@@ -251,7 +251,8 @@ class EstimationLoop:
         r = self.ring
         idx = self._slots(k, m)
         recv, t, seq, vals = r.recv_ns[idx], r.t_ns[idx], r.seq[idx], r.values[idx]
-        self._append_samples(recv, t, seq, vals)
+        self.samples_block.extend({"recv_ns": recv, "t_ns": t, "seq": seq, "values": vals}, m,
+                                  lambda blk: self.sink("samples", blk))
         u_hold, u_now, z = np.empty((m, 4)), np.empty((m, 4)), np.empty((m, NM))
         present = np.empty((m, NM), np.bool_)
         changes, change_at = np.empty((m, len(CHANNELS)), np.bool_), np.empty(m, np.int64)
@@ -275,8 +276,11 @@ class EstimationLoop:
         compute = (time.perf_counter_ns() - c0) // m
         var = np.diagonal(run.P, axis1=1, axis2=2)
         sigma = np.sqrt(np.where(var >= 0.0, var, np.nan))  # as store_estimate
-        self._append_estimates(run, t, seq, sigma, present, (done - recv) // 1000,
-                               compute // 100)
+        self.estimates_block.extend(
+            {"t_ns": t, "seq": seq, "latency_us": (done - recv) // 1000,
+             "compute_us10": compute // 100, "x": run.x, "sigma": sigma, "P": run.P,
+             "nis": run.nis, "flags": run.flags, "mask": present @ (1 << np.arange(NM))}, m,
+            lambda blk: self.sink("estimates", blk))
         self.x[:], self.sigma[:] = run.x[-1], sigma[-1]
         self.t_ns, self.seq = self.last_t, self.last_seq
         self.nis, self.flags = float(run.nis[-1]), int(run.flags[-1])
@@ -286,37 +290,6 @@ class EstimationLoop:
         if self.on_estimate is not None:
             self.on_estimate(self)
         return m
-
-    def _append_samples(self, recv, t, seq, vals) -> None:
-        blk, a = self.samples_block, 0
-        while a < len(t):
-            j = blk.n
-            b = min(len(t), a + blk.rows - j)
-            c = blk.cols
-            c["recv_ns"][j:j + b - a], c["t_ns"][j:j + b - a] = recv[a:b], t[a:b]
-            c["seq"][j:j + b - a], c["values"][j:j + b - a] = seq[a:b], vals[a:b]
-            blk.n += b - a
-            if blk.full:
-                self.sink("samples", blk.take())
-            a = b
-
-    def _append_estimates(self, run, t, seq, sigma, present, latency_us, compute_us10) -> None:
-        blk, a = self.estimates_block, 0
-        bits = present @ (1 << np.arange(NM))
-        while a < len(t):
-            j = blk.n
-            b = min(len(t), a + blk.rows - j)
-            rows, c = slice(j, j + b - a), blk.cols
-            c["t_ns"][rows], c["seq"][rows] = t[a:b], seq[a:b]
-            c["latency_us"][rows] = latency_us[a:b]
-            c["compute_us10"][rows] = compute_us10
-            c["x"][rows], c["sigma"][rows], c["P"][rows] = run.x[a:b], sigma[a:b], run.P[a:b]
-            c["nis"][rows], c["flags"][rows], c["mask"][rows] = (run.nis[a:b], run.flags[a:b],
-                                                                 bits[a:b])
-            blk.n += b - a
-            if blk.full:
-                self.sink("estimates", blk.take())
-            a = b
 
     def _held(self, seq: int, recv: int, now_ns: int) -> bool:
         """Whether a sample waits for a missing predecessor (within the reorder window)."""
