@@ -192,10 +192,11 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
 def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> float:
     """Every frame through the source and the loop; returns the mean lateness of a paced
     replay against the recorded receive times (ns; 0 for max speed). As fast as possible the
-    loop is polled after a chunk of frames (within the ring's room), which steps exactly as
-    a poll after each: its order of steps follows from the arrivals alone."""
+    loop is polled after a chunk of frames, or when the ring is half full (a datagram may
+    carry a batch), which steps exactly as a poll after each: its order of steps follows
+    from the arrivals alone."""
     paced = math.isfinite(speed)
-    chunk = 1 if paced else max(1, min(MAX_CHUNK, loop.ring.capacity // 2))
+    ring = loop.ring
     wall0 = time.monotonic_ns()
     rec0 = frames[0][0] if frames else 0
     late = 0
@@ -206,7 +207,7 @@ def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> f
             sleep_until(due)
             late += time.monotonic_ns() - due
         _deliver(kind, src, recv, f)
-        if n % chunk == 0 or n == len(frames):
+        if paced or n % MAX_CHUNK == 0 or 2 * len(ring) >= ring.capacity or n == len(frames):
             loop.poll(now_ns=recv)
     if kind == "can":
         src.close()

@@ -127,3 +127,20 @@ def test_estimate_scores_the_virtual_sensors_against_the_recorded_ones(live_ukf,
     r = json.loads(capsys.readouterr().out)
     assert set(r["rmse_vs_measured"]) == {"theta1", "omega2"}  # what gyro1,s2 leaves out
     assert 0 < r["rmse_vs_measured"]["theta1"] < 0.2 and r["rmse"] is None
+
+
+def test_a_run_of_batched_datagrams_replays_bit_for_bit(tmp_path):
+    """Datagrams of 16 samples into a small ring: the replay polls before the ring fills, and
+    its runs of samples (one whole-run call each) give the live run's estimates."""
+    from tests.appliance.live import send_paced
+
+    app = RunningAppliance(tmp_path, "--input-ring", "64", "--sensors", "s2,gyro1")
+    s, vals = twin_samples(1600)
+    try:
+        send_paced(app, s, vals, 0, 1600, batch=16)
+        app.wait_processed(1590)
+    finally:
+        assert app.stop() == 0
+    r = replay(app.recording())
+    assert r["compare"]["identical"], r["compare"]
+    assert r["compare"]["replayed_steps"] == 1600 and r["counters"]["overflows"] == 0
