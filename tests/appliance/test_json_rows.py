@@ -167,3 +167,39 @@ def test_one_thread_gives_the_same(tmp_path, params, monkeypatch):
     one = read_recording(f)
     assert one.sensors.tobytes() == many.sensors.tobytes() == rec.sensors.tobytes()
     assert one.truth is None
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_the_fast_path_never_reads_a_changed_text_wrong(params_rows, data):
+    """Bytes of valid messages changed at random: the kernel either gives up (the general
+    parser decides) or reads exactly what the JSON parser reads."""
+    rows, text = params_rows
+    raw = bytearray(text)
+    for _ in range(data.draw(st.integers(1, 3))):
+        i = data.draw(st.integers(0, len(raw) - 1))
+        raw[i] = data.draw(st.sampled_from(b'0123456789.-+eE,:{}"nul '))
+    fast = jr.read_rows([(len(rows), bytes(raw))], rows.dtype)
+    if fast is None:
+        return
+    try:
+        parsed = orjson.loads(b"[" + bytes(raw) + b"]")
+    except orjson.JSONDecodeError:
+        raise AssertionError("the kernel read a text that is not JSON") from None
+    assert len(parsed) == len(rows)
+    for r, obj in zip(fast, parsed, strict=True):
+        assert list(obj) == list(rows.dtype.names)
+        for name in rows.dtype.names:
+            want = obj[name]
+            got = r[name]
+            if want is None:
+                assert np.isnan(got)
+            else:
+                assert same_bits(float(got), float(want)) and (
+                    rows.dtype[name].kind == "f" or int(got) == want), name
+
+
+@pytest.fixture(scope="module")
+def params_rows(params):
+    rec = simulated_recording(TwinSettings(duration_s=0.005, seed=4, dropout=0.3), params)
+    return rec.sensors, rows_text(rec.sensors)
