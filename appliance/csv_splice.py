@@ -72,7 +72,7 @@ def write_lines(fh, int_block: np.ndarray, float_block: np.ndarray) -> None:
     out = None
     for a in range(0, int_block.shape[0], PIECE_ROWS):
         lines = csv_body(int_block[a:a + PIECE_ROWS], float_block[a:a + PIECE_ROWS], out)
-        out = lines.base if lines.base is not None else lines
+        out = lines.base  # the buffer the lines are a view of: reused for the next piece
         fh.write(lines)
 
 
