@@ -133,7 +133,7 @@ class Ukf:
         self.P = np.eye(4)
         self.sig = np.zeros((3, K.NSIG, 4))
         self.mats = np.zeros((6, 4, 4))
-        self.vecs = np.zeros((6, 4))
+        self.vecs = np.zeros((K.NV, 4))
         self._innov = np.full((1, 4), np.nan)
         self.innovation = self._innov[0]
         self.repairs = 0

@@ -128,11 +128,16 @@ def transmission_angle(theta2, p):
 @kernel
 def tip_position(theta1, theta2, p):
     """World position (m) of the tip point T: p_O2 = O1 + R(theta1) O2, p_T = p_O2 + R(phi2) T."""
-    c1, s1 = math.cos(theta1), math.sin(theta1)
+    return tip_position_cs(math.cos(theta1), math.sin(theta1), math.cos(theta1 + theta2),
+                           math.sin(theta1 + theta2), p)
+
+
+@kernel
+def tip_position_cs(c1, s1, cphi, sphi, p):
+    """:func:`tip_position` from cos and sin of theta1 and of phi2 = theta1 + theta2."""
     ox = p[L.O1X] + c1 * p[L.O2X] - s1 * p[L.O2Y]
     oy = p[L.O1Y] + s1 * p[L.O2X] + c1 * p[L.O2Y]
-    c2, s2 = math.cos(theta1 + theta2), math.sin(theta1 + theta2)
-    return ox + c2 * p[L.TX] - s2 * p[L.TY], oy + s2 * p[L.TX] + c2 * p[L.TY]
+    return ox + cphi * p[L.TX] - sphi * p[L.TY], oy + sphi * p[L.TX] + cphi * p[L.TY]
 
 
 @kernel

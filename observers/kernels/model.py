@@ -146,11 +146,18 @@ def derived(x, u, p, out):
     hydraulic cylinder forces pA AA - pB AB (N, friction excluded) and tip position (m)."""
     s1, j1 = lift_length(x[L.TH1], p)
     s2, j2 = tilt_length(x[L.TH2], p)
+    derived_from(x, u, p, s1, j1, s2, j2, tip_position(x[L.TH1], x[L.TH2], p), out)
+
+
+@kernel
+def derived_from(x, u, p, s1, j1, s2, j2, tip, out):
+    """:func:`derived` from the cylinder lengths and moment arms at x and the tip position
+    (which the UKF has from its sigma points' geometry)."""
     out[0], out[1] = s1 - p[L.L1MIN], s2 - p[L.L2MIN]
     out[2], out[3] = j1 * x[L.OM1], j2 * x[L.OM2]
     out[4] = u[L.P1A] * p[L.AREA_A] - u[L.P1B] * p[L.AREA_B]
     out[5] = u[L.P2A] * p[L.AREA_A] - u[L.P2B] * p[L.AREA_B]
-    out[6], out[7] = tip_position(x[L.TH1], x[L.TH2], p)
+    out[6], out[7] = tip[0], tip[1]
 
 
 @kernel

@@ -20,24 +20,40 @@ so that a long spell without measurements leaves a wide but sane estimate.
 
 Speed: the per-sigma-point functions take and return scalars, and the work arrays are indexed
 in place rather than sliced, because each array view handed to a kernel costs an atomic
-reference count (tens of ns, far more than the arithmetic here).
+reference count (tens of ns, far more than the arithmetic here). Cosines and sines are the
+costliest arithmetic: the points x +- gamma L[:, i] of a column share one cos and sin of the
+column's angle offset (angle-sum formulas from the centre's), points with the centre's angle
+(L is lower triangular: 7 of 9 for theta1, 3 for theta2) reuse the centre's geometry, and a
+whole run carries the geometry of each step's estimate (computed for its derived outputs) into
+the next step's centre: with the sensor set gyro1,s2, 10 cos/sin pairs a step instead of 20.
+The angle sums round differently from cos and sin of the summed angle, by an ulp or two.
 """
 
 import math
 
 from observers.kernels import layout as L
-from observers.kernels.geometry import lift_length, lift_length_cs, tilt_length, tilt_length_cs
+from observers.kernels.geometry import (
+    lift_length,
+    lift_length_cs,
+    tilt_length,
+    tilt_length_cs,
+    tip_position_cs,
+)
 from observers.kernels.jit import kernel
-from observers.kernels.model import EULER, deriv_cs, derived, step_scalar
+from observers.kernels.model import EULER, deriv_cs, derived_from, step_scalar
 
 N = 4
 NSIG = 2 * N + 1
 CRANE, LINEAR = 0, 1  # model codes: the crane; x+ = A x + B u, z = C x (A, B, C in p)
 FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY = 1, 2, 4
-#: work arrays: sig (3, NSIG, N) = X, XF, Z; mats (6, N, N); vecs (6, N)
+#: work arrays: sig (3, NSIG, N) = X, XF, Z; mats (6, N, N); vecs (NV, N)
 SX, SXF, SZ = 0, 1, 2
 ML, MS, MLS, MPXZ, MK, MPB = 0, 1, 2, 3, 4, 5
 VX0, VZHAT, VY, VSY, VROW, VIDX = 0, 1, 2, 3, 4, 5
+#: the geometry at the estimate's angles, [cos, sin, cylinder length, moment arm] of theta1
+#: (row VG1) and theta2 (row VG2), see centre_geometry
+VG1, VG2 = 6, 7
+NV = 8
 
 
 @kernel
@@ -90,30 +106,91 @@ def limit_covariance(P, b):
 
 
 @kernel
-def _predict_euler_shared(x, u, dt, p, bnd, sig):
-    """Euler step of every sigma point of the crane, the angle geometry computed once per
-    distinct angle: L is lower triangular, so 7 of the 9 points have the centre's theta1
-    and 2 its theta2, exactly (x + 0.0). Same numbers as stepping each point on its own."""
-    t1c, t2c = x[0], x[2]
-    c1c, s1c = math.cos(t1c), math.sin(t1c)
-    c2c, s2c = math.cos(t2c), math.sin(t2c)
-    j1c = lift_length_cs(c1c, s1c, p)[1]
-    j2c = tilt_length_cs(c2c, s2c, p)[1]
-    for s in range(NSIG):
-        th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
-        if th1 == t1c:
-            c1, s1, j1 = c1c, s1c, j1c
+def centre_geometry(x, p, vecs):
+    """vecs[VG1], vecs[VG2] = the geometry at x's angles (the centre sigma point's)."""
+    c1, s1 = math.cos(x[0]), math.sin(x[0])
+    c2, s2 = math.cos(x[2]), math.sin(x[2])
+    l1, j1 = lift_length_cs(c1, s1, p)
+    l2, j2 = tilt_length_cs(c2, s2, p)
+    vecs[VG1, 0], vecs[VG1, 1], vecs[VG1, 2], vecs[VG1, 3] = c1, s1, l1, j1
+    vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 2], vecs[VG2, 3] = c2, s2, l2, j2
+
+
+@kernel
+def derived_centre(x, u, p, vecs, out):
+    """model.derived at x from its geometry in vecs (tip angle phi2 by the angle sum)."""
+    c1, s1, c2, s2 = vecs[VG1, 0], vecs[VG1, 1], vecs[VG2, 0], vecs[VG2, 1]
+    tip = tip_position_cs(c1, s1, c1 * c2 - s1 * s2, s1 * c2 + c1 * s2, p)
+    derived_from(x, u, p, vecs[VG1, 2], vecs[VG1, 3], vecs[VG2, 2], vecs[VG2, 3], tip, out)
+
+
+@kernel
+def turn(c, s, d):
+    """cos and sin of a + d and of a - d from c = cos a, s = sin a: one cos and sin of d for
+    both (exactly c, s when d = 0, at no cost)."""
+    if d == 0.0:
+        return c, s, c, s
+    cd, sd = math.cos(d), math.sin(d)
+    return c * cd - s * sd, s * cd + c * sd, c * cd + s * sd, s * cd - c * sd
+
+
+@kernel
+def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd):
+    """Sigma point s: XF = end_stops(X + dt f(X)) from the geometry at its angles."""
+    th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
+    d = deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, u[0], u[1], u[2], u[3], p)
+    r = end_stops(th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3], bnd)
+    sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
+
+
+@kernel
+def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs):
+    """Euler step of every sigma point of the crane (X = x +- gamma L[:, i], L = mats[ML]),
+    from the centre's geometry in vecs[VG1], vecs[VG2]: the cos and sin of a point's angles by
+    turn, a moment arm computed only where the angle differs from the centre's."""
+    c1c, s1c, j1c = vecs[VG1, 0], vecs[VG1, 1], vecs[VG1, 3]
+    c2c, s2c, j2c = vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 3]
+    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd)
+    for i in range(N):
+        d1, d2 = gamma * mats[ML, 0, i], gamma * mats[ML, 2, i]
+        c1p, s1p, c1m, s1m = turn(c1c, s1c, d1)
+        c2p, s2p, c2m, s2m = turn(c2c, s2c, d2)
+        j1p, j1m, j2p, j2m = j1c, j1c, j2c, j2c
+        if d1 != 0.0:
+            j1p, j1m = lift_length_cs(c1p, s1p, p)[1], lift_length_cs(c1m, s1m, p)[1]
+        if d2 != 0.0:
+            j2p, j2m = tilt_length_cs(c2p, s2p, p)[1], tilt_length_cs(c2m, s2m, p)[1]
+        _euler_point(sig, 1 + i, c1p, s1p, j1p, c2p, s2p, j2p, u, dt, p, bnd)
+        _euler_point(sig, 1 + N + i, c1m, s1m, j1m, c2m, s2m, j2m, u, dt, p, bnd)
+
+
+@kernel
+def _cylinder_length(c, cs, sn, p):
+    return lift_length_cs(cs, sn, p)[0] if c == L.S1 else tilt_length_cs(cs, sn, p)[0]
+
+
+@kernel
+def _observe_crane(x, mats, sig, vecs, m, gamma, p):
+    """Z = h(X) of the redrawn points X = x +- gamma L[:, i] (L = mats[ML]) on the m present
+    channels: a cylinder length from the centre's cos and sin turned per column (turn)."""
+    for a in range(m):
+        c = int(vecs[VIDX, a])
+        if c == L.S1 or c == L.S2:
+            row = 0 if c == L.S1 else 2
+            cc, sc = math.cos(x[row]), math.sin(x[row])
+            zc = _cylinder_length(c, cc, sc, p)
+            sig[SZ, 0, a] = zc
+            for i in range(N):
+                d = gamma * mats[ML, row, i]
+                zp, zm = zc, zc
+                if d != 0.0:
+                    cp, sp, cm, sm = turn(cc, sc, d)
+                    zp, zm = _cylinder_length(c, cp, sp, p), _cylinder_length(c, cm, sm, p)
+                sig[SZ, 1 + i, a], sig[SZ, 1 + N + i, a] = zp, zm
         else:
-            c1, s1 = math.cos(th1), math.sin(th1)
-            j1 = lift_length_cs(c1, s1, p)[1]
-        if th2 == t2c:
-            c2, s2, j2 = c2c, s2c, j2c
-        else:
-            c2, s2 = math.cos(th2), math.sin(th2)
-            j2 = tilt_length_cs(c2, s2, p)[1]
-        d = deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, u[0], u[1], u[2], u[3], p)
-        r = end_stops(th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3], bnd)
-        sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
+            for s in range(NSIG):
+                sig[SZ, s, a] = observe(CRANE, sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2],
+                                        sig[SXF, s, 3], c, p)
 
 
 @kernel
@@ -216,12 +293,14 @@ def _finite(x, P):
 
 
 @kernel
-def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, vecs, innov, k):
+def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, vecs, innov, k,
+             geometry_known=False):
     """One predict (if dt > 0) + update step, in place on x and P; returns (flags, nis).
 
     u: inputs held over the step (4,); z: measurements (4,); mask: channels present (4,) bool;
     innov[k, :] receives the innovation of present channels, NaN elsewhere. sig, mats, vecs:
-    caller-owned work arrays (3, 9, 4), (6, 4, 4), (6, 4).
+    caller-owned work arrays (3, 9, 4), (6, 4, 4), (NV, 4). geometry_known: vecs[VG1],
+    vecs[VG2] already hold centre_geometry(x) (a run's previous step computed it).
     """
     wm0, wc0, wi, gamma = w[0], w[1], w[2], w[3]
     flags = 0
@@ -240,7 +319,9 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, ve
     _sigma_points(x, mats, sig, SX, gamma)
     # predict
     if dt > 0.0 and model == CRANE and method == EULER:
-        _predict_euler_shared(x, u, dt, p, bnd, sig)
+        if not geometry_known:
+            centre_geometry(x, p, vecs)
+        _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs)
     else:
         for s in range(NSIG):
             if dt > 0.0:
@@ -296,10 +377,13 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, ve
             _restore(x, P, vecs, mats)
             return flags | FLAG_DIVERGED, math.nan
         _sigma_points(x, mats, sig, SXF, gamma)
-        for s in range(NSIG):
-            x0, x1, x2, x3 = sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3]
-            for a in range(m):
-                sig[SZ, s, a] = observe(model, x0, x1, x2, x3, int(vecs[VIDX, a]), p)
+        if model == CRANE:
+            _observe_crane(x, mats, sig, vecs, m, gamma, p)
+        else:
+            for s in range(NSIG):
+                x0, x1, x2, x3 = sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3]
+                for a in range(m):
+                    sig[SZ, s, a] = observe(model, x0, x1, x2, x3, int(vecs[VIDX, a]), p)
         for a in range(m):
             acc = 0.0
             for s in range(1, NSIG):
@@ -376,11 +460,12 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, si
 
     u_hold[k]: inputs held over the interval ending at sample k; u_now[k]: the inputs at sample
     k (for derived outputs); dt[k] (s); outputs per step: state, covariance, innovation, NIS,
-    derived outputs (crane model only) and flags.
+    derived outputs (crane model only) and flags. The geometry computed for step k's derived
+    outputs is step k + 1's centre sigma point's.
     """
     for k in range(z.shape[0]):
         flags, nis = ukf_step(model, x, P, u_hold[k], z[k], mask[k], dt[k], p, Q, R, w, bnd,
-                              method, sig, mats, vecs, out_innov, k)
+                              method, sig, mats, vecs, out_innov, k, model == CRANE and k > 0)
         out_flags[k] = flags
         out_nis[k] = nis
         for i in range(N):
@@ -388,4 +473,5 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, si
             for j in range(N):
                 out_p[k, i, j] = P[i, j]
         if model == CRANE:
-            derived(x, u_now[k], p, out_derived[k])
+            centre_geometry(x, p, vecs)
+            derived_centre(x, u_now[k], p, vecs, out_derived[k])

@@ -27,7 +27,7 @@ def weights(alpha, beta=2.0, kappa=0.0, n=4):
 
 
 def work():
-    return np.zeros((3, K.NSIG, 4)), np.zeros((6, 4, 4)), np.zeros((6, 4)), np.zeros((1, 4))
+    return np.zeros((3, K.NSIG, 4)), np.zeros((6, 4, 4)), np.zeros((K.NV, 4)), np.zeros((1, 4))
 
 
 def random_case(rng):
@@ -280,15 +280,48 @@ def test_sensor_sets(text, mask):
 
 
 def test_shared_geometry_predict_equals_stepping_each_point(p):
+    """The predict from the centre's geometry turned per column = each point stepped on its
+    own (cos and sin of its angle afresh), to rounding."""
     rng = np.random.default_rng(3)
     for _ in range(50):
         _, _, x, P = random_case(rng)
-        sig, mats, _, _ = work()
+        sig, mats, vecs, _ = work()
         mats[K.MS] = P
         assert K._chol(mats, K.MS, K.ML, 4)
         K._sigma_points(x, mats, sig, K.SX, 1.7)
         u = np.array([48e5, 30e5, 30e5, 47e5]) + rng.normal(0, 2e5, 4)
-        K._predict_euler_shared(x, u, 1e-3, p, BOUNDS, sig)
+        K.centre_geometry(x, p, vecs)
+        K._predict_euler_shared(u, 1e-3, p, BOUNDS, sig, mats, 1.7, vecs)
         for s in range(K.NSIG):
             one = K.end_stops(*K.propagate(K.CRANE, *sig[K.SX, s], u, 1e-3, p, m.EULER), BOUNDS)
-            assert np.array_equal(sig[K.SXF, s], one)
+            np.testing.assert_allclose(sig[K.SXF, s], one, rtol=1e-14, atol=1e-14)
+
+
+def test_shared_geometry_measurements_equal_h_of_each_point(p):
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        _, _, x, P = random_case(rng)
+        sig, mats, vecs, _ = work()
+        mats[K.MS] = P
+        assert K._chol(mats, K.MS, K.ML, 4)
+        K._sigma_points(x, mats, sig, K.SXF, 1.7)
+        present = np.flatnonzero(rng.random(4) < 0.7)
+        vecs[K.VIDX, :present.size] = present
+        K._observe_crane(x, mats, sig, vecs, present.size, 1.7, p)
+        for s in range(K.NSIG):
+            for a, c in enumerate(present):
+                want = K.observe(K.CRANE, *sig[K.SXF, s], c, p)
+                assert abs(sig[K.SZ, s, a] - want) <= 1e-15 * abs(want) + 1e-15, (s, c)
+
+
+def test_whole_run_derived_outputs_equal_the_model_s(params, tuning, reference):
+    """A run's derived outputs come from the geometry its steps share; model.derived computes
+    them from the state afresh."""
+    u_hold, u_now, z, present, dt = prepare(reference.sensors[:2000], parse_sensor_set("all"))
+    ukf = Ukf(params, tuning)
+    ukf.start(z[0], present[0], u_now[0])
+    run = ukf.run(u_hold, u_now, z, present, dt)
+    want = np.empty(m.ND)
+    for k in range(0, 2000, 7):
+        m.derived(run.x[k], u_now[k], ukf.p, want)
+        np.testing.assert_allclose(run.derived[k], want, rtol=1e-13, atol=1e-12)
