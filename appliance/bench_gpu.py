@@ -4,9 +4,11 @@ On a machine with an NVIDIA GPU and nvcc it builds the library (observers/cuda),
 GPU's estimates against the numba filter's on the reference recording (same seed and streams:
 the trajectories must agree to a small fraction of the filter's own sigma), and times:
 N = 1024, 16,384 and 1,048,576 per step and over the whole recording, fleets of 100 and 1,000
-filters of 1024 particles (each its own crane: own seed and sensor set), and the live
-per-sample call. Sized to finish in a few minutes, the build included; a row that would not
-(N = 1,048,576 on a slow GPU) times a stretch of the recording and says so.
+filters of 1024 particles (each its own crane: own seed and sensor set), the live
+per-sample call, and `boomstate replay --speed max` of the recording with 1024 particles on
+the GPU and on the CPU (the replay target: >= 50x real time). Sized to finish in a few
+minutes, the build included; a row that would not (N = 1,048,576 on a slow GPU) times a
+stretch of the recording and says so.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ SENSOR_SETS = ("gyro1,s2", "all", "s1,s2", "gyro1,gyro2", "s2", "none")
 ROWS = ((1024, "block"), (16_384, "block"), (16_384, "graph"), (1_048_576, "graph"))
 FLEETS = (100, 1000)
 LIVE = ((1024, 2000), (1_048_576, 200))
+#: particles of the replay row, and its target (x real time)
+REPLAY_PARTICLES = 1024
+REPLAY_TARGET_X = 50.0
 
 
 def build_library() -> float:
@@ -131,6 +136,18 @@ def _live(params, tuning, arrays, n: int, calls: int) -> dict:
             "max_us": float(lat.max())}
 
 
+def _replay(recording: Path, sensors: str, backend: str) -> dict:
+    """``boomstate replay REC --speed max --observer pf --particles N --backend B``: the
+    whole live code path (decoding, ring, loop, its batches), the read excluded."""
+    from appliance.replay import ReplayOptions, replay
+
+    r = replay(recording, ReplayOptions(observer="pf", particles=REPLAY_PARTICLES,
+                                        backend=backend, sensors=sensors))
+    return {"backend": r["observer_settings"]["backend"], "particles": REPLAY_PARTICLES,
+            "steps": r["steps"], "replay_s": r["calc_s"], "read_s": r["read_s"],
+            "realtime_factor": r["realtime_factor"]}
+
+
 def bench_gpu(recording: Path, sensors: str = "gyro1,s2", build: bool = True) -> dict:
     """The device check; raises ObserverError where there is no GPU or no library."""
     t_start = time.perf_counter()
@@ -175,16 +192,19 @@ def bench_gpu(recording: Path, sensors: str = "gyro1,s2", build: bool = True) ->
     by_set = [prepare(rec.sensors[:FLEET_STEPS], parse_sensor_set(s)) for s in SENSOR_SETS]
     fleets = [_fleet(params, tuning, by_set, b) for b in FLEETS]
     live = [_live(params, tuning, arrays, n, calls) for n, calls in LIVE]
+    replays = [_replay(recording, sensors, b) for b in ("cuda", "cpu")]
     return {
         "device": binding.load().bs_pf_device_name().decode() or binding.load().bs_pf_backend()
         .decode(),
         "host": platform.processor() or platform.machine(), "cpu_cores": os.cpu_count(),
         "recording": str(recording), "sensors": sensors, "steps": k,
         "build_s": build_s, "parity": parity, "rows": rows, "fleets": fleets, "live": live,
+        "replays": replays,
         "targets": {
             "n1024_recording_le_0_25_s": rows[0]["recording_s"] <= 0.25,
             "n1m_step_le_1_ms": rows[-1]["us_per_step"] <= 1000.0,
             "fleet_1000_keeps_up": fleets[-1]["keeps_up_at_1khz"],
+            "replay_pf_ge_50x": replays[0]["realtime_factor"] >= REPLAY_TARGET_X,
         },
         "total_s": time.perf_counter() - t_start,
     }
@@ -223,10 +243,16 @@ def format_gpu(r: dict) -> str:
     for v in r["live"]:
         lines.append(f"  N = {v['particles']:<18,} {v['path']:<6} {v['p50_us']:8.1f}"
                      f" {v['p99_us']:8.1f} {v['max_us']:8.1f}")
+    lines += ["", "  replay --speed max   backend   particles   steps   replay s   x real time"]
+    for v in r["replays"]:
+        lines.append(f"  {'':<20} {v['backend']:<9} {v['particles']:>9} {v['steps']:>7}"
+                     f" {v['replay_s']:10.3f} {v['realtime_factor']:13.1f}")
     t = r["targets"]
     lines += ["", "Targets: N = 1024 over the recording <= 0.25 s: "
               f"{'met' if t['n1024_recording_le_0_25_s'] else 'NOT met'}; N = 1,048,576 a "
               f"step <= 1 ms: {'met' if t['n1m_step_le_1_ms'] else 'NOT met'}; 1,000 cranes "
-              f"at 1 kHz: {'met' if t['fleet_1000_keeps_up'] else 'NOT met'}",
+              f"at 1 kHz: {'met' if t['fleet_1000_keeps_up'] else 'NOT met'}; replay with "
+              f"{REPLAY_PARTICLES} particles >= {REPLAY_TARGET_X:.0f}x real time: "
+              f"{'met' if t['replay_pf_ge_50x'] else 'NOT met'}",
               f"(the whole check: {r['total_s']:.0f} s)"]
     return "\n".join(lines)

@@ -350,8 +350,12 @@ def cmd_replay(a: argparse.Namespace) -> int:
         speed = math.inf if a.speed == "max" else _positive(a.speed)
     except argparse.ArgumentTypeError as e:
         raise BoomstateError(f"--speed: {e} (a factor such as 1 or 10, or max)") from None
+    if a.observer != "pf" and (a.particles is not None or a.seed is not None
+                               or a.backend is not None):
+        raise BoomstateError("--particles, --seed and --backend choose a particle filter: "
+                             "give --observer pf with them")
     opts = ReplayOptions(speed=speed, observer=a.observer, particles=a.particles, seed=a.seed,
-                         sensors=a.sensors, t_from=a.t_from, t_to=a.t_to)
+                         backend=a.backend, sensors=a.sensors, t_from=a.t_from, t_to=a.t_to)
     if a.tui:
         from appliance.replay import replay_with_tui
 
@@ -505,6 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--observer", choices=["ukf", "pf"], help="default: as recorded")
     sp.add_argument("--particles", type=_count)
     sp.add_argument("--seed", type=_seed)
+    sp.add_argument("--backend", choices=["auto", "cpu", "serial", "parallel", "cuda"],
+                    help="the particle filter's (default: as configured; auto = the GPU "
+                         "where there is one)")
     sp.add_argument("--sensors", help="default: as recorded, with its toggles")
     sp.add_argument("--from", dest="t_from", type=_nonneg, help="seconds from the start")
     sp.add_argument("--to", dest="t_to", type=_nonneg, help="seconds from the start")

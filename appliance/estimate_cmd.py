@@ -152,13 +152,19 @@ def warm_up_files() -> None:
         module.warm()
 
 
+def observer_name(r: dict) -> str:
+    """'ukf', or 'pf (1024 particles, seed 0, systematic resampling, parallel on 2 threads)'
+    from observer_settings."""
+    if r["observer"] != "pf":
+        return r["observer"]
+    where = (f"on {r.get('device') or 'the GPU'}" if r["backend"] == "cuda" else
+             f"on {r['threads']} thread{'s' if r['threads'] > 1 else ''}")
+    return (f"pf ({r['particles']} particles, seed {r['seed']}, {r['resampling']} "
+            f"resampling, {r['backend']} {where})")
+
+
 def format_report(name: str, r: dict) -> str:
-    who = r["observer"]
-    if who == "pf":
-        where = (f"on {r.get('device') or 'the GPU'}" if r["backend"] == "cuda" else
-                 f"on {r['threads']} thread{'s' if r['threads'] > 1 else ''}")
-        who = (f"pf ({r['particles']} particles, seed {r['seed']}, {r['resampling']} "
-               f"resampling, {r['backend']} {where})")
+    who = observer_name(r)
     lines = [f"boomstate estimate: {who} on {name}, sensors {r['sensors']}, "
              f"{r['steps']} steps" + ("  (input truncated)" if r["truncated_input"] else ""),
              "                               seconds",

@@ -25,7 +25,13 @@ import numpy as np
 from appliance.blocks import ESTIMATE_COLUMNS, decode_block, encode_block
 from appliance.config import Config, load_config
 from appliance.errors import RecordingError
-from appliance.estimate_cmd import make_observer, warm_up, warm_up_files
+from appliance.estimate_cmd import (
+    make_observer,
+    observer_name,
+    observer_settings,
+    warm_up,
+    warm_up_files,
+)
 from appliance.live_recording import LiveRecording, is_live_recording, read_live_recording
 from appliance.loop import EstimationLoop, LoopSettings
 from appliance.player import sleep_until
@@ -51,6 +57,7 @@ class ReplayOptions:
     observer: str | None = None    # None: as recorded (with its switches)
     particles: int | None = None
     seed: int | None = None
+    backend: str | None = None     # the particle filter's; None: the configured one
     sensors: str | None = None     # None: as recorded (with its toggles)
     t_from: float | None = None    # seconds from the first frame
     t_to: float | None = None
@@ -147,7 +154,7 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
         obs = build(cfg["observer.kind"], cfg["observer.particles"], cfg["observer.seed"],
                     cfg["observer.backend"])
     else:
-        obs = build(opts.observer, opts.particles, opts.seed)
+        obs = build(opts.observer, opts.particles, opts.seed, opts.backend)
     sensors = cfg["observer.sensors"] if opts.sensors is None else opts.sensors
     t_warm = time.perf_counter()
     warm_up(obs)
@@ -181,6 +188,7 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
               "recorded_span_s": span_s,
               "realtime_factor": span_s / calc_s if calc_s > 0 else math.inf,
               "observer": loop.observer.name,
+              "observer_settings": observer_settings(loop.observer),
               "sensors": format_sensor_set(loop.mask), "counters": counters,
               "pace_error_mean_us": late_ns / 1e3, "truncated": rec.truncated,
               "estimates": _concat(blocks)}
@@ -287,7 +295,7 @@ def compare(rec: LiveRecording, blocks: list[dict], partial: bool = False) -> di
 
 def format_replay(r: dict) -> str:
     lines = [f"{r['recording']}: {r['frames']} {r['source']} frames, {r['steps']} steps, "
-             f"observer {r['observer']}, sensors {r['sensors']}",
+             f"observer {observer_name(r['observer_settings'])}, sensors {r['sensors']}",
              f"  read {r['read_s']:.3f} s, replay {r['calc_s']:.3f} s for "
              f"{r['recorded_span_s']:.1f} s recorded ({r['realtime_factor']:.1f}x real time; "
              f"kernel start-up {r['startup_s']:.2f} s before)"]
@@ -354,6 +362,8 @@ def replay_with_tui(path: str | Path, opts: ReplayOptions = ReplayOptions(speed=
         over["observer.kind"] = opts.observer
         if opts.particles is not None:
             over["observer.particles"] = opts.particles
+        if opts.backend is not None:
+            over["observer.backend"] = opts.backend
     if opts.sensors is not None:
         over["observer.sensors"] = opts.sensors
     holder: dict = {}

@@ -32,6 +32,7 @@ def test_device_check_runs_end_to_end_on_the_host_build(short_recording, monkeyp
     monkeypatch.setattr(bench_gpu, "FLEET_STEPS", 40)
     monkeypatch.setattr(bench_gpu, "GRAPH_PARITY_STEPS", 60)
     monkeypatch.setattr(bench_gpu, "ROW_BUDGET_S", 1e-3)  # every row times a stretch
+    monkeypatch.setattr(bench_gpu, "REPLAY_PARTICLES", 64)
     r = bench_gpu.bench_gpu(short_recording, build=False)
     assert r["device"] == "host" and r["steps"] == 300
     assert r["parity"]["ok"]  # the host build is the numba filter to rounding
@@ -41,8 +42,11 @@ def test_device_check_runs_end_to_end_on_the_host_build(short_recording, monkeyp
     assert all(0 < row["steps_timed"] <= 300 and row["us_per_step"] > 0 for row in r["rows"])
     assert r["fleets"][0]["filters"] == 3 and r["fleets"][0]["diverged"] == 0
     assert r["live"][0]["calls"] == 50 and r["live"][0]["p99_us"] >= r["live"][0]["p50_us"]
+    assert [(v["backend"], v["particles"], v["steps"]) for v in r["replays"]] == [
+        ("cuda", 64, 300), ("serial", 64, 300)]
     text = bench_gpu.format_gpu(r)
     assert "Parity with the numba filter" in text and "OK" in text and "fleet" in text
+    assert "replay --speed max" in text and "real time: " in text
 
 
 def test_without_a_gpu_it_says_so(short_recording, monkeypatch):

@@ -4,6 +4,7 @@ located; cut-off files replay; a paced replay keeps the recorded time."""
 
 import json
 import shutil
+import subprocess
 import time
 
 import numpy as np
@@ -144,3 +145,28 @@ def test_a_run_of_batched_datagrams_replays_bit_for_bit(tmp_path):
     r = replay(app.recording())
     assert r["compare"]["identical"], r["compare"]
     assert r["compare"]["replayed_steps"] == 1600 and r["counters"]["overflows"] == 0
+
+
+def test_re_estimation_on_the_cuda_backend_gives_the_numba_filter_s_bits(live_ukf, monkeypatch):
+    """--backend cuda, here on the host build of the CUDA library (the same C API and shared
+    step code): through the same loop, batches and per-sample calls, 256 particles (one
+    block, sums in the same order) give the very bits of the numba filter."""
+    from observers.cuda import binding
+
+    if not binding.HOST_LIBRARY.exists():
+        subprocess.run(["make", "-C", str(binding.HOST_LIBRARY.parents[1]), "host"], check=True,
+                       capture_output=True)
+    monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(binding.HOST_LIBRARY))
+    runs = {b: replay(live_ukf.recording(), ReplayOptions(observer="pf", particles=256, seed=5,
+                                                          backend=b, sensors="s2,gyro1"))
+            for b in ("serial", "cuda")}
+    assert runs["cuda"]["observer_settings"]["backend"] == "cuda"
+    a, b = runs["serial"]["estimates"], runs["cuda"]["estimates"]
+    assert len(a["seq"]) > 2400
+    for name in ("seq", "x", "P", "nis", "flags"):
+        assert np.array_equal(a[name], b[name], equal_nan=name == "nis"), name
+
+
+def test_particle_filter_options_need_the_particle_filter(live_ukf, capsys):
+    assert main(["replay", str(live_ukf.recording()), "--backend", "cuda"]) == 2
+    assert "give --observer pf" in capsys.readouterr().err
