@@ -294,7 +294,8 @@ def compare(rec: LiveRecording, blocks: list[dict], partial: bool = False) -> di
 
 
 def format_replay(r: dict) -> str:
-    lines = [f"{r['recording']}: {r['frames']} {r['source']} frames, {r['steps']} steps, "
+    what = "samples" if r["source"] == "samples" else f"{r['source']} frames"
+    lines = [f"{r['recording']}: {r['frames']} {what}, {r['steps']} steps, "
              f"observer {observer_name(r['observer_settings'])}, sensors {r['sensors']}",
              f"  read {r['read_s']:.3f} s, replay {r['calc_s']:.3f} s for "
              f"{r['recorded_span_s']:.1f} s recorded ({r['realtime_factor']:.1f}x real time; "
