@@ -279,16 +279,22 @@ def test_sensor_sets(text, mask):
         bool(b) for b in mask]
 
 
+def sigma_points_case(rng, dst):
+    """A random estimate and its sigma points (gamma 1.7) in sig[dst], L in mats[ML]."""
+    _, _, x, P = random_case(rng)
+    sig, mats, vecs, _ = work()
+    mats[K.MS] = P
+    assert K._chol(mats, K.MS, K.ML, 4)
+    K._sigma_points(x, mats, sig, dst, 1.7)
+    return x, sig, mats, vecs
+
+
 def test_shared_geometry_predict_equals_stepping_each_point(p):
     """The predict from the centre's geometry turned per column = each point stepped on its
     own (cos and sin of its angle afresh), to rounding."""
     rng = np.random.default_rng(3)
     for _ in range(50):
-        _, _, x, P = random_case(rng)
-        sig, mats, vecs, _ = work()
-        mats[K.MS] = P
-        assert K._chol(mats, K.MS, K.ML, 4)
-        K._sigma_points(x, mats, sig, K.SX, 1.7)
+        x, sig, mats, vecs = sigma_points_case(rng, K.SX)
         u = np.array([48e5, 30e5, 30e5, 47e5]) + rng.normal(0, 2e5, 4)
         K.centre_geometry(x, p, vecs)
         K._predict_euler_shared(u, 1e-3, p, BOUNDS, sig, mats, 1.7, vecs)
@@ -300,11 +306,7 @@ def test_shared_geometry_predict_equals_stepping_each_point(p):
 def test_shared_geometry_measurements_equal_h_of_each_point(p):
     rng = np.random.default_rng(4)
     for _ in range(50):
-        _, _, x, P = random_case(rng)
-        sig, mats, vecs, _ = work()
-        mats[K.MS] = P
-        assert K._chol(mats, K.MS, K.ML, 4)
-        K._sigma_points(x, mats, sig, K.SXF, 1.7)
+        x, sig, mats, vecs = sigma_points_case(rng, K.SXF)
         present = np.flatnonzero(rng.random(4) < 0.7)
         vecs[K.VIDX, :present.size] = present
         K._observe_crane(x, mats, sig, vecs, present.size, 1.7, p)
