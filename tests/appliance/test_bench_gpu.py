@@ -9,6 +9,7 @@ import pytest
 from appliance import bench_gpu
 from appliance.recording import read_recording, write_recording
 from observers.cuda import binding
+from tests.cuda_host import host_library
 
 
 @pytest.fixture
@@ -22,9 +23,7 @@ def short_recording(tmp_path):
 
 
 def test_device_check_runs_end_to_end_on_the_host_build(short_recording, monkeypatch):
-    if not binding.HOST_LIBRARY.exists():
-        pytest.skip("the host build is made by `make` (make -C observers/cuda host)")
-    monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(binding.HOST_LIBRARY))
+    monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(host_library()))
     monkeypatch.setattr(binding, "gpu_available", lambda: True)
     monkeypatch.setattr(bench_gpu, "ROWS", ((256, "block"), (512, "graph")))
     monkeypatch.setattr(bench_gpu, "FLEETS", (3,))

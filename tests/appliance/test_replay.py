@@ -4,7 +4,6 @@ located; cut-off files replay; a paced replay keeps the recorded time."""
 
 import json
 import shutil
-import subprocess
 import time
 
 import numpy as np
@@ -15,6 +14,7 @@ from appliance.live_recording import read_live_recording
 from appliance.replay import ReplayOptions, compare, replay
 from drivers.udp_wire import encode
 from tests.appliance.live import RunningAppliance, twin_samples
+from tests.cuda_host import host_library
 
 
 def faulty_live_run(tmp_path, *args) -> RunningAppliance:
@@ -151,12 +151,7 @@ def test_re_estimation_on_the_cuda_backend_gives_the_numba_filter_s_bits(live_uk
     """--backend cuda, here on the host build of the CUDA library (the same C API and shared
     step code): through the same loop, batches and per-sample calls, 256 particles (one
     block, sums in the same order) give the very bits of the numba filter."""
-    from observers.cuda import binding
-
-    if not binding.HOST_LIBRARY.exists():
-        subprocess.run(["make", "-C", str(binding.HOST_LIBRARY.parents[1]), "host"], check=True,
-                       capture_output=True)
-    monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(binding.HOST_LIBRARY))
+    monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(host_library()))
     runs = {b: replay(live_ukf.recording(), ReplayOptions(observer="pf", particles=256, seed=5,
                                                           backend=b, sensors="s2,gyro1"))
             for b in ("serial", "cuda")}

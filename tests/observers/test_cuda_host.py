@@ -5,7 +5,6 @@ themselves are checked on a GPU (test_cuda_device.py, `boomstate bench --gpu`)."
 
 import ctypes
 import re
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +21,7 @@ from observers.kernels.philox import draw, normal, philox4x32
 from observers.pf import ParticleFilter
 from observers.tuning import load_pf_tuning
 from observers.ukf import parse_sensor_set
+from tests.cuda_host import host_library
 
 ROOT = Path(__file__).resolve().parents[2]
 CUDA_DIR = ROOT / "observers" / "cuda"
@@ -34,9 +34,7 @@ U32 = ctypes.POINTER(ctypes.c_uint32)
 @pytest.fixture(scope="module")
 def host_lib():
     """The host build (made here if `make` has not made it yet)."""
-    if not binding.HOST_LIBRARY.exists():
-        subprocess.run(["make", "-C", str(CUDA_DIR), "host"], check=True, capture_output=True)
-    lib = binding.load(binding.HOST_LIBRARY)
+    lib = binding.load(host_library())
     lib.bsh_step.argtypes = [D, D, ctypes.c_int, ctypes.c_double, D, ctypes.c_int, D]
     lib.bsh_deriv.argtypes = [D, D, ctypes.c_int, D, D]
     lib.bsh_geometry.argtypes = [D, ctypes.c_int, D, D]
@@ -276,6 +274,19 @@ def test_backends_are_picked_and_refused_clearly(params, monkeypatch):
         ParticleFilter(params, tuning, particles=64, backend="cuda")
 
 
+def team_case(host_lib, params, reference_arrays, particles: int, steps: int):
+    """The numba filter and the host build's (teams set with bsh_set_team) on the first steps
+    of the reference, all channels with the set changing every step: (cpu, cuda, arrays)."""
+    host_lib.bsh_set_team.argtypes = [ctypes.c_void_p, ctypes.c_int]
+    tuning = load_pf_tuning()
+    s = reference_arrays[:steps]
+    u_hold, u_now, z, present, dt = prepare(s, np.ones(4, bool))
+    present = present & masks_changing_every_step(len(s))
+    return (ParticleFilter(params, tuning, particles=particles, backend="serial"),
+            ParticleFilter(params, tuning, particles=particles, backend="cuda"),
+            (u_hold, u_now, z, present, dt))
+
+
 @pytest.mark.parametrize("threads", [4, 7])
 def test_a_team_of_threads_is_the_same_filter(host_backend, host_lib, params,
                                               reference_arrays, threads):
@@ -283,15 +294,9 @@ def test_a_team_of_threads_is_the_same_filter(host_backend, host_lib, params,
     weights, resampling ranges read from one table of offsets, rank 0 writing between
     syncs) with several members, here host threads: 7 gives uneven segments. The same filter
     as the numba one to rounding: a resampling range off by one particle would not be."""
-    host_lib.bsh_set_team.argtypes = [ctypes.c_void_p, ctypes.c_int]
-    tuning = load_pf_tuning()
-    s = reference_arrays[:1500]
-    u_hold, u_now, z, present, dt = prepare(s, np.ones(4, bool))
-    present = present & masks_changing_every_step(len(s))
-    cpu = ParticleFilter(params, tuning, particles=1000, backend="serial")
-    team = ParticleFilter(params, tuning, particles=1000, backend="cuda")
+    cpu, team, arrays = team_case(host_lib, params, reference_arrays, 1000, 1500)
     assert host_lib.bsh_set_team(team.engine.handle, threads) == 0
-    a, b = run_both((cpu, team), (u_hold, u_now, z, present, dt))
+    a, b = run_both((cpu, team), arrays)
     assert np.array_equal(a.flags, b.flags) and cpu.resamples == team.resamples > 100
     assert np.max(np.abs(a.x - b.x) / np.maximum(a.sigma, 1e-9)) < 1e-6
     np.testing.assert_allclose(np.sort(team.X, axis=0), np.sort(cpu.X, axis=0), rtol=1e-9,
@@ -305,17 +310,11 @@ def test_the_graph_path_is_the_same_filter(host_backend, host_lib, params, refer
     """The large-N path's eight phases (pf_graph.cuh), run team after team as the GPU runs
     them block after block: 2,500 particles make three teams, the last one short, so the
     offsets between teams and the resampling ranges that cross them are exercised."""
-    host_lib.bsh_set_team.argtypes = [ctypes.c_void_p, ctypes.c_int]
-    tuning = load_pf_tuning()
-    s = reference_arrays[:800]
-    u_hold, u_now, z, present, dt = prepare(s, np.ones(4, bool))
-    present = present & masks_changing_every_step(len(s))
-    cpu = ParticleFilter(params, tuning, particles=2500, backend="serial")
-    graph = ParticleFilter(params, tuning, particles=2500, backend="cuda")
+    cpu, graph, arrays = team_case(host_lib, params, reference_arrays, 2500, 800)
     graph.engine.set_path("graph")
     assert graph.engine.path == "graph"
     assert host_lib.bsh_set_team(graph.engine.handle, threads) == 0
-    a, b = run_both((cpu, graph), (u_hold, u_now, z, present, dt))
+    a, b = run_both((cpu, graph), arrays)
     assert np.array_equal(a.flags, b.flags) and cpu.resamples == graph.resamples > 50
     assert np.max(np.abs(a.x - b.x) / np.maximum(a.sigma, 1e-9)) < 1e-6
     for name in ("innovation", "nis", "ess", "derived"):
@@ -323,7 +322,7 @@ def test_the_graph_path_is_the_same_filter(host_backend, host_lib, params, refer
                                    err_msg=name)
     np.testing.assert_allclose(np.sort(graph.X, axis=0), np.sort(cpu.X, axis=0), rtol=1e-9,
                                atol=1e-12)
-    assert graph.steps == len(s)
+    assert graph.steps == 800
 
 
 @pytest.mark.parametrize("path, threads", [("block", 1), ("block", 3), ("graph", 2)])
