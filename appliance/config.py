@@ -8,15 +8,16 @@ ConfigError that names the file, the key and the reason.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
 
-from appliance.errors import ConfigError
-from appliance.types import MEASUREMENT_CHANNELS
+from appliance.core.channels import MEASUREMENT_CHANNELS
+from appliance.core.errors import ConfigError
 
 
 def default_socket() -> str:
@@ -74,7 +75,8 @@ OPTIONS = (
     ("input", "can_bitrate", int, 1_000_000, _range(10_000, 1_000_000), "CAN bit rate (bit/s)"),
     ("input", "can_cycle_timeout_ms", float, 2.0, _range(0.1, 10_000),
      "a CAN cycle still missing frames is sent on after this silence (ms)"),
-    ("input", "dbc", str, "", _any, "CAN frame layout (default: the shipped drivers/crane.dbc)"),
+    ("input", "dbc", str, "", _any,
+     "CAN frame layout (default: the shipped drivers/canbus/crane.dbc)"),
     ("input", "rate_hz", float, 1000.0, _range(1, 100_000), "the sensors' nominal rate (Hz)"),
     ("input", "ring", int, 8192, _range(16, 1 << 24), "ring buffer capacity (samples)"),
     ("observer", "kind", str, "ukf", _choice("ukf", "pf"), "ukf or pf"),
@@ -110,23 +112,111 @@ _BY_KEY = {(o[0], o[1]): o for o in OPTIONS}
 
 
 @dataclass(frozen=True)
+class InputConfig:
+    udp: str
+    udp_allow: tuple[str, ...]
+    can: str
+    can_bitrate: int
+    can_cycle_timeout_ms: float
+    dbc: str
+    rate_hz: float
+    ring: int
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    kind: str
+    particles: int
+    seed: int
+    backend: str
+    sensors: str
+    params: str
+    tuning: str
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    reorder_ms: float
+    sensor_timeout_ms: float
+    max_gap_s: float
+
+
+@dataclass(frozen=True)
+class WatchdogConfig:
+    require_input_s: float
+    max_backlog_ms: float
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    udp: str
+    rate_hz: float
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    socket: str
+    max_snapshot_hz: float
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    dir: str
+    enabled: bool
+    rotate_minutes: float
+    rotate_mb: float
+    flush_s: float
+    fsync: bool
+
+
+#: the typed section of each [section] of OPTIONS (a test checks they hold the same keys)
+SECTION_TYPES = {"input": InputConfig, "observer": ObserverConfig, "loop": LoopConfig,
+                 "watchdog": WatchdogConfig, "output": OutputConfig, "control": ControlConfig,
+                 "record": RecordConfig}
+
+
+@dataclass(frozen=True)
 class Config:
-    """One value per option, read as ``cfg.get('loop', 'reorder_ms')`` or ``cfg['loop.x']``."""
+    """One value per option, by typed section: ``cfg.loop.reorder_ms``. ``values`` holds the
+    same values by "section.key" (for recording metadata and flags)."""
 
     values: MappingProxyType
     origin: str = "defaults"
+    input: InputConfig = field(init=False)
+    observer: ObserverConfig = field(init=False)
+    loop: LoopConfig = field(init=False)
+    watchdog: WatchdogConfig = field(init=False)
+    output: OutputConfig = field(init=False)
+    control: ControlConfig = field(init=False)
+    record: RecordConfig = field(init=False)
 
-    def get(self, section: str, key: str):
-        return self.values[f"{section}.{key}"]
+    def __post_init__(self):
+        for section, typ in SECTION_TYPES.items():
+            object.__setattr__(self, section, typ(**{
+                f.name: self.values[f"{section}.{f.name}"] for f in fields(typ)}))
 
-    def __getitem__(self, name: str):
-        return self.values[name]
+    def as_overrides(self, drop_sections: tuple[str, ...] = ()) -> dict[str, object]:
+        """The values as load_config's overrides ("section.key": value, lists as lists), less
+        those of ``drop_sections``: this configuration, to build on."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in self.values.items()
+                if k.partition(".")[0] not in drop_sections}
 
-    def as_dict(self) -> dict[str, dict]:
-        out: dict[str, dict] = {s: {} for s in SECTIONS}
-        for (s, k), v in ((tuple(n.split(".")), v) for n, v in self.values.items()):
-            out[s][k] = list(v) if isinstance(v, tuple) else v
-        return out
+    def as_metadata(self) -> dict[str, str]:
+        """Every option's value as JSON, by "section.key": a recording's config metadata."""
+        return {k: json.dumps(list(v) if isinstance(v, tuple) else v)
+                for k, v in self.values.items()}
+
+
+def config_from_metadata(meta: dict[str, str], origin: str,
+                         drop_sections: tuple[str, ...] = ()) -> Config:
+    """The configuration a recording's metadata (Config.as_metadata) holds, less the options
+    of ``drop_sections``, over the defaults; ConfigError names a value that is not JSON."""
+    try:
+        values = {k: json.loads(v) for k, v in meta.items()}
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{origin}: its config metadata is not JSON: {e}") from None
+    return load_config(None, {k: v for k, v in values.items()
+                              if k.partition(".")[0] not in drop_sections})
 
 
 def _coerce(value, typ, where: str):

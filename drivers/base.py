@@ -1,4 +1,5 @@
-"""What every sample source shares: its counters and the sequence-number bookkeeping.
+"""What every sample source shares: the ``Source`` base (its thread, stop event, counters and
+what a consumer may ask of it), the counters, and the sequence-number bookkeeping.
 
 A source's receive thread decodes frames into samples and pushes them into its ring; the
 counters say what happened to every frame. Sequence numbers are checked on arrival: a number
@@ -7,6 +8,9 @@ estimation loop decides whether it is still in time), a jump skips samples (a ga
 """
 
 from __future__ import annotations
+
+import threading
+from typing import ClassVar
 
 import numpy as np
 
@@ -24,6 +28,73 @@ def new_counters() -> dict[str, int]:
     old; gaps: sequence numbers never seen; overflows: ring full; restarts: the sender's
     sequence started over; incomplete: CAN cycles with frames missing."""
     return dict.fromkeys(COUNTER_NAMES, 0)
+
+
+class Source:
+    """A sample source: frames in, samples into a ring, on a thread of its own.
+
+    A subclass says its ``kind`` and ``name`` and implements ``_run`` (the receive loop, until
+    ``stopping``); ``_release`` frees what it holds once the thread has ended. A source that
+    the estimation loop can read on its own thread (no hand-over between threads) sets
+    ``pumped`` and implements ``fileno`` and ``pump``; a replay answers ``state`` and
+    ``control``.
+    """
+
+    kind: ClassVar[str] = ""
+    #: the loop reads this source on its own thread through fileno() and pump()
+    pumped: ClassVar[bool] = False
+    #: how long close() waits for the thread
+    join_s: ClassVar[float] = 1.0
+
+    def __init__(self, counters: dict[str, int] | None = None):
+        self.counters = new_counters() if counters is None else counters
+        self.last_error = ""
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"{self.kind}-source",
+                                        daemon=True)
+
+    @property
+    def name(self) -> str:
+        """Where the samples come from, for status lines and snapshots ('udp:HOST:PORT')."""
+        raise NotImplementedError
+
+    def start(self) -> None:
+        self._thread.start()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def close(self) -> None:
+        """Stop the thread (if started), then release the source's resources."""
+        self._stop.set()
+        self._interrupt()
+        if self._thread.is_alive():
+            self._thread.join(timeout=self.join_s)
+        self._release()
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def _interrupt(self) -> None:
+        """Wake a receive loop that waits (on close)."""
+
+    def _release(self) -> None:
+        """Free the socket, bus or file (after the thread ended)."""
+
+    def fileno(self) -> int:
+        raise NotImplementedError(f"a {self.kind} source is not read by its consumer")
+
+    def pump(self) -> int:
+        raise NotImplementedError(f"a {self.kind} source is not read by its consumer")
+
+    def state(self) -> dict | None:
+        """A replay's place (position, speed, paused); None for live input."""
+        return None
+
+    def control(self, action: str, value: float | None = None) -> dict:
+        """A replay's pause, step, speed and seek; live input has none."""
+        raise ValueError("not a replay: this appliance reads live input")
 
 
 class SequenceTracker:

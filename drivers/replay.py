@@ -12,7 +12,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from drivers.base import SequenceTracker, new_counters
+from drivers.base import SequenceTracker, Source, new_counters
 
 SPEEDS = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 50.0)
 
@@ -35,36 +35,36 @@ class SampleFeeder:
             c["overflows"] += 1
 
 
-class ReplaySource:
+class ReplaySource(Source):
+    """Recorded frames fed at their recorded pace (times ``speed``), with pause, step, speed
+    and seek (``control``) and its place (``state``)."""
+
     kind = "replay"
+    join_s = 2.0
 
     def __init__(self, frames: list, feed: Callable, counters: dict[str, int], name: str,
                  speed: float = 1.0, on_seek: Callable[[], None] | None = None,
                  tracker_owner=None):
-        self.frames, self.feed, self.counters = frames, feed, counters
-        self.name = f"replay:{name}"
+        super().__init__(counters)
+        self.frames, self.feed = frames, feed
+        self.file_name = name
         self.speed = speed
         self.on_seek = on_seek
         self.tracker_owner = tracker_owner  # the decoder whose sequence tracker a seek resets
-        self.last_error = ""
         self.index = 0
         self.paused = False
         self._steps = 0
         self._seek_to: float | None = None
         self._wake = threading.Event()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="replay-source", daemon=True)
         self.t0 = frames[0][0] if frames else 0
         self.length_s = (frames[-1][0] - self.t0) / 1e9 if frames else 0.0
 
-    def start(self) -> None:
-        self._thread.start()
+    @property
+    def name(self) -> str:
+        return f"replay:{self.file_name}"
 
-    def close(self) -> None:
-        self._stop.set()
+    def _interrupt(self) -> None:
         self._wake.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
 
     @property
     def position_s(self) -> float:
@@ -76,7 +76,7 @@ class ReplaySource:
                 "paused": self.paused, "index": self.index, "frames": len(self.frames),
                 "ended": self.index >= len(self.frames)}
 
-    def control(self, action: str, value=None) -> dict:
+    def control(self, action: str, value: float | None = None) -> dict:
         """pause, resume, toggle, step (``value`` frames, default 1), faster, slower (along
         SPEEDS), speed (``value``: a factor), seek (to ``value`` s from the start), seek_by
         (``value`` s from here)."""
@@ -109,7 +109,7 @@ class ReplaySource:
 
     def _run(self) -> None:
         wall0, rec0 = time.monotonic_ns(), self.t0
-        while not self._stop.is_set():
+        while not self.stopping:
             if self._seek_to is not None:
                 t = self.t0 + int(self._seek_to * 1e9)
                 self._seek_to = None

@@ -1,13 +1,12 @@
-"""Estimation over a recording's arrays: inputs, masks and time steps, then one UKF run."""
+"""Estimation over a recording's arrays: inputs, masks and time steps, then one observer run."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from appliance.errors import RecordingError
-from appliance.types import MEASUREMENT_CHANNELS, PRESSURE_CHANNELS, STATE_NAMES
-from observers.pf import ParticleFilter
-from observers.ukf import Ukf, UkfRun
+from appliance.core.channels import MEASUREMENT_CHANNELS, PRESSURE_CHANNELS, STATE_NAMES
+from appliance.core.errors import RecordingError
+from observers.protocol import Observer, Run
 
 
 def prepare(sensors: np.ndarray, sensor_mask: np.ndarray):
@@ -44,15 +43,14 @@ def prepare(sensors: np.ndarray, sensor_mask: np.ndarray):
     return u_hold, u, np.ascontiguousarray(z), present, dt
 
 
-def estimate(observer: Ukf | ParticleFilter, sensors: np.ndarray,
-             sensor_mask: np.ndarray) -> UkfRun:
+def estimate(observer: Observer, sensors: np.ndarray, sensor_mask: np.ndarray) -> Run:
     """Initialise from the first sample and run the whole recording (UKF or PF)."""
     u_hold, u_now, z, present, dt = prepare(sensors, sensor_mask)
     observer.start(z[0], present[0], u_now[0])
     return observer.run(u_hold, u_now, z, present, dt)
 
 
-def rmse(run: UkfRun, truth: np.ndarray) -> dict[str, float]:
+def rmse(run: Run, truth: np.ndarray) -> dict[str, float]:
     """Root-mean-square error of each state against the recording's truth."""
     return {s: float(np.sqrt(np.mean((run.x[:, i] - truth[s]) ** 2)))
             for i, s in enumerate(STATE_NAMES)}

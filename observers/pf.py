@@ -15,27 +15,19 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
 
 import numba
 import numpy as np
 
-from appliance.errors import ConfigError
+from appliance.core.errors import ConfigError
 from observers.kernels import pf as K
-from observers.kernels.model import ND
-from observers.kernels.pf_run import pf_prior, pf_run
+from observers.kernels.pf_run import PfModel, PfOutput, PfWork, pf_prior, pf_run
 from observers.kernels.resample import block_count
-from observers.kernels.ukf import CRANE
-from observers.params import CraneParams
+from observers.model.dynamics import CRANE, ND
+from observers.model.params import CraneParams
+from observers.protocol import Run
+from observers.start import initial_estimate, joint_bounds
 from observers.tuning import MAX_PARTICLES, MIN_PARTICLES, PfTuning
-from observers.ukf import UkfRun, initial_estimate, joint_bounds
-
-
-@dataclass
-class PfRun(UkfRun):
-    """A UKF-like run record plus the effective sample size (n,) of every step."""
-
-    ess: np.ndarray
 
 
 def choose_backend(tuning: PfTuning, n: int, backend: str | None = None) -> str:
@@ -92,6 +84,8 @@ class ParticleFilter:
         self._innov, self._nis, self._ess = np.zeros((1, 4)), np.zeros(1), np.zeros(1)
         self._derived, self._flags = np.zeros((1, ND)), np.zeros(1, dtype=np.uint8)
         self.x, self.P, self.innovation = self._x[0], self._P[0], self._innov[0]
+        self.work = PfWork(self.XX, self.GG, self.lw, self.ew, self.cs, self.idx, self.blk,
+                           self.wk, self.st, self.fs)
         self.engine = self._engine() if self.backend == "cuda" else None
         self.device = self.engine.device if self.engine is not None else ""
         if self.engine is not None:  # the library keeps the counters and scalars
@@ -139,6 +133,22 @@ class ParticleFilter:
     def ess(self) -> float:
         return float(self._ess[0])
 
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.x, self.P
+
+    def counters(self) -> dict[str, int | float]:
+        return {"divergences": self.divergences, "resamples": self.resamples,
+                "recoveries": self.recoveries, "ess": self.ess}
+
+    def describe(self) -> dict[str, str | int]:
+        return {"observer": "pf", "particles": self.n, "seed": self.seed,
+                "backend": self.backend, "threads": self.threads,
+                "resampling": self.tuning.resampling,
+                **({"device": self.device} if self.backend == "cuda" else {})}
+
+    def probe(self) -> ParticleFilter:
+        return ParticleFilter(self.params, self.tuning, particles=16, backend=self.backend)
+
     def weights(self) -> np.ndarray:
         """The normalised weights of the current particle set (a new array)."""
         lw = self.engine.particles()[1] if self.engine is not None else self.lw
@@ -174,12 +184,12 @@ class ParticleFilter:
                    self._innov, self._nis, self._ess, self._derived, self._flags)
         return int(self._flags[0]), float(self._nis[0])
 
-    def run(self, u_hold, u_now, z, present, dt) -> PfRun:
+    def run(self, u_hold, u_now, z, present, dt) -> Run:
         """Many samples in one call: arrays (k, 4), (k, 4), (k, 4), (k, 4) bool, (k,)."""
         k = z.shape[0]
-        out = PfRun(x=np.empty((k, 4)), P=np.empty((k, 4, 4)), innovation=np.empty((k, 4)),
-                    nis=np.empty(k), derived=np.zeros((k, ND)), flags=np.empty(k, np.uint8),
-                    ess=np.empty(k))
+        out = Run(x=np.empty((k, 4)), P=np.empty((k, 4, 4)), innovation=np.empty((k, 4)),
+                  nis=np.empty(k), derived=np.zeros((k, ND)), flags=np.empty(k, np.uint8),
+                  ess=np.empty(k))
         self._call(u_hold, u_now, z, present, dt, out.x, out.P, out.innovation, out.nis,
                    out.ess, out.derived, out.flags)
         if k:
@@ -197,11 +207,11 @@ class ParticleFilter:
         if before != self.threads:
             numba.set_num_threads(self.threads)
         try:
-            pf_run(self.model, self.XX, self.GG, self.lw, self.ew, self.cs, self.idx, self.blk,
-                   self.wk, self.st, self.fs, u_hold, u_now, z, present, dt,
-                   self.p, self.qsd, self.rinv, self.bounds, t.method, np.uint64(self.seed),
-                   t.scheme, t.resample_threshold, t.roughening,
-                   x, P, innov, nis, ess, derived, flags)
+            pf_run(self.work, PfModel(self.model, self.p, self.qsd, self.rinv, self.bounds,
+                                      t.method),
+                   u_hold, u_now, z, present, dt, np.uint64(self.seed), t.scheme,
+                   t.resample_threshold, t.roughening,
+                   PfOutput(x, P, innov, nis, ess, derived, flags))
         finally:
             if before != self.threads:
                 numba.set_num_threads(before)

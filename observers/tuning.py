@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from appliance.errors import ConfigError
-from observers.kernels.model import EULER, HEUN, RK4
-from observers.params import read_toml
+from appliance.core.errors import ConfigError
+from observers.model.dynamics import EULER, HEUN, RK4
+from observers.model.params import read_toml
 
 INTEGRATORS = {"euler": EULER, "heun": HEUN, "rk4": RK4}
 Q_KEYS = ("q_theta1_rad2_per_s", "q_omega1_rad2_per_s3", "q_theta2_rad2_per_s",
@@ -132,7 +132,7 @@ class _Reader:
 
 def load_tuning(path: str | Path | None = None) -> UkfTuning:
     """Read the [ukf] table of a tuning file (the shipped observers.toml when None)."""
-    doc, origin = read_toml(path, "observers.toml")
+    doc, origin = read_toml(path, "observers.toml", "observers")
     u = _Reader(doc, origin, "ukf")
     alpha = u.num("alpha")
     if alpha > 1:
@@ -156,7 +156,7 @@ MIN_PARTICLES, MAX_PARTICLES = 16, 10_000_000
 
 def load_pf_tuning(path: str | Path | None = None) -> PfTuning:
     """Read the [pf] table of a tuning file (the shipped observers.toml when None)."""
-    doc, origin = read_toml(path, "observers.toml")
+    doc, origin = read_toml(path, "observers.toml", "observers")
     f = _Reader(doc, origin, "pf")
     thr = f.table.get("resample_threshold")
     if thr == "always":

@@ -1,6 +1,6 @@
 import pytest
 
-from observers.params import load_params
+from observers.model.params import load_params
 
 
 @pytest.fixture(scope="session")

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from observers.kernels import layout as L
+from observers.model import layout as L
 
 
 def rot(a):

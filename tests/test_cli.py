@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from appliance.cli import main
-from appliance.files import load
+from appliance.cli.main import main
+from appliance.recording.files import load
 
 REFERENCE = Path(__file__).resolve().parents[1] / "recordings" / "cycle-40s.mcap"
 

@@ -18,7 +18,17 @@ from textual.css.query import NoMatches
 from textual.widget import Widget
 from textual.widgets import Footer, Static
 
-from appliance.framing import FrameError, FrameReader, pack
+from appliance.core.framing import FrameError, FrameReader, pack
+from appliance.core.messages import (
+    Command,
+    Record,
+    ReplayControl,
+    Reset,
+    SetObserver,
+    SetSensors,
+    Snapshot,
+    encode_command,
+)
 from tui import format as fmt
 from tui.history import History
 
@@ -45,7 +55,7 @@ class Plot(Widget):
 class Crane(Widget):
     def __init__(self, **kw):
         super().__init__(**kw)
-        self.snap: dict = {}
+        self.snap: Snapshot | None = None
 
     def render(self) -> Text:
         return fmt.crane(self.snap, self.content_size.width, self.content_size.height)
@@ -83,7 +93,7 @@ class BoomstateTui(App):
         super().__init__(**kw)
         self.socket_path = socket_path
         self.hist = History()
-        self.snap: dict | None = None
+        self.snap: Snapshot | None = None
         self.connected = False
         self.reconnects = 0
         self.message = ""
@@ -146,22 +156,25 @@ class BoomstateTui(App):
 
     def receive(self, m: dict) -> None:
         if m.get("type") == "snapshot":
-            self.show(m)
+            try:
+                self.show(Snapshot.from_wire(m))
+            except ValueError as e:  # an appliance of another version
+                self.message = f"cannot read the appliance's snapshot: {e}"
         elif m.get("type") == "reply" and m.get("id"):
             self.message = (f"{m.get('cmd')}: ok" if m.get("ok")
                             else f"{m.get('cmd')}: {m.get('error')}")
 
-    def show(self, snap: dict) -> None:
+    def show(self, snap: Snapshot) -> None:
         """Take a snapshot (from the socket, or from a test)."""
         self.snap = snap
         self.hist.add(snap)
 
-    def send(self, cmd: str, **args) -> None:
+    def send(self, command: Command) -> None:
         if self.writer is None:
-            self.message = f"{cmd}: not connected"
+            self.message = f"{command.cmd}: not connected"
             return
         self._id += 1
-        self.writer.write(pack({"cmd": cmd, "id": self._id, **args}))
+        self.writer.write(pack({**encode_command(command), "id": self._id}))
 
     # ---- drawing ----------------------------------------------------------------------
 
@@ -175,12 +188,12 @@ class BoomstateTui(App):
         s = self.snap
         state = ("● live" if self.connected else "○ offline") if self.socket_path else "—"
         top = Text.assemble(("boomstate ", "bold"), f"{state}  ")
-        if s and "replay" in s:
-            top.append(fmt.replay_line(s["replay"]) + f"  seq {s['seq']}  ", "bold magenta")
+        if s and s.replay is not None:
+            top.append(fmt.replay_line(s.replay) + f"  seq {s.seq}  ", "bold magenta")
         elif s:
-            top.append(f"{s['source']}  t {s['t_ns'] / 1e9:8.1f} s  seq {s['seq']}  ")
-            if not s["health"]["healthy"]:
-                top.append(f"unhealthy: {s['health']['reason']}  ", "bold red")
+            top.append(f"{s.source}  t {s.t_ns / 1e9:8.1f} s  seq {s.seq}  ")
+            if not s.health["healthy"]:
+                top.append(f"unhealthy: {s.health['reason']}  ", "bold red")
         top.append(self.message, "italic")
         self.query_one("#top", Static).update(top)
         if not s:
@@ -201,36 +214,36 @@ class BoomstateTui(App):
     def action_toggle(self, channel: str) -> None:
         if not self.snap:
             return
-        on = dict(self.snap["sensors"])
+        on = dict(self.snap.sensors)
         on[channel] = not on[channel]
-        self.send("set_sensors", sensors=[c for c, v in on.items() if v] or "none")
+        self.send(SetSensors(",".join(c for c, v in on.items() if v) or "none"))
 
     def action_observer(self, kind: str) -> None:
         if kind == "pf":
-            self.send("set_observer", observer="pf", particles=self.particles)
+            self.send(SetObserver("pf", particles=self.particles))
         else:
-            self.send("set_observer", observer="ukf")
+            self.send(SetObserver("ukf"))
 
     def action_particles(self, step: int) -> None:
         i = PARTICLES.index(self.particles) if self.particles in PARTICLES else 1
         self.particles = PARTICLES[min(max(i + step, 0), len(PARTICLES) - 1)]
-        if self.snap and self.snap["observer"]["observer"] == "pf":
+        if self.snap and self.snap.observer["observer"] == "pf":
             self.action_observer("pf")
         else:
             self.message = f"PF with {self.particles} particles on [p]"
 
     def action_record(self) -> None:
-        rec = (self.snap or {}).get("recording", {})
-        self.send("record", action="stop" if rec.get("recording") else "start")
+        recording = bool(self.snap and self.snap.recording.get("recording"))
+        self.send(Record("stop" if recording else "start"))
 
     def action_rotate(self) -> None:
-        self.send("record", action="rotate")
+        self.send(Record("rotate"))
 
     def action_reset(self) -> None:
-        self.send("reset")
+        self.send(Reset())
 
     def action_replay(self, action: str) -> None:
-        self.send("replay", action=action)
+        self.send(ReplayControl(action))
 
     def action_seek(self, seconds: int) -> None:
-        self.send("replay", action="seek_by", value=seconds)
+        self.send(ReplayControl("seek_by", float(seconds)))

@@ -8,6 +8,7 @@ import math
 from rich.table import Table
 from rich.text import Text
 
+from appliance.core.messages import Snapshot
 from tui.history import STATES, History
 
 LABEL = {"theta1": "θ1 rad", "omega1": "ω1 r/s", "theta2": "θ2 rad", "omega2": "ω2 r/s"}
@@ -22,20 +23,20 @@ def _f(v, fmt: str = "+.4f") -> str:
         format(v, fmt)
 
 
-def state_table(snap: dict, hist: History) -> Table:
+def state_table(snap: Snapshot, hist: History) -> Table:
     """Per state: measured (dim when that sensor is off: the hidden truth beside the virtual
     sensor), estimate, ±sigma, residual, RMSE against the measurement over the last 10 s."""
     t = Table(expand=True, box=None, pad_edge=False, header_style="bold")
     for name, just in (("state", "left"), ("meas", "right"), ("estimate", "right"),
                        ("±σ", "right"), ("resid", "right"), ("rmse10s", "right")):
         t.add_column(name, justify=just, no_wrap=True, overflow="crop")
-    on = snap.get("sensors", {})
+    on = snap.sensors
     for s in STATES:
         used = all(on.get(c, False) for c in CHANNEL[s])
-        m, e = snap["measured_state"].get(s), snap["state"].get(s)
+        m, e = snap.measured_state.get(s), snap.state.get(s)
         res = m - e if m is not None and e is not None else None
         meas = Text(_f(m), style="" if used else "dim")
-        t.add_row(LABEL[s] + ("" if used else "*"), meas, _f(e), _f(snap["sigma"].get(s),
+        t.add_row(LABEL[s] + ("" if used else "*"), meas, _f(e), _f(snap.sigma.get(s),
                   ".4f"), _f(res), _f(hist.rmse(s), ".4f"))
     t.caption = "* sensor off: the filter does not see it"
     t.caption_justify = "left"
@@ -107,7 +108,7 @@ def _line(canvas, styles, p, q, ch, style, scale):
             canvas[y][x], styles[y][x] = ch, style
 
 
-def crane(snap: dict, width: int, height: int) -> Text:
+def crane(snap: Snapshot | None, width: int, height: int) -> Text:
     """The crane in the boom plane: the estimated pose (█), the pose the cylinder sensors give
     (·, where both are measured), the ground."""
     width, height = max(width, 12), max(height, 4)
@@ -126,7 +127,7 @@ def crane(snap: dict, width: int, height: int) -> Text:
     if 0 <= gy < height:
         for x in range(width):
             canvas[gy][x], styles[gy][x] = "▁", "green"
-    pose = snap.get("pose") or {}
+    pose = (snap.pose if snap is not None else None) or {}
     for key, ch, style in (("measured", "·", "yellow"), ("estimate", "█", "bold cyan")):
         pts = pose.get(key)
         if not pts:
@@ -136,13 +137,13 @@ def crane(snap: dict, width: int, height: int) -> Text:
     return _to_text(canvas, styles)
 
 
-def timing(snap: dict) -> Text:
+def timing(snap: Snapshot) -> Text:
     """Two lines: compute time, latency, rates, misses, backlog and drops; then the observer
     and the recording."""
-    t, r, c = snap["timing"], snap["rates"], snap["counters"]
-    lp = snap["loop"]
+    t, r, c = snap.timing, snap.rates, snap.counters
+    lp = snap.loop
     drops = c["malformed"] + c["late"] + c["overflows"] + lp["bad_time"]
-    obs = snap["observer"]
+    obs = snap.observer
     name = "PF " + str(obs.get("particles")) if obs["observer"] == "pf" else "UKF"
     out = Text.assemble(
         ("compute ", "bold"), f"p50 {_f(t['compute_p50_us'], '.0f')} p99 "
@@ -151,12 +152,12 @@ def timing(snap: dict) -> Text:
         ("in ", "bold"), f"{r['input_rate_hz']:.0f} Hz  ",
         ("rtf ", "bold"), f"{r['realtime_factor']:.2f}  ",
         ("late ", "bold"), f"{t['deadline_misses']}\n",
-        ("backlog ", "bold"), f"{snap['backlog']} ",
+        ("backlog ", "bold"), f"{snap.backlog} ",
         ("drops ", "bold"), f"{drops} ",
         ("gaps ", "bold"), f"{c['gaps']} ",
         ("obs ", "bold"), f"{name} {obs.get('backend', '')} ",
         ("rec ", "bold"))
-    rec = snap["recording"]
+    rec = snap.recording
     if rec.get("recording"):
         name = (rec.get("file") or "").rsplit("/", 1)[-1]
         name = name.removeprefix("boomstate-").removesuffix(".mcap")
@@ -166,17 +167,17 @@ def timing(snap: dict) -> Text:
     return out
 
 
-def controls(snap: dict, pf_particles: int) -> Text:
+def controls(snap: Snapshot, pf_particles: int) -> Text:
     """The sensor toggles (■ on, □ off, ! stale) and the observer choice."""
     out = Text()
-    on = snap.get("sensors", {})
-    stale = set(snap.get("stale", []))
+    on = snap.sensors
+    stale = set(snap.stale)
     out.append("sensors ", "bold")
     for key, ch in SENSOR_KEYS:
         mark, style = ("■", "bold green") if on.get(ch) else ("□", "dim")
         out.append(f"[{key}]{ch} ", None)
         out.append(mark + (" !" if ch in stale else "") + "  ", style)
-    obs = snap["observer"]
+    obs = snap.observer
     out.append(" observer ", "bold")
     out.append("[u]UKF", "reverse" if obs["observer"] == "ukf" else None)
     out.append(" ")

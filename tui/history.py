@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from collections import deque
 
+from appliance.core.messages import Snapshot
+
 STATES = ("theta1", "omega1", "theta2", "omega2")
 WINDOW_S = 30.0
 RMSE_S = 10.0
@@ -22,14 +24,14 @@ class History:
         self.rows: deque = deque()
         self.last_seq = None
 
-    def add(self, snap: dict) -> None:
-        if snap.get("seq") == self.last_seq or not snap.get("started"):
+    def add(self, snap: Snapshot) -> None:
+        if snap.seq == self.last_seq or not snap.started:
             return
-        self.last_seq = snap.get("seq")
-        t = snap["t_ns"] / 1e9
+        self.last_seq = snap.seq
+        t = snap.t_ns / 1e9
         if self.rows and t < self.rows[-1][0]:
             self.rows.clear()  # the appliance restarted, or a new recording
-        est, sig, meas = snap["state"], snap["sigma"], snap["measured_state"]
+        est, sig, meas = snap.state, snap.sigma, snap.measured_state
         self.rows.append((t, tuple(_num(est[s]) for s in STATES),
                           tuple(_num(sig[s]) for s in STATES),
                           tuple(_num(meas[s]) for s in STATES)))

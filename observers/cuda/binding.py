@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from appliance.errors import ObserverError
+from appliance.core.errors import ObserverError
 
 BUILD = Path(__file__).resolve().parent / "build"
 CUDA_LIBRARY = BUILD / "libboomstate_pf.so"

@@ -1,1 +1,5 @@
-"""Pure numba kernels of the crane model: geometry, dynamics, measurement, derived outputs."""
+"""The filters' pure numba kernels: the UKF (``ukf``), the particle filter (``pf``, ``pf_run``),
+resampling (``resample``) and the counter-based generator (``philox``).
+
+May import: ``appliance.core`` and ``observers.model``.
+"""

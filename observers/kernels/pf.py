@@ -30,10 +30,7 @@ import math
 
 import numpy as np
 
-from observers.kernels import layout as L
-from observers.kernels.geometry import lift_angle, lift_length_cs, tilt_angle, tilt_length_cs
-from observers.kernels.jit import kernel, rare_kernel
-from observers.kernels.model import EULER, deriv_cs
+from appliance.core.jit import kernel, standalone_kernel
 from observers.kernels.philox import (
     STREAM_PRIOR,
     STREAM_PROCESS,
@@ -50,7 +47,9 @@ from observers.kernels.resample import (
     systematic_end,
     systematic_start,
 )
-from observers.kernels.ukf import CRANE, end_stops, observe, propagate
+from observers.model import layout as L
+from observers.model.dynamics import CRANE, EULER, deriv_cs, end_stops, observe, propagate
+from observers.model.geometry import lift_angle, lift_length_cs, tilt_angle, tilt_length_cs
 
 N = 4
 NG = 8
@@ -210,7 +209,7 @@ def weigh_block(model, b, X, G, lw, fs, ew, cs, blk, u, z, mask, dt, p, qsd, rin
     block_moments(b, X, lw, mx, fs, ew, cs, blk)
 
 
-@rare_kernel
+@standalone_kernel
 def recover_block(model, b, X, G, lw, fs, ew, cs, blk, z, mask, p, rinv, bnd, seed, step):
     """After a weight collapse: redraw each particle's measured states around the measurement
     (angles through the inverse geometry), keep the rest, and weigh afresh (uniform prior)."""
@@ -312,7 +311,7 @@ def gather_block(b, idx, X, G, Xn, Gn, lw, ew, blk):
         copy_particle(idx[j], j, X, G, Xn, Gn, lw, ew, blk, b)
 
 
-@rare_kernel
+@standalone_kernel
 def prior_block(model, b, X, G, lw, ew, blk, x0, sd0, p, bnd, seed):
     """Particles of block b drawn from N(x0, diag(sd0^2)), equal weights (step 0's stream)."""
     lo, hi = block_range(b, X.shape[0])

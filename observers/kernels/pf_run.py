@@ -11,16 +11,18 @@ states and geometry (resampling copies from one into the other; st[4] says which
 set), lw, ew, cs (N,), idx (N,) int64, blk (nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the
 last row holds the combined sums), wk (18,) scratch, st (5,) int64 = [step, resamples,
 recoveries, divergences, current buffer], fs (10,) = [lwc, last estimate (4), pending
-roughening jitter (4), 1 / the last total weight].
+roughening jitter (4), 1 / the last total weight]. They travel as one ``PfWork``; the model
+(its code, parameters, noise and bounds) as one ``PfModel``; the run's outputs as one
+``PfOutput`` (numba passes named tuples of arrays as they are).
 """
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
-from observers.kernels.jit import rare_kernel  # also sets numba's cache folder
-from observers.kernels.model import derived
+from appliance.core.jit import parallel_kernel, standalone_kernel
 from observers.kernels.pf import (
     B_E2,
     B_EX,
@@ -57,10 +59,10 @@ from observers.kernels.resample import (
     block_offsets,
     stratified_walk,
 )
-from observers.kernels.ukf import CRANE
+from observers.model.dynamics import CRANE, derived
 
 
-@rare_kernel
+@standalone_kernel
 def combine(blk, nb, c0, c1):
     """Row nb of blk = the sum over blocks of columns c0..c1-1, added in block order."""
     for c in range(c0, c1):
@@ -70,7 +72,7 @@ def combine(blk, nb, c0, c1):
         blk[nb, c] = acc
 
 
-@rare_kernel
+@standalone_kernel
 def scale_blocks(blk, nb):
     """Put every block's weights on the scale of the largest log weight L (returned): the
     block scales exp(m_b - L), and row nb = the scaled sums of e^2 and the moments."""
@@ -88,7 +90,7 @@ def scale_blocks(blk, nb):
     return mx
 
 
-@rare_kernel
+@standalone_kernel
 def innovation_nis(blk, nb, z, mask, rinv, wk, out_innov, k):
     """Innovation z - E[h] over the prior weights and NIS with S = Cov[h] + R (present
     channels); absent channels get NaN and drop out of S (identity rows, zero innovation)."""
@@ -133,7 +135,7 @@ def innovation_nis(blk, nb, z, mask, rinv, wk, out_innov, k):
     return nis
 
 
-@rare_kernel
+@standalone_kernel
 def write_estimate(blk, nb, total, fs, out_x, out_p, k):
     """Weighted mean and covariance from the shifted moments; False if not finite."""
     ok = total > 0.0
@@ -151,12 +153,55 @@ def write_estimate(blk, nb, total, fs, out_x, out_p, k):
     return ok
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def pf_run(model, XX, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, mask,
-           dt, p, qsd, rinv, bnd, method, seed, scheme, threshold, rough,
-           out_x, out_p, out_innov, out_nis, out_ess, out_derived, out_flags):
-    """Run k = z.shape[0] steps, the particle set in place (inputs and outputs as for
-    ukf_run, plus out_ess (k,)); scheme, threshold and rough as in the [pf] tuning."""
+class PfWork(NamedTuple):
+    """The particle filter's state and work arrays (see the module's docstring)."""
+
+    XX: np.ndarray
+    GG: np.ndarray
+    lw: np.ndarray
+    ew: np.ndarray
+    cs: np.ndarray
+    idx: np.ndarray
+    blk: np.ndarray
+    wk: np.ndarray
+    st: np.ndarray
+    fs: np.ndarray
+
+
+class PfModel(NamedTuple):
+    """What the filter knows of the crane: the model code (CRANE or LINEAR), its parameter
+    vector p, process noise sd per sqrt(s) qsd (4,), 1 / R's variances rinv (4,), the joint
+    bounds bnd (5,) and the integration method."""
+
+    model: int
+    p: np.ndarray
+    qsd: np.ndarray
+    rinv: np.ndarray
+    bnd: np.ndarray
+    method: int
+
+
+class PfOutput(NamedTuple):
+    """Per-step outputs of a run of k steps: x (k, 4), P (k, 4, 4), innovation (k, 4), NIS
+    (k,), effective sample size (k,), derived outputs (k, ND), flags (k,)."""
+
+    x: np.ndarray
+    P: np.ndarray
+    innovation: np.ndarray
+    nis: np.ndarray
+    ess: np.ndarray
+    derived: np.ndarray
+    flags: np.ndarray
+
+
+@parallel_kernel
+def pf_run(work, crane, u_hold, u_now, z, mask, dt, seed, scheme, threshold, rough, out):
+    """Run k = z.shape[0] steps, the particle set in place: work a PfWork, crane a PfModel,
+    inputs as for ukf_run, out a PfOutput; seed the run's (uint64); scheme, threshold and
+    rough as in the [pf] tuning."""
+    XX, GG, lw, ew, cs, idx, blk, wk, st, fs = work
+    model, p, qsd, rinv, bnd, method = crane
+    out_x, out_p, out_innov, out_nis, out_ess, out_derived, out_flags = out
     n = XX.shape[1]
     nb = block_count(n)
     for k in range(z.shape[0]):
@@ -229,7 +274,7 @@ def pf_run(model, XX, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, ma
         st[0] += 1
 
 
-@rare_kernel
+@standalone_kernel
 def combine_range(blk, nb, wk):
     """wk[0:4] = component minima, wk[4:8] = maxima over all blocks."""
     for a in range(4):
@@ -240,7 +285,7 @@ def combine_range(blk, nb, wk):
         wk[a], wk[4 + a] = lo, hi
 
 
-@rare_kernel
+@standalone_kernel
 def pf_prior(model, X, G, lw, ew, blk, x0, sd0, p, bnd, seed):
     """Draw the prior particle set (serial: once per start)."""
     for b in range(block_count(X.shape[0])):
@@ -249,7 +294,7 @@ def pf_prior(model, X, G, lw, ew, blk, x0, sd0, p, bnd, seed):
 
 
 
-@rare_kernel
+@standalone_kernel
 def resample_indices(scheme, w, seed, step, idx):
     """Parents of N offspring (idx, (N,)) for weights w (N,) under ``scheme``, by the particle
     filter's own resampling code: for systematic resampling it copies particle rows, so here

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from observers.kernels.jit import kernel
+from appliance.core.jit import kernel
 
 M0 = np.uint64(0xD2511F53)
 M1 = np.uint64(0xCD9E8D57)

@@ -19,7 +19,7 @@ into its range). Stratified (one uniform per point) and residual
 
 import math
 
-from observers.kernels.jit import kernel, rare_kernel
+from appliance.core.jit import kernel, standalone_kernel
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
 
 SYSTEMATIC, STRATIFIED, RESIDUAL = 0, 1, 2
@@ -39,7 +39,7 @@ def block_count(n):
     return (n + BLOCK - 1) // BLOCK
 
 
-@rare_kernel
+@standalone_kernel
 def block_offsets(blk, nb):
     """Exclusive prefix of the scaled block totals, in block order; returns the grand total."""
     acc = 0.0
@@ -63,7 +63,7 @@ def systematic_start(b, blk, total, u0, n):
     return 0 if b == 0 else min(n, max(0, int(math.ceil(blk[b, B_OFFSET] * n / total - u0))))
 
 
-@rare_kernel
+@standalone_kernel
 def stratified_walk(cs, ew, blk, total, seed, step, idx, residual):
     """Stratified resampling, or residual resampling (floor(N w) copies, stratified rest) when
     ``residual``; one serial pass over particles and points."""

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from appliance.demo_live import free_udp_port
-from appliance.framing import ControlClient
-from appliance.types import CHANNELS
-from drivers.twin import TwinSettings, TwinSource
-from drivers.udp_wire import encode
+from appliance.core.channels import CHANNELS
+from appliance.core.framing import ControlClient
+from appliance.replay.player import free_udp_port
+from drivers.twin.source import TwinSettings, TwinSource
+from drivers.udp.wire import encode
 
 
 class RunningAppliance:

@@ -2,10 +2,10 @@
 
 from pathlib import Path
 
-from appliance.bench_pf import bench_pf, format_pf
-from appliance.recording import read_recording
+from appliance.bench.pf import bench_pf, format_pf
+from appliance.core.channels import parse_sensor_set
+from appliance.recording.json_mcap import read_recording
 from observers.estimate import prepare
-from observers.ukf import parse_sensor_set
 
 REFERENCE = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
 

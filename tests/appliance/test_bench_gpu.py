@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from appliance import bench_gpu
-from appliance.recording import read_recording, write_recording
+from appliance.bench import gpu as bench_gpu
+from appliance.recording.json_mcap import read_recording, write_recording
 from observers.cuda import binding
 from tests.cuda_host import host_library
 

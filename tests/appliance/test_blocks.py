@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from appliance.blocks import (
+from appliance.recording.blocks import (
     ESTIMATE_COLUMNS,
     SAMPLE_COLUMNS,
     decode_block,

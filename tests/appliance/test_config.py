@@ -2,9 +2,9 @@
 
 import pytest
 
-from appliance.cli import main
+from appliance.cli.main import main
 from appliance.config import OPTIONS, load_config
-from appliance.errors import ConfigError
+from appliance.core.errors import ConfigError
 
 
 def write(tmp_path, text):
@@ -16,13 +16,13 @@ def write(tmp_path, text):
 def test_defaults_file_and_flags_in_that_order(tmp_path):
     f = write(tmp_path, '[loop]\nreorder_ms = 2\n[observer]\nkind = "pf"\n')
     cfg = load_config(f, {"observer.particles": 2048})
-    assert cfg["loop.reorder_ms"] == 2.0 and cfg["observer.kind"] == "pf"
-    assert cfg["observer.particles"] == 2048 and cfg["input.udp"] == "127.0.0.1:9870"
+    assert cfg.loop.reorder_ms == 2.0 and cfg.observer.kind == "pf"
+    assert cfg.observer.particles == 2048 and cfg.input.udp == "127.0.0.1:9870"
 
 
 def test_a_can_input_replaces_the_default_udp_one(tmp_path):
     cfg = load_config(None, {"input.can": "virtual:x"})
-    assert cfg["input.udp"] == "" and cfg["input.can"] == "virtual:x"
+    assert cfg.input.udp == "" and cfg.input.can == "virtual:x"
     with pytest.raises(ConfigError, match="both set"):
         load_config(write(tmp_path, '[input]\nudp = "1.2.3.4:5"\ncan = "virtual:x"\n'))
 

@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from appliance.estimates import ESTIMATE_SCHEMA, write_table_csv
-from appliance.types import ESTIMATE_DTYPE
+from appliance.core.channels import ESTIMATE_DTYPE
+from appliance.recording.estimates import ESTIMATE_SCHEMA, write_table_csv
 
 
 def read_back(path):
@@ -68,8 +68,8 @@ def test_run_csv_equals_the_table_csv_across_pieces(tmp_path, monkeypatch):
     the same bytes as the table of that run, wherever the pieces are cut."""
     from types import SimpleNamespace
 
-    from appliance import csv_splice
-    from appliance.estimates import estimate_table, write_run_csv
+    from appliance.recording import csv_splice
+    from appliance.recording.estimates import estimate_table, write_run_csv
 
     rng = np.random.default_rng(1)
     n = 1001

@@ -10,12 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import appliance.json_rows as jr
-from appliance import recording
-from appliance.recording import Recording, read_recording, write_recording
-from appliance.simulation import simulated_recording
-from appliance.types import SENSOR_DTYPE
-from drivers.twin import TwinSettings
+import appliance.recording.json_rows as jr
+from appliance.core.channels import SENSOR_DTYPE
+from appliance.recording import json_mcap as recording
+from appliance.recording.json_mcap import Recording, read_recording, write_recording
+from appliance.recording.simulation import simulated_recording
+from drivers.twin.source import TwinSettings
 
 
 def parse(text: str):

@@ -10,15 +10,15 @@ import msgpack
 import numpy as np
 import pytest
 
-from appliance.cli import main
-from appliance.files import load
-from appliance.live_recording import read_live_recording
-from appliance.types import CHANNELS
-from drivers.udp_wire import encode
+from appliance.cli.main import main
+from appliance.core.channels import CHANNELS, parse_sensor_set
+from appliance.recording.block_mcap import read_live_recording
+from appliance.recording.files import load
+from drivers.udp.wire import encode
 from observers.estimate import estimate
-from observers.params import load_params
+from observers.model.params import load_params
 from observers.tuning import load_tuning
-from observers.ukf import Ukf, parse_sensor_set
+from observers.ukf import Ukf
 from tests.appliance.live import RunningAppliance, send_paced, twin_samples
 
 

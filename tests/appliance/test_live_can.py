@@ -5,10 +5,10 @@ import time
 import numpy as np
 
 from appliance.config import load_config
-from appliance.framing import ControlClient
-from appliance.live_recording import read_live_recording
-from appliance.runtime import Appliance
-from drivers.can import can_sender
+from appliance.core.framing import ControlClient
+from appliance.live.runtime import Appliance
+from appliance.recording.block_mcap import read_live_recording
+from drivers.canbus.source import can_sender
 from tests.appliance.live import twin_samples
 
 

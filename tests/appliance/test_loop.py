@@ -6,16 +6,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from appliance.loop import BAD_TIME_RESTART, EstimationLoop, LoopSettings
-from appliance.recording import read_recording
-from appliance.ringbuffer import SampleRing
-from appliance.types import CHANNELS
+from appliance.core.channels import CHANNELS, parse_sensor_set
+from appliance.core.ring import SampleRing
+from appliance.live.loop import BAD_TIME_RESTART, EstimationLoop, LoopSettings
+from appliance.live.loop_commands import UseObserver, UseSensors
+from appliance.recording.json_mcap import read_recording
 from drivers.base import new_counters
 from observers.estimate import estimate
-from observers.params import load_params
+from observers.model.params import load_params
 from observers.pf import ParticleFilter
 from observers.tuning import load_pf_tuning, load_tuning
-from observers.ukf import Ukf, parse_sensor_set
+from observers.ukf import Ukf
 
 REF = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
 
@@ -152,8 +153,8 @@ def test_commands_change_the_mask_and_the_observer_from_the_current_estimate(sen
     loop.poll()
     x, P = loop.observer.x.copy(), loop.observer.P.copy()
     pf = ParticleFilter(load_params(), load_pf_tuning(), 512, 1)
-    loop.commands.put(("sensors", parse_sensor_set("all")))
-    loop.commands.put(("observer", pf, {"observer": "pf", "particles": 512}))
+    loop.commands.put(UseSensors(parse_sensor_set("all")))
+    loop.commands.put(UseObserver(pf, {"observer": "pf", "particles": 512}))
     loop.poll()
     assert loop.mask.all() and loop.observer is pf
     np.testing.assert_allclose(pf.X.mean(axis=0), x, atol=5 * np.sqrt(np.diag(P)).max())
@@ -211,8 +212,8 @@ def test_runs_of_samples_step_as_one_sample_at_a_time(sensors, observer):
         loop, ring, events = make_loop(make(), max_gap_s=0.5, sensor_timeout_ms=100)
         step_run = loop._step_run
         loop._step_run = lambda k, m, f=step_run, p=per_poll: runs.append((p, m)) or f(k, m)
-        loop.schedule = [(1000, ("sensors", parse_sensor_set("all"))),
-                         (1100, ("sensors", parse_sensor_set("gyro1,s2")))]
+        loop.schedule = [(1000, UseSensors(parse_sensor_set("all"))),
+                         (1100, UseSensors(parse_sensor_set("gyro1,s2")))]
         feed(loop, ring, s, per_poll)
         results.append((estimates(events), [p for k, p in events if k == "event"],
                         dict(loop.stats), loop.calls))

@@ -4,9 +4,9 @@ import time
 
 import numpy as np
 
-from appliance.blocks import SAMPLE_COLUMNS, Block
-from appliance.live_recording import as_recording, read_live_recording
-from appliance.recorder import Recorder
+from appliance.recording.block_mcap import as_recording, read_live_recording
+from appliance.recording.blocks import SAMPLE_COLUMNS, Block
+from appliance.recording.recorder import Recorder
 
 
 def sample_block(k0, n=100):

@@ -6,12 +6,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from appliance.errors import RecordingError
-from appliance.files import load, save
-from appliance.recording import Recording, read_recording, write_recording
-from appliance.simulation import simulated_recording
-from appliance.summary import summarise
-from drivers.twin import TwinSettings
+from appliance.core.errors import RecordingError
+from appliance.recording.files import load, save
+from appliance.recording.json_mcap import Recording, read_recording, write_recording
+from appliance.recording.simulation import simulated_recording
+from appliance.recording.summary import summarise
+from drivers.twin.source import TwinSettings
 
 FIXTURES_OK = [HealthCheck.function_scoped_fixture]
 REFERENCE = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"

@@ -9,10 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from appliance.cli import main
-from appliance.live_recording import read_live_recording
-from appliance.replay import ReplayOptions, compare, replay
-from drivers.udp_wire import encode
+from appliance.cli.main import main
+from appliance.recording.block_mcap import read_live_recording
+from appliance.replay.session import ReplayOptions, compare, replay
+from drivers.udp.wire import encode
 from tests.appliance.live import RunningAppliance, twin_samples
 from tests.cuda_host import host_library
 

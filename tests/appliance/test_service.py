@@ -15,13 +15,13 @@ from pathlib import Path
 
 import pytest
 
-from appliance.cli import main
+from appliance.cli.main import main
 from appliance.config import OPTIONS, load_config
-from appliance.framing import ControlClient
-from appliance.live_recording import read_live_recording
-from appliance.logs import JournalFormatter, RateLimitedCounterLog, under_journal
-from appliance.runtime import Appliance
-from appliance.sdnotify import Notifier
+from appliance.core.framing import ControlClient
+from appliance.live.logs import JournalFormatter, RateLimitedCounterLog, under_journal
+from appliance.live.runtime import Appliance
+from appliance.live.sdnotify import Notifier
+from appliance.recording.block_mcap import read_live_recording
 from tests.appliance.live import free_udp_port, send_paced, twin_samples
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -213,7 +213,7 @@ def test_the_shipped_config_is_valid_and_names_every_option(capsys):
     doc = tomllib.loads(path.read_text())
     assert {(s, k) for s, t in doc.items() for k in t} == {(o[0], o[1]) for o in OPTIONS}
     cfg = load_config(path)
-    assert cfg["control.socket"] == "/run/boomstate/control.sock"
+    assert cfg.control.socket == "/run/boomstate/control.sock"
     for section, key, _t, default, *_ in OPTIONS:  # documented defaults, bar the paths
         if (section, key) not in {("control", "socket"), ("record", "dir")}:
             want = tuple(default) if isinstance(default, list) else default

@@ -6,12 +6,12 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from appliance.ringbuffer import SampleRing
+from appliance.core.ring import SampleRing
 from drivers.base import new_counters
-from drivers.can import CycleAssembler
-from drivers.can_layout import load_layout
-from drivers.udp import UdpSource
-from drivers.udp_wire import encode
+from drivers.canbus.layout import load_layout
+from drivers.canbus.source import CycleAssembler
+from drivers.udp.source import UdpSource
+from drivers.udp.wire import encode
 
 LAYOUT = load_layout()
 VALS = [1.0, 1.5, 0.1, -0.2, 9e6, 3e6, 3e6, 4e6]

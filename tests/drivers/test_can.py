@@ -10,15 +10,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from appliance.errors import ConfigError
-from appliance.ringbuffer import SampleRing
-from appliance.types import CHANNELS
+from appliance.core.channels import CHANNELS
+from appliance.core.errors import ConfigError
+from appliance.core.ring import SampleRing
 from drivers.base import new_counters
-from drivers.can import CanSource, CycleAssembler, can_sender
-from drivers.can_layout import load_layout
+from drivers.canbus.layout import load_layout
+from drivers.canbus.source import CanSource, CycleAssembler, can_sender
 from tests.files import edited_copy
 
-DBC = __import__("pathlib").Path(__file__).resolve().parents[2] / "drivers" / "crane.dbc"
+DBC = __import__("pathlib").Path(__file__).resolve().parents[2] / "drivers" / "canbus" / "crane.dbc"
 LAYOUT = load_layout()
 DB = cantools.database.load_file(str(DBC))
 
@@ -152,7 +152,7 @@ def test_the_source_reads_the_virtual_bus_and_the_sender_writes_it():
 
 
 def test_a_bus_that_cannot_open_is_a_driver_error():
-    from appliance.errors import DriverError
+    from appliance.core.errors import DriverError
 
     with pytest.raises(DriverError, match="cannot open"):
         CanSource(SampleRing(16), "socketcan", "no-such-can9")

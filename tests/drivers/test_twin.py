@@ -3,13 +3,13 @@ import math
 import numpy as np
 import pytest
 
-from appliance.errors import ConfigError
-from appliance.types import CHANNELS
-from drivers.twin import TwinSettings, TwinSource, initial_state, plant_vector, simulate
-from drivers.twin_plant import plant_deriv, plant_run, stribeck_friction
-from drivers.work_cycle import work_cycle_commands
-from observers.kernels import layout as L
-from observers.kernels.geometry import lift_length, tilt_length
+from appliance.core.channels import CHANNELS
+from appliance.core.errors import ConfigError
+from drivers.twin.plant import plant_deriv, plant_run, stribeck_friction
+from drivers.twin.source import TwinSettings, TwinSource, initial_state, plant_vector, simulate
+from drivers.twin.work_cycle import work_cycle_commands
+from observers.model import layout as L
+from observers.model.geometry import lift_length, tilt_length
 from tests.reference import kinetic_energy
 
 START = (math.radians(15.0), math.radians(-100.0))

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from appliance.types import CHANNELS
-from drivers.udp_wire import MAX_BATCH, MAX_DATAGRAM, WireError, decode, encode
+from appliance.core.channels import CHANNELS
+from drivers.udp.wire import MAX_BATCH, MAX_DATAGRAM, WireError, decode, encode
 
 T = np.zeros(MAX_BATCH, np.int64)
 V = np.zeros((MAX_BATCH, len(CHANNELS)))

@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from appliance.recording import read_recording
+from appliance.core.channels import parse_sensor_set
+from appliance.recording.json_mcap import read_recording
 from observers.cuda import binding
 from observers.estimate import prepare
 from observers.pf import ParticleFilter
 from observers.tuning import load_pf_tuning
-from observers.ukf import parse_sensor_set
 
 REFERENCE = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
 

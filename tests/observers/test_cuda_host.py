@@ -10,17 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from appliance.errors import ConfigError, ObserverError
-from appliance.recording import read_recording
+from appliance.core.channels import parse_sensor_set
+from appliance.core.errors import ConfigError, ObserverError
+from appliance.recording.json_mcap import read_recording
 from observers.cuda import binding
 from observers.estimate import prepare
-from observers.kernels import layout as L
-from observers.kernels.geometry import lift_angle, lift_length, tilt_angle, tilt_length
-from observers.kernels.model import EULER, HEUN, RK4, deriv, derived, step
 from observers.kernels.philox import draw, normal, philox4x32
+from observers.model import layout as L
+from observers.model.dynamics import EULER, HEUN, RK4, deriv, derived, step
+from observers.model.geometry import lift_angle, lift_length, tilt_angle, tilt_length
 from observers.pf import ParticleFilter
 from observers.tuning import load_pf_tuning
-from observers.ukf import parse_sensor_set
 from tests.cuda_host import host_library
 
 ROOT = Path(__file__).resolve().parents[2]

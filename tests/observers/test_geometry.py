@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from observers.kernels import geometry as g
-from observers.kernels import layout as L
+from observers.model import geometry as g
+from observers.model import layout as L
 from tests.reference import fourbar_points, rot
 
 LIFT_RANGE = np.radians(np.linspace(-24.3, 91.5, 2001))

@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from observers.kernels import layout as L
-from observers.kernels import model as m
-from observers.kernels.geometry import lift_length, tilt_length
+from observers.model import dynamics as m
+from observers.model import layout as L
+from observers.model.geometry import lift_length, tilt_length
 from tests.reference import kinetic_energy, potential_energy
 
 START = (math.radians(15.0), math.radians(-100.0))

@@ -3,12 +3,12 @@ from pathlib import Path
 
 import pytest
 
-from appliance.errors import ConfigError
-from observers.kernels import layout as L
-from observers.params import load_params
+from appliance.core.errors import ConfigError
+from observers.model import layout as L
+from observers.model.params import load_params
 from tests.files import edited_copy
 
-SHIPPED = Path(__file__).resolve().parents[2] / "observers" / "patu655.toml"
+SHIPPED = Path(__file__).resolve().parents[2] / "observers" / "model" / "patu655.toml"
 
 
 def edited(tmp_path, old, new):

@@ -8,17 +8,18 @@ import numpy as np
 import pytest
 from scipy.special import ndtri
 
-from appliance.errors import ConfigError
-from appliance.recording import read_recording
+from appliance.core.channels import parse_sensor_set
+from appliance.core.errors import ConfigError
+from appliance.recording.json_mcap import read_recording
 from observers.estimate import prepare, rmse
 from observers.kernels import pf as K
 from observers.kernels.pf_run import resample_indices
 from observers.kernels.philox import normal, philox4x32
 from observers.kernels.resample import RESIDUAL, STRATIFIED, SYSTEMATIC
-from observers.kernels.ukf import LINEAR
+from observers.model.dynamics import LINEAR
 from observers.pf import ParticleFilter
 from observers.tuning import load_pf_tuning, load_tuning
-from observers.ukf import Ukf, parse_sensor_set
+from observers.ukf import Ukf
 from tests.files import edited_copy
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -2,7 +2,7 @@ from pathlib import Path
 
 import pytest
 
-from appliance.errors import ConfigError
+from appliance.core.errors import ConfigError
 from observers.tuning import load_tuning
 from tests.files import edited_copy
 

@@ -6,13 +6,15 @@ import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from scipy.stats import chi2
 
-from appliance.recording import read_recording
+from appliance.core.channels import format_sensor_set, parse_sensor_set
+from appliance.recording.json_mcap import read_recording
 from observers.estimate import estimate, prepare, rmse
-from observers.kernels import layout as L
-from observers.kernels import model as m
 from observers.kernels import ukf as K
+from observers.kernels import ukf_work as W
+from observers.model import dynamics as m
+from observers.model import layout as L
 from observers.tuning import UkfTuning, load_tuning
-from observers.ukf import Ukf, format_sensor_set, parse_sensor_set
+from observers.ukf import Ukf
 from tests.reference import ukf_step_numpy
 
 REFERENCE = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
@@ -27,7 +29,7 @@ def weights(alpha, beta=2.0, kappa=0.0, n=4):
 
 
 def work():
-    return np.zeros((3, K.NSIG, 4)), np.zeros((6, 4, 4)), np.zeros((K.NV, 4)), np.zeros((1, 4))
+    return np.zeros((3, K.NSIG, 4)), np.zeros((6, 4, 4)), np.zeros((W.NV, 4)), np.zeros((1, 4))
 
 
 def random_case(rng):
@@ -71,7 +73,7 @@ def test_equals_filterpy(p, alpha, tol, method):
         m.measure(truth, p, z)
         z += rng.normal(0, np.sqrt(np.diag(R)))
         mask = rng.random(4) < 0.6
-        flags, _ = K.ukf_step(K.CRANE, x, P, u, z, mask, dt, p, Q, R, w, BOUNDS, method, sig,
+        flags, _ = K.ukf_step(m.CRANE, x, P, u, z, mask, dt, p, Q, R, w, BOUNDS, method, sig,
                               mats, vecs, innov, 0)
         assert flags & K.FLAG_DIVERGED == 0
         fp.predict(u=u)
@@ -102,7 +104,7 @@ def test_sensor_set_changing_every_step_equals_rebuilt_h(p):
     for k in range(16 * 20):
         mask = np.array([(k >> b) & 1 for b in range(4)], dtype=bool)  # every set, in turn
         z = h(x0) + rng.normal(0, 1e-3, 4)
-        K.ukf_step(K.CRANE, x, P, u, z, mask, dt, p, Q, R, weights(alpha), BOUNDS, m.EULER,
+        K.ukf_step(m.CRANE, x, P, u, z, mask, dt, p, Q, R, weights(alpha), BOUNDS, m.EULER,
                    sig, mats, vecs, innov, 0)
         xr, Pr = ukf_step_numpy(f, h, xr, Pr, Q * dt, R, z, mask, alpha, 2.0, 0.0)
         assert np.abs(x - xr).max() < 1e-10 * np.abs(xr).max()
@@ -125,7 +127,7 @@ def test_linear_model_equals_kalman_filter():
         u = rng.normal(size=4)
         z = rng.normal(size=4)
         mask = rng.random(4) < 0.7
-        _, nis = K.ukf_step(K.LINEAR, x, P, u, z, mask, 1.0, p_lin, Q, R, weights(0.7), BOUNDS,
+        _, nis = K.ukf_step(m.LINEAR, x, P, u, z, mask, 1.0, p_lin, Q, R, weights(0.7), BOUNDS,
                             0, sig, mats, vecs, innov, 0)
         xk = A @ xk + B @ u
         Pk = A @ Pk @ A.T + Q
@@ -284,7 +286,7 @@ def sigma_points_case(rng, dst):
     _, _, x, P = random_case(rng)
     sig, mats, vecs, _ = work()
     mats[K.MS] = P
-    assert K._chol(mats, K.MS, K.ML, 4)
+    assert W._chol(mats, W.MS, W.ML, 4)
     K._sigma_points(x, mats, sig, dst, 1.7)
     return x, sig, mats, vecs
 
@@ -299,7 +301,7 @@ def test_shared_geometry_predict_equals_stepping_each_point(p):
         K.centre_geometry(x, p, vecs)
         K._predict_euler_shared(u, 1e-3, p, BOUNDS, sig, mats, 1.7, vecs)
         for s in range(K.NSIG):
-            one = K.end_stops(*K.propagate(K.CRANE, *sig[K.SX, s], u, 1e-3, p, m.EULER), BOUNDS)
+            one = m.end_stops(*m.propagate(m.CRANE, *sig[K.SX, s], u, 1e-3, p, m.EULER), BOUNDS)
             np.testing.assert_allclose(sig[K.SXF, s], one, rtol=1e-14, atol=1e-14)
 
 
@@ -312,7 +314,7 @@ def test_shared_geometry_measurements_equal_h_of_each_point(p):
         K._observe_crane(x, mats, sig, vecs, present.size, 1.7, p)
         for s in range(K.NSIG):
             for a, c in enumerate(present):
-                want = K.observe(K.CRANE, *sig[K.SXF, s], c, p)
+                want = m.observe(m.CRANE, *sig[K.SXF, s], c, p)
                 assert abs(sig[K.SZ, s, a] - want) <= 1e-15 * abs(want) + 1e-15, (s, c)
 
 

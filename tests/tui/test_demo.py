@@ -6,7 +6,7 @@ import subprocess
 import sys
 import time
 
-from appliance.live_recording import read_live_recording
+from appliance.recording.block_mcap import read_live_recording
 
 
 def tmux(*args, check=True) -> subprocess.CompletedProcess:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from appliance.framing import ControlClient
+from appliance.core.framing import ControlClient
 from tests.appliance.live import RunningAppliance
 from tui.app import BoomstateTui
 
@@ -51,29 +51,29 @@ def test_keys_steer_the_appliance_and_the_screen_follows(fed_appliance):
 async def steer(fed_appliance):
     tui = BoomstateTui(fed_appliance.sock_path)
     async with tui.run_test(size=(100, 30)) as pilot:
-        await wait_until(pilot, lambda: tui.snap is not None and tui.snap["started"])
-        seq0, x0 = tui.snap["seq"], tui.snap["state"]["theta2"]
-        await wait_until(pilot, lambda: tui.snap["seq"] > seq0 + 200)
-        assert tui.snap["state"]["theta2"] != x0  # live values that change
+        await wait_until(pilot, lambda: tui.snap is not None and tui.snap.started)
+        seq0, x0 = tui.snap.seq, tui.snap.state["theta2"]
+        await wait_until(pilot, lambda: tui.snap.seq > seq0 + 200)
+        assert tui.snap.state["theta2"] != x0  # live values that change
         assert tui.connected and "live" in str(tui.query_one("#top").render())
 
         await pilot.press("1")  # s1 on
-        await wait_until(pilot, lambda: tui.snap["sensors"]["s1"])
+        await wait_until(pilot, lambda: tui.snap.sensors["s1"])
         assert mask(fed_appliance)["sensors"] == {"s1": True, "s2": True, "gyro1": True,
                                                   "gyro2": False}
         await pilot.pause(0.2)
         assert "[1]s1 ■" in str(tui.query_one("#controls").render())
 
         await pilot.press("minus", "p")  # the particle filter with 256 particles
-        await wait_until(pilot, lambda: tui.snap["observer"]["observer"] == "pf")
-        assert tui.snap["observer"]["particles"] == 256
+        await wait_until(pilot, lambda: tui.snap.observer["observer"] == "pf")
+        assert tui.snap.observer["particles"] == 256
         await pilot.press("u")
-        await wait_until(pilot, lambda: tui.snap["observer"]["observer"] == "ukf")
+        await wait_until(pilot, lambda: tui.snap.observer["observer"] == "ukf")
 
         await pilot.press("r")  # recording off, then on again into a new file
-        await wait_until(pilot, lambda: not tui.snap["recording"]["recording"])
+        await wait_until(pilot, lambda: not tui.snap.recording["recording"])
         await pilot.press("r")
-        await wait_until(pilot, lambda: tui.snap["recording"]["recording"])
+        await wait_until(pilot, lambda: tui.snap.recording["recording"])
         await pilot.press("q")
     assert not tui.is_running
 
@@ -107,8 +107,8 @@ async def restart(tmp_path):
         try:
             await wait_until(pilot, lambda: tui.connected and tui.reconnects >= 1, 60)
             assert "again" in tui.message
-            up = tui.snap["uptime_s"]
-            await wait_until(pilot, lambda: tui.snap["uptime_s"] != up)  # the new one's
+            up = tui.snap.uptime_s
+            await wait_until(pilot, lambda: tui.snap.uptime_s != up)  # the new one's
         finally:
             assert second.stop() == 0
         await pilot.press("q")
@@ -120,8 +120,9 @@ def test_replay_mode_pauses_steps_changes_speed_and_seeks(tmp_path):
 
 async def replay_mode(tmp_path):
     from appliance.config import load_config
-    from appliance.replay import ReplayOptions, recorded_frames, simulated_as_live
-    from appliance.runtime import Appliance
+    from appliance.live.loop_commands import ReplaySeek
+    from appliance.live.runtime import Appliance
+    from appliance.replay.session import ReplayOptions, recorded_frames, simulated_as_live
     from drivers.replay import ReplaySource, SampleFeeder
 
     rec = simulated_as_live(ROOT / "recordings" / "cycle-40s.mcap")
@@ -133,7 +134,7 @@ async def replay_mode(tmp_path):
         dec = SampleFeeder(ring)
         return ReplaySource(frames, lambda now, f: dec.handle(now, f[1], f[2], f[3]),
                             dec.counters, "cycle",
-                            on_seek=lambda: holder["app"].loop.command(("seek",)),
+                            on_seek=lambda: holder["app"].loop.command(ReplaySeek()),
                             tracker_owner=dec)
 
     sock = str(tmp_path / "c.sock")
@@ -144,24 +145,24 @@ async def replay_mode(tmp_path):
     try:
         tui = BoomstateTui(sock)
         async with tui.run_test(size=(100, 30)) as pilot:
-            await wait_until(pilot, lambda: tui.snap is not None and tui.snap["started"])
+            await wait_until(pilot, lambda: tui.snap is not None and tui.snap.started)
             assert "REPLAY ▶" in str(tui.query_one("#top").render())
             await pilot.press("space")
-            await wait_until(pilot, lambda: tui.snap["replay"]["paused"])
+            await wait_until(pilot, lambda: tui.snap.replay["paused"])
             await pilot.pause(0.3)
-            seq = tui.snap["seq"]
+            seq = tui.snap.seq
             await pilot.pause(0.3)
-            assert tui.snap["seq"] == seq  # paused: nothing moves
+            assert tui.snap.seq == seq  # paused: nothing moves
             await pilot.press("full_stop", "full_stop", "full_stop")
-            await wait_until(pilot, lambda: tui.snap["seq"] == seq + 3)  # three frames on
+            await wait_until(pilot, lambda: tui.snap.seq == seq + 3)  # three frames on
             await pilot.press("right_square_bracket")
-            await wait_until(pilot, lambda: tui.snap["replay"]["speed"] == 2.0)
-            pos = tui.snap["replay"]["position_s"]
+            await wait_until(pilot, lambda: tui.snap.replay["speed"] == 2.0)
+            pos = tui.snap.replay["position_s"]
             await pilot.press("right")
-            await wait_until(pilot, lambda: tui.snap["replay"]["position_s"] >= pos + 4.9)
+            await wait_until(pilot, lambda: tui.snap.replay["position_s"] >= pos + 4.9)
             await pilot.press("space")  # play on from there: the filter restarted at the seek
-            await wait_until(pilot, lambda: tui.snap["seq"] > seq + 5000)
-            assert tui.snap["started"] and not tui.snap["replay"]["paused"]
+            await wait_until(pilot, lambda: tui.snap.seq > seq + 5000)
+            assert tui.snap.started and not tui.snap.replay["paused"]
             await pilot.press("q")
     finally:
         app.stop()

@@ -1,5 +1,6 @@
 """The screen from fixed data: the pure formatting, and SVG snapshots at 80x24 and 120x40."""
 
+import dataclasses
 import math
 
 from rich.console import Console
@@ -32,7 +33,7 @@ def test_history_keeps_half_a_minute_and_the_rmse_of_the_last_ten_seconds():
     assert math.isclose(h.rmse("theta1"), 0.05, rel_tol=1e-9)  # the offset built in
     assert math.isclose(h.rmse("theta2"), 0.001, rel_tol=1e-6)
     assert math.isnan(h.rmse("omega2"))  # never measured
-    h.add(snapshots(1)[0] | {"t_ns": 0, "seq": 1})  # time went back: a new run
+    h.add(dataclasses.replace(snapshots(1)[0], t_ns=0, seq=1))  # time went back: a new run
     assert len(h.rows) == 1
 
 
@@ -57,7 +58,8 @@ def test_the_crane_is_drawn_above_the_ground_in_its_pose():
     pic = fmt.crane(SNAPSHOT, 24, 7).plain.splitlines()
     assert len(pic) == 7 and all(len(r) == 24 for r in pic)
     assert any("▁" in r for r in pic) and sum(r.count("█") for r in pic) > 10
-    empty = fmt.crane({"pose": {"estimate": None, "measured": None}}, 24, 7).plain
+    empty = fmt.crane(dataclasses.replace(SNAPSHOT, pose={"estimate": None, "measured": None}),
+                      24, 7).plain
     assert "█" not in empty
 
 

@@ -1,0 +1,190 @@
+"""``boomstate bench --live``: the twin in real time into a running appliance, then the figures.
+
+UDP: `boomstate run` in its own process, the twin played to it over loopback by this one; the
+appliance's CPU time comes from /proc. CAN: python-can's virtual bus lives inside one process,
+so the appliance runs here and the twin plays from a thread whose own CPU time is taken off
+the process's. Latency (receipt to estimate) and deadline misses
+come from the recording, which holds every step's latency.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tty
+from pathlib import Path
+
+import numpy as np
+
+from appliance.core.framing import ControlClient
+from appliance.recording.block_mcap import read_live_recording
+from appliance.replay.player import Player, free_udp_port, udp_sender
+from drivers.twin.source import TwinSettings
+
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_s(stat_path: str) -> float:
+    fields = Path(stat_path).read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICK  # utime + stime
+
+
+def _settle(client: ControlClient, expect: int, timeout: float = 10.0) -> dict:
+    t0 = time.monotonic()
+    while True:
+        snap = client.request("snapshot")["snapshot"]
+        if snap["loop"]["processed"] >= expect or time.monotonic() - t0 > timeout:
+            return snap
+        time.sleep(0.05)
+
+
+def _report(path: str, observer: str, duration_s: float, sent: int, snap: dict, cpu_s: float,
+            rec_dir: Path) -> dict:
+    files = sorted(rec_dir.glob("*.mcap"))
+    rec = read_live_recording(files[-1])
+    lat = rec.estimates["latency_us"].astype(np.float64)
+    size = sum(f.stat().st_size for f in files)
+    c = snap["counters"]
+    # what the source accepted (into the ring, or turned away by a full ring), less what the
+    # loop dropped on purpose (late, bad time), is what must have been estimated
+    arrived = snap["ring_pushed"] + snap["ring_overflows"]
+    dropped = c["late"] + snap["loop"]["bad_time"] + snap["loop"]["waiting"]
+    return {
+        "path": path, "observer": observer, "duration_s": duration_s, "sent": sent,
+        "arrived": arrived, "estimated": len(rec.estimates["seq"]),
+        "lost_in_appliance": arrived - dropped - len(rec.estimates["seq"]),
+        "latency_p50_us": float(np.percentile(lat, 50)),
+        "latency_p99_us": float(np.percentile(lat, 99)),
+        "latency_max_us": float(lat.max()),
+        "deadline_misses": int(np.count_nonzero(lat > 1000)),
+        "compute_p50_us": snap["timing"]["compute_p50_us"],
+        "compute_p99_us": snap["timing"]["compute_p99_us"],
+        "cpu_percent_of_one_core": 100.0 * cpu_s / duration_s,
+        "recording_mb_per_min": size / 1e6 / (duration_s / 60.0),
+        "counters": c,
+    }
+
+
+def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: int = 1024,
+                   batch: int = 1) -> dict:
+    with tempfile.TemporaryDirectory(prefix="boomstate-bench-") as tmp:
+        port = free_udp_port()
+        sock, rec_dir = f"{tmp}/control.sock", Path(tmp) / "rec"
+        cmd = [sys.executable, "-m", "appliance.cli", "run", "--udp", f"127.0.0.1:{port}",
+               "--socket", sock, "--record", str(rec_dir), "--observer", observer,
+               "--sensors", "gyro1,s2"]
+        if observer == "pf":
+            cmd += ["--particles", str(particles)]
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            client = ControlClient.when_up(sock, proc)
+            send, close, _ = udp_sender(f"127.0.0.1:{port}", single_float=True)
+            player = Player(TwinSettings(), send, batch)
+            cpu0 = _cpu_s(f"/proc/{proc.pid}/stat")
+            player.play(duration_s)
+            close()
+            snap = _settle(client, player.sent * batch)
+            cpu = _cpu_s(f"/proc/{proc.pid}/stat") - cpu0
+            client.close()
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(30)
+        return _report("udp", observer, duration_s, player.sent * batch, snap, cpu, rec_dir)
+
+
+def bench_live_can(duration_s: float = 60.0, observer: str = "ukf", particles: int = 1024,
+                   bus: str = "virtual") -> dict:
+    """CAN on python-can's virtual bus, or ``bus="slcan"``: an slcan adapter emulated on a
+    pseudo-terminal (the twin writes the adapter's ASCII frames; python-can's slcan interface
+    reads them from the terminal, as from a USB-serial adapter)."""
+    from appliance.config import load_config
+    from appliance.live.runtime import Appliance
+    from drivers.canbus.source import can_sender
+
+    pty_fds = None
+    if bus == "slcan":
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        pty_fds = (master, slave)
+        where = f"slcan:{os.ttyname(slave)}"
+    else:
+        where = "virtual:boomstate-bench"
+    with tempfile.TemporaryDirectory(prefix="boomstate-bench-") as tmp:
+        sock, rec_dir = f"{tmp}/control.sock", Path(tmp) / "rec"
+        over = {"input.can": where, "control.socket": sock,
+                "record.dir": str(rec_dir), "observer.kind": observer,
+                "observer.sensors": "gyro1,s2"}
+        if observer == "pf":
+            over["observer.particles"] = particles
+        app = Appliance(load_config(None, over))
+        if pty_fds is None:
+            send, close, _ = can_sender(where, 1000.0)
+        else:
+            send, close = slcan_adapter(pty_fds)
+        player = Player(TwinSettings(), send, 1)
+        sender_cpu = []
+
+        def play():
+            t0 = time.thread_time()
+            player.play(duration_s)
+            sender_cpu.append(time.thread_time() - t0)
+
+        app.start()
+        try:
+            client = ControlClient.when_up(sock)
+            t = threading.Thread(target=play, name="twin")
+            cpu0 = _cpu_s("/proc/self/stat")
+            t.start()
+            t.join()
+            cpu = _cpu_s("/proc/self/stat") - cpu0 - sender_cpu[0]
+            snap = _settle(client, player.sent)
+            client.close()
+        finally:
+            app.stop()
+            close()
+        return _report(f"can/{bus}", observer, duration_s, player.sent, snap, cpu, rec_dir)
+
+
+def slcan_adapter(fds: tuple[int, int]):
+    """(send, close) writing one cycle's frames as an slcan adapter would ("tIIILDD..\\r")."""
+    from drivers.canbus.layout import load_layout
+
+    layout = load_layout()
+    ids = sorted(layout.frames)
+    master = fds[0]
+    os.set_blocking(master, False)
+
+    def send(seq: int, t_ns: np.ndarray, values: np.ndarray) -> None:
+        out = []
+        for k in range(len(t_ns)):
+            for fid in ids:
+                data = layout.encode(fid, (seq + k) & 0xFF, values[k])
+                out.append(f"t{fid:03X}{len(data)}{data.hex().upper()}\r")
+        try:
+            os.write(master, "".join(out).encode())
+        except BlockingIOError:
+            pass  # the terminal's buffer is full: frames lost, as on an overrun adapter
+        try:
+            os.read(master, 4096)  # whatever the interface wrote to its adapter
+        except BlockingIOError:
+            pass
+
+    def close() -> None:
+        for fd in fds:
+            os.close(fd)
+
+    return send, close
+
+
+def format_live(r: dict) -> str:
+    return (f"  {r['path']:10s} {r['observer']:3s}: {r['estimated']} of {r['arrived']} arrived "
+            f"samples estimated ({r['lost_in_appliance']} lost inside), latency p50 "
+            f"{r['latency_p50_us']:.0f} us, p99 {r['latency_p99_us']:.0f} us, max "
+            f"{r['latency_max_us']:.0f} us, {r['deadline_misses']} over 1 ms; compute p50 "
+            f"{r['compute_p50_us']:.1f} us; CPU {r['cpu_percent_of_one_core']:.1f}% of a core; "
+            f"recording {r['recording_mb_per_min']:.2f} MB/min")

@@ -1,0 +1,143 @@
+"""``boomstate bench``: our UKF against filterpy's on the same model, noise and data.
+
+Medians over repeats (min and max beside them): the machine is shared and timings wander.
+filterpy runs on a prefix of the recording (it is slow); its cost per step does not depend on
+which steps, as every step does the same work.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from appliance.bench.pf import bench_pf, format_pf
+from appliance.bench.stats import stats, time_live
+from appliance.core.channels import parse_sensor_set
+from appliance.offline import run_estimate
+from appliance.recording.json_mcap import read_recording
+from observers.estimate import prepare
+from observers.model.dynamics import measure, step_scalar
+from observers.model.params import load_params
+from observers.tuning import load_tuning
+from observers.ukf import Ukf
+
+REFERENCE = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: int = 7,
+              filterpy_steps: int = 2000, pf: bool = True) -> dict:
+    """Time the whole-run call, the per-sample call and filterpy (and the particle filter);
+    returns the report."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    rec = read_recording(recording)
+    params, tuning = load_params(), load_tuning()
+    mask = parse_sensor_set(sensors)
+    u_hold, u_now, z, present, dt = prepare(rec.sensors, mask)
+    n = z.shape[0]
+    ukf = Ukf(params, tuning)
+    ukf.start(z[0], present[0], u_now[0])
+    ukf.run(u_hold[:10], u_now[:10], z[:10], present[:10], dt[:10])  # load the kernels
+    ukf.step(u_hold[1], z[1], present[1], dt[1])
+
+    whole = []
+    for _ in range(repeats):
+        ukf.start(z[0], present[0], u_now[0])
+        t = time.perf_counter()
+        ukf.run(u_hold, u_now, z, present, dt)
+        whole.append(time.perf_counter() - t)
+
+    live = time_live(ukf, (u_hold, u_now, z, present, dt), n, max(3, repeats // 2))
+
+    p, method = ukf.p, ukf.method
+
+    def fx(x, dt, u):
+        return np.array(step_scalar(x[0], x[1], x[2], x[3], u[0], u[1], u[2], u[3], dt, p,
+                                    method))
+
+    zbuf = np.empty(4)
+
+    def hx(x):
+        measure(x, p, zbuf)
+        return zbuf[mask].copy()
+
+    m = min(filterpy_steps, n)
+    fp_times = []
+    for _ in range(max(3, repeats // 2)):
+        fp = UnscentedKalmanFilter(4, int(mask.sum()), 1e-3, hx, fx,
+                                   MerweScaledSigmaPoints(4, tuning.alpha, tuning.beta,
+                                                          tuning.kappa))
+        ukf.start(z[0], present[0], u_now[0])
+        fp.x, fp.P = ukf.x.copy(), ukf.P.copy()
+        R = ukf.R[np.ix_(mask, mask)]
+        t = time.perf_counter()
+        for k in range(1, m):
+            fp.Q = ukf.Q * dt[k]
+            fp.predict(dt=dt[k], u=u_hold[k])
+            if present[k][mask].all():
+                fp.update(z[k][mask], R=R)
+        fp_times.append((time.perf_counter() - t) * (n - 1) / (m - 1))
+
+    with tempfile.TemporaryDirectory() as d:
+        totals = [run_estimate(recording, sensors, Path(d) / "e.csv")
+                  for _ in range(max(3, repeats // 2))]
+    whole_s, live_s, fp_s = stats(whole, n), stats(live, n), stats(fp_times, n)
+    pf_rows = bench_pf((u_hold, u_now, z, present, dt), rec.truth, max(3, repeats // 2 + 1)) \
+        if pf else {}
+    return {
+        "recording": str(recording), "steps": n, "sensors": sensors,
+        "ukf_us_per_step": whole_s["median"], "ukf_live_us_per_step": live_s["median"],
+        "filterpy_us_per_step": fp_s["median"],
+        "speedup_vs_filterpy": fp_s["median"] / whole_s["median"],
+        "ukf_stats": whole_s, "ukf_live_stats": live_s, "filterpy_stats": fp_s,
+        "filterpy_steps_timed": m,
+        "estimate_total_s": float(np.median([t["total_s"] for t in totals])),
+        "estimate_split_s": {k: float(np.median([t[k] for t in totals]))
+                             for k in ("read_s", "calc_s", "write_s")},
+        "machine": {"cpu": _cpu_model(), "cores": os.cpu_count(),
+                    "python": platform.python_version(), "numpy": np.__version__,
+                    "numba": __import__("numba").__version__,
+                    "filterpy": __import__("filterpy").__version__},
+        "integrator": tuning.integrator,
+        **pf_rows,
+    }
+
+
+def format_bench(r: dict) -> str:
+    def row(name, s):
+        return (f"  {name:<34} {s['median']:10.2f} us/step   (min {s['min']:.2f}, max "
+                f"{s['max']:.2f}, {s['repeats']} repeats)")
+
+    m = r["machine"]
+    split = r["estimate_split_s"]
+    return "\n".join([
+        f"boomstate bench on {r['recording']} ({r['steps']} steps, sensors {r['sensors']}, "
+        f"{r['integrator']} step)",
+        f"  machine: {m['cpu']}, {m['cores']} cores; Python {m['python']}, numpy "
+        f"{m['numpy']}, numba {m['numba']}, filterpy {m['filterpy']}",
+        "",
+        row("UKF, whole-run call", r["ukf_stats"]),
+        row("UKF, per-sample call (live path)", r["ukf_live_stats"]),
+        row(f"filterpy UKF ({r['filterpy_steps_timed']} steps)", r["filterpy_stats"]),
+        f"  {'speed-up over filterpy':<34} {r['speedup_vs_filterpy']:10.0f}x",
+        "",
+        f"  estimate -> CSV, total            {r['estimate_total_s']:10.3f} s   (read "
+        f"{split['read_s']:.3f}, calc {split['calc_s']:.3f}, write {split['write_s']:.3f})",
+        "  the paper: 2.2 us per step (86 ms for 39,992 steps), estimate total 0.654 s",
+        *(format_pf(r) if "pf_scaling" in r else []),
+    ])

@@ -1,0 +1,75 @@
+"""``boomstate bench``: the observers against filterpy, the live appliance, the GPU check."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from appliance.cli.args import count, positive
+
+
+def cmd_bench(a: argparse.Namespace) -> int:
+    if a.live:
+        return _bench_live(a)
+    if a.gpu:
+        from appliance.bench.gpu import bench_gpu, format_gpu
+        from appliance.bench.ukf import REFERENCE
+
+        r = bench_gpu(a.recording or REFERENCE, a.sensors, build=not a.no_build)
+        print(json.dumps(r, indent=2) if a.json else format_gpu(r))
+        return 0 if r["parity"]["ok"] else 1
+    from appliance.bench.ukf import REFERENCE, bench_ukf, format_bench
+
+    r = bench_ukf(a.recording or REFERENCE, a.sensors, a.repeats, pf=not a.no_pf)
+    print(json.dumps(r, indent=2) if a.json else format_bench(r))
+    return 0
+
+
+def _bench_live(a: argparse.Namespace) -> int:
+    from appliance.bench.live import bench_live_can, bench_live_udp, format_live
+
+    runs = [("udp", "ukf"), ("can", "ukf"), ("slcan", "ukf"), ("udp", "pf")] \
+        if a.path == "all" else [(a.path, a.observer)]
+    results = []
+    print(f"boomstate bench --live: the twin at 1 kHz into the appliance, {a.duration:g} s each, "
+          "recording on", file=sys.stderr)
+    for path, observer in runs:
+        r = (bench_live_udp(a.duration, observer, a.particles, a.batch) if path == "udp"
+             else bench_live_can(a.duration, observer, a.particles,
+                                 "virtual" if path == "can" else "slcan"))
+        results.append(r)
+        if not a.json:
+            print(format_live(r), flush=True)
+    if a.json:
+        print(json.dumps(results, indent=2))
+    return 0
+
+
+def register(sub) -> None:
+    sp = sub.add_parser("bench", help="time the observers, against filterpy")
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.add_argument("--recording", type=Path, help="default: recordings/cycle-40s.mcap")
+    sp.add_argument("--sensors", default="gyro1,s2")
+    sp.add_argument("--repeats", type=int, default=7, choices=range(1, 1001),
+                    metavar="N", help="repeats per timing (default 7)")
+    sp.add_argument("--no-pf", action="store_true", help="leave out the particle filter rows")
+    sp.add_argument("--live", action="store_true",
+                    help="the live appliance: twin -> UDP/CAN -> appliance, with recording")
+    sp.add_argument("--gpu", action="store_true",
+                    help="the device check of the CUDA particle filter: build, parity with "
+                         "the CPU filter, timings (needs nvcc and an NVIDIA GPU)")
+    sp.add_argument("--no-build", action="store_true",
+                    help="--gpu: use the library as built (no make)")
+    sp.add_argument("--path", choices=["all", "udp", "can", "slcan"], default="all",
+                    help="--live: which runs (default all: UDP, CAN on the virtual bus and on "
+                         "slcan over a pseudo-terminal with the UKF, UDP with the PF)")
+    sp.add_argument("--observer", choices=["ukf", "pf"], default="ukf",
+                    help="--live with --path udp|can: the observer")
+    sp.add_argument("--particles", type=count, default=1024, help="--live: PF particles")
+    sp.add_argument("--batch", type=int, default=1, choices=range(1, 65), metavar="K",
+                    help="--live: samples per datagram")
+    sp.add_argument("--duration", type=positive, default=60.0,
+                    help="--live: seconds per run (default 60)")
+    sp.set_defaults(func=cmd_bench)

@@ -1,0 +1,114 @@
+"""`boomstate demo`: the digital twin, the appliance and the terminal UI in one command.
+
+The appliance and the twin run as their own processes (as on a real crane: the service, the
+sensors, and an operator's terminal), the UI in this one; quitting the UI stops the others.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from appliance import __version__
+from appliance.cli.args import twin_args, twin_settings
+from appliance.core.errors import BoomstateError
+from appliance.core.framing import ControlClient
+from appliance.replay.player import free_udp_port
+
+
+def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:
+    if proc is None or proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = "ukf") -> int:
+    from tui.app import BoomstateTui
+
+    d = directory or Path(tempfile.mkdtemp(prefix="boomstate-demo-"))
+    d.mkdir(parents=True, exist_ok=True)
+    port, sock = free_udp_port(), str(d / "control.sock")
+    log = (d / "appliance.log").open("w")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    py = [sys.executable, "-m", "appliance.cli"]
+    appliance = twin = None
+    try:
+        print(f"boomstate demo: starting the appliance (recording into {d / 'recordings'}; "
+              "the first start compiles the kernels, a minute or two) ...", flush=True)
+        appliance = subprocess.Popen(
+            py + ["run", "--udp", f"127.0.0.1:{port}", "--socket", sock, "--record",
+                  str(d / "recordings"), "--sensors", sensors, "--observer", observer],
+            stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        try:
+            ControlClient.when_up(sock, appliance, timeout=600).close()
+        except (ConnectionError, TimeoutError) as e:
+            raise BoomstateError(f"{e}: see {d / 'appliance.log'}") from None
+        twin = subprocess.Popen(py + ["sim", "--udp", f"127.0.0.1:{port}", "--duration", "1e6"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                                start_new_session=True)
+        BoomstateTui(sock).run()
+    finally:
+        _stop(twin)
+        _stop(appliance)
+        log.close()
+    print(f"boomstate demo: stopped; the recording is in {d / 'recordings'}")
+    return 0
+
+
+def cmd_demo(a: argparse.Namespace) -> int:
+    if a.report:
+        return _demo_report(a)
+    from appliance.cli.demo import run_demo
+
+    return run_demo(Path(a.dir) if a.dir else None, a.sensors, a.observer)
+
+
+def _demo_report(a: argparse.Namespace) -> int:
+    """The batch demo: simulate the cycle, record it, estimate it, report (no terminal UI)."""
+    from appliance.cli.demo_report import demo_report
+    from appliance.cli.estimate import format_report
+    from appliance.offline import run_estimate
+    from appliance.recording.files import save
+    from appliance.recording.simulation import simulated_recording
+    from observers.model.params import load_params
+
+    out_dir = Path(a.dir) if a.dir else Path(tempfile.mkdtemp(prefix="boomstate-demo-"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "demo.mcap"
+    params = load_params()
+    print(f"boomstate {__version__}: simulating the 40 s work cycle on the digital twin ...")
+    t0 = time.perf_counter()
+    rec = simulated_recording(twin_settings(a), params)
+    save(path, rec)
+    print(f"  simulated and recorded in {time.perf_counter() - t0:.2f} s: {path}\n")
+    print(demo_report(rec, params))
+    for sensors, label in (("gyro1,s2", "the paper's hard set: main boom rate and jib cylinder "
+                                        "measured; main boom angle and jib rate estimated"),
+                           ("all", "all four channels")):
+        out = out_dir / f"estimate-{sensors.replace(',', '-')}.csv"
+        print(f"\nEstimating with the UKF, {label} ...")
+        print(format_report(str(path), run_estimate(path, sensors, out)))
+        print(f"  estimates written to {out}")
+    return 0
+
+
+def register(sub) -> None:
+    sp = sub.add_parser("demo", help="the twin, the appliance and the terminal UI, together")
+    twin_args(sp)
+    sp.add_argument("--dir", help="where to keep the recording (default: a temporary folder)")
+    sp.add_argument("--sensors", default="gyro1,s2", help="measured channels at the start")
+    sp.add_argument("--observer", choices=["ukf", "pf"], default="ukf")
+    sp.add_argument("--report", action="store_true",
+                    help="no UI: simulate the cycle, record, estimate and report")
+    sp.set_defaults(func=cmd_demo)

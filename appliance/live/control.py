@@ -1,0 +1,208 @@
+"""The control socket: a Unix stream socket speaking length-prefixed msgpack
+(appliance.core.framing; the messages: appliance.core.messages).
+
+Clients send commands, maps with ``cmd`` and an optional ``id``; every command gets one reply
+``{"type": "reply", "id": ..., "cmd": ..., "ok": bool, "error": str?, ...}``. ``subscribe``
+starts a stream of ``{"type": "snapshot", ...}`` maps at the asked rate (at most
+``max_hz``). The handler (the runtime) builds snapshots and carries out commands; the server
+only moves frames, on its own thread, so a slow or broken client never reaches the loop.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import selectors
+import socket
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from appliance.core.errors import DriverError
+from appliance.core.framing import FrameError, FrameReader, pack
+from appliance.core.messages import Snapshot
+
+log = logging.getLogger("boomstate.control")
+
+MAX_PENDING = 1 << 18  # a client this far behind misses snapshots until it catches up
+
+
+class _Client:
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        self.reader = FrameReader()
+        self.out = bytearray()
+        self.period_ns = 0  # 0: not subscribed
+        self.due_ns = 0
+
+
+class ControlServer:
+    """Serves ``path``; ``snapshot()`` -> Snapshot, ``command(msg)`` -> dict of reply fields (may
+    raise ValueError with a message for the client)."""
+
+    def __init__(self, path: str | Path, snapshot: Callable[[], Snapshot],
+                 command: Callable[[dict], dict], max_hz: float = 40.0):
+        self.path = str(path)
+        self.snapshot, self.command = snapshot, command
+        self.min_period_ns = int(1e9 / max_hz)
+        self.clients: dict[int, _Client] = {}
+        self.dropped_snapshots = 0
+        self.sock = self._bind()
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(self.sock, selectors.EVENT_READ)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="control", daemon=True)
+
+    def _bind(self) -> socket.socket:
+        p = Path(self.path)
+        if p.exists() or p.is_symlink():
+            probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                probe.connect(self.path)
+            except OSError:
+                p.unlink()  # a stale socket from a process that is gone
+            else:
+                raise DriverError(f"control socket {self.path} is in use by a running appliance")
+            finally:
+                probe.close()
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            s.bind(self.path)
+            os.chmod(self.path, 0o660)  # the owner and its group (the TUI's users) may attach
+            s.listen(8)
+        except OSError as e:
+            s.close()
+            raise DriverError(f"control socket {self.path}: {e.strerror}") from e
+        s.setblocking(False)
+        return s
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        for c in list(self.clients.values()):
+            self._drop(c)
+        self.sel.close()
+        self.sock.close()
+        try:
+            os.unlink(self.path)
+        except OSError:
+            pass
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            now = time.monotonic_ns()
+            due = [c.due_ns for c in self.clients.values() if c.period_ns]
+            timeout = min(max((min(due) - now) / 1e9, 0.0), 0.1) if due else 0.1
+            for key, mask in self.sel.select(timeout):
+                if key.fileobj is self.sock:
+                    self._accept()
+                    continue
+                c = self.clients.get(key.fd)
+                if c is None:
+                    continue
+                if mask & selectors.EVENT_READ:
+                    self._read(c)
+                if mask & selectors.EVENT_WRITE and c.sock.fileno() in self.clients:
+                    self._write(c)
+            self._publish()
+
+    def _accept(self) -> None:
+        try:
+            s, _ = self.sock.accept()
+        except OSError:
+            return
+        s.setblocking(False)
+        c = _Client(s)
+        self.clients[s.fileno()] = c
+        self.sel.register(s, selectors.EVENT_READ)
+
+    def _drop(self, c: _Client) -> None:
+        fd = c.sock.fileno()
+        self.clients.pop(fd, None)
+        try:
+            self.sel.unregister(c.sock)
+        except (KeyError, ValueError):
+            pass
+        c.sock.close()
+
+    def _read(self, c: _Client) -> None:
+        try:
+            data = c.sock.recv(1 << 16)
+        except OSError as e:
+            if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+                return
+            data = b""
+        if not data:
+            self._drop(c)
+            return
+        try:
+            msgs = c.reader.feed(data)
+        except FrameError as e:
+            self._queue(c, {"type": "error", "error": str(e)})
+            self._write(c)
+            self._drop(c)
+            return
+        for m in msgs:
+            self._queue(c, self._answer(c, m))
+
+    def _answer(self, c: _Client, m: dict) -> dict:
+        cmd = m.get("cmd")
+        reply = {"type": "reply", "id": m.get("id"), "cmd": cmd}
+        try:
+            if cmd == "subscribe":
+                hz = m.get("rate_hz", 20.0)
+                if type(hz) not in (int, float) or not hz > 0:
+                    raise ValueError("rate_hz must be a number > 0")
+                c.period_ns = max(int(1e9 / hz), self.min_period_ns)
+                c.due_ns = time.monotonic_ns()
+                return {**reply, "ok": True, "rate_hz": 1e9 / c.period_ns}
+            if cmd == "unsubscribe":
+                c.period_ns = 0
+                return {**reply, "ok": True}
+            if cmd == "snapshot":
+                return {**reply, "ok": True, "snapshot": self.snapshot().to_wire()}
+            return {**reply, "ok": True, **self.command(m)}
+        except (ValueError, TypeError, KeyError) as e:
+            return {**reply, "ok": False, "error": str(e)}
+
+    def _publish(self) -> None:
+        now = time.monotonic_ns()
+        due = [c for c in self.clients.values() if c.period_ns and c.due_ns <= now]
+        if not due:
+            return
+        frame = pack(self.snapshot().to_wire())
+        for c in due:
+            c.due_ns = max(c.due_ns + c.period_ns, now)
+            if len(c.out) > MAX_PENDING:
+                self.dropped_snapshots += 1
+                continue
+            c.out += frame
+            self._write(c)
+
+    def _queue(self, c: _Client, msg: dict) -> None:
+        c.out += pack(msg)
+        self._write(c)
+
+    def _write(self, c: _Client) -> None:
+        if not c.out:
+            return
+        try:
+            n = c.sock.send(c.out)
+        except BlockingIOError:
+            n = 0
+        except OSError:
+            self._drop(c)
+            return
+        del c.out[:n]
+        try:
+            self.sel.modify(c.sock, selectors.EVENT_READ | (selectors.EVENT_WRITE if c.out
+                                                              else 0))
+        except (KeyError, ValueError):
+            pass

@@ -1,0 +1,254 @@
+"""The running appliance: wiring, start order, snapshots, commands and a clean stop.
+
+Start order: recorder, observer (compiled and warmed up), estimation loop, control socket,
+estimate output, and the source last, so the first datagram finds everything in place. Stop
+order is the reverse: the source stops first, the loop steps what is in the ring and hands on
+its blocks, and the recorder finishes the file.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import math
+import sys
+import threading
+import time
+
+from appliance.config import Config
+from appliance.core.channels import (
+    CHANNELS,
+    MEASUREMENT_CHANNELS,
+    PRESSURE_CHANNELS,
+    STATE_NAMES,
+    format_sensor_set,
+    parse_sensor_set,
+)
+from appliance.core.errors import BoomstateError
+from appliance.core.messages import (
+    Record,
+    ReplayControl,
+    Reset,
+    SetObserver,
+    SetSensors,
+    Snapshot,
+    Status,
+    decode_command,
+    encode_command,
+)
+from appliance.core.ring import SampleRing
+from appliance.live.control import ControlServer
+from appliance.live.loop import EstimationLoop, LoopSettings
+from appliance.live.loop_commands import RestartFilter, UseObserver, UseSensors
+from appliance.live.output import EstimateSender, derived_outputs, pose_points
+from appliance.live.sdnotify import Notifier
+from appliance.live.service import BadInputLog, Watchdog, status_line
+from appliance.live.sources import make_source
+from appliance.recording.recorder import Recorder
+from drivers.udp.source import parse_address
+from observers.factory import make_observer, warm_up
+from observers.model.geometry import lift_angle, tilt_angle
+from observers.model.params import load_params
+
+log = logging.getLogger("boomstate")
+
+
+def _path(text: str):
+    return text or None
+
+
+class Appliance:
+    """Everything `boomstate run` runs, built from one Config."""
+
+    def __init__(self, cfg: Config, notifier: Notifier | None = None, source_factory=None):
+        """``source_factory(ring)``: a source other than the configured one (a replay)."""
+        self.cfg = cfg
+        self.notifier = notifier or Notifier({})
+        self.params_path = _path(cfg.observer.params)
+        self.tuning_path = _path(cfg.observer.tuning)
+        self.p = load_params(self.params_path).vector()
+        self.ring = SampleRing(cfg.input.ring)
+        self.recorder = None
+        if cfg.record.dir:
+            self.recorder = Recorder(cfg.record.dir, {"config": cfg.as_metadata()},
+                                     rotate_s=cfg.record.rotate_minutes * 60,
+                                     rotate_bytes=cfg.record.rotate_mb * 1e6,
+                                     flush_s=cfg.record.flush_s, fsync=cfg.record.fsync)
+        self.observer = self.build_observer(cfg.observer.kind, cfg.observer.particles,
+                                            cfg.observer.seed, cfg.observer.backend)
+        self.source = (source_factory(self.ring) if source_factory
+                       else make_source(cfg, self.ring, self.recorder))
+        settings = LoopSettings.from_config(cfg)
+        self.sender = None
+        if cfg.output.udp:
+            host, port = parse_address(cfg.output.udp)
+            self.sender = EstimateSender(host, port, self.p, cfg.output.rate_hz)
+        self.watchdog = Watchdog(self.notifier, cfg.input.rate_hz,
+                                 cfg.watchdog.require_input_s, cfg.watchdog.max_backlog_ms)
+        self.loop = EstimationLoop(self.ring, self.source.counters, self.observer,
+                                   parse_sensor_set(cfg.observer.sensors), settings,
+                                   sink=self.recorder.put if self.recorder else None,
+                                   on_estimate=self.sender,
+                                   pump=self.source if self.source.pumped else None,
+                                   watchdog=self.watchdog)
+        self.bad_input = BadInputLog(self.source)
+        self.control = ControlServer(cfg.control.socket, self.snapshot, self.command,
+                                     cfg.control.max_snapshot_hz)
+        self.started_ns = time.monotonic_ns()
+        self.rates = {"input_rate_hz": 0.0, "estimate_rate_hz": 0.0, "realtime_factor": 0.0}
+        self._last = (time.monotonic_ns(), 0, 0, 0)
+        self.stopping = threading.Event()
+
+    def build_observer(self, kind: str, particles=None, seed=None, backend=None):
+        if kind == "ukf":
+            particles = seed = backend = None
+        obs = make_observer(kind, self.params_path, self.tuning_path, particles, seed, backend)
+        warm_up(obs)
+        return obs
+
+    # ---- life cycle -------------------------------------------------------------------
+
+    def start(self) -> None:
+        sys.setswitchinterval(2e-4)  # a waiting loop thread gets the GIL within 0.2 ms
+        # everything built so far (numba, the observer, the model) lives as long as the
+        # process: keep it out of the collector, whose full passes would otherwise walk
+        # hundreds of thousands of objects and stall the loop for milliseconds
+        gc.collect()
+        gc.freeze()
+        if self.recorder:
+            self.recorder.start(recording=self.cfg.record.enabled)
+            self.event({"event": "start", "observer": self.observer.describe(),
+                        "sensors": self.cfg.observer.sensors})
+        self.loop.start()
+        self.control.start()
+        if self.loop.pump is None:
+            self.source.start()  # a source the loop does not read itself has its own thread
+        # sockets bound, kernels loaded and warmed up, the loop waiting: a sample sent now is
+        # estimated
+        self.notifier.notify("READY=1", f"STATUS=waiting for samples on {self.source.name}")
+        log.info("ready: %s -> %s, sensors %s, control socket %s", self.source.name,
+                 self.observer.describe()["observer"], self.cfg.observer.sensors,
+                 self.cfg.control.socket)
+
+    def stop(self) -> None:
+        self.notifier.notify("STOPPING=1")
+        self.stopping.set()
+        self.source.close()
+        self.loop.stop()
+        self.control.close()
+        if self.sender:
+            self.sender.close()
+        if self.recorder:
+            self.event({"event": "stop"})
+            self.recorder.stop()
+        log.info("stopped after %d samples", self.loop.stats["processed"])
+
+    def run(self, stop: threading.Event) -> None:
+        """Housekeeping once a second until ``stop`` is set: rates and diagnostics."""
+        while not stop.wait(1.0):
+            self.housekeeping()
+
+    def housekeeping(self) -> dict:
+        now = time.monotonic_ns()
+        t0, s0, e0, st0 = self._last
+        samples, steps = self.source.counters["samples"], self.loop.stats["processed"]
+        span = max(now - t0, 1)
+        sensor_span = self.loop.t_ns - st0 if st0 else 0
+        self.rates = {"input_rate_hz": (samples - s0) * 1e9 / span,
+                      "estimate_rate_hz": (steps - e0) * 1e9 / span,
+                      "realtime_factor": sensor_span / span}
+        self._last = (now, samples, steps, self.loop.t_ns)
+        d = self.diagnostics()
+        if self.recorder:
+            self.recorder.diagnostics(d)
+        self.bad_input.update(now / 1e9)
+        self.notifier.notify(f"STATUS={status_line(self)}")
+        if not self.watchdog.healthy:
+            log.warning("not healthy: %s", self.watchdog.reason)
+        return d
+
+    def event(self, e: dict) -> None:
+        if self.recorder:
+            self.recorder.put("event", e)
+
+    # ---- what clients see -------------------------------------------------------------
+
+    def diagnostics(self) -> dict:
+        return {"rates": self.rates, "timing": self.loop.times.summary(),
+                "counters": dict(self.source.counters), "loop": dict(self.loop.stats),
+                "backlog": len(self.ring) + len(self.loop.heap),
+                "ring_pushed": self.ring.head, "ring_overflows": self.ring.overflows}
+
+    def snapshot(self) -> Snapshot:
+        lp = self.loop
+        z, u = lp.z.copy(), lp.u.copy()
+        x = lp.x.copy()
+        th1 = float(lift_angle(z[0], self.p)) if math.isfinite(z[0]) else math.nan
+        th2 = float(tilt_angle(z[1], self.p)) if math.isfinite(z[1]) else math.nan
+        om2 = z[3] - z[2] if math.isfinite(z[2]) and math.isfinite(z[3]) else math.nan
+        d = self.diagnostics()
+        return Snapshot(
+            wall_ns=time.time_ns(), uptime_s=(time.monotonic_ns() - self.started_ns) / 1e9,
+            t_ns=lp.t_ns, seq=lp.seq, started=lp.started,
+            state=_by_name(STATE_NAMES, x), sigma=_by_name(STATE_NAMES, lp.sigma),
+            nis=_float(lp.nis), flags=lp.flags,
+            measured=_by_name(MEASUREMENT_CHANNELS, z),
+            measured_state=_by_name(STATE_NAMES, [th1, z[2], th2, om2]),
+            pressures=_by_name(PRESSURE_CHANNELS, u),
+            derived={k: _float(v) for k, v in derived_outputs(x, u, self.p).items()},
+            pose={"estimate": pose_points(float(x[0]), float(x[2]), self.p),
+                  "measured": pose_points(th1, th2, self.p)},
+            sensors={c: bool(b) for c, b in zip(MEASUREMENT_CHANNELS, lp.mask, strict=True)},
+            stale=[c for c, s in zip(CHANNELS, lp.stale, strict=True) if s],
+            observer=lp.observer.describe(), observer_health=lp.observer.counters(),
+            source=self.source.name, **d,
+            recording=(self.recorder.state() if self.recorder
+                       else {"recording": False, "configured": False}),
+            health={"healthy": self.watchdog.healthy, "reason": self.watchdog.reason,
+                    "watchdog_pings": self.watchdog.pings},
+            replay=self.source.state())
+
+    def command(self, m: dict) -> dict:
+        """A control-socket command map (appliance.core.messages; README, "Control socket"):
+        decoded, recorded as an event, carried out; returns the reply's fields. Raises
+        ValueError for a bad command, before anything is recorded or changed."""
+        c = decode_command(m)
+        self.event({"event": "command", **encode_command(c)})
+        match c:
+            case SetSensors(sensors=text):
+                try:
+                    mask = parse_sensor_set(text)
+                except BoomstateError as e:  # an unknown channel
+                    raise ValueError(str(e)) from None
+                self.loop.command(UseSensors(mask))
+                return {"sensors": format_sensor_set(mask)}
+            case SetObserver():
+                try:
+                    obs = self.build_observer(c.observer, c.particles, c.seed, c.backend)
+                except BoomstateError as e:  # a bad particle count, seed or backend
+                    raise ValueError(str(e)) from None
+                desc = obs.describe()
+                self.loop.command(UseObserver(obs, desc))
+                return desc
+            case Reset():
+                self.loop.command(RestartFilter())
+                return {}
+            case Record(action=action):
+                if self.recorder is None:
+                    raise ValueError("recording is not configured: start with --record DIR")
+                self.recorder.command(action)
+                return {"action": action}
+            case ReplayControl(action=action, value=value):
+                return self.source.control(action, value)
+            case Status():
+                return {"counters": dict(self.source.counters), "loop": dict(self.loop.stats)}
+        raise ValueError(f"unknown command {m.get('cmd')!r}")
+
+
+def _float(v) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _by_name(names: tuple[str, ...], a) -> dict[str, float | None]:
+    return {n: _float(v) for n, v in zip(names, a, strict=True)}

@@ -1,0 +1,95 @@
+"""Offline estimation: a recording file in, one whole-run observer call, an estimate file out
+(``boomstate estimate``, and the benchmark that times it), with the timing split of the paper:
+reading, calculations, writing."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from appliance.core.channels import STATE_NAMES, format_sensor_set, parse_sensor_set
+from appliance.core.errors import RecordingError
+from appliance.recording.estimates import (
+    ESTIMATE_SCHEMA,
+    ESTIMATE_TOPIC,
+    estimate_table,
+    write_run_csv,
+)
+from appliance.recording.files import load
+from appliance.recording.files import warm_up as warm_up_files
+from appliance.recording.json_mcap import Recording, write_recording
+from observers.estimate import estimate, rmse
+from observers.factory import make_observer, warm_up
+
+
+def run_estimate(input_path: Path, sensors: str, out: Path | None,
+                 params_path: Path | None = None, tuning_path: Path | None = None,
+                 observer: str = "ukf", particles: int | None = None, seed: int | None = None,
+                 backend: str | None = None) -> dict:
+    """Estimate over a recording; returns the report (times in s, RMSE per state)."""
+    mask = parse_sensor_set(sensors)
+    if out is not None and out.suffix.lower() not in (".csv", ".mcap"):
+        raise RecordingError(f"{out}: unknown output type '{out.suffix}' (use .csv or .mcap)")
+    obs = make_observer(observer, params_path, tuning_path, particles, seed, backend)
+    t0 = time.perf_counter()
+    warm_up(obs)
+    warm_up_files()
+    t1 = time.perf_counter()
+    rec = load(input_path)
+    t2 = time.perf_counter()
+    run = estimate(obs, rec.sensors, mask)
+    t3 = time.perf_counter()
+    if out is not None:
+        if out.suffix.lower() == ".csv":
+            write_run_csv(out, rec.sensors["t_ns"], run)
+        else:
+            table = estimate_table(rec.sensors["t_ns"], run)
+            tuning = {k: repr(v) for k, v in obs.tuning.__dict__.items()}
+            meta = {**rec.metadata, "estimate": {
+                **tuning, **obs.describe(), "sensors": format_sensor_set(mask),
+                "source": str(input_path)}}
+            write_recording(out, Recording(rec.sensors, rec.truth, meta),
+                            extra=[(ESTIMATE_TOPIC, ESTIMATE_SCHEMA, table)])
+    t4 = time.perf_counter()
+    n = int(rec.sensors.shape[0])
+    duration = float(rec.sensors["t_ns"][-1] - rec.sensors["t_ns"][0]) * 1e-9
+    calc = t3 - t2
+    report = {
+        **obs.describe(), "sensors": format_sensor_set(mask), "steps": n,
+        "read_s": t2 - t1, "calc_s": calc, "write_s": t4 - t3, "total_s": t4 - t1,
+        "startup_s": t1 - t0,
+        "steps_per_s": n / calc if calc > 0 else float("inf"),
+        "realtime_factor": duration / calc if calc > 0 else float("inf"),
+        "rmse": rmse(run, rec.truth) if rec.truth is not None else None,
+        "rmse_vs_measured": rmse_vs_measured(run, rec.sensors, obs.p, mask),
+        "divergences": obs.divergences, "truncated_input": rec.truncated,
+    }
+    report.update({k: v for k, v in obs.counters().items() if k not in ("divergences", "ess")})
+    if run.ess is not None:
+        report["ess_median"] = float(np.median(run.ess))
+    return report
+
+
+def rmse_vs_measured(run, sensors: np.ndarray, p: np.ndarray, mask: np.ndarray) -> dict:
+    """RMSE of each state against what the recorded sensors say (angles from the cylinder
+    lengths, rates from the gyros), for the states whose sensors the filter did not use: how
+    good the virtual sensor was, on data without a /truth. NaN where never measured."""
+    from observers.model.geometry import angle_readouts
+
+    s1, s2, g1, g2 = (np.ascontiguousarray(sensors[c], dtype=np.float64)
+                      for c in ("s1", "s2", "gyro1", "gyro2"))
+    angles = np.empty((len(s1), 4))
+    angle_readouts(s1, s2, p, angles)
+    meas = {"theta1": angles[:, 0], "omega1": g1, "theta2": angles[:, 1], "omega2": g2 - g1}
+    used = {"theta1": mask[0], "omega1": mask[2], "theta2": mask[1],
+            "omega2": mask[2] and mask[3]}
+    out = {}
+    for i, st in enumerate(STATE_NAMES):
+        if used[st]:
+            continue
+        err = run.x[:, i] - meas[st]
+        ok = np.isfinite(err)
+        out[st] = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else float("nan")
+    return out

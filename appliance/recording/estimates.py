@@ -1,0 +1,100 @@
+"""Estimates as a table (ESTIMATE_DTYPE): built from an observer run, written as CSV or MCAP."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from appliance.core.channels import (
+    DERIVED_NAMES,
+    ESTIMATE_DTYPE,
+    MEASUREMENT_CHANNELS,
+    STATE_NAMES,
+    STATE_UNITS,
+)
+from appliance.core.errors import RecordingError
+from appliance.recording.csv_splice import write_lines
+
+ESTIMATE_TOPIC = "/estimate"
+
+
+def estimate_table(t_ns: np.ndarray, run) -> np.ndarray:
+    """ESTIMATE_DTYPE rows from an observer run (x, P or sigma, nis, flags, derived, innov)."""
+    out = np.zeros(t_ns.shape[0], dtype=ESTIMATE_DTYPE)
+    out["t_ns"] = t_ns
+    sigma = run.sigma
+    for i, s in enumerate(STATE_NAMES):
+        out[s] = run.x[:, i]
+        out[f"sigma_{s}"] = sigma[:, i]
+    out["nis"], out["flags"] = run.nis, run.flags
+    for i, d in enumerate(DERIVED_NAMES):
+        out[d] = run.derived[:, i]
+    for i, c in enumerate(MEASUREMENT_CHANNELS):
+        out[f"innov_{c}"] = run.innovation[:, i]
+    return out
+
+
+def _unit(name: str) -> str:
+    base = name.removeprefix("sigma_")
+    if base in STATE_UNITS:
+        return STATE_UNITS[base]
+    for suffix, unit in (("_mps", "m/s"), ("_m", "m"), ("_n", "N")):
+        if name.endswith(suffix):
+            return unit
+    if name.startswith("innov_"):
+        return "m" if name[6] == "s" else "rad/s"
+    return "-"
+
+
+ESTIMATE_SCHEMA = {
+    "title": "boomstate.Estimate",
+    "description": "One estimation step: state, its standard deviations, NIS, flags (1 "
+                   "Cholesky repaired, 2 diverged, 4 predict only), virtual-sensor outputs and "
+                   "innovations (null when a channel was not used)",
+    "type": "object",
+    "properties": {
+        n: ({"type": "integer", "description": "sensor timestamp [ns]" if n == "t_ns" else
+             "bit flags"} if ESTIMATE_DTYPE[n].kind == "i"
+            else {"type": ["number", "null"], "description": f"[{_unit(n)}]"})
+        for n in ESTIMATE_DTYPE.names
+    },
+    "required": list(ESTIMATE_DTYPE.names),
+}
+
+
+def write_table_csv(path: str | Path, rows: np.ndarray) -> None:
+    """A structured array of integer and float columns as CSV with a header (integer columns
+    first); NaN as an empty cell; floats in their shortest exact form."""
+    names = rows.dtype.names
+    ints = [n for n in names if rows.dtype[n].kind == "i"]
+    floats = [n for n in names if rows.dtype[n].kind == "f"]
+    if not ints or not floats or len(ints) + len(floats) != len(names):
+        raise RecordingError("a CSV table needs integer and float columns only")
+    write_blocks_csv(path, ints, np.column_stack([rows[n] for n in ints]),
+                      floats, np.column_stack([rows[n] for n in floats]))
+
+
+#: the float columns of ESTIMATE_DTYPE in the order of an observer run's arrays
+_RUN_FLOATS = [n for n in ESTIMATE_DTYPE.names if ESTIMATE_DTYPE[n].kind == "f"]
+
+
+def write_run_csv(path: str | Path, t_ns: np.ndarray, run) -> None:
+    """An observer run as the estimate CSV (the columns of ESTIMATE_DTYPE, integers first),
+    straight from the run's arrays: the same file as write_table_csv(estimate_table(...))."""
+    floats = np.hstack([run.x, run.sigma, run.nis[:, None], run.derived, run.innovation])
+    write_blocks_csv(path, ["t_ns", "flags"], np.column_stack([t_ns, run.flags]),
+                      _RUN_FLOATS, floats)
+
+
+def write_blocks_csv(path, int_names, int_block, float_names, float_block) -> None:
+    """Two 2-D blocks with the same row count as CSV lines under one header row (orjson
+    prints the numbers, a numba kernel splices the lines: appliance.recording.csv_splice)."""
+    int_block = np.ascontiguousarray(int_block, dtype=np.int64)
+    float_block = np.ascontiguousarray(float_block, dtype=np.float64)
+    try:
+        with Path(path).open("wb") as fh:
+            fh.write(",".join(list(int_names) + list(float_names)).encode() + b"\n")
+            write_lines(fh, int_block, float_block)
+    except OSError as e:
+        raise RecordingError(f"{path}: cannot write: {e.strerror}") from e

@@ -1,0 +1,247 @@
+"""The recorder: everything the appliance sees and does, into MCAP files, on its own thread.
+
+Topics (message encoding ``msgpack`` for the 1 kHz data, ``json`` for the rare ones):
+
+- ``/raw/udp``, ``/raw/can``: datagrams and CAN frames as received, with their receive
+  times, batched (appliance.recording.blocks.encode_raw);
+- ``/samples``: the decoded samples, as column blocks (appliance.recording.blocks.SAMPLE_COLUMNS);
+- ``/estimates``: the estimation steps, as column blocks (ESTIMATE_COLUMNS);
+- ``/events``: every command, configuration change and loop event (JSON);
+- ``/diagnostics``: once a second, rates, latency percentiles and counters (JSON).
+
+log_time is the monotonic receive time (ns); the ``clock`` metadata maps it to wall time.
+Chunks are zstd-compressed and closed every ``flush_s`` (1 s), written and fsync'ed: a crash
+loses at most the last flush interval. A new file starts every ``rotate_s`` or
+``rotate_bytes``. Writing happens on the recorder's thread: the loop only appends to a deque.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import os
+import threading
+import time
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from appliance import __version__
+from appliance.core.channels import CHANNELS
+from appliance.core.errors import RecordingError
+from appliance.recording.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, encode_block, encode_raw
+
+log = logging.getLogger("boomstate.recorder")
+
+PROFILE = "boomstate-appliance"
+COLUMNS = {"samples": SAMPLE_COLUMNS, "estimates": ESTIMATE_COLUMNS}
+TOPICS = {  # topic: (message encoding, schema name, description)
+    "/raw/udp": ("msgpack", "boomstate.RawUdp", "datagrams as received"),
+    "/raw/can": ("msgpack", "boomstate.RawCan", "CAN frames as received"),
+    "/samples": ("msgpack", "boomstate.Samples", "decoded samples, columns"),
+    "/estimates": ("msgpack", "boomstate.Estimates", "estimation steps, columns"),
+    "/events": ("json", "boomstate.Event", "commands, configuration changes, loop events"),
+    "/diagnostics": ("json", "boomstate.Diagnostics", "rates, latency, counters"),
+}
+
+
+class Recorder:
+    """Writes recordings into ``directory`` while ``recording`` is on."""
+
+    def __init__(self, directory: str | Path, metadata: dict[str, dict] | None = None,
+                 rotate_s: float = 600.0, rotate_bytes: float = 256e6, flush_s: float = 1.0,
+                 fsync: bool = True):
+        self.directory = Path(directory)
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise RecordingError(f"{self.directory}: cannot create: {e.strerror}") from e
+        if not os.access(self.directory, os.W_OK):
+            raise RecordingError(f"{self.directory}: not writable")
+        self.metadata = metadata or {}
+        self.rotate_s, self.rotate_bytes = rotate_s, rotate_bytes
+        self.flush_s, self.fsync = flush_s, fsync
+        self.q: collections.deque = collections.deque()
+        self.raw = {"udp": collections.deque(), "can": collections.deque()}
+        self.recording = False
+        self.path: Path | None = None
+        self.files: list[Path] = []
+        self.started_ns = 0
+        self.bytes = 0
+        self.messages = 0
+        self.errors = 0
+        self.last_error = ""
+        self._fh = None
+        self._w: Writer | None = None
+        self._ids: dict[str, int] = {}
+        self._control: collections.deque = collections.deque()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+
+    # ---- called from other threads (each call is one deque append) --------------------
+
+    def put(self, kind: str, payload) -> None:
+        """From the loop: ("samples" | "estimates", column block) or ("event", dict)."""
+        if self.recording:
+            self.q.append((kind, time.monotonic_ns(), payload))
+
+    def diagnostics(self, d: dict) -> None:
+        if self.recording:
+            self.q.append(("diagnostics", time.monotonic_ns(), d))
+
+    def raw_udp(self, recv_ns: int, data: bytes, peer: str = "") -> None:
+        if self.recording:
+            self.raw["udp"].append((recv_ns, peer, data))
+
+    def raw_can(self, recv_ns: int, can_id: int, data: bytes) -> None:
+        if self.recording:
+            self.raw["can"].append((recv_ns, can_id, data))
+
+    def command(self, what: str) -> None:
+        """"start", "stop" or "rotate": carried out on the recorder's thread."""
+        if what not in ("start", "stop", "rotate"):
+            raise ValueError(f"unknown recorder command {what!r}")
+        if what in ("start", "stop"):  # from now on, puts are kept or dropped
+            self.recording = what == "start"
+        self._control.append(what)
+
+    def state(self) -> dict:
+        return {"recording": self.recording, "file": str(self.path) if self.path else None,
+                "bytes": self.bytes, "messages": self.messages,
+                "duration_s": (time.monotonic_ns() - self.started_ns) / 1e9
+                if self.path else 0.0, "errors": self.errors, "files": len(self.files)}
+
+    # ---- the thread -------------------------------------------------------------------
+
+    def start(self, recording: bool = True) -> None:
+        if recording:
+            self.command("start")
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Write what is queued, finish the file (summary and footer) and stop the thread."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=10.0)
+
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        while True:
+            stopping = self._stop.wait(0.1)
+            try:
+                while self._control:
+                    self._do(self._control.popleft())
+                self._write_pending()
+                if self._w is not None and (stopping or time.monotonic() - last_flush
+                                            >= self.flush_s):
+                    self._flush()
+                    last_flush = time.monotonic()
+                    self._maybe_rotate()
+            except (OSError, RecordingError) as e:
+                self.errors += 1
+                self.last_error = str(e)
+                log.error("recording failed: %s; recording stopped", e)
+                self._abandon()
+            if stopping:
+                self._close()
+                return
+
+    def _do(self, what: str) -> None:
+        if what == "start" and self._w is None:
+            self._open()
+        elif what == "stop":
+            self._write_pending()
+            self._close()
+        elif what == "rotate" and self._w is not None:
+            self._write_pending()
+            self._close()
+            self._open()
+
+    def _open(self) -> None:
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+        k = 0  # names sort in the order written: time, then a counter within the second
+        while (path := self.directory / f"boomstate-{stamp}-{k:03d}.mcap").exists():
+            k += 1
+        self._fh = path.open("wb")
+        w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=4 << 20)
+        w.start(profile=PROFILE, library=f"boomstate {__version__}")
+        meta = {"boomstate": {"version": __version__},
+                "clock": {"monotonic_ns": str(time.monotonic_ns()),
+                          "wall_ns": str(time.time_ns())},
+                "channels": {"values": ",".join(CHANNELS)}, **self.metadata}
+        for name in sorted(meta):
+            w.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(v)
+                                  for k, v in meta[name].items()})
+        self._ids = {}
+        for topic, (enc, schema, desc) in TOPICS.items():
+            sid = w.register_schema(schema, "jsonschema" if enc == "json" else "",
+                                    json.dumps({"title": schema, "description": desc}).encode()
+                                    if enc == "json" else desc.encode())
+            self._ids[topic] = w.register_channel(topic, enc, sid)
+        self._w, self.path = w, path
+        self.files.append(path)
+        self.started_ns = time.monotonic_ns()
+        self.bytes = 0
+        log.info("recording to %s", path)
+
+    def _write_pending(self) -> None:
+        w = self._w
+        if w is None:
+            self.q.clear()
+            for d in self.raw.values():
+                d.clear()
+            return
+        for kind, dq in self.raw.items():
+            n = len(dq)
+            if n:
+                rows = [dq.popleft() for _ in range(n)]
+                side = [r[1] for r in rows]  # CAN ids, datagram senders
+                self._add(f"/raw/{kind}", rows[0][0],
+                          encode_raw([r[0] for r in rows], [r[-1] for r in rows],
+                                     side if kind == "can" else None,
+                                     side if kind == "udp" else None))
+        for _ in range(len(self.q)):
+            kind, now, payload = self.q.popleft()
+            if kind in ("samples", "estimates"):
+                self._add(f"/{kind}", now, encode_block(payload, COLUMNS[kind]))
+            else:
+                topic = "/events" if kind == "event" else "/diagnostics"
+                self._add(topic, now, json.dumps({"recv_ns": now, **payload}).encode())
+
+    def _add(self, topic: str, log_ns: int, data: bytes) -> None:
+        self._w.add_message(self._ids[topic], log_time=log_ns, publish_time=log_ns, data=data)
+        self.messages += 1
+
+    def _flush(self) -> None:
+        self._w.flush()
+        if self.fsync:
+            os.fsync(self._fh.fileno())
+        self.bytes = self._fh.tell()
+
+    def _maybe_rotate(self) -> None:
+        age = (time.monotonic_ns() - self.started_ns) / 1e9
+        if age >= self.rotate_s or self.bytes >= self.rotate_bytes:
+            self._close()
+            self._open()
+
+    def _close(self) -> None:
+        if self._w is None:
+            return
+        self._w.finish()
+        self._fh.flush()
+        if self.fsync:
+            os.fsync(self._fh.fileno())
+        self.bytes = self._fh.tell()
+        self._fh.close()
+        log.info("recording closed: %s (%.1f MB)", self.path, self.bytes / 1e6)
+        self._w = self._fh = None
+
+    def _abandon(self) -> None:
+        self.recording = False
+        try:
+            if self._fh is not None:
+                self._fh.close()
+        except OSError:
+            pass
+        self._w = self._fh = None

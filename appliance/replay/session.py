@@ -1,0 +1,390 @@
+"""`boomstate replay`: a recording fed through the live appliance's own code path again.
+
+The recorded raw datagrams (or CAN frames) go, with their receive times and in their order,
+through the same decoder, ring buffer and estimation loop as live, at the recorded pace
+(scaled) or as fast as possible. With no observer or sensor options the recorded
+configuration applies, and every recorded command (sensor set, observer switch, reset) at the
+step it took effect: the loop's order of steps depends on the arrivals alone, so the replay
+steps exactly as the live run did and its estimates are the recorded ones, bit for bit (the
+float32 columns and each block's CRC of the full float64 state and covariance). Where they
+differ, the first difference is reported. A simulated recording (``/sensors``) is encoded into
+datagrams first and replayed the same way.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from appliance.config import Config, config_from_metadata, load_config
+from appliance.core.channels import CHANNELS, format_sensor_set, parse_sensor_set
+from appliance.core.errors import ConfigError, RecordingError
+from appliance.core.ring import SampleRing
+from appliance.live.loop import EstimationLoop, LoopSettings
+from appliance.live.loop_commands import (
+    LoopCommand,
+    ReplaySeek,
+    RestartFilter,
+    UseObserver,
+    UseSensors,
+)
+from appliance.recording.block_mcap import LiveRecording, is_live_recording, read_live_recording
+from appliance.recording.blocks import ESTIMATE_COLUMNS, decode_block, encode_block
+from appliance.recording.files import warm_up as warm_up_files
+from appliance.replay.player import sleep_until
+from drivers.base import new_counters
+from drivers.canbus.layout import load_layout
+from drivers.canbus.source import CycleAssembler
+from drivers.replay import SampleFeeder
+from drivers.udp.source import UdpDecoder
+from observers.factory import describe_text, make_observer, warm_up
+
+#: columns that a replay must reproduce (latency and compute time are the machine's, not
+#: the filter's)
+COMPARED = ("seq", "t_ns", "x", "sigma", "nis", "flags", "mask")
+#: frames delivered between two polls of a replay as fast as possible
+MAX_CHUNK = 512
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    speed: float = math.inf        # 1 = recorded pace; inf = as fast as possible
+    observer: str | None = None    # None: as recorded (with its switches)
+    particles: int | None = None
+    seed: int | None = None
+    backend: str | None = None     # the particle filter's; None: the configured one
+    sensors: str | None = None     # None: as recorded (with its toggles)
+    t_from: float | None = None    # seconds from the first frame
+    t_to: float | None = None
+
+    @property
+    def as_recorded(self) -> bool:
+        return self.observer is None and self.sensors is None and self.t_from is None \
+            and self.t_to is None
+
+
+def recorded_config(rec: LiveRecording, origin: str) -> Config:
+    """The configuration the recorded appliance ran with, less where it wrote to (control
+    socket, recording, outputs): those are the replay's own."""
+    meta = rec.metadata.get("config")
+    if not meta:
+        return load_config()
+    try:
+        return config_from_metadata(meta, origin, ("control", "record", "output"))
+    except ConfigError as e:
+        raise RecordingError(str(e)) from None
+
+
+def recorded_frames(rec: LiveRecording, opts: ReplayOptions):
+    """(kind, [(recv_ns, payload...)]) within the time window: the raw datagrams or CAN frames
+    where the recording has them, else its samples (kind "samples": (recv_ns, t_ns, seq,
+    values))."""
+    if rec.raw_udp:
+        kind, frames = "udp", rec.raw_udp
+    elif rec.raw_can:
+        kind, frames = "can", rec.raw_can
+    elif rec.samples and len(rec.samples.get("t_ns", ())):
+        s = rec.samples
+        kind, frames = "samples", list(zip(s["recv_ns"].tolist(), s["t_ns"].tolist(),
+                                           s["seq"].tolist(), s["values"], strict=True))
+    else:
+        raise RecordingError("the recording holds no raw frames or samples to replay")
+    t0 = frames[0][0]
+    lo = t0 + int((opts.t_from or 0) * 1e9)
+    hi = t0 + int(opts.t_to * 1e9) if opts.t_to is not None else 2**63
+    return kind, [f for f in frames if lo <= f[0] <= hi]
+
+
+def simulated_as_live(path: Path) -> LiveRecording:
+    """A simulated recording's samples as the appliance would have received them, one per
+    sample period (a recording of samples: there are no frames to decode)."""
+    from appliance.recording.files import load
+
+    r = load(path)
+    s = r.sensors
+    samples = {"recv_ns": s["t_ns"] + 1_000_000_000, "t_ns": s["t_ns"], "seq": s["seq"],
+               "values": np.column_stack([s[c] for c in CHANNELS])}
+    return LiveRecording(samples, {}, [], [], [], [], [], metadata=r.metadata,
+                         truncated=r.truncated)
+
+
+def _schedule(rec: LiveRecording, opts: ReplayOptions, build
+              ) -> list[tuple[int, LoopCommand]]:
+    """The recorded sensor, observer and reset changes as loop commands at their steps (those
+    the options do not override)."""
+    out: list[tuple[int, LoopCommand]] = []
+    for e in rec.events:
+        kind = e.get("event")
+        if "step" not in e:
+            continue
+        if kind == "sensors" and opts.sensors is None:
+            out.append((e["step"], UseSensors(np.array(e["mask"], dtype=np.bool_))))
+        elif kind == "observer" and opts.observer is None:
+            obs = build(e["observer"], e.get("particles"), e.get("seed"), e.get("backend"))
+            out.append((e["step"], UseObserver(obs, {k: v for k, v in e.items()
+                                                     if k not in ("event", "seq", "step",
+                                                                  "recv_ns")})))
+        elif kind == "reset":
+            out.append((e["step"], RestartFilter()))
+    return sorted(out, key=lambda x: x[0])
+
+
+def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
+    """Replay ``path``; returns a report with timing, counts and, for a replay as recorded,
+    whether (and where first) the estimates differ."""
+    path = Path(path)
+    t_start = time.perf_counter()
+    warm_up_files()  # kernel start-up (as for estimate): not in the read or replay times
+    t_read = time.perf_counter()
+    rec = read_live_recording(path) if is_live_recording(path) else simulated_as_live(path)
+    cfg = recorded_config(rec, str(path))
+    kind, frames = recorded_frames(rec, opts)
+    read_s = time.perf_counter() - t_read
+
+    def build(kind_, particles=None, seed=None, backend=None):
+        pf = kind_ == "pf"
+        return make_observer(kind_, cfg.observer.params or None,
+                             cfg.observer.tuning or None, particles if pf else None,
+                             seed if pf else None, backend if pf else None)
+
+    if opts.observer is None:
+        obs = build(cfg.observer.kind, cfg.observer.particles, cfg.observer.seed,
+                    cfg.observer.backend)
+    else:
+        obs = build(opts.observer, opts.particles, opts.seed, opts.backend)
+    sensors = cfg.observer.sensors if opts.sensors is None else opts.sensors
+    t_warm = time.perf_counter()
+    warm_up(obs)
+    startup_s = (time.perf_counter() - t_warm) + (t_read - t_start)
+    ring = SampleRing(max(cfg.input.ring, 16))
+    blocks: list[dict] = []
+    events: list[dict] = []
+
+    def sink(k, payload):
+        if k == "estimates":
+            blocks.append(payload)
+        elif k == "event":
+            events.append(payload)
+
+    settings = LoopSettings.from_config(cfg)
+    dec, counters = _decoder(kind, cfg, ring)
+    loop = EstimationLoop(ring, counters, obs, parse_sensor_set(sensors), settings, sink=sink)
+    loop.schedule = _schedule(rec, opts, build)
+    t_calc = time.perf_counter()
+    late_ns = _feed(kind, frames, opts.speed, loop, dec)
+    loop.finish()
+    loop.flush()
+    calc_s = time.perf_counter() - t_calc
+    loop.close()
+    span_s = (frames[-1][0] - frames[0][0]) / 1e9 if len(frames) > 1 else 0.0
+    report = {"recording": str(path), "frames": len(frames), "source": kind,
+              "steps": loop.stats["processed"], "read_s": read_s, "calc_s": calc_s,
+              "startup_s": startup_s,
+              "recorded_span_s": span_s,
+              "realtime_factor": span_s / calc_s if calc_s > 0 else math.inf,
+              "observer": loop.observer.name,
+              "observer_settings": loop.observer.describe(),
+              "sensors": format_sensor_set(loop.mask), "counters": counters,
+              "pace_error_mean_us": late_ns / 1e3, "truncated": rec.truncated,
+              "estimates": _concat(blocks)}
+    if opts.as_recorded and rec.estimates.get("seq") is not None and len(rec.estimates["seq"]):
+        report["compare"] = compare(rec, blocks, partial=rec.truncated)
+    return report
+
+
+def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> float:
+    """Every frame through the source and the loop; returns the mean lateness of a paced
+    replay against the recorded receive times (ns; 0 for max speed). As fast as possible the
+    loop is polled after a chunk of frames, or when the ring is half full (a datagram may
+    carry a batch), which steps exactly as a poll after each: its order of steps follows
+    from the arrivals alone."""
+    paced = math.isfinite(speed)
+    ring = loop.ring
+    wall0 = time.monotonic_ns()
+    rec0 = frames[0][0] if frames else 0
+    late = 0
+    for n, f in enumerate(frames, start=1):
+        recv = f[0]
+        if paced:
+            due = wall0 + int((recv - rec0) / speed)
+            sleep_until(due)
+            late += time.monotonic_ns() - due
+        _deliver(kind, src, recv, f)
+        if paced or n % MAX_CHUNK == 0 or 2 * len(ring) >= ring.capacity or n == len(frames):
+            loop.poll(now_ns=recv)
+    if kind == "can":
+        src.close()
+        loop.poll(now_ns=frames[-1][0] if frames else 0)
+    return late / len(frames) if paced and frames else 0.0
+
+
+def _decoder(kind: str, cfg: Config, ring: SampleRing):
+    """(the live source's decoder for ``kind``, its counters), built from the configuration."""
+    if kind == "udp":
+        dec = UdpDecoder(ring, list(cfg.input.udp_allow) or None)
+        return dec, dec.counters
+    if kind == "samples":
+        feeder = SampleFeeder(ring)
+        return feeder, feeder.counters
+    counters = new_counters()
+    return CycleAssembler(load_layout(cfg.input.dbc or None), ring, counters,
+                          int(1e9 / cfg.input.rate_hz),
+                          int(cfg.input.can_cycle_timeout_ms * 1e6)), counters
+
+
+def _deliver(kind: str, dec, recv_ns: int, f: tuple) -> None:
+    """One recorded frame into its decoder, as the live source hands it over."""
+    if kind == "udp":
+        dec.handle(recv_ns, f[1], f[2])
+        return
+    if kind == "samples":
+        dec.handle(recv_ns, f[1], f[2], f[3])
+        return
+    if dec.have and recv_ns - dec.recv_ns > 2 * dec.timeout_ns:
+        dec.idle(recv_ns)  # the source's receive timeout would have closed it
+    dec.frame(recv_ns, f[1], f[2])
+
+
+def _concat(blocks: list[dict]) -> dict[str, np.ndarray]:
+    if not blocks:
+        return {}
+    return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
+
+
+def compare(rec: LiveRecording, blocks: list[dict], partial: bool = False) -> dict:
+    """The replayed blocks, encoded as the recorder would, against the recorded ones: the
+    same rows and bytes of every compared column, and the same CRC of x and P per block.
+    ``partial`` (a file cut off): only the steps both hold are compared."""
+    mine = [decode_block(encode_block(b, ESTIMATE_COLUMNS), ESTIMATE_COLUMNS) for b in blocks]
+    got = {k: np.concatenate([b[k] for b in mine]) if mine else np.zeros(0) for k in COMPARED}
+    want = {k: rec.estimates[k] for k in COMPARED}
+    n = min(len(got["seq"]), len(want["seq"]))
+    out = {"recorded_steps": int(len(want["seq"])), "replayed_steps": int(len(got["seq"])),
+           "identical": True, "first_difference": None}
+    for k in COMPARED:
+        a, b = np.ascontiguousarray(got[k][:n]), np.ascontiguousarray(want[k][:n])
+        same = (a.view(np.uint8).reshape(n, -1) == b.view(np.uint8).reshape(n, -1)).all(axis=1)
+        if not same.all():
+            i = int(np.argmin(same))
+            out["identical"] = False
+            d = out["first_difference"]
+            if d is None or i < d["step"]:
+                out["first_difference"] = {"step": i, "seq": int(want["seq"][i]), "column": k,
+                                           "recorded": np.asarray(b[i]).tolist(),
+                                           "replayed": np.asarray(a[i]).tolist()}
+    crcs_mine = [(int(b["seq"][0]), len(b["seq"]), b["crc"]) for b in mine if len(b["seq"])]
+    for i, (x, y) in enumerate(zip(crcs_mine, rec.estimate_crcs, strict=False)):
+        if x[:2] != y[:2]:  # a block cut short (a truncated file): nothing more to compare
+            break
+        if x[2] != y[2] and out["identical"]:
+            out["identical"] = False
+            out["first_difference"] = {"block": i, "seq": x[0],
+                                       "column": "full-precision x or P (CRC)"}
+            break
+    out["compared_steps"] = n
+    if len(got["seq"]) != len(want["seq"]) and out["identical"] and not partial:
+        out["identical"] = False
+        out["first_difference"] = {"step": n, "column": "number of steps"}
+    return out
+
+
+def format_replay(r: dict) -> str:
+    what = "samples" if r["source"] == "samples" else f"{r['source']} frames"
+    lines = [f"{r['recording']}: {r['frames']} {what}, {r['steps']} steps, "
+             f"observer {describe_text(r['observer_settings'])}, sensors {r['sensors']}",
+             f"  read {r['read_s']:.3f} s, replay {r['calc_s']:.3f} s for "
+             f"{r['recorded_span_s']:.1f} s recorded ({r['realtime_factor']:.1f}x real time; "
+             f"kernel start-up {r['startup_s']:.2f} s before)"]
+    c = r.get("compare")
+    if c is not None:
+        if c["identical"]:
+            lines.append(f"  identical: the {c['replayed_steps']} replayed estimates are the "
+                         "recorded ones, bit for bit")
+        else:
+            lines.append(f"  DIFFERENT from the recording: first at {c['first_difference']}")
+    return "\n".join(lines)
+
+
+def write_estimates(out: Path, r: dict) -> None:
+    """The replayed estimates as CSV (t_ns, seq, flags, mask, states, sigmas, nis: integers
+    first, as the estimate CSV) or as an MCAP column-block topic like the appliance's."""
+    e = r["estimates"]
+    suffix = out.suffix.lower()
+    if suffix == ".csv":
+        from appliance.core.channels import STATE_NAMES
+        from appliance.recording.estimates import write_blocks_csv
+
+        ints = ["t_ns", "seq", "flags", "mask"]
+        floats = [*STATE_NAMES, *(f"sigma_{s}" for s in STATE_NAMES), "nis"]
+        if e:
+            int_block = np.column_stack([e[k] for k in ints])
+            float_block = np.column_stack([e["x"], e["sigma"], e["nis"]])
+        else:
+            int_block, float_block = np.zeros((0, 4), np.int64), np.zeros((0, 9))
+        write_blocks_csv(out, ints, int_block, floats, float_block)
+    elif suffix == ".mcap":
+        from appliance.recording.recorder import Recorder
+
+        rec = Recorder(out.parent, {"replay": {"of": r["recording"]}}, fsync=False)
+        rec.start()
+        for k in range(0, len(e.get("seq", [])), 100):
+            rec.put("estimates", {n: v[k:k + 100] for n, v in e.items()})
+        rec.stop()
+        Path(rec.files[-1]).rename(out)
+    else:
+        raise RecordingError(f"{out}: unknown output type '{out.suffix}' (use .csv or .mcap)")
+
+
+def replay_with_tui(path: str | Path, opts: ReplayOptions = ReplayOptions(speed=1.0)) -> int:
+    """The appliance on a recording, with the ordinary terminal UI attached (pause, step,
+    speed and seek keys added); the recorded configuration, or the options' observer and
+    sensors."""
+    import tempfile
+
+    from appliance.live.runtime import Appliance
+    from drivers.replay import ReplaySource
+    from tui.app import BoomstateTui
+
+    path = Path(path)
+    rec = read_live_recording(path) if is_live_recording(path) else simulated_as_live(path)
+    cfg = recorded_config(rec, str(path))
+    kind, frames = recorded_frames(rec, opts)
+    sock = str(Path(tempfile.mkdtemp(prefix="boomstate-replay-")) / "control.sock")
+    over = cfg.as_overrides(("control", "record"))
+    over["control.socket"] = sock
+    if opts.observer is not None:
+        over["observer.kind"] = opts.observer
+        if opts.particles is not None:
+            over["observer.particles"] = opts.particles
+        if opts.backend is not None:
+            over["observer.backend"] = opts.backend
+    if opts.sensors is not None:
+        over["observer.sensors"] = opts.sensors
+    holder: dict = {}
+
+    def make_source(ring: SampleRing) -> ReplaySource:
+        dec, counters = _decoder(kind, cfg, ring)
+        return ReplaySource(frames, lambda now, f: _deliver(kind, dec, now, f), counters,
+                            path.name, speed=opts.speed if math.isfinite(opts.speed) else 1.0,
+                            on_seek=lambda: holder["app"].loop.command(ReplaySeek()),
+                            tracker_owner=dec)
+
+    app = Appliance(load_config(None, over), source_factory=make_source)
+    holder["app"] = app
+    app.start()
+    done = threading.Event()
+    housekeeping = threading.Thread(target=app.run, args=(done,), name="housekeeping",
+                                    daemon=True)
+    housekeeping.start()
+    try:
+        BoomstateTui(sock).run()
+    finally:
+        done.set()
+        housekeeping.join(timeout=2.0)
+        app.stop()
+    return 0

@@ -1,0 +1,186 @@
+"""The CAN source: python-can frames, grouped by their cycle counter into samples.
+
+A cycle's frames (drivers/canbus/crane.dbc: positions, gyros, pressures) carry the same 8-bit
+counter. A sample leaves as soon as its cycle is complete; a frame of a newer cycle, or
+silence for the cycle timeout (two periods by default), closes an incomplete one, whose
+missing channels are absent (counted as ``incomplete``): a lost frame never stalls the
+stream. The counter is unwrapped into a sequence number with the receive time's help (the
+nearest number with that residue to where the clock says the sender should be), and the
+sensor time is sequence x period.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import can
+import numpy as np
+
+from appliance.core.errors import DriverError
+from appliance.core.ring import NCH, SampleRing
+from drivers.base import SequenceTracker, Source
+from drivers.canbus.layout import CanLayout, load_layout
+
+RawCanSink = Callable[[int, int, bytes], None]
+
+
+def open_bus(interface: str, channel: str, bitrate: int | None = None, **kw) -> can.BusABC:
+    try:
+        if interface == "virtual":
+            return can.Bus(interface="virtual", channel=channel, receive_own_messages=False, **kw)
+        return can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kw)
+    except (can.CanError, OSError, ValueError, ImportError) as e:
+        raise DriverError(f"can: cannot open {interface}:{channel}: {e}") from e
+
+
+class CycleAssembler:
+    """Frames -> samples (pure bookkeeping, no I/O: the source and tests drive it)."""
+
+    def __init__(self, layout: CanLayout, ring: SampleRing, counters: dict[str, int],
+                 period_ns: int = 1_000_000, timeout_ns: int | None = None):
+        self.layout, self.ring, self.counters = layout, ring, counters
+        self.period_ns = period_ns
+        self.timeout_ns = 2 * period_ns if timeout_ns is None else timeout_ns
+        self.want = {fid for fid in layout.frames}
+        self.tracker = SequenceTracker()
+        self.values = np.full(NCH, np.nan)
+        self.have: set[int] = set()
+        self.counter = self.closed = -1
+        self.recv_ns = 0
+        self.last_seq, self.last_recv = -1, 0
+
+    def frame(self, recv_ns: int, frame_id: int, data: bytes) -> None:
+        c = self.counters
+        c["received"] += 1
+        try:
+            got = self.layout.decode(frame_id, data)
+        except ValueError:
+            c["malformed"] += 1
+            return
+        if got is None:
+            c["unknown"] += 1
+            return
+        counter, values = got
+        if counter != self.counter:
+            if not self.have and counter == self.closed:
+                c["late"] += 1  # a frame of the cycle just sent on (repeated, or too late)
+                return
+            self.close()
+            self.counter, self.recv_ns = counter, recv_ns
+        elif frame_id in self.have:
+            c["duplicates"] += 1  # the same frame twice in one cycle: the first one counts
+            return
+        for ch, v in values:
+            if math.isfinite(v):
+                self.values[ch] = v
+        self.have.add(frame_id)
+        self.recv_ns = recv_ns  # the sample is available when its last frame arrived
+        if self.have >= self.want:
+            self.close()
+
+    def idle(self, now_ns: int) -> None:
+        """Called when no frame came for a while: close a cycle that waited ``timeout_ns``
+        (two periods by default) since its last frame."""
+        if self.have and now_ns - self.recv_ns > self.timeout_ns:
+            self.close()
+
+    def close(self) -> None:
+        if not self.have:
+            return
+        c = self.counters
+        if not self.have >= self.want:
+            c["incomplete"] += 1
+        seq = self._unwrap(self.counter, self.recv_ns)
+        c["samples"] += 1
+        if self.tracker.check(seq, c) and not self.ring.push(
+                self.recv_ns, seq * self.period_ns, seq, self.values):
+            c["overflows"] += 1
+        self.values[:] = np.nan
+        self.have.clear()
+        self.closed, self.counter = self.counter, -1
+
+    def _unwrap(self, counter: int, recv_ns: int) -> int:
+        if self.last_seq < 0:
+            seq = counter
+        else:
+            ahead = round((recv_ns - self.last_recv) / self.period_ns)
+            guess = self.last_seq + ahead
+            seq = guess + ((counter - guess + 128) % 256) - 128
+        if seq > self.last_seq:
+            self.last_seq, self.last_recv = seq, recv_ns
+        return max(seq, 0)
+
+
+class CanSource(Source):
+    """Reads ``interface:channel`` with python-can on its own thread into ``ring``."""
+
+    kind = "can"
+
+    def __init__(self, ring: SampleRing, interface: str, channel: str, bitrate: int = 1_000_000,
+                 dbc: str | None = None, period_ns: int = 1_000_000,
+                 raw_sink: RawCanSink | None = None, bus: can.BusABC | None = None,
+                 cycle_timeout_ns: int | None = None):
+        super().__init__()
+        self.layout = load_layout(dbc)
+        self.ring, self.raw_sink = ring, raw_sink
+        self.interface, self.channel = interface, channel
+        self.bus = bus or open_bus(interface, channel, bitrate)
+        self.assembler = CycleAssembler(self.layout, ring, self.counters, period_ns,
+                                        cycle_timeout_ns)
+
+    @property
+    def name(self) -> str:
+        return f"can:{self.interface}:{self.channel}"
+
+    def _run(self) -> None:
+        wait = self.assembler.timeout_ns / 1e9
+        while not self.stopping:
+            try:
+                msg = self.bus.recv(timeout=wait)
+            except (can.CanError, OSError, ValueError) as e:
+                self.last_error = str(e)
+                self.counters["malformed"] += 1
+                time.sleep(0.01)
+                continue
+            now = time.monotonic_ns()
+            if msg is None:
+                self.assembler.idle(now)
+                continue
+            if msg.is_error_frame or msg.is_remote_frame:
+                self.counters["received"] += 1
+                self.counters["malformed"] += 1
+                continue
+            data = bytes(msg.data)
+            if self.raw_sink is not None:
+                self.raw_sink(now, msg.arbitration_id, data)
+            self.assembler.frame(now, msg.arbitration_id, data)
+
+    def _release(self) -> None:
+        self.assembler.close()
+        try:
+            self.bus.shutdown()
+        except (can.CanError, OSError) as e:  # the adapter is gone already (unplugged)
+            self.last_error = str(e)
+
+
+def can_sender(target: str, rate_hz: float, bus: can.BusABC | None = None):
+    """(send, close, description) for the player: one cycle's frames per sample."""
+    iface, _, channel = target.partition(":")
+    if not channel:
+        raise DriverError(f"--can: {target!r} is not INTERFACE:CHANNEL")
+    layout = load_layout()
+    bus = bus or open_bus(iface, channel, 1_000_000)
+    ids = sorted(layout.frames)
+
+    def send(seq: int, t_ns: np.ndarray, values: np.ndarray) -> None:
+        for k in range(len(t_ns)):
+            for fid in ids:
+                data = layout.encode(fid, (seq + k) & 0xFF, values[k])
+                try:
+                    bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+                except can.CanError:
+                    pass  # a full transmit queue loses the frame, as on a real bus
+
+    return send, bus.shutdown, f"can {iface}:{channel} ({len(ids)} frames per cycle)"

@@ -1,0 +1,1 @@
+"""The UDP source: the wire format (``wire``) and the socket source (``source``)."""

@@ -1,0 +1,143 @@
+"""The UDP source: msgpack datagrams (drivers.udp.wire) from the crane into a sample ring."""
+
+from __future__ import annotations
+
+import errno
+import socket
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from appliance.core.errors import DriverError
+from appliance.core.ring import NCH, SampleRing
+from drivers.base import SequenceTracker, Source, new_counters
+from drivers.udp.wire import MAX_BATCH, MAX_DATAGRAM, WireError, decode
+
+#: called with (receive time ns, datagram bytes, sender address) for every datagram
+RawSink = Callable[[int, bytes, str], None]
+#: datagrams read per pump() at most, so a flood cannot keep the consumer from its samples
+PUMP_MAX = 256
+
+
+def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
+    """'HOST:PORT', ':PORT' or 'PORT' -> (host, port); raises ValueError naming the problem."""
+    host, _, port = text.rpartition(":")
+    host = host.strip("[]") or default_host
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"{text!r} is not HOST:PORT") from None
+    if not 0 <= p <= 65535:
+        raise ValueError(f"port {p} is not in 0..65535")
+    return host, p
+
+
+class UdpDecoder:
+    """Datagrams -> samples into ``ring``: the decoding, counting and sequence bookkeeping of
+    the UDP source without its socket (a replay feeds recorded datagrams through it).
+
+    ``allow``: sender addresses accepted (None: any). ``raw_sink`` sees every datagram as it
+    arrived (the recorder). Counters: see drivers.base.new_counters.
+    """
+
+    def __init__(self, ring: SampleRing, allow: list[str] | None = None,
+                 raw_sink: RawSink | None = None):
+        self.ring, self.raw_sink = ring, raw_sink
+        self.allow = frozenset(allow) if allow else None
+        self.counters = new_counters()
+        self.tracker = SequenceTracker()
+        self.last_error = ""
+        self._t = np.zeros(MAX_BATCH, np.int64)
+        self._v = np.full((MAX_BATCH, NCH), np.nan)
+
+    def handle(self, recv_ns: int, data: bytes, sender: str) -> None:
+        """One datagram: count it, record it, decode it into the ring (or count why not)."""
+        c = self.counters
+        c["received"] += 1
+        if self.raw_sink is not None:
+            self.raw_sink(recv_ns, data, sender)
+        if self.allow is not None and sender not in self.allow:
+            c["rejected"] += 1
+            return
+        try:
+            seq, k, bad = decode(data, self._t, self._v)
+        except WireError as e:
+            c["malformed"] += 1
+            self.last_error = str(e)
+            return
+        c["bad_values"] += bad
+        c["samples"] += k
+        for j in range(k):
+            if self.tracker.check(seq + j, c) and not self.ring.push(
+                    recv_ns, int(self._t[j]), seq + j, self._v[j]):
+                c["overflows"] += 1
+
+
+class UdpSource(UdpDecoder, Source):
+    """Binds ``host:port`` and decodes every datagram into ``ring``: on its own thread after
+    ``start()``, or on the consumer's thread through ``pump()``."""
+
+    kind = "udp"
+    pumped = True
+
+    def __init__(self, ring: SampleRing, host: str = "127.0.0.1", port: int = 9870,
+                 allow: list[str] | None = None, raw_sink: RawSink | None = None):
+        UdpDecoder.__init__(self, ring, allow, raw_sink)
+        Source.__init__(self, self.counters)
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+            self.sock.bind((host, port))
+        except OSError as e:
+            self.sock.close()
+            raise DriverError(f"udp: cannot bind {host}:{port}: {e.strerror}") from e
+        self.sock.settimeout(0.2)
+        self.address = self.sock.getsockname()[:2]
+        self._buf = bytearray(MAX_DATAGRAM + 1)
+        self._view = memoryview(self._buf)
+
+    @property
+    def name(self) -> str:
+        return f"udp:{self.address[0]}:{self.address[1]}"
+
+    def _run(self) -> None:
+        buf = bytearray(MAX_DATAGRAM + 1)
+        view = memoryview(buf)
+        while not self.stopping:
+            try:
+                n, peer = self.sock.recvfrom_into(buf)
+            except TimeoutError:
+                continue
+            except OSError as e:
+                if self.stopping or e.errno == errno.EBADF:
+                    return
+                self.last_error = str(e)
+                continue
+            now = time.monotonic_ns()
+            self.handle(now, bytes(view[:n]), peer[0])
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def pump(self) -> int:
+        """Read every datagram waiting in the socket, without blocking (for a consumer that
+        reads the source on its own thread instead of start()); returns how many."""
+        if self.sock.gettimeout() != 0.0:
+            self.sock.setblocking(False)
+        n = 0
+        while n < PUMP_MAX:
+            try:
+                k, peer = self.sock.recvfrom_into(self._buf)
+            except (BlockingIOError, InterruptedError):
+                return n
+            except OSError as e:
+                self.last_error = str(e)
+                return n
+            self.handle(time.monotonic_ns(), bytes(self._view[:k]), peer[0])
+            n += 1
+        return n
+
+    def _release(self) -> None:
+        self.sock.close()

@@ -1,0 +1,114 @@
+"""The UKF's sigma points on the crane model, with shared trigonometry: the points x +- gamma
+L[:, i] of a column share one cos and sin of the column's angle offset (angle sums from the
+centre's, ``turn``), points with the centre's angle reuse the centre's geometry, and a run
+carries each estimate's geometry (``centre_geometry``, computed for its derived outputs) into
+the next step's centre. The angle sums round differently from cos and sin of the summed
+angle, by an ulp or two.
+"""
+
+import math
+
+from appliance.core.jit import kernel
+from observers.kernels.ukf_work import ML, NSIG, SX, SXF, SZ, VG1, VG2, VIDX, N
+from observers.model import layout as L
+from observers.model.dynamics import CRANE, deriv_cs, derived_from, end_stops, observe
+from observers.model.geometry import lift_length_cs, tilt_length_cs, tip_position_cs
+
+
+@kernel
+def _sigma_points(x, mats, sig, dst, gamma):
+    """sig[dst] = [x, x + gamma L_i, x - gamma L_i] with L = mats[ML]."""
+    for j in range(N):
+        sig[dst, 0, j] = x[j]
+    for i in range(N):
+        for j in range(N):
+            sig[dst, 1 + i, j] = x[j] + gamma * mats[ML, j, i]
+            sig[dst, 1 + N + i, j] = x[j] - gamma * mats[ML, j, i]
+
+
+@kernel
+def centre_geometry(x, p, vecs):
+    """vecs[VG1], vecs[VG2] = the geometry at x's angles (the centre sigma point's)."""
+    c1, s1 = math.cos(x[0]), math.sin(x[0])
+    c2, s2 = math.cos(x[2]), math.sin(x[2])
+    l1, j1 = lift_length_cs(c1, s1, p)
+    l2, j2 = tilt_length_cs(c2, s2, p)
+    vecs[VG1, 0], vecs[VG1, 1], vecs[VG1, 2], vecs[VG1, 3] = c1, s1, l1, j1
+    vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 2], vecs[VG2, 3] = c2, s2, l2, j2
+
+
+@kernel
+def derived_centre(x, u, p, vecs, out):
+    """model.derived at x from its geometry in vecs (tip angle phi2 by the angle sum)."""
+    c1, s1, c2, s2 = vecs[VG1, 0], vecs[VG1, 1], vecs[VG2, 0], vecs[VG2, 1]
+    tip = tip_position_cs(c1, s1, c1 * c2 - s1 * s2, s1 * c2 + c1 * s2, p)
+    derived_from(x, u, p, vecs[VG1, 2], vecs[VG1, 3], vecs[VG2, 2], vecs[VG2, 3], tip, out)
+
+
+@kernel
+def turn(c, s, d):
+    """cos and sin of a + d and of a - d from c = cos a, s = sin a: one cos and sin of d for
+    both (exactly c, s when d = 0, at no cost)."""
+    if d == 0.0:
+        return c, s, c, s
+    cd, sd = math.cos(d), math.sin(d)
+    return c * cd - s * sd, s * cd + c * sd, c * cd + s * sd, s * cd - c * sd
+
+
+@kernel
+def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd):
+    """Sigma point s: XF = end_stops(X + dt f(X)) from the geometry at its angles."""
+    th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
+    d = deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, u[0], u[1], u[2], u[3], p)
+    r = end_stops(th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3], bnd)
+    sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
+
+
+@kernel
+def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs):
+    """Euler step of every sigma point of the crane (X = x +- gamma L[:, i], L = mats[ML]),
+    from the centre's geometry in vecs[VG1], vecs[VG2]: the cos and sin of a point's angles by
+    turn, a moment arm computed only where the angle differs from the centre's."""
+    c1c, s1c, j1c = vecs[VG1, 0], vecs[VG1, 1], vecs[VG1, 3]
+    c2c, s2c, j2c = vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 3]
+    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd)
+    for i in range(N):
+        d1, d2 = gamma * mats[ML, 0, i], gamma * mats[ML, 2, i]
+        c1p, s1p, c1m, s1m = turn(c1c, s1c, d1)
+        c2p, s2p, c2m, s2m = turn(c2c, s2c, d2)
+        j1p, j1m, j2p, j2m = j1c, j1c, j2c, j2c
+        if d1 != 0.0:
+            j1p, j1m = lift_length_cs(c1p, s1p, p)[1], lift_length_cs(c1m, s1m, p)[1]
+        if d2 != 0.0:
+            j2p, j2m = tilt_length_cs(c2p, s2p, p)[1], tilt_length_cs(c2m, s2m, p)[1]
+        _euler_point(sig, 1 + i, c1p, s1p, j1p, c2p, s2p, j2p, u, dt, p, bnd)
+        _euler_point(sig, 1 + N + i, c1m, s1m, j1m, c2m, s2m, j2m, u, dt, p, bnd)
+
+
+@kernel
+def _cylinder_length(c, cs, sn, p):
+    return lift_length_cs(cs, sn, p)[0] if c == L.S1 else tilt_length_cs(cs, sn, p)[0]
+
+
+@kernel
+def _observe_crane(x, mats, sig, vecs, m, gamma, p):
+    """Z = h(X) of the redrawn points X = x +- gamma L[:, i] (L = mats[ML]) on the m present
+    channels: a cylinder length from the centre's cos and sin turned per column (turn)."""
+    for a in range(m):
+        c = int(vecs[VIDX, a])
+        if c == L.S1 or c == L.S2:
+            row = 0 if c == L.S1 else 2
+            cc, sc = math.cos(x[row]), math.sin(x[row])
+            zc = _cylinder_length(c, cc, sc, p)
+            sig[SZ, 0, a] = zc
+            for i in range(N):
+                d = gamma * mats[ML, row, i]
+                zp, zm = zc, zc
+                if d != 0.0:
+                    cp, sp, cm, sm = turn(cc, sc, d)
+                    zp, zm = _cylinder_length(c, cp, sp, p), _cylinder_length(c, cm, sm, p)
+                sig[SZ, 1 + i, a], sig[SZ, 1 + N + i, a] = zp, zm
+        else:
+            for s in range(NSIG):
+                sig[SZ, s, a] = observe(CRANE, sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2],
+                                        sig[SXF, s, 3], c, p)

@@ -1,0 +1,78 @@
+"""The UKF's work arrays and the small linear algebra on them: Cholesky with repair and
+triangular solves, in place, on 4 x 4 and smaller blocks.
+
+Work arrays (caller-owned, no allocation per step): sig (3, NSIG, N) = X, XF, Z (sigma points,
+propagated points, their measurements); mats (6, N, N) = L, S, L_S, Pxz, K, P backup; vecs
+(NV, N) = x backup, zhat, y, S^-1 y, a row of K, the present channels' indices, and the
+geometry at the estimate's angles.
+"""
+
+import math
+
+from appliance.core.jit import kernel
+
+N = 4
+NSIG = 2 * N + 1
+FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY = 1, 2, 4
+#: work arrays: sig (3, NSIG, N) = X, XF, Z; mats (6, N, N); vecs (NV, N)
+SX, SXF, SZ = 0, 1, 2
+ML, MS, MLS, MPXZ, MK, MPB = 0, 1, 2, 3, 4, 5
+VX0, VZHAT, VY, VSY, VROW, VIDX = 0, 1, 2, 3, 4, 5
+#: the geometry at the estimate's angles, [cos, sin, cylinder length, moment arm] of theta1
+#: (row VG1) and theta2 (row VG2), see centre_geometry
+VG1, VG2 = 6, 7
+NV = 8
+
+
+@kernel
+def _chol(mats, src, dst, n):
+    """mats[dst] = chol(mats[src][:n, :n]) (lower); False if not positive definite."""
+    for j in range(n):
+        s = mats[src, j, j]
+        for k in range(j):
+            s -= mats[dst, j, k] * mats[dst, j, k]
+        if not s > 0.0:  # also catches NaN
+            return False
+        d = math.sqrt(s)
+        mats[dst, j, j] = d
+        for i in range(j + 1, n):
+            t = mats[src, i, j]
+            for k in range(j):
+                t -= mats[dst, i, k] * mats[dst, j, k]
+            mats[dst, i, j] = t / d
+        for i in range(j):
+            mats[dst, i, j] = 0.0
+    return True
+
+
+@kernel
+def _chol_repaired(mats, src, dst, n):
+    """Cholesky with the diagonal-loading repair (mats[src] is loaded in place)."""
+    if _chol(mats, src, dst, n):
+        return True, False
+    mean_diag = 0.0
+    for i in range(n):
+        mean_diag += abs(mats[src, i, i]) / n
+    eps = 1e-9 * max(mean_diag, 1e-300)
+    for _ in range(8):
+        for i in range(n):
+            mats[src, i, i] += eps
+        if _chol(mats, src, dst, n):
+            return True, True
+        eps *= 10.0
+    return False, True
+
+
+@kernel
+def _solve(mats, lo, vecs, v, n):
+    """vecs[v] <- (L L^T)^-1 vecs[v] with L = mats[lo]."""
+    for i in range(n):
+        s = vecs[v, i]
+        for k in range(i):
+            s -= mats[lo, i, k] * vecs[v, k]
+        vecs[v, i] = s / mats[lo, i, i]
+    for i in range(n - 1, -1, -1):
+        s = vecs[v, i]
+        for k in range(i + 1, n):
+            s -= mats[lo, k, i] * vecs[v, k]
+        vecs[v, i] = s / mats[lo, i, i]

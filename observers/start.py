@@ -1,0 +1,77 @@
+"""The first estimate and the joint bounds: what the UKF and the particle filter start from.
+
+The first sample gives the angles from the cylinder lengths where they are measured, else from
+the static torque balance of the measured pressures, and the rates from the gyros. The joint
+bounds are the cylinders' stroke ends (end stops both filters apply).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from observers.model import layout as L
+from observers.model.dynamics import static_residual
+from observers.model.geometry import lift_angle, lift_length, tilt_angle, tilt_length
+
+# operating ranges searched when an angle must come from the static torque balance
+THETA1_RANGE = (math.radians(-24.0), math.radians(91.0))
+THETA2_RANGE = (math.radians(-170.0), math.radians(-2.0))
+
+
+def joint_bounds(p: np.ndarray, tuning) -> np.ndarray:
+    """[theta1 lo, hi, theta2 lo, hi, largest |omega|]: the lift stroke's ends, the tilt
+    stroke's retracted end and the jib touching the boom (THETA2_RANGE), the tuning's rate."""
+    t1a = lift_angle(p[L.L1MIN], p)
+    t1b = lift_angle(p[L.L1MIN] + p[L.H1], p)
+    t2_hi = tilt_angle(p[L.L2MIN], p)
+    return np.array([min(t1a, t1b), max(t1a, t1b), THETA2_RANGE[0], t2_hi, tuning.max_rate])
+
+
+def _balance_root(fn, lo: float, hi: float) -> float:
+    """The root of fn on [lo, hi] nearest the middle of the range (grid, then bisection)."""
+    grid = np.linspace(lo, hi, 241)
+    vals = np.array([fn(t) for t in grid])
+    roots = np.flatnonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) <= 0)
+    if roots.size == 0:
+        return float(grid[np.argmin(np.abs(vals))])
+    i = roots[np.argmin(np.abs(roots - grid.size // 2))]
+    a, b = grid[i], grid[i + 1]
+    for _ in range(60):
+        m = 0.5 * (a + b)
+        if np.sign(fn(m)) == np.sign(fn(a)):
+            a = m
+        else:
+            b = m
+    return 0.5 * (a + b)
+
+
+def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.ndarray,
+                     tuning) -> tuple[np.ndarray, np.ndarray]:
+    """x0, P0 from the first sample: angles from the cylinders where measured, else from the
+    static torque balance of the measured pressures; rates from the gyros, else zero."""
+    sig = np.array(tuning.p0_sigma)
+    r = np.array(tuning.r_sigma)
+    x = np.zeros(4)
+    var = sig**2
+    th1 = lift_angle(z[L.S1], p) if present[L.S1] else math.nan
+    th2 = tilt_angle(z[L.S2], p) if present[L.S2] else math.nan
+    if math.isfinite(th1):  # sigma_theta = sigma_s / |ds/dtheta| at the measured angle
+        var[L.TH1] = (r[L.S1] / abs(lift_length(th1, p)[1])) ** 2
+    if math.isfinite(th2):
+        var[L.TH2] = (r[L.S2] / abs(tilt_length(th2, p)[1])) ** 2
+    t1 = th1 if math.isfinite(th1) else 0.5 * sum(THETA1_RANGE)
+    t2 = th2 if math.isfinite(th2) else 0.5 * sum(THETA2_RANGE)
+    for _ in range(4):  # alternate: each unknown angle from its own joint's balance
+        if not math.isfinite(th2):
+            t2 = _balance_root(lambda t, a=t1: static_residual(a, t, u, p)[1], *THETA2_RANGE)
+        if not math.isfinite(th1):
+            t1 = _balance_root(lambda t, b=t2: static_residual(t, b, u, p)[0], *THETA1_RANGE)
+    x[L.TH1], x[L.TH2] = t1, t2
+    if present[L.GYRO1]:
+        x[L.OM1], var[L.OM1] = z[L.GYRO1], r[L.GYRO1] ** 2
+    if present[L.GYRO2]:
+        x[L.OM2] = z[L.GYRO2] - x[L.OM1]
+        var[L.OM2] = r[L.GYRO2] ** 2 + (var[L.OM1] if present[L.GYRO1] else sig[1] ** 2)
+    return x, np.diag(var)
