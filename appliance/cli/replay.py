@@ -14,7 +14,8 @@ from appliance.core.errors import BoomstateError
 def cmd_replay(a: argparse.Namespace) -> int:
     import dataclasses
 
-    from appliance.replay.session import ReplayOptions, format_replay, replay
+    from appliance.replay.report import format_replay
+    from appliance.replay.session import ReplayOptions, replay
 
     try:
         speed = math.inf if a.speed == "max" else positive(a.speed)
@@ -27,13 +28,13 @@ def cmd_replay(a: argparse.Namespace) -> int:
     opts = ReplayOptions(speed=speed, observer=a.observer, particles=a.particles, seed=a.seed,
                          backend=a.backend, sensors=a.sensors, t_from=a.t_from, t_to=a.t_to)
     if a.tui:
-        from appliance.replay.session import replay_with_tui
+        from appliance.replay.tui import replay_with_tui
 
         return replay_with_tui(a.recording, dataclasses.replace(
             opts, speed=1.0 if a.speed == "max" else speed))
     r = replay(a.recording, opts)
     if a.out is not None:
-        from appliance.replay.session import write_estimates
+        from appliance.replay.report import write_estimates
 
         write_estimates(a.out, r)
     r.pop("estimates")

@@ -14,7 +14,6 @@ datagrams first and replayed the same way.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,25 +27,21 @@ from appliance.core.ring import SampleRing
 from appliance.live.loop import EstimationLoop, LoopSettings
 from appliance.live.loop_commands import (
     LoopCommand,
-    ReplaySeek,
     RestartFilter,
     UseObserver,
     UseSensors,
 )
 from appliance.recording.block_mcap import LiveRecording, is_live_recording, read_live_recording
-from appliance.recording.blocks import ESTIMATE_COLUMNS, decode_block, encode_block
 from appliance.recording.files import warm_up as warm_up_files
 from appliance.replay.player import sleep_until
+from appliance.replay.report import compare
 from drivers.base import new_counters
 from drivers.canbus.layout import load_layout
 from drivers.canbus.source import CycleAssembler
 from drivers.replay import SampleFeeder
 from drivers.udp.source import UdpDecoder
-from observers.factory import describe_text, make_observer, warm_up
+from observers.factory import make_observer, warm_up
 
-#: columns that a replay must reproduce (latency and compute time are the machine's, not
-#: the filter's)
-COMPARED = ("seq", "t_ns", "x", "sigma", "nis", "flags", "mask")
 #: frames delivered between two polls of a replay as fast as possible
 MAX_CHUNK = 512
 
@@ -172,7 +167,7 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
             events.append(payload)
 
     settings = LoopSettings.from_config(cfg)
-    dec, counters = _decoder(kind, cfg, ring)
+    dec, counters = decoder(kind, cfg, ring)
     loop = EstimationLoop(ring, counters, obs, parse_sensor_set(sensors), settings, sink=sink)
     loop.schedule = _schedule(rec, opts, build)
     t_calc = time.perf_counter()
@@ -214,7 +209,7 @@ def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> f
             due = wall0 + int((recv - rec0) / speed)
             sleep_until(due)
             late += time.monotonic_ns() - due
-        _deliver(kind, src, recv, f)
+        deliver(kind, src, recv, f)
         if paced or n % MAX_CHUNK == 0 or 2 * len(ring) >= ring.capacity or n == len(frames):
             loop.poll(now_ns=recv)
     if kind == "can":
@@ -223,7 +218,7 @@ def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> f
     return late / len(frames) if paced and frames else 0.0
 
 
-def _decoder(kind: str, cfg: Config, ring: SampleRing):
+def decoder(kind: str, cfg: Config, ring: SampleRing):
     """(the live source's decoder for ``kind``, its counters), built from the configuration."""
     if kind == "udp":
         dec = UdpDecoder(ring, list(cfg.input.udp_allow) or None)
@@ -237,7 +232,7 @@ def _decoder(kind: str, cfg: Config, ring: SampleRing):
                           int(cfg.input.can_cycle_timeout_ms * 1e6)), counters
 
 
-def _deliver(kind: str, dec, recv_ns: int, f: tuple) -> None:
+def deliver(kind: str, dec, recv_ns: int, f: tuple) -> None:
     """One recorded frame into its decoder, as the live source hands it over."""
     if kind == "udp":
         dec.handle(recv_ns, f[1], f[2])
@@ -254,137 +249,3 @@ def _concat(blocks: list[dict]) -> dict[str, np.ndarray]:
     if not blocks:
         return {}
     return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
-
-
-def compare(rec: LiveRecording, blocks: list[dict], partial: bool = False) -> dict:
-    """The replayed blocks, encoded as the recorder would, against the recorded ones: the
-    same rows and bytes of every compared column, and the same CRC of x and P per block.
-    ``partial`` (a file cut off): only the steps both hold are compared."""
-    mine = [decode_block(encode_block(b, ESTIMATE_COLUMNS), ESTIMATE_COLUMNS) for b in blocks]
-    got = {k: np.concatenate([b[k] for b in mine]) if mine else np.zeros(0) for k in COMPARED}
-    want = {k: rec.estimates[k] for k in COMPARED}
-    n = min(len(got["seq"]), len(want["seq"]))
-    out = {"recorded_steps": int(len(want["seq"])), "replayed_steps": int(len(got["seq"])),
-           "identical": True, "first_difference": None}
-    for k in COMPARED:
-        a, b = np.ascontiguousarray(got[k][:n]), np.ascontiguousarray(want[k][:n])
-        same = (a.view(np.uint8).reshape(n, -1) == b.view(np.uint8).reshape(n, -1)).all(axis=1)
-        if not same.all():
-            i = int(np.argmin(same))
-            out["identical"] = False
-            d = out["first_difference"]
-            if d is None or i < d["step"]:
-                out["first_difference"] = {"step": i, "seq": int(want["seq"][i]), "column": k,
-                                           "recorded": np.asarray(b[i]).tolist(),
-                                           "replayed": np.asarray(a[i]).tolist()}
-    crcs_mine = [(int(b["seq"][0]), len(b["seq"]), b["crc"]) for b in mine if len(b["seq"])]
-    for i, (x, y) in enumerate(zip(crcs_mine, rec.estimate_crcs, strict=False)):
-        if x[:2] != y[:2]:  # a block cut short (a truncated file): nothing more to compare
-            break
-        if x[2] != y[2] and out["identical"]:
-            out["identical"] = False
-            out["first_difference"] = {"block": i, "seq": x[0],
-                                       "column": "full-precision x or P (CRC)"}
-            break
-    out["compared_steps"] = n
-    if len(got["seq"]) != len(want["seq"]) and out["identical"] and not partial:
-        out["identical"] = False
-        out["first_difference"] = {"step": n, "column": "number of steps"}
-    return out
-
-
-def format_replay(r: dict) -> str:
-    what = "samples" if r["source"] == "samples" else f"{r['source']} frames"
-    lines = [f"{r['recording']}: {r['frames']} {what}, {r['steps']} steps, "
-             f"observer {describe_text(r['observer_settings'])}, sensors {r['sensors']}",
-             f"  read {r['read_s']:.3f} s, replay {r['calc_s']:.3f} s for "
-             f"{r['recorded_span_s']:.1f} s recorded ({r['realtime_factor']:.1f}x real time; "
-             f"kernel start-up {r['startup_s']:.2f} s before)"]
-    c = r.get("compare")
-    if c is not None:
-        if c["identical"]:
-            lines.append(f"  identical: the {c['replayed_steps']} replayed estimates are the "
-                         "recorded ones, bit for bit")
-        else:
-            lines.append(f"  DIFFERENT from the recording: first at {c['first_difference']}")
-    return "\n".join(lines)
-
-
-def write_estimates(out: Path, r: dict) -> None:
-    """The replayed estimates as CSV (t_ns, seq, flags, mask, states, sigmas, nis: integers
-    first, as the estimate CSV) or as an MCAP column-block topic like the appliance's."""
-    e = r["estimates"]
-    suffix = out.suffix.lower()
-    if suffix == ".csv":
-        from appliance.core.channels import STATE_NAMES
-        from appliance.recording.estimates import write_blocks_csv
-
-        ints = ["t_ns", "seq", "flags", "mask"]
-        floats = [*STATE_NAMES, *(f"sigma_{s}" for s in STATE_NAMES), "nis"]
-        if e:
-            int_block = np.column_stack([e[k] for k in ints])
-            float_block = np.column_stack([e["x"], e["sigma"], e["nis"]])
-        else:
-            int_block, float_block = np.zeros((0, 4), np.int64), np.zeros((0, 9))
-        write_blocks_csv(out, ints, int_block, floats, float_block)
-    elif suffix == ".mcap":
-        from appliance.recording.recorder import Recorder
-
-        rec = Recorder(out.parent, {"replay": {"of": r["recording"]}}, fsync=False)
-        rec.start()
-        for k in range(0, len(e.get("seq", [])), 100):
-            rec.put("estimates", {n: v[k:k + 100] for n, v in e.items()})
-        rec.stop()
-        Path(rec.files[-1]).rename(out)
-    else:
-        raise RecordingError(f"{out}: unknown output type '{out.suffix}' (use .csv or .mcap)")
-
-
-def replay_with_tui(path: str | Path, opts: ReplayOptions = ReplayOptions(speed=1.0)) -> int:
-    """The appliance on a recording, with the ordinary terminal UI attached (pause, step,
-    speed and seek keys added); the recorded configuration, or the options' observer and
-    sensors."""
-    import tempfile
-
-    from appliance.live.runtime import Appliance
-    from drivers.replay import ReplaySource
-    from tui.app import BoomstateTui
-
-    path = Path(path)
-    rec = read_live_recording(path) if is_live_recording(path) else simulated_as_live(path)
-    cfg = recorded_config(rec, str(path))
-    kind, frames = recorded_frames(rec, opts)
-    sock = str(Path(tempfile.mkdtemp(prefix="boomstate-replay-")) / "control.sock")
-    over = cfg.as_overrides(("control", "record"))
-    over["control.socket"] = sock
-    if opts.observer is not None:
-        over["observer.kind"] = opts.observer
-        if opts.particles is not None:
-            over["observer.particles"] = opts.particles
-        if opts.backend is not None:
-            over["observer.backend"] = opts.backend
-    if opts.sensors is not None:
-        over["observer.sensors"] = opts.sensors
-    holder: dict = {}
-
-    def make_source(ring: SampleRing) -> ReplaySource:
-        dec, counters = _decoder(kind, cfg, ring)
-        return ReplaySource(frames, lambda now, f: _deliver(kind, dec, now, f), counters,
-                            path.name, speed=opts.speed if math.isfinite(opts.speed) else 1.0,
-                            on_seek=lambda: holder["app"].loop.command(ReplaySeek()),
-                            tracker_owner=dec)
-
-    app = Appliance(load_config(None, over), source_factory=make_source)
-    holder["app"] = app
-    app.start()
-    done = threading.Event()
-    housekeeping = threading.Thread(target=app.run, args=(done,), name="housekeeping",
-                                    daemon=True)
-    housekeeping.start()
-    try:
-        BoomstateTui(sock).run()
-    finally:
-        done.set()
-        housekeeping.join(timeout=2.0)
-        app.stop()
-    return 0

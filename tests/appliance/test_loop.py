@@ -8,7 +8,9 @@ import pytest
 
 from appliance.core.channels import CHANNELS, parse_sensor_set
 from appliance.core.ring import SampleRing
+from appliance.live import loop as loop_module
 from appliance.live.loop import BAD_TIME_RESTART, EstimationLoop, LoopSettings
+from appliance.live.loop_batch import step_batch
 from appliance.live.loop_commands import UseObserver, UseSensors
 from appliance.recording.json_mcap import read_recording
 from drivers.base import new_counters
@@ -190,7 +192,7 @@ def feed(loop, ring, sensors, per_poll, recv0=1000):
 
 
 @pytest.mark.parametrize("observer", ["ukf", "pf"])
-def test_runs_of_samples_step_as_one_sample_at_a_time(sensors, observer):
+def test_runs_of_samples_step_as_one_sample_at_a_time(sensors, observer, monkeypatch):
     """The batch path (a run of due samples in one whole-run call) against one sample per
     poll, on data with what ends a run: a channel silent past its timeout and back, a lost
     sample, a duplicate, a time step that is bad, a gap that restarts the filter, and replayed
@@ -210,8 +212,8 @@ def test_runs_of_samples_step_as_one_sample_at_a_time(sensors, observer):
     results, runs = [], []
     for per_poll in (1, 7, 600):
         loop, ring, events = make_loop(make(), max_gap_s=0.5, sensor_timeout_ms=100)
-        step_run = loop._step_run
-        loop._step_run = lambda k, m, f=step_run, p=per_poll: runs.append((p, m)) or f(k, m)
+        monkeypatch.setattr(loop_module, "step_batch", lambda lp, k, m, p=per_poll: runs.append(
+            (p, m)) or step_batch(lp, k, m))
         loop.schedule = [(1000, UseSensors(parse_sensor_set("all"))),
                          (1100, UseSensors(parse_sensor_set("gyro1,s2")))]
         feed(loop, ring, s, per_poll)

@@ -11,7 +11,8 @@ import pytest
 
 from appliance.cli.main import main
 from appliance.recording.block_mcap import read_live_recording
-from appliance.replay.session import ReplayOptions, compare, replay
+from appliance.replay.report import compare
+from appliance.replay.session import ReplayOptions, replay
 from drivers.udp.wire import encode
 from tests.appliance.live import RunningAppliance, twin_samples
 from tests.cuda_host import host_library

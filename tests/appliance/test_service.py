@@ -217,7 +217,7 @@ def test_the_shipped_config_is_valid_and_names_every_option(capsys):
     for section, key, _t, default, *_ in OPTIONS:  # documented defaults, bar the paths
         if (section, key) not in {("control", "socket"), ("record", "dir")}:
             want = tuple(default) if isinstance(default, list) else default
-            assert cfg[f"{section}.{key}"] == want, (section, key)
+            assert getattr(getattr(cfg, section), key) == want, (section, key)
 
 
 @pytest.mark.parametrize("text, named", [

@@ -42,8 +42,8 @@ def test_the_state_table_shows_hidden_measurements_beside_the_estimate():
     out = text_of(fmt.state_table(s, history()))
     line = next(x for x in out.splitlines() if x.strip().startswith("θ1"))
     assert "θ1 rad*" in line  # s1 is off: theta1 is the virtual sensor
-    assert f"{s['measured_state']['theta1']:+.4f}" in line
-    assert f"{s['state']['theta1']:+.4f}" in line and "0.0500" in line
+    assert f"{s.measured_state['theta1']:+.4f}" in line
+    assert f"{s.state['theta1']:+.4f}" in line and "0.0500" in line
     assert "*" not in next(x for x in out.splitlines() if x.strip().startswith("θ2"))
 
 
