@@ -21,7 +21,7 @@ import numpy as np
 
 from appliance.core.errors import ConfigError
 from observers.kernels import pf as K
-from observers.kernels.pf_run import PfModel, PfOutput, PfWork, pf_prior, pf_run
+from observers.kernels.pf_run import pf_prior, pf_run
 from observers.kernels.resample import block_count
 from observers.model.dynamics import CRANE, ND
 from observers.model.params import CraneParams
@@ -84,8 +84,6 @@ class ParticleFilter:
         self._innov, self._nis, self._ess = np.zeros((1, 4)), np.zeros(1), np.zeros(1)
         self._derived, self._flags = np.zeros((1, ND)), np.zeros(1, dtype=np.uint8)
         self.x, self.P, self.innovation = self._x[0], self._P[0], self._innov[0]
-        self.work = PfWork(self.XX, self.GG, self.lw, self.ew, self.cs, self.idx, self.blk,
-                           self.wk, self.st, self.fs)
         self.engine = self._engine() if self.backend == "cuda" else None
         self.device = self.engine.device if self.engine is not None else ""
         if self.engine is not None:  # the library keeps the counters and scalars
@@ -207,11 +205,11 @@ class ParticleFilter:
         if before != self.threads:
             numba.set_num_threads(self.threads)
         try:
-            pf_run(self.work, PfModel(self.model, self.p, self.qsd, self.rinv, self.bounds,
-                                      t.method),
-                   u_hold, u_now, z, present, dt, np.uint64(self.seed), t.scheme,
-                   t.resample_threshold, t.roughening,
-                   PfOutput(x, P, innov, nis, ess, derived, flags))
+            pf_run(self.model, self.XX, self.GG, self.lw, self.ew, self.cs, self.idx, self.blk,
+                   self.wk, self.st, self.fs, u_hold, u_now, z, present, dt,
+                   self.p, self.qsd, self.rinv, self.bounds, t.method, np.uint64(self.seed),
+                   t.scheme, t.resample_threshold, t.roughening,
+                   x, P, innov, nis, ess, derived, flags)
         finally:
             if before != self.threads:
                 numba.set_num_threads(before)

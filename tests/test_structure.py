@@ -45,7 +45,7 @@ def test_no_function_is_over_80_lines_unless_a_kernel_says_why():
             if node.end_lineno - node.lineno + 1 <= MAX_FUNCTION_LINES:
                 continue
             # a kernel may be longer where a comment just above it says why
-            above = "\n".join(lines[max(node.lineno - 6, 0):node.lineno - 1])
+            above = "\n".join(lines[max(node.lineno - 9, 0):node.lineno - 1])
             if decorators(node) & DECORATORS and re.search(r"#.*\blong\b", above):
                 continue
             long.append(f"{f.relative_to(ROOT)}:{node.lineno} {node.name}")

@@ -11,13 +11,10 @@ states and geometry (resampling copies from one into the other; st[4] says which
 set), lw, ew, cs (N,), idx (N,) int64, blk (nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the
 last row holds the combined sums), wk (18,) scratch, st (5,) int64 = [step, resamples,
 recoveries, divergences, current buffer], fs (10,) = [lwc, last estimate (4), pending
-roughening jitter (4), 1 / the last total weight]. They travel as one ``PfWork``; the model
-(its code, parameters, noise and bounds) as one ``PfModel``; the run's outputs as one
-``PfOutput`` (numba passes named tuples of arrays as they are).
+roughening jitter (4), 1 / the last total weight].
 """
 
 import math
-from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -153,55 +150,16 @@ def write_estimate(blk, nb, total, fs, out_x, out_p, k):
     return ok
 
 
-class PfWork(NamedTuple):
-    """The particle filter's state and work arrays (see the module's docstring)."""
-
-    XX: np.ndarray
-    GG: np.ndarray
-    lw: np.ndarray
-    ew: np.ndarray
-    cs: np.ndarray
-    idx: np.ndarray
-    blk: np.ndarray
-    wk: np.ndarray
-    st: np.ndarray
-    fs: np.ndarray
-
-
-class PfModel(NamedTuple):
-    """What the filter knows of the crane: the model code (CRANE or LINEAR), its parameter
-    vector p, process noise sd per sqrt(s) qsd (4,), 1 / R's variances rinv (4,), the joint
-    bounds bnd (5,) and the integration method."""
-
-    model: int
-    p: np.ndarray
-    qsd: np.ndarray
-    rinv: np.ndarray
-    bnd: np.ndarray
-    method: int
-
-
-class PfOutput(NamedTuple):
-    """Per-step outputs of a run of k steps: x (k, 4), P (k, 4, 4), innovation (k, 4), NIS
-    (k,), effective sample size (k,), derived outputs (k, ND), flags (k,)."""
-
-    x: np.ndarray
-    P: np.ndarray
-    innovation: np.ndarray
-    nis: np.ndarray
-    ess: np.ndarray
-    derived: np.ndarray
-    flags: np.ndarray
-
-
+# Flat on purpose: with the work arrays, the model and the outputs as three named tuples
+# (17 parameters instead of 32) the per-sample call took 85 instead of 81 us at N = 1024, as
+# numba's dispatcher types a tuple argument in Python on every call. The parameters come in
+# groups: the model code, the work arrays, the inputs, the model's vectors, the tuning, outputs.
 @parallel_kernel
-def pf_run(work, crane, u_hold, u_now, z, mask, dt, seed, scheme, threshold, rough, out):
-    """Run k = z.shape[0] steps, the particle set in place: work a PfWork, crane a PfModel,
-    inputs as for ukf_run, out a PfOutput; seed the run's (uint64); scheme, threshold and
-    rough as in the [pf] tuning."""
-    XX, GG, lw, ew, cs, idx, blk, wk, st, fs = work
-    model, p, qsd, rinv, bnd, method = crane
-    out_x, out_p, out_innov, out_nis, out_ess, out_derived, out_flags = out
+def pf_run(model, XX, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, mask,
+           dt, p, qsd, rinv, bnd, method, seed, scheme, threshold, rough,
+           out_x, out_p, out_innov, out_nis, out_ess, out_derived, out_flags):
+    """Run k = z.shape[0] steps, the particle set in place (inputs and outputs as for
+    ukf_run, plus out_ess (k,)); scheme, threshold and rough as in the [pf] tuning."""
     n = XX.shape[1]
     nb = block_count(n)
     for k in range(z.shape[0]):

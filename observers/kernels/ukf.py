@@ -109,22 +109,36 @@ def _diverged(x, P, vecs, mats, flags):
     return flags | FLAG_DIVERGED, math.nan
 
 
+# A long kernel on purpose: split into phases (predict, redraw and observe, innovation
+# moments, correct), each an inlined kernel of its own, the whole-run call took 1.45 instead
+# of 1.20 us per step and the per-sample call 3.25 instead of 3.05 (boomstate bench's data,
+# one session): every inlined call still counts references to the half-dozen arrays it is
+# handed. The phases are marked by comments instead; the rare exits share _diverged.
 @kernel
-def _predict(model, x, P, u, dt, p, Q, w, bnd, method, sig, mats, vecs, geometry_known):
-    """x, P <- the unscented prediction over dt (none if dt = 0): sigma points of (x, P),
-    propagated (end stops on the crane), their weighted mean and covariance plus Q dt,
-    variances capped by the bounds. Keeps x and P in vecs[VX0], mats[MPB] for _restore.
-    Returns (ok, repaired): ok False when chol(P) failed past repair (x, P untouched)."""
+def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, vecs, innov, k,
+             geometry_known=False):
+    """One predict (if dt > 0) + update step, in place on x and P; returns (flags, nis).
+
+    u: inputs held over the step (4,); z: measurements (4,); mask: channels present (4,) bool;
+    innov[k, :] receives the innovation of present channels, NaN elsewhere. sig, mats, vecs:
+    caller-owned work arrays (3, 9, 4), (6, 4, 4), (NV, 4). geometry_known: vecs[VG1],
+    vecs[VG2] already hold centre_geometry(x) (a run's previous step computed it).
+    """
     wm0, wc0, wi, gamma = w[0], w[1], w[2], w[3]
+    flags = 0
     for i in range(N):
         vecs[VX0, i] = x[i]  # the last finite estimate, restored on divergence
         for j in range(N):
             mats[MPB, i, j] = P[i, j]
             mats[MS, i, j] = P[i, j]
+    # sigma points of the current estimate (P is loaded in mats[MS] if it needs repair)
     ok, rep = _chol_repaired(mats, MS, ML, N)
+    if rep:
+        flags |= FLAG_REPAIRED
     if not ok:
-        return False, rep
+        return _diverged(x, P, vecs, mats, flags)
     _sigma_points(x, mats, sig, SX, gamma)
+    # predict
     if dt > 0.0 and model == CRANE and method == EULER:
         if not geometry_known:
             centre_geometry(x, p, vecs)
@@ -160,149 +174,95 @@ def _predict(model, x, P, u, dt, p, Q, w, bnd, method, sig, mats, vecs, geometry
             P[j, i] = acc
     if model == CRANE:
         limit_covariance(P, bnd)
-    return True, rep
-
-
-@kernel
-def _present_channels(mask, innov, k, vecs):
-    """The present channels, compacted: vecs[VIDX, a] holds the a-th; returns how many.
-    innov[k] is NaN until the update writes the present channels' innovations."""
+    # the present channels, compacted: vecs[VIDX, a] holds the a-th present channel
     m = 0
     for c in range(4):
         innov[k, c] = math.nan
         if mask[c]:
             vecs[VIDX, m] = c
             m += 1
-    return m
-
-
-@kernel
-def _redraw_and_observe(model, x, P, p, gamma, sig, mats, vecs, m):
-    """Sigma points redrawn from the predicted (x, P), so that Q enters the update, and
-    Z = h(X) on the m present channels. Returns (ok, repaired) of chol(P)."""
-    for i in range(N):
-        for j in range(N):
-            mats[MS, i, j] = P[i, j]
-    ok, rep = _chol_repaired(mats, MS, ML, N)
-    if rep:
-        for i in range(N):
-            P[i, i] = mats[MS, i, i]
-    if not ok:
-        return False, rep
-    _sigma_points(x, mats, sig, SXF, gamma)
-    if model == CRANE:
-        _observe_crane(x, mats, sig, vecs, m, gamma, p)
-    else:
-        for s in range(NSIG):
-            x0, x1, x2, x3 = sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3]
-            for a in range(m):
-                sig[SZ, s, a] = observe(model, x0, x1, x2, x3, int(vecs[VIDX, a]), p)
-    return True, rep
-
-
-@kernel
-def _innovation_moments(R, w, sig, mats, vecs, m):
-    """zhat (vecs[VZHAT]), S = Pzz + R (mats[MS], m x m) and Pxz (mats[MPXZ]) of Z."""
-    wm0, wc0, wi, gamma = w[0], w[1], w[2], w[3]
-    for a in range(m):
-        acc = 0.0
-        for s in range(1, NSIG):
-            acc += sig[SZ, s, a]
-        vecs[VZHAT, a] = wm0 * sig[SZ, 0, a] + wi * acc
-    for s in range(NSIG):  # measurement deviations, in place
-        for a in range(m):
-            sig[SZ, s, a] -= vecs[VZHAT, a]
-    for a in range(m):
-        ca = int(vecs[VIDX, a])
-        for b in range(a + 1):
-            acc = 0.0
-            for s in range(1, NSIG):
-                acc += sig[SZ, s, a] * sig[SZ, s, b]
-            acc = wi * acc + wc0 * sig[SZ, 0, a] * sig[SZ, 0, b] + R[ca, int(vecs[VIDX, b])]
-            mats[MS, a, b] = acc
-            mats[MS, b, a] = acc
-        # the redrawn points deviate from x by +-gamma L[:, c] (the centre by 0), so
-        # Pxz = Wi gamma sum_c L[:, c] (Z[1 + c] - Z[1 + N + c])
-        for i in range(N):
-            acc = 0.0
-            for c in range(i + 1):
-                acc += mats[ML, i, c] * (sig[SZ, 1 + c, a] - sig[SZ, 1 + N + c, a])
-            mats[MPXZ, i, a] = wi * gamma * acc
-
-
-@kernel
-def _correct(x, P, z, innov, k, mats, vecs, m):
-    """With chol(S) in mats[MLS]: y = z - zhat (into innov[k]), K = Pxz S^-1, x += K y,
-    P -= K Pxz^T; returns the NIS y^T S^-1 y."""
-    for a in range(m):
-        ca = int(vecs[VIDX, a])
-        y = z[ca] - vecs[VZHAT, a]
-        vecs[VY, a] = y
-        vecs[VSY, a] = y
-        innov[k, ca] = y
-    _solve(mats, MLS, vecs, VSY, m)  # S^-1 y
-    nis = 0.0
-    for a in range(m):
-        nis += vecs[VY, a] * vecs[VSY, a]
-    # K = Pxz S^-1, one row at a time: S K[i]^T = Pxz[i]^T
-    for i in range(N):
-        for a in range(m):
-            vecs[VROW, a] = mats[MPXZ, i, a]
-        _solve(mats, MLS, vecs, VROW, m)
-        for a in range(m):
-            mats[MK, i, a] = vecs[VROW, a]
-    for i in range(N):
-        acc = 0.0
-        for a in range(m):
-            acc += mats[MK, i, a] * vecs[VY, a]
-        x[i] += acc
-    # P -= K S K^T  (= K Pxz^T)
-    for i in range(N):
-        for j in range(i + 1):
-            acc = 0.0
-            for a in range(m):
-                acc += mats[MK, i, a] * mats[MPXZ, j, a]
-            P[i, j] -= acc
-            P[j, i] = P[i, j]
-    return nis
-
-
-@kernel
-def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, vecs, innov, k,
-             geometry_known=False):
-    """One predict (if dt > 0) + update step, in place on x and P; returns (flags, nis).
-
-    u: inputs held over the step (4,); z: measurements (4,); mask: channels present (4,) bool;
-    innov[k, :] receives the innovation of present channels, NaN elsewhere. sig, mats, vecs:
-    caller-owned work arrays (3, 9, 4), (6, 4, 4), (NV, 4). geometry_known: vecs[VG1],
-    vecs[VG2] already hold centre_geometry(x) (a run's previous step computed it).
-    The phases are kernels of their own, inlined here (the shared decorator), so the step
-    compiles to one function as before.
-    """
-    flags = 0
-    ok, rep = _predict(model, x, P, u, dt, p, Q, w, bnd, method, sig, mats, vecs,
-                       geometry_known)
-    if rep:
-        flags |= FLAG_REPAIRED
-    if not ok:
-        return _diverged(x, P, vecs, mats, flags)
-    m = _present_channels(mask, innov, k, vecs)
     nis = math.nan
     if m == 0:
         flags |= FLAG_PREDICT_ONLY
     else:
-        ok, rep = _redraw_and_observe(model, x, P, p, w[3], sig, mats, vecs, m)
+        # redraw the sigma points from the predicted estimate, so that Q enters the update
+        for i in range(N):
+            for j in range(N):
+                mats[MS, i, j] = P[i, j]
+        ok, rep = _chol_repaired(mats, MS, ML, N)
         if rep:
             flags |= FLAG_REPAIRED
+            for i in range(N):
+                P[i, i] = mats[MS, i, i]
         if not ok:
             return _diverged(x, P, vecs, mats, flags)
-        _innovation_moments(R, w, sig, mats, vecs, m)
+        _sigma_points(x, mats, sig, SXF, gamma)
+        if model == CRANE:
+            _observe_crane(x, mats, sig, vecs, m, gamma, p)
+        else:
+            for s in range(NSIG):
+                x0, x1, x2, x3 = sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3]
+                for a in range(m):
+                    sig[SZ, s, a] = observe(model, x0, x1, x2, x3, int(vecs[VIDX, a]), p)
+        for a in range(m):
+            acc = 0.0
+            for s in range(1, NSIG):
+                acc += sig[SZ, s, a]
+            vecs[VZHAT, a] = wm0 * sig[SZ, 0, a] + wi * acc
+        for s in range(NSIG):  # measurement deviations, in place
+            for a in range(m):
+                sig[SZ, s, a] -= vecs[VZHAT, a]
+        for a in range(m):
+            ca = int(vecs[VIDX, a])
+            for b in range(a + 1):
+                acc = 0.0
+                for s in range(1, NSIG):
+                    acc += sig[SZ, s, a] * sig[SZ, s, b]
+                acc = wi * acc + wc0 * sig[SZ, 0, a] * sig[SZ, 0, b] + R[ca, int(vecs[VIDX, b])]
+                mats[MS, a, b] = acc
+                mats[MS, b, a] = acc
+            # the redrawn points deviate from x by +-gamma L[:, c] (the centre by 0), so
+            # Pxz = Wi gamma sum_c L[:, c] (Z[1 + c] - Z[1 + N + c])
+            for i in range(N):
+                acc = 0.0
+                for c in range(i + 1):
+                    acc += mats[ML, i, c] * (sig[SZ, 1 + c, a] - sig[SZ, 1 + N + c, a])
+                mats[MPXZ, i, a] = wi * gamma * acc
         ok, rep = _chol_repaired(mats, MS, MLS, m)
         if rep:
             flags |= FLAG_REPAIRED
         if not ok:
             return _diverged(x, P, vecs, mats, flags)
-        nis = _correct(x, P, z, innov, k, mats, vecs, m)
+        for a in range(m):
+            ca = int(vecs[VIDX, a])
+            y = z[ca] - vecs[VZHAT, a]
+            vecs[VY, a] = y
+            vecs[VSY, a] = y
+            innov[k, ca] = y
+        _solve(mats, MLS, vecs, VSY, m)  # S^-1 y
+        nis = 0.0
+        for a in range(m):
+            nis += vecs[VY, a] * vecs[VSY, a]
+        # K = Pxz S^-1, one row at a time: S K[i]^T = Pxz[i]^T
+        for i in range(N):
+            for a in range(m):
+                vecs[VROW, a] = mats[MPXZ, i, a]
+            _solve(mats, MLS, vecs, VROW, m)
+            for a in range(m):
+                mats[MK, i, a] = vecs[VROW, a]
+        for i in range(N):
+            acc = 0.0
+            for a in range(m):
+                acc += mats[MK, i, a] * vecs[VY, a]
+            x[i] += acc
+        # P -= K S K^T  (= K Pxz^T)
+        for i in range(N):
+            for j in range(i + 1):
+                acc = 0.0
+                for a in range(m):
+                    acc += mats[MK, i, a] * mats[MPXZ, j, a]
+                P[i, j] -= acc
+                P[j, i] = P[i, j]
     if model == CRANE:
         r = end_stops(x[0], x[1], x[2], x[3], bnd)
         x[0], x[1], x[2], x[3] = r[0], r[1], r[2], r[3]
