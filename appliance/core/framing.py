@@ -61,7 +61,11 @@ class ControlClient:
     def __init__(self, path: str, timeout: float = 5.0):
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self.sock.settimeout(timeout)
-        self.sock.connect(path)
+        try:
+            self.sock.connect(path)
+        except OSError:
+            self.sock.close()  # nothing listens there: leave no socket behind
+            raise
         self.reader = FrameReader()
         self.pending: list[dict] = []
         self.snapshots: list[dict] = []

@@ -26,6 +26,7 @@ from appliance.core.channels import (
 )
 from appliance.core.errors import BoomstateError
 from appliance.core.messages import (
+    Command,
     Record,
     ReplayControl,
     Reset,
@@ -210,10 +211,19 @@ class Appliance:
 
     def command(self, m: dict) -> dict:
         """A control-socket command map (appliance.core.messages; README, "Control socket"):
-        decoded, recorded as an event, carried out; returns the reply's fields. Raises
-        ValueError for a bad command, before anything is recorded or changed."""
+        decoded, carried out, and recorded as an event with its outcome; returns the reply's
+        fields. Raises ValueError for a bad command: one that does not decode is neither
+        recorded nor carried out."""
         c = decode_command(m)
-        self.event({"event": "command", **encode_command(c)})
+        try:
+            reply = self._carry_out(c)
+        except ValueError as e:
+            self.event({"event": "command", **encode_command(c), "ok": False, "error": str(e)})
+            raise
+        self.event({"event": "command", **encode_command(c), "ok": True})
+        return reply
+
+    def _carry_out(self, c: Command) -> dict:
         match c:
             case SetSensors(sensors=text):
                 try:
@@ -242,7 +252,7 @@ class Appliance:
                 return self.source.control(action, value)
             case Status():
                 return {"counters": dict(self.source.counters), "loop": dict(self.loop.stats)}
-        raise ValueError(f"unknown command {m.get('cmd')!r}")
+        raise ValueError(f"unknown command {c.cmd!r}")
 
 
 def _float(v) -> float | None:

@@ -1,6 +1,7 @@
 """The appliance as a user runs it: `boomstate run` fed over UDP, watched and steered over
 the control socket, stopped by SIGTERM or killed, its recording read back."""
 
+import json
 import math
 import signal
 import socket
@@ -12,6 +13,7 @@ import pytest
 
 from appliance.cli.main import main
 from appliance.core.channels import CHANNELS, parse_sensor_set
+from appliance.core.messages import Snapshot
 from appliance.recording.block_mcap import read_live_recording
 from appliance.recording.files import load
 from drivers.udp.wire import encode
@@ -154,6 +156,12 @@ def test_the_control_socket_answers_bad_commands_and_survives_bad_frames(tmp_pat
         assert not r["ok"] and "particle" in r["error"]
         r = app.client.request("record", action="pause")
         assert not r["ok"]
+        # a field the command does not have (bytes the recorder cannot write as JSON) and a
+        # particle count of inf: refused or ignored by the typed decode, and nothing dies
+        assert app.client.request("status", x=b"\x00\xff")["ok"]
+        r = app.client.request("set_observer", observer="pf", particles=math.inf)
+        assert not r["ok"] and "particles must be a whole number" in r["error"]
+        assert app.client.request("status")["ok"]  # the control thread is alive
         raw = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         raw.connect(app.sock_path)
         raw.sendall(b"\xff\xff\xff\xff")  # a frame far over the limit
@@ -165,6 +173,35 @@ def test_the_control_socket_answers_bad_commands_and_survives_bad_frames(tmp_pat
         assert app.client.next_snapshot()["type"] == "snapshot"
     finally:
         assert app.stop() == 0
+    rec = read_live_recording(app.recording())
+    assert not rec.truncated  # the recorder lived to finish its file
+    # what decoded is recorded with its outcome; what did not decode never reaches the file
+    commands = [e for e in rec.events if e["event"] == "command"]
+    assert [(c["cmd"], c["ok"]) for c in commands] == [
+        ("set_observer", False), ("status", True), ("status", True)]
+    assert commands[0]["particles"] == 3 and "particle" in commands[0]["error"]
+    assert all("x" not in c for c in commands)
+
+
+def test_status_reads_a_running_appliance_as_its_snapshot(tmp_path, capsys):
+    app = RunningAppliance(tmp_path, "--sensors", "gyro1,s2")
+    s, vals = twin_samples(500)
+    try:
+        send_paced(app, s, vals, 0, 500, batch=10)
+        app.wait_processed(500)
+        assert main(["status", "--socket", app.sock_path]) == 0
+        out = capsys.readouterr().out.splitlines()
+        assert out[0].startswith(f"udp:127.0.0.1:{app.port} -> ukf, sensors s2,gyro1; ")
+        assert [line.split()[0] for line in out[1:5]] == ["theta1", "omega1", "theta2",
+                                                           "omega2"]
+        assert out[-1] == "  health: ok" and "recording: " in out[-2]
+        assert main(["status", "--socket", app.sock_path, "--json"]) == 0
+        wire = json.loads(capsys.readouterr().out)
+        assert Snapshot.from_wire(wire).loop["processed"] == 500
+    finally:
+        assert app.stop() == 0
+    assert main(["status", "--socket", str(tmp_path / "none.sock")]) == 2
+    assert "no appliance at" in capsys.readouterr().err
 
 
 def test_switching_to_the_particle_filter_at_run_time(tmp_path):
