@@ -100,20 +100,6 @@ def cmd_status(a: argparse.Namespace) -> int:
           + (f" ({rec['bytes'] / 1e6:.1f} MB)" if rec.get("recording") else ""))
     print(f"  health: {'ok' if s.health['healthy'] else s.health['reason']}")
     return 0
-    st, sd, t = snap["state"], snap["sigma"], snap["timing"]
-    on = [k for k, v in snap["sensors"].items() if v]
-    print(f"{snap['source']} -> {snap['observer']['observer']}, sensors "
-          f"{','.join(on) or 'none'}; {snap['rates']['input_rate_hz']:.0f} Hz in, latency p99 "
-          f"{t['latency_p99_us'] or float('nan'):.0f} us, {t['deadline_misses']} late steps")
-    for k in st:
-        v, e = st[k], sd[k]
-        print(f"  {k:7s} {v if v is not None else float('nan'):+.5f} +- "
-              f"{e if e is not None else float('nan'):.5f}")
-    rec = snap["recording"]
-    print(f"  recording: {rec.get('file') or 'off'}"
-          + (f" ({rec['bytes'] / 1e6:.1f} MB)" if rec.get("recording") else ""))
-    print(f"  health: {'ok' if snap['health']['healthy'] else snap['health']['reason']}")
-    return 0
 
 
 def cmd_tui(a: argparse.Namespace) -> int:
