@@ -7,6 +7,8 @@ import argparse
 import math
 from pathlib import Path
 
+from appliance.core.errors import BoomstateError
+
 
 def positive(text: str) -> float:
     try:
@@ -62,25 +64,59 @@ def config_flags(ap: argparse.ArgumentParser) -> None:
                        help=f"{text} (default {default!r})")
 
 
+def friction_pair(text: str) -> tuple[float, float]:
+    """'3' or '3,1': the lift and tilt cylinders' friction scales."""
+    parts = [p for p in text.split(",") if p.strip()]
+    if len(parts) not in (1, 2):
+        raise argparse.ArgumentTypeError(f"give LIFT or LIFT,TILT, got {text!r}")
+    values = [nonneg(p) for p in parts]
+    return (values[0], values[-1] if len(values) == 2 else 1.0)
+
+
 def twin_args(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--duration", type=positive, default=40.0, help="seconds (default 40)")
-    ap.add_argument("--seed", type=int, default=1, help="random seed of the sensor models")
-    ap.add_argument("--payload-kg", type=nonneg, default=0.0, help="mass at the jib tip")
-    ap.add_argument("--noise-scale", type=nonneg, default=1.0, help="scale of sensor noise")
-    ap.add_argument("--bias-scale", type=nonneg, default=1.0,
-                    help="scale of the per-run sensor biases (0: off)")
-    ap.add_argument("--dropout", type=nonneg, default=0.0,
-                    help="probability that a channel is absent in a sample")
-    ap.add_argument("--spool-lag", action="store_true", help="first-order valve spool lag")
+    """The twin's settings as flags; a --condition file gives the defaults they override."""
+    ap.add_argument("--condition", type=Path, metavar="FILE",
+                    help="a condition file ([twin] table: payload schedule, wear, "
+                         "perturbation, seed, ...); flags override its keys")
+    ap.add_argument("--duration", type=positive, help="seconds (default 40)")
+    ap.add_argument("--seed", type=int, help="random seed of the sensor models and the "
+                                             "perturbation (default 1)")
+    ap.add_argument("--payload-kg", type=nonneg, help="mass at the jib tip (default 0)")
+    ap.add_argument("--payload-schedule", metavar="T:KG,...",
+                    help="payload steps during the run, e.g. 8:250,30:0 (a log gripped at 8 s, "
+                         "released at 30 s)")
+    ap.add_argument("--friction-scale", type=friction_pair, metavar="LIFT[,TILT]",
+                    help="cylinder friction against new (wear), e.g. 3,1 (default 1,1)")
+    ap.add_argument("--perturb", type=nonneg, metavar="K",
+                    help="draw the plant's masses, inertias and hydraulic constants K stated "
+                         "uncertainties away from the observer's nominal crane (default 0)")
+    ap.add_argument("--noise-scale", type=nonneg, help="scale of sensor noise (default 1)")
+    ap.add_argument("--bias-scale", type=nonneg,
+                    help="scale of the per-run sensor biases (0: off; default 1)")
+    ap.add_argument("--dropout", type=nonneg,
+                    help="probability that a channel is absent in a sample (default 0)")
+    ap.add_argument("--spool-lag", action="store_true", default=None,
+                    help="first-order valve spool lag")
     ap.add_argument("--params", type=Path, help="crane parameter file (default: shipped)")
 
 
 def twin_settings(a: argparse.Namespace):
+    """TwinSettings from the condition file (if any), then the flags given."""
+    from drivers.twin.conditions import parse_schedule, read_condition
     from drivers.twin.source import TwinSettings
 
-    return TwinSettings(seed=a.seed, duration_s=a.duration, payload_kg=a.payload_kg,
-                        noise_scale=a.noise_scale, bias_scale=a.bias_scale, dropout=a.dropout,
-                        spool_lag=a.spool_lag)
+    values = read_condition(a.condition) if a.condition else {}
+    flags = {"seed": a.seed, "duration_s": a.duration, "payload_kg": a.payload_kg,
+             "friction_scale": a.friction_scale, "perturbation": a.perturb,
+             "noise_scale": a.noise_scale, "bias_scale": a.bias_scale, "dropout": a.dropout,
+             "spool_lag": a.spool_lag,
+             "payload_schedule": (parse_schedule(a.payload_schedule)
+                                  if a.payload_schedule is not None else None)}
+    values.update({k: v for k, v in flags.items() if v is not None})
+    try:
+        return TwinSettings(**values)
+    except TypeError as e:  # a value of the wrong type in the file
+        raise BoomstateError(f"{a.condition}: [twin] {e}") from None
 
 
 def config_overrides(a: argparse.Namespace) -> dict:

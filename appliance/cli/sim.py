@@ -22,11 +22,13 @@ def cmd_sim(a: argparse.Namespace) -> int:
     from observers.model.params import load_params
 
     t0 = time.perf_counter()
-    rec = simulated_recording(twin_settings(a), load_params(a.params))
+    settings = twin_settings(a)
+    rec = simulated_recording(settings, load_params(a.params))
     t1 = time.perf_counter()
     save(a.out, rec)
     t2 = time.perf_counter()
-    print(f"{a.out}: {rec.sensors.shape[0]} samples, {a.duration:g} s, seed {a.seed} "
+    print(f"{a.out}: {rec.sensors.shape[0]} samples, {settings.duration_s:g} s, seed "
+          f"{settings.seed} "
           f"(simulated in {t1 - t0:.2f} s, written in {t2 - t1:.2f} s, "
           f"{Path(a.out).stat().st_size / 1e6:.1f} MB)")
     return 0
@@ -40,7 +42,9 @@ def _sim_live(a: argparse.Namespace) -> int:
 
     faults = LinkFaults(loss=a.loss, reorder=a.reorder, duplicate=a.duplicate,
                         delay_ms=a.delay_ms)
-    settings = dataclasses.replace(twin_settings(a), duration_s=40.0, rate_hz=a.rate)
+    given = twin_settings(a)
+    duration = given.duration_s  # how long to play; the twin's cycle repeats every 40 s
+    settings = dataclasses.replace(given, duration_s=40.0, rate_hz=a.rate)
     if a.udp is not None:
         from appliance.replay.player import udp_sender
 
@@ -57,10 +61,10 @@ def _sim_live(a: argparse.Namespace) -> int:
         send, close, where = can_sender(a.can, a.rate)
     player = Player(settings, send, a.batch, faults)
     print(f"boomstate sim: the twin at {a.rate:g} Hz -> {where}, batches of {a.batch}, "
-          f"for {a.duration:g} s (Ctrl-C stops)", file=sys.stderr, flush=True)
+          f"for {duration:g} s (Ctrl-C stops)", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     try:
-        player.play(a.duration)
+        player.play(duration)
     except KeyboardInterrupt:
         pass
     finally:

@@ -66,17 +66,18 @@ def chamber_rates(pa, pb, u, xp, sdot, stroke, vh, kv, p):
 
 
 @kernel
-def plant_deriv(q, cmd1, cmd2, p, out):
-    """Time derivative of the plant state q (10,) under spool commands cmd1, cmd2 in [-1, 1]."""
+def plant_deriv(q, cmd1, cmd2, p, wear, out):
+    """Time derivative of the plant state q (10,) under spool commands cmd1, cmd2 in [-1, 1];
+    wear (2,) scales each cylinder's friction (1: as new)."""
     th1, th2, om1, om2 = q[0], q[1], q[2], q[3]
     s1, j1 = lift_length(th1, p)
     s2, j2 = tilt_length(th2, p)
     v1, v2 = j1 * om1, j2 * om2
     x1, x2 = s1 - p[L.L1MIN], s2 - p[L.L2MIN]
     aa, ab = p[L.AREA_A], p[L.AREA_B]
-    f1 = (q[4] * aa - q[5] * ab - stribeck_friction(v1, p)
+    f1 = (q[4] * aa - q[5] * ab - wear[0] * stribeck_friction(v1, p)
           + end_stop_force(x1, v1, p[L.H1], p))
-    f2 = (q[6] * aa - q[7] * ab - stribeck_friction(v2, p)
+    f2 = (q[6] * aa - q[7] * ab - wear[1] * stribeck_friction(v2, p)
           + end_stop_force(x2, v2, p[L.H2], p))
     a1, a2 = joint_accelerations(th1, th2, om1, om2, j1 * f1, j2 * f2, p)
     out[0], out[1], out[2], out[3] = om1, om2, a1, a2
@@ -90,7 +91,7 @@ def plant_deriv(q, cmd1, cmd2, p, out):
 
 
 @kernel
-def plant_step(q, cmd1, cmd2, dt, nsub, p, work):
+def plant_step(q, cmd1, cmd2, dt, nsub, p, wear, work):
     """Advance q in place by dt (s) with nsub RK4 substeps; work is caller-owned, shape (5, 10).
 
     Without spool lag (TAU_V = 0) the spools follow the commands at once. Chamber pressures are
@@ -102,16 +103,16 @@ def plant_step(q, cmd1, cmd2, dt, nsub, p, work):
     k1, k2, k3, k4, y = work[0], work[1], work[2], work[3], work[4]
     n = q.shape[0]
     for _ in range(nsub):
-        plant_deriv(q, cmd1, cmd2, p, k1)
+        plant_deriv(q, cmd1, cmd2, p, wear, k1)
         for i in range(n):
             y[i] = q[i] + 0.5 * h * k1[i]
-        plant_deriv(y, cmd1, cmd2, p, k2)
+        plant_deriv(y, cmd1, cmd2, p, wear, k2)
         for i in range(n):
             y[i] = q[i] + 0.5 * h * k2[i]
-        plant_deriv(y, cmd1, cmd2, p, k3)
+        plant_deriv(y, cmd1, cmd2, p, wear, k3)
         for i in range(n):
             y[i] = q[i] + h * k3[i]
-        plant_deriv(y, cmd1, cmd2, p, k4)
+        plant_deriv(y, cmd1, cmd2, p, wear, k4)
         for i in range(n):
             q[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         for i in range(4, 8):
@@ -119,7 +120,7 @@ def plant_step(q, cmd1, cmd2, dt, nsub, p, work):
 
 
 @kernel
-def plant_run(q0, cmds, dt, nsub, p, out):
+def plant_run(q0, cmds, dt, nsub, p, wear, out):
     """Whole run in one loop: out[k] is the state at sample k; cmds[k] is held over [k, k+1)."""
     q = q0.copy()
     work = np.empty((5, q.shape[0]))
@@ -127,7 +128,7 @@ def plant_run(q0, cmds, dt, nsub, p, out):
     for k in range(n):
         out[k, :] = q
         if k + 1 < n:
-            plant_step(q, cmds[k, 0], cmds[k, 1], dt, nsub, p, work)
+            plant_step(q, cmds[k, 0], cmds[k, 1], dt, nsub, p, wear, work)
 
 
 @kernel

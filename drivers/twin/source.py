@@ -13,6 +13,12 @@ import numpy as np
 
 from appliance.core.channels import CHANNELS, SENSOR_DTYPE, TRUTH_DTYPE
 from appliance.core.errors import ConfigError
+from drivers.twin.conditions import (
+    check_schedule,
+    payload_at,
+    payload_segments,
+    perturbed_params,
+)
 from drivers.twin.plant import cylinder_lengths, plant_run
 from drivers.twin.work_cycle import work_cycle_commands
 from observers.model import layout as L
@@ -38,6 +44,11 @@ class TwinSettings:
     dropout: float = 0.0       # probability that a channel is absent in a sample
     spool_lag: bool = False    # first-order spool lag (valve.spool_time_constant)
     quantise: bool = True
+    #: payload steps (time s, mass kg) during the run: a log gripped and released; payload_kg
+    #: holds before the first step
+    payload_schedule: tuple[tuple[float, float], ...] = ()
+    friction_scale: tuple[float, float] = (1.0, 1.0)  # lift, tilt cylinder: wear (1: as new)
+    perturbation: float = 0.0  # plant parameters drawn this many stated uncertainties away
 
     def __post_init__(self):
         checks = [
@@ -49,23 +60,48 @@ class TwinSettings:
             ("noise_scale", 0 <= self.noise_scale <= 1e3, ">= 0"),
             ("bias_scale", 0 <= self.bias_scale <= 1e3, ">= 0"),
             ("dropout", 0 <= self.dropout < 1, "in [0, 1)"),
+            ("friction_scale", len(self.friction_scale) == 2
+             and all(0 <= f <= 100 for f in self.friction_scale), "two factors in [0, 100]"),
+            ("perturbation", 0 <= self.perturbation <= 5, "in [0, 5]"),
         ]
         for name, ok, want in checks:
             if not ok:
                 raise ConfigError(f"twin setting '{name}' must be {want}, got "
                                   f"{getattr(self, name)!r}")
+        object.__setattr__(self, "payload_schedule", check_schedule(self.payload_schedule))
+        object.__setattr__(self, "friction_scale", tuple(float(f) for f in self.friction_scale))
 
     @property
     def n_samples(self) -> int:
         return int(round(self.duration_s * self.rate_hz)) + 1
 
     def as_metadata(self) -> dict[str, str]:
-        return {k: repr(v) for k, v in asdict(self).items()}
+        """Every setting as text; the conditions only where they differ from the nominal
+        crane (so a nominal run's metadata reads as it always has)."""
+        nominal = TwinSettings()
+        return {k: repr(v) for k, v in asdict(self).items()
+                if k not in CONDITIONS or v != getattr(nominal, k)}
+
+    def payload(self, t_s: np.ndarray) -> np.ndarray:
+        """The true payload (kg) at the times t_s (s)."""
+        return payload_at(self.payload_kg, self.payload_schedule, t_s)
 
 
-def plant_vector(params: CraneParams, settings: TwinSettings) -> np.ndarray:
-    """The parameter vector the plant runs on: payload folded in, spool lag on or off."""
-    p = params.with_payload(settings.payload_kg).vector()
+#: the settings that make the plant differ from the nominal crane (besides the payload)
+CONDITIONS = ("payload_schedule", "friction_scale", "perturbation")
+
+
+def plant_params(params: CraneParams, settings: TwinSettings) -> CraneParams:
+    """The crane the plant is: the nominal parameters, perturbed as the settings say."""
+    return perturbed_params(params, settings.perturbation, settings.seed)
+
+
+def plant_vector(params: CraneParams, settings: TwinSettings,
+                 payload_kg: float | None = None) -> np.ndarray:
+    """The parameter vector the plant runs on: payload folded in (the settings' first one
+    unless given), spool lag on or off."""
+    kg = settings.payload_kg if payload_kg is None else payload_kg
+    p = plant_params(params, settings).with_payload(kg).vector()
     if not settings.spool_lag:
         p[L.TAU_V] = 0.0
     return p
@@ -87,13 +123,19 @@ def initial_state(p: np.ndarray, theta1: float, theta2: float) -> np.ndarray:
 def simulate(settings: TwinSettings, params: CraneParams | None = None):
     """Run the work cycle; returns (sensors, truth) structured arrays of n_samples rows."""
     params = params or load_params()
-    p = plant_vector(params, settings)
     n, dt = settings.n_samples, 1.0 / settings.rate_hz
     t_ns = np.round(np.arange(n) * (1e9 / settings.rate_hz)).astype(np.int64)
     cmds = work_cycle_commands(t_ns * 1e-9)
+    segments = payload_segments(settings.payload_kg, settings.payload_schedule, t_ns)
+    vectors = {kg: plant_vector(params, settings, kg) for _, _, kg in segments}
+    p = vectors[segments[0][2]]
     q0 = initial_state(p, math.radians(START_THETA1_DEG), math.radians(START_THETA2_DEG))
     q = np.empty((n, L.NQ))
-    plant_run(q0, cmds, dt, settings.substeps, p, q)
+    wear = np.array(settings.friction_scale, dtype=np.float64)
+    # one plant run per payload: the state carries over a step, the mass changes at once
+    for a, b, kg in segments:
+        plant_run(q0, cmds[a:b + 1], dt, settings.substeps, vectors[kg], wear, q[a:b + 1])
+        q0 = q[b].copy()
     if not np.all(np.isfinite(q)):
         raise ConfigError("the twin diverged: try more substeps")
     truth = np.zeros(n, dtype=TRUTH_DTYPE)

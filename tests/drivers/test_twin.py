@@ -22,7 +22,7 @@ def cycle(params):
 
 def run_plant(p, q0, cmds, nsub):
     out = np.empty((cmds.shape[0], L.NQ))
-    plant_run(q0, cmds, 1e-3, nsub, p, out)
+    plant_run(q0, cmds, 1e-3, nsub, p, np.ones(2), out)
     return out
 
 
@@ -30,7 +30,7 @@ def test_start_is_a_static_equilibrium(params):
     p = plant_vector(params, TwinSettings())
     q0 = initial_state(p, *START)
     d = np.empty(L.NQ)
-    plant_deriv(q0, 0.0, 0.0, p, d)
+    plant_deriv(q0, 0.0, 0.0, p, np.ones(2), d)
     assert np.abs(d).max() < 1e-6
     assert q0[L.Q_P1B] == q0[L.Q_P2A] == 30e5
     # the spec quotes 48.84 / 45.99 bar; this model's balance gives 48.14 / 47.36 bar, and the
