@@ -8,11 +8,11 @@ import sys
 from pathlib import Path
 
 from appliance import __version__
-from appliance.cli import bench, demo, estimate, recordings, replay, run, sim
+from appliance.cli import bench, demo, estimate, evaluate, recordings, replay, run, sim
 from appliance.core.errors import BoomstateError
 
 #: the commands, in the order ``boomstate --help`` lists them
-COMMANDS = (sim, run, recordings, estimate, bench, demo, replay)
+COMMANDS = (sim, run, recordings, estimate, evaluate, bench, demo, replay)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,7 +37,7 @@ def _note_cold_cache() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command in ("sim", "estimate", "bench", "demo", "run"):
+    if args.command in ("sim", "estimate", "evaluate", "bench", "demo", "run"):
         _note_cold_cache()
     try:
         return args.func(args)

@@ -1,0 +1,61 @@
+"""``boomstate evaluate``: the observers on the Monte Carlo suite (appliance.evaluate)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from appliance.cli.args import count, positive
+from appliance.core.channels import parse_sensor_set
+from appliance.core.errors import BoomstateError
+
+
+def cmd_evaluate(a: argparse.Namespace) -> int:
+    from appliance.evaluate.runner import evaluate_suite, format_table, summarise
+    from appliance.evaluate.suite import OBSERVERS, SEEDS, SENSOR_SETS, suite
+
+    observers = tuple(o.strip() for o in a.observers.split(",") if o.strip())
+    if not observers or set(observers) - set(OBSERVERS):
+        raise BoomstateError(f"--observers: choose from {', '.join(OBSERVERS)}")
+    sets = tuple(s.strip() for s in a.sensors.split(";") if s.strip()) if a.sensors \
+        else SENSOR_SETS
+    for s in sets:
+        parse_sensor_set(s)  # a bad name fails here, not in a worker
+    seeds = SEEDS[:a.seeds] if a.seeds <= len(SEEDS) else tuple(range(101, 101 + a.seeds))
+    runs = suite(seeds, a.duration)
+    t0 = time.perf_counter()
+    rows = evaluate_suite(runs, observers, sets, a.particles, a.workers)
+    wall = time.perf_counter() - t0
+    summary = summarise(rows)
+    plural = "s" if len(seeds) > 1 else ""
+    header = (f"boomstate evaluate: {len(runs)} runs ({len(seeds)} seed{plural} x 2 payloads "
+              f"x 2 wear x 2 plants), {a.duration:g} s each; {', '.join(observers)}; "
+              f"{len(sets)} sensor sets; {wall:.0f} s")
+    print(format_table(summary, header))
+    if a.json is not None:
+        a.json.write_text(json.dumps({"suite": {"runs": len(runs), "seeds": list(seeds),
+                                                "duration_s": a.duration,
+                                                "observers": list(observers),
+                                                "sensor_sets": list(sets),
+                                                "particles": a.particles, "wall_s": wall},
+                                      "summary": summary, "runs": rows}, indent=1))
+        print(f"  written to {a.json}")
+    return 0
+
+
+def register(sub) -> None:
+    sp = sub.add_parser("evaluate", help="the observers on the Monte Carlo suite of cranes "
+                                         "they were not tuned on")
+    sp.add_argument("--observers", default="ukf,pf", help="ukf, pf or both (default)")
+    sp.add_argument("--sensors", help="sensor sets separated by ';' (default: all; gyro1,s2; "
+                                      "s1,s2; gyro1,gyro2; s2,gyro1,gyro2)")
+    sp.add_argument("--seeds", type=count, default=3, help="seeds per condition (default 3: "
+                                                            "the suite's 24 runs)")
+    sp.add_argument("--duration", type=positive, default=40.0,
+                    help="seconds per run (default 40: the work cycle)")
+    sp.add_argument("--particles", type=count, default=1024, help="particle filter: N")
+    sp.add_argument("--workers", type=count, help="processes (default: one per core)")
+    sp.add_argument("--json", type=Path, metavar="FILE", help="write every run's figures")
+    sp.set_defaults(func=cmd_evaluate)

@@ -1,0 +1,147 @@
+"""What one observer run says against the truth: RMSE per state, NEES coverage (the share of
+steps whose normalised estimation error lies inside the two-sided 95% chi-square band of the
+state's dimension: about 0.95 for an honest sigma), NIS per measured channel (about 1), the
+time to settle after each payload step, divergences.
+
+The chi-square quantiles come from the regularised incomplete gamma function (series and
+continued fraction, Numerical Recipes 6.2), so that the appliance needs no scipy.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from appliance.core.channels import STATE_NAMES
+
+#: the two-sided band a consistent filter's NEES falls in 95% of the time
+NEES_BAND = 0.95
+#: a state is settled when its error stays within max(2 x its RMS over the 2 s before the
+#: step, these floors) for SETTLE_HOLD_S (rad, rad/s, rad, rad/s)
+SETTLE_FLOOR = (1e-3, 4e-3, 1e-3, 4e-3)
+SETTLE_BEFORE_S = 2.0
+SETTLE_HOLD_S = 1.0
+
+
+def gamma_p(a: float, x: float) -> float:
+    """The regularised lower incomplete gamma function P(a, x)."""
+    if x <= 0:
+        return 0.0
+    if x < a + 1:  # the series
+        term = total = 1.0 / a
+        n = a
+        for _ in range(1000):
+            n += 1
+            term *= x / n
+            total += term
+            if abs(term) < abs(total) * 1e-15:
+                break
+        return total * math.exp(-x + a * math.log(x) - math.lgamma(a))
+    # the continued fraction for Q = 1 - P (modified Lentz)
+    tiny = 1e-300
+    b = x + 1 - a
+    c, d = 1 / tiny, 1 / b
+    h = d
+    for i in range(1, 1000):
+        an = -i * (i - a)
+        b += 2
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1) < 1e-15:
+            break
+    return 1.0 - math.exp(-x + a * math.log(x) - math.lgamma(a)) * h
+
+
+def chi2_ppf(q: float, dof: int) -> float:
+    """The q-quantile of the chi-square distribution with ``dof`` degrees of freedom."""
+    if not 0 < q < 1:
+        raise ValueError(f"a quantile needs 0 < q < 1, got {q}")
+    lo, hi = 0.0, max(1.0, dof + 20 * math.sqrt(2 * dof))
+    while gamma_p(dof / 2, hi / 2) < q:
+        hi *= 2
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if gamma_p(dof / 2, mid / 2) < q:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def nees(x: np.ndarray, P: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """e^T P^-1 e per step, e = x - truth; NaN where P is not positive definite."""
+    e = x - truth
+    out = np.full(len(e), np.nan)
+    ok = np.all(np.isfinite(P), axis=(1, 2)) & np.all(np.isfinite(e), axis=1)
+    if ok.any():
+        try:
+            L = np.linalg.cholesky(P[ok])
+        except np.linalg.LinAlgError:  # one at a time: keep the good ones
+            for k in np.flatnonzero(ok):
+                try:
+                    y = np.linalg.solve(np.linalg.cholesky(P[k]), e[k])
+                    out[k] = float(y @ y)
+                except np.linalg.LinAlgError:
+                    pass
+            return out
+        y = np.linalg.solve(L, e[ok][..., None])[..., 0]
+        out[ok] = np.einsum("ki,ki->k", y, y)
+    return out
+
+
+def coverage(values: np.ndarray, dof: int, band: float = NEES_BAND) -> float:
+    """The share of steps inside the two-sided ``band`` of chi-square(dof) (NaN counts out)."""
+    lo, hi = chi2_ppf((1 - band) / 2, dof), chi2_ppf((1 + band) / 2, dof)
+    return float(np.mean((values >= lo) & (values <= hi))) if len(values) else math.nan
+
+
+def settle_times(t_s: np.ndarray, err: np.ndarray, steps: list[float]) -> list[float]:
+    """For each payload step time, the seconds until every state's error is back within its
+    pre-step level (see SETTLE_FLOOR) and stays there for SETTLE_HOLD_S; NaN: never in the
+    run."""
+    out = []
+    dt = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1e-3
+    hold = max(int(round(SETTLE_HOLD_S / dt)), 1)
+    for ts in steps:
+        before = (t_s >= ts - SETTLE_BEFORE_S) & (t_s < ts)
+        k0 = int(np.searchsorted(t_s, ts))
+        if not before.any() or k0 + hold >= len(t_s):
+            out.append(math.nan)
+            continue
+        rms = np.sqrt(np.nanmean(err[before] ** 2, axis=0))
+        limit = np.maximum(2 * rms, SETTLE_FLOOR)
+        good = np.all(np.abs(err[k0:]) <= limit, axis=1)
+        # the first k with good[k : k + hold] all true: a run of `hold` good steps
+        run = np.convolve(good.astype(np.int64), np.ones(hold, np.int64), "valid")
+        hits = np.flatnonzero(run == hold)
+        out.append(float(t_s[k0 + hits[0]] - ts) if hits.size else math.nan)
+    return out
+
+
+def run_metrics(run, truth: np.ndarray, n_measured: int, payload_steps: list[float],
+                divergences: int) -> dict:
+    """The figures of one observer run (a Run) against the twin's truth rows."""
+    x_true = np.column_stack([truth[s] for s in STATE_NAMES])
+    err = run.x - x_true
+    t_s = (truth["t_ns"] - truth["t_ns"][0]) * 1e-9
+    n = nees(run.x, run.P, x_true)
+    nis = run.nis[np.isfinite(run.nis)]
+    settle = settle_times(t_s, err, payload_steps)
+    return {
+        "rmse": {s: float(np.sqrt(np.nanmean(err[:, i] ** 2)))
+                 for i, s in enumerate(STATE_NAMES)},
+        "nees_coverage": coverage(n, len(STATE_NAMES)),
+        "nees_median": float(np.nanmedian(n)) if np.isfinite(n).any() else math.nan,
+        "nis_per_channel": (float(np.mean(nis)) / n_measured
+                            if n_measured and nis.size else math.nan),
+        "sigma_median": {s: float(np.nanmedian(run.sigma[:, i]))
+                         for i, s in enumerate(STATE_NAMES)},
+        "settle_s": settle,
+        "divergences": int(divergences),
+    }

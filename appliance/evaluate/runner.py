@@ -1,0 +1,130 @@
+"""Runs the suite on every core: one task per crane (the twin simulated once, then every
+observer with every sensor set on it), a progress line, and the summary table."""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+import numpy as np
+
+from appliance.core.channels import STATE_NAMES, parse_sensor_set
+from appliance.evaluate.metrics import run_metrics
+from appliance.evaluate.suite import PAPER, SuiteRun
+from drivers.twin.source import simulate
+from observers.estimate import estimate
+from observers.factory import make_observer
+
+
+def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[str, ...],
+                 particles: int) -> list[dict]:
+    """Every observer with every sensor set on one crane of the suite: a row each."""
+    sensors, truth = simulate(run.settings)
+    rows = []
+    for kind in observers:
+        for sensor_set in sensor_sets:
+            pf = kind == "pf"
+            obs = make_observer(kind, particles=particles if pf else None,
+                                seed=run.settings.seed if pf else None,
+                                backend="serial" if pf else None)  # one core per task
+            mask = parse_sensor_set(sensor_set)
+            t0 = time.perf_counter()
+            result = estimate(obs, sensors, mask)
+            calc = time.perf_counter() - t0
+            m = run_metrics(result, truth, int(mask.sum()), run.payload_steps,
+                            obs.counters()["divergences"])
+            rows.append({"run": run.name, "seed": run.settings.seed, "observer": kind,
+                         "sensors": sensor_set, "calc_s": calc,
+                         "twin": run.settings.as_metadata(), **m})
+    return rows
+
+
+def _progress(done: int, total: int, t0: float) -> None:
+    if sys.stderr.isatty():
+        bar = "#" * (30 * done // total)
+        sys.stderr.write(f"\revaluate [{bar:<30}] {done}/{total} runs, "
+                         f"{time.monotonic() - t0:.0f} s ")
+        sys.stderr.flush()
+        if done == total:
+            sys.stderr.write("\n")
+
+
+def evaluate_suite(runs: list[SuiteRun], observers: tuple[str, ...],
+                   sensor_sets: tuple[str, ...], particles: int = 1024,
+                   workers: int | None = None, progress=_progress) -> list[dict]:
+    """Every run of the suite through every observer and sensor set, on ``workers``
+    processes (default: one per core); rows in the suite's order."""
+    workers = workers or os.cpu_count() or 1
+    t0 = time.monotonic()
+    results: dict[int, list[dict]] = {}
+    if workers == 1:
+        for i, r in enumerate(runs):
+            results[i] = evaluate_run(r, observers, sensor_sets, particles)
+            progress(i + 1, len(runs), t0)
+    else:
+        # spawned, not forked: numba's thread pools do not survive a fork
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            futures = {pool.submit(evaluate_run, r, observers, sensor_sets, particles): i
+                       for i, r in enumerate(runs)}
+            for f in as_completed(futures):
+                results[futures[f]] = f.result()
+                progress(len(results), len(runs), t0)
+    return [row for i in range(len(runs)) for row in results[i]]
+
+
+def _median(values) -> float:
+    v = [x for x in values if x is not None and math.isfinite(x)]
+    return float(np.median(v)) if v else math.nan
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """Per observer and sensor set: medians over the runs (RMSE per state, NEES coverage and
+    its worst run, NIS per channel, settling time), never-settled steps, divergences."""
+    out = []
+    keys = list(dict.fromkeys((r["observer"], r["sensors"]) for r in rows))
+    for kind, sensor_set in keys:
+        mine = [r for r in rows if r["observer"] == kind and r["sensors"] == sensor_set]
+        settle = [s for r in mine for s in r["settle_s"]]
+        out.append({
+            "observer": kind, "sensors": sensor_set, "runs": len(mine),
+            "rmse": {s: _median(r["rmse"][s] for r in mine) for s in STATE_NAMES},
+            "nees_coverage": _median(r["nees_coverage"] for r in mine),
+            "nees_coverage_min": min(r["nees_coverage"] for r in mine),
+            "nis_per_channel": _median(r["nis_per_channel"] for r in mine),
+            "settle_s": _median(settle), "never_settled": sum(not math.isfinite(s)
+                                                              for s in settle),
+            "payload_steps": len(settle),
+            "divergences": sum(r["divergences"] for r in mine),
+            "paper": PAPER.get(kind) if sensor_set == "gyro1,s2" else None,
+        })
+    return out
+
+
+def _f(v: float, width: int = 8, digits: int = 4) -> str:
+    return f"{v:{width}.{digits}f}" if v is not None and math.isfinite(v) else f"{'-':>{width}}"
+
+
+def format_table(summary: list[dict], header: str) -> str:
+    lines = [header, "",
+             "medians over the runs     RMSE: theta1   omega1   theta2   omega2   "
+             "NEES cov (worst)  NIS/ch  settle s  div",
+             "                                  rad    rad/s      rad    rad/s"]
+    for s in summary:
+        r = s["rmse"]
+        settle = (_f(s["settle_s"], 6, 2) + (f" ({s['never_settled']} never)"
+                                              if s["never_settled"] else "")
+                  if s["payload_steps"] else "     -")
+        lines.append(f"  {s['observer']:<4} {s['sensors']:<16}     "
+                     + " ".join(_f(r[k]) for k in STATE_NAMES)
+                     + f"   {_f(s['nees_coverage'], 5, 2)} ({_f(s['nees_coverage_min'], 4, 2)})"
+                     + f"  {_f(s['nis_per_channel'], 6, 1)}  {settle}  {s['divergences']}")
+        if s["paper"]:
+            p = s["paper"]
+            lines.append(f"  {'':4} {'  the paper':<16}     {_f(p['theta1'])} {'-':>8} "
+                         f"{_f(p['theta2'])} {_f(p['omega2'])}")
+    return "\n".join(lines)

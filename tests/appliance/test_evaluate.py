@@ -1,0 +1,77 @@
+"""The evaluation suite's figures: chi-square quantiles against scipy, NEES and its coverage on
+draws whose answer is known, settling times on made-up error traces, and the command."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from appliance.cli.main import main
+from appliance.evaluate.metrics import chi2_ppf, coverage, gamma_p, nees, settle_times
+from appliance.evaluate.suite import SENSOR_SETS, suite
+
+
+@pytest.mark.parametrize("dof", [1, 2, 3, 4, 7, 12])
+@pytest.mark.parametrize("q", [0.001, 0.025, 0.5, 0.975, 0.999])
+def test_chi2_quantiles_equal_scipys(dof, q):
+    assert chi2_ppf(q, dof) == pytest.approx(stats.chi2.ppf(q, dof), rel=1e-9)
+    x = stats.chi2.ppf(q, dof)
+    assert gamma_p(dof / 2, x / 2) == pytest.approx(q, rel=1e-10)
+
+
+def test_nees_is_the_mahalanobis_distance():
+    P = np.array([[4.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0.25, 0], [0, 0, 0, 9]])[None]
+    e = np.array([[2.0, 1.0, 0.5, 3.0]])
+    assert nees(e, P, np.zeros((1, 4)))[0] == pytest.approx(4.0)
+    bad = np.full((1, 4, 4), np.nan)
+    assert np.isnan(nees(e, bad, np.zeros((1, 4)))[0])
+
+
+def test_an_honest_sigma_covers_95_percent_and_a_lying_one_none():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(4, 4))
+    P = A @ A.T + 0.1 * np.eye(4)
+    e = rng.multivariate_normal(np.zeros(4), P, size=20000)
+    Ps = np.broadcast_to(P, (len(e), 4, 4))
+    honest = coverage(nees(e, Ps, np.zeros_like(e)), 4)
+    assert 0.94 < honest < 0.96
+    assert coverage(nees(e, Ps / 100, np.zeros_like(e)), 4) < 0.01  # sigma 10x too small
+
+
+def test_settling_is_the_time_back_to_the_pre_step_error():
+    t = np.arange(0, 10, 0.001)
+    err = np.full((len(t), 4), 1e-4)
+    err[(t >= 5.0) & (t < 6.5), 0] = 0.05  # theta1 off for 1.5 s after a step at 5 s
+    assert settle_times(t, err, [5.0])[0] == pytest.approx(1.5, abs=2e-3)
+    err[t >= 5.0, 0] = 0.05  # never back
+    assert math.isnan(settle_times(t, err, [5.0])[0])
+    assert math.isnan(settle_times(t, err, [9.5])[0])  # too close to the end to tell
+
+
+def test_the_suite_is_fixed_and_has_24_cranes():
+    runs = suite()
+    assert len(runs) == 24 and len({r.name for r in runs}) == 24
+    assert [r.name for r in runs] == [r.name for r in suite()]
+    assert sum(bool(r.payload_steps) for r in runs) == 12
+    assert {r.settings.perturbation for r in runs} == {0.0, 1.0}
+    assert len(SENSOR_SETS) >= 5
+
+
+def test_evaluate_prints_the_table_and_writes_every_run(tmp_path, capsys):
+    out = tmp_path / "ev.json"
+    assert main(["evaluate", "--observers", "ukf", "--seeds", "1", "--duration", "3",
+                 "--sensors", "all;gyro1,s2", "--workers", "1", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "8 runs (1 seed x 2 payloads x 2 wear x 2 plants), 3 s each" in text
+    assert "ukf  all" in text and "ukf  gyro1,s2" in text and "the paper" in text
+    doc = json.loads(out.read_text())
+    assert len(doc["runs"]) == 16 and len(doc["summary"]) == 2
+    row = doc["runs"][0]
+    assert set(row["rmse"]) == {"theta1", "omega1", "theta2", "omega2"}
+    assert 0 <= row["nees_coverage"] <= 1 and row["divergences"] == 0
+    all_set = next(s for s in doc["summary"] if s["sensors"] == "all")
+    assert all_set["rmse"]["theta1"] < 0.01  # with s1, theta1 is measured
+    assert main(["evaluate", "--observers", "kalman"]) == 2
+    assert main(["evaluate", "--sensors", "gyro9"]) == 2
