@@ -8,11 +8,21 @@ import sys
 from pathlib import Path
 
 from appliance import __version__
-from appliance.cli import bench, demo, estimate, evaluate, recordings, replay, run, sim
+from appliance.cli import (
+    bench,
+    demo,
+    estimate,
+    evaluate,
+    observability,
+    recordings,
+    replay,
+    run,
+    sim,
+)
 from appliance.core.errors import BoomstateError
 
 #: the commands, in the order ``boomstate --help`` lists them
-COMMANDS = (sim, run, recordings, estimate, evaluate, bench, demo, replay)
+COMMANDS = (sim, run, recordings, estimate, evaluate, observability, bench, demo, replay)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -24,6 +24,7 @@ KERNEL_MODULES = (
     "observers/kernels/pf.py", "observers/kernels/pf_run.py", "observers/kernels/philox.py",
     "observers/kernels/resample.py", "observers/kernels/ukf.py",
     "observers/kernels/ukf_sigma.py", "observers/kernels/ukf_work.py",
+    "observers/observability.py",
 )
 _KERNEL_SOURCES = [_ROOT / m for m in KERNEL_MODULES]
 
