@@ -73,3 +73,19 @@ def test_on_the_crane_the_sets_see_what_their_sensors_can(params):
     assert not full["seen"]["bias_p1a"] and not full["seen"]["bias_p1b"]
     assert full["seen"]["force_1"] and full["seen"]["force_2"]
     assert hard["seen"]["bias_gyro1"] and not hard["seen"]["bias_gyro2"]  # gyro2 unmeasured
+
+
+def test_the_command_prints_a_row_pair_per_set_and_needs_a_truth(tmp_path, capsys):
+    from appliance.cli.main import main
+    from appliance.recording.files import load, save
+    from appliance.recording.json_mcap import Recording
+
+    assert main(["observability", "--sensors", "all;gyro1,s2", "--every", "15"]) == 0
+    out = capsys.readouterr().out
+    assert "gyro1,s2" in out and "force_1 yes" in out and "bias_gyro2 no" in out
+    from appliance.bench.ukf import REFERENCE
+
+    bare = tmp_path / "no-truth.mcap"
+    save(bare, Recording(sensors=load(REFERENCE).sensors[:3000]))
+    assert main(["observability", str(bare)]) == 2
+    assert "no /truth" in capsys.readouterr().err
