@@ -10,6 +10,7 @@ estimation loop decides whether it is still in time), a jump skips samples (a ga
 from __future__ import annotations
 
 import threading
+from abc import ABC, abstractmethod
 from typing import ClassVar
 
 import numpy as np
@@ -30,14 +31,14 @@ def new_counters() -> dict[str, int]:
     return dict.fromkeys(COUNTER_NAMES, 0)
 
 
-class Source:
+class Source(ABC):
     """A sample source: frames in, samples into a ring, on a thread of its own.
 
     A subclass says its ``kind`` and ``name`` and implements ``_run`` (the receive loop, until
     ``stopping``); ``_release`` frees what it holds once the thread has ended. A source that
     the estimation loop can read on its own thread (no hand-over between threads) sets
-    ``pumped`` and implements ``fileno`` and ``pump``; a replay answers ``state`` and
-    ``control``.
+    ``pumped`` and has ``fileno()`` and ``pump()`` (the UDP source); a replay answers ``state``
+    and ``control``.
     """
 
     kind: ClassVar[str] = ""
@@ -54,9 +55,9 @@ class Source:
                                         daemon=True)
 
     @property
+    @abstractmethod
     def name(self) -> str:
         """Where the samples come from, for status lines and snapshots ('udp:HOST:PORT')."""
-        raise NotImplementedError
 
     def start(self) -> None:
         self._thread.start()
@@ -73,20 +74,15 @@ class Source:
             self._thread.join(timeout=self.join_s)
         self._release()
 
+    @abstractmethod
     def _run(self) -> None:
-        raise NotImplementedError
+        """The receive loop, on the source's thread, until ``stopping``."""
 
-    def _interrupt(self) -> None:
+    def _interrupt(self) -> None:  # noqa: B027 (a hook: most sources need nothing here)
         """Wake a receive loop that waits (on close)."""
 
-    def _release(self) -> None:
+    def _release(self) -> None:  # noqa: B027 (a hook: most sources need nothing here)
         """Free the socket, bus or file (after the thread ended)."""
-
-    def fileno(self) -> int:
-        raise NotImplementedError(f"a {self.kind} source is not read by its consumer")
-
-    def pump(self) -> int:
-        raise NotImplementedError(f"a {self.kind} source is not read by its consumer")
 
     def state(self) -> dict | None:
         """A replay's place (position, speed, paused); None for live input."""

@@ -116,7 +116,7 @@ class EstimationLoop:
         self.last_recv_ns = 0
         self._wakeup = Wakeup(pump.fileno() if pump is not None else None)
         if pump is None:
-            ring.notify = self.wake  # a source thread's push wakes the loop
+            ring.notify = self._wakeup.wake  # a source thread's push wakes the loop
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="estimator", daemon=True)
         warm_loop_kernels()

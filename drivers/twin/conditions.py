@@ -10,13 +10,12 @@ The observer always keeps the nominal crane: these change only the plant.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from appliance.core.errors import ConfigError
-from observers.model.params import CraneParams
+from observers.model.params import CraneParams, read_toml
 
 #: the stated uncertainty of the plant parameters a perturbation draws (crane-model.md,
 #: sections 0 and 5): key -> ("rel", relative sigma) for a normal relative error (cut at two
@@ -129,13 +128,7 @@ def payload_at(payload_kg: float, schedule, t_s: np.ndarray) -> np.ndarray:
 
 def read_condition(path: str | Path) -> dict:
     """The [twin] table of a condition file, checked: TwinSettings keyword arguments."""
-    origin = str(path)
-    try:
-        doc = tomllib.loads(Path(path).read_text())
-    except OSError as e:
-        raise ConfigError(f"{origin}: cannot read: {e.strerror}") from e
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{origin}: not valid TOML: {e}") from e
+    doc, origin = read_toml(path, "")
     extra = set(doc) - {"twin"}
     if extra or not isinstance(doc.get("twin"), dict):
         raise ConfigError(f"{origin}: a condition file holds one [twin] table"
