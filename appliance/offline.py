@@ -20,8 +20,11 @@ from appliance.recording.estimates import (
 from appliance.recording.files import load
 from appliance.recording.files import warm_up as warm_up_files
 from appliance.recording.json_mcap import Recording, write_recording
+from observers.augment import NAMES as AUG_NAMES
+from observers.augment import reasons as augment_reasons
 from observers.estimate import estimate, rmse
 from observers.factory import make_observer, warm_up
+from observers.protocol import FLAG_MISMATCH
 
 
 def run_estimate(input_path: Path, sensors: str, out: Path | None,
@@ -67,9 +70,23 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
         "divergences": obs.divergences, "truncated_input": rec.truncated,
     }
     report.update({k: v for k, v in obs.counters().items() if k not in ("divergences", "ess")})
+    report["augmented"] = augmented_report(run)
+    report["mismatch_share"] = float(np.mean(run.flags & FLAG_MISMATCH > 0))
     if run.ess is not None:
         report["ess_median"] = float(np.median(run.ess))
     return report
+
+
+def augmented_report(run) -> dict:
+    """Each augmented unknown the observer estimated: why (observers.augment), its final
+    estimate and sigma, in SI units."""
+    out = {}
+    for name, why in zip(AUG_NAMES, augment_reasons(AUG_NAMES), strict=True):
+        got = run.unknown(name)
+        if got is not None:
+            out[name] = {"why": why.split(": ", 1)[1], "final": float(got[0][-1]),
+                         "sigma": float(got[1][-1])}
+    return out
 
 
 def rmse_vs_measured(run, sensors: np.ndarray, p: np.ndarray, mask: np.ndarray) -> dict:

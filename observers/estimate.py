@@ -46,6 +46,7 @@ def prepare(sensors: np.ndarray, sensor_mask: np.ndarray):
 def estimate(observer: Observer, sensors: np.ndarray, sensor_mask: np.ndarray) -> Run:
     """Initialise from the first sample and run the whole recording (UKF or PF)."""
     u_hold, u_now, z, present, dt = prepare(sensors, sensor_mask)
+    observer.use_sensors(sensor_mask)
     observer.start(z[0], present[0], u_now[0])
     return observer.run(u_hold, u_now, z, present, dt)
 

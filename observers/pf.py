@@ -134,6 +134,12 @@ class ParticleFilter:
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         return self.x, self.P
 
+    def use_sensors(self, mask: np.ndarray) -> None:
+        """The particle filter keeps the crane's 4 states whatever the sensor set."""
+
+    def augmented(self) -> dict[str, tuple[float, float]]:
+        return {}
+
     def counters(self) -> dict[str, int | float]:
         return {"divergences": self.divergences, "resamples": self.resamples,
                 "recoveries": self.recoveries, "ess": self.ess}

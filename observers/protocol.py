@@ -12,12 +12,21 @@ from typing import Protocol
 
 import numpy as np
 
+from observers.augment import NAMES
+
+#: the flag bit an observer sets on a step while its consistency monitor says the model no
+#: longer explains the data (the UKF's: observers.kernels.ukf.monitor); a bit no observer
+#: uses for anything else (the particle filter's are 2, 4, 8 and 16)
+FLAG_MISMATCH = 32
+
 
 @dataclass
 class Run:
     """Per-step outputs of a run: state (n, 4), covariance (n, 4, 4), innovation (n, 4; NaN for
     absent channels), NIS (n; NaN when nothing was measured), derived outputs (n, ND), flags
-    (n,), and the effective sample size (n,) where the observer has particles (else None)."""
+    (n,), the effective sample size (n,) where the observer has particles (else None), and
+    the augmented unknowns' estimates and variances (n, 2, 5 in the order of
+    observers.augment.NAMES; NaN where not estimated) where the observer has them."""
 
     x: np.ndarray
     P: np.ndarray
@@ -26,10 +35,19 @@ class Run:
     derived: np.ndarray
     flags: np.ndarray
     ess: np.ndarray | None = None
+    augmented: np.ndarray | None = None
 
     @property
     def sigma(self) -> np.ndarray:
         return np.sqrt(np.einsum("kii->ki", self.P))
+
+    def unknown(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """An augmented unknown's (estimate, sigma) per step (observers.augment.NAMES), or
+        None where the observer did not estimate it."""
+        i = NAMES.index(name)
+        if self.augmented is None or not np.isfinite(self.augmented[:, 0, i]).any():
+            return None
+        return self.augmented[:, 0, i], np.sqrt(self.augmented[:, 1, i])
 
 
 class Observer(Protocol):
@@ -66,6 +84,13 @@ class Observer(Protocol):
     def counters(self) -> dict[str, int | float]:
         """The observer's own health counters: divergences, and Cholesky repairs or the
         particle filter's resamples, recoveries and effective sample size."""
+
+    def use_sensors(self, mask: np.ndarray) -> None:
+        """Configure for the sensor set ``mask`` (s1, s2, gyro1, gyro2): the UKF augments its
+        state with what that set can observe (observers.augment)."""
+
+    def augmented(self) -> dict[str, tuple[float, float]]:
+        """Each augmented unknown's (estimate, sigma) by name; empty where there are none."""
 
     def describe(self) -> dict[str, str | int]:
         """What a report, a recording, an event and a snapshot say about the observer:

@@ -17,6 +17,11 @@ Q_KEYS = ("q_theta1_rad2_per_s", "q_omega1_rad2_per_s3", "q_theta2_rad2_per_s",
           "q_omega2_rad2_per_s3")
 R_KEYS = ("sigma_s1_m", "sigma_s2_m", "sigma_gyro1_rad_per_s", "sigma_gyro2_rad_per_s")
 P0_KEYS = ("theta1_rad", "omega1_rad_per_s", "theta2_rad", "omega2_rad_per_s")
+#: the augmented unknowns' keys (observers.augment.NAMES: forces, payload, gyro biases)
+AUG_Q_KEYS = ("force_n2_per_s", "payload_kg2_per_s", "gyro_bias_rad2_per_s3")
+AUG_P0_KEYS = ("force_n", "payload_kg", "gyro_bias_rad_per_s")
+AUGMENT_MODES = ("auto", "off")
+MONITOR_KEYS = ("window_s", "raise_nis", "clear_nis", "widen_per_step")
 
 
 @dataclass(frozen=True)
@@ -31,13 +36,27 @@ class UkfTuning:
     r_sigma: tuple[float, float, float, float]
     p0_sigma: tuple[float, float, float, float]
     max_rate: float = 1.0  # rad/s; bounds the rate variance (far above the crane's 0.3 rad/s)
+    #: "auto": augment what the sensor set can observe (observers.augment); "off": never
+    augment: str = "off"
+    #: random-walk densities and prior sigmas of a lumped force, the payload, a gyro bias
+    aug_q: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    aug_p0_sigma: tuple[float, float, float] = (600.0, 200.0, 3.5e-3)
+    #: the consistency monitor: window (s), NIS per channel that raises and clears the
+    #: mismatch, the largest covariance widening per step (observers.kernels.ukf.monitor)
+    consistency: tuple[float, float, float, float] = (0.5, 3.0, 1.5, 1.01)
 
     @property
     def method(self) -> int:
         return INTEGRATORS[self.integrator]
 
-    def Q(self) -> np.ndarray:  # noqa: N802 (the maths name)
-        return np.diag(np.array(self.q, dtype=np.float64))
+    def Q(self, names: tuple[str, ...] = ()) -> np.ndarray:  # noqa: N802 (the maths name)
+        """Process noise per second of the crane's state and the augmented ``names``."""
+        return np.diag(np.array(self.q + tuple(self.aug_q[_aug_kind(n)] for n in names),
+                                dtype=np.float64))
+
+    def aug_prior(self, names: tuple[str, ...]) -> np.ndarray:
+        """The prior sigma of each augmented unknown in ``names``."""
+        return np.array([self.aug_p0_sigma[_aug_kind(n)] for n in names], dtype=np.float64)
 
     def R(self) -> np.ndarray:  # noqa: N802
         return np.diag(np.array(self.r_sigma, dtype=np.float64) ** 2)
@@ -47,6 +66,11 @@ class UkfTuning:
         lam = self.alpha**2 * (n + self.kappa) - n
         return np.array([lam / (n + lam), lam / (n + lam) + 1 - self.alpha**2 + self.beta,
                          1 / (2 * (n + lam)), math.sqrt(n + lam)])
+
+
+def _aug_kind(name: str) -> int:
+    """0: a lumped force, 1: the payload, 2: a gyro bias (observers.augment.NAMES)."""
+    return 0 if name.startswith("force") else 1 if name.startswith("payload") else 2
 
 
 RESAMPLING = {"systematic": 0, "stratified": 1, "residual": 2}
@@ -129,6 +153,19 @@ class _Reader:
         t = self.sub(table)
         return tuple(t.num(k) if positive else t.nonneg(k) for k in keys)
 
+    def augment(self) -> dict:
+        """The [ukf.augment] table's mode, process noise and initial sigmas."""
+        a = self.sub("augment")
+        c = self.sub("consistency")
+        window, raise_, clear, widen = (c.num(k) for k in MONITOR_KEYS)
+        if not clear < raise_ or widen < 1.0:
+            raise ConfigError(f"{self.origin}: [{c.name}] needs clear_nis < raise_nis and "
+                              f"widen_per_step >= 1, got {clear}, {raise_}, {widen}")
+        return {"augment": a.choice("mode", AUGMENT_MODES),
+                "aug_q": a.four("process_noise", AUG_Q_KEYS, positive=False),
+                "aug_p0_sigma": a.four("initial_sigma", AUG_P0_KEYS),
+                "consistency": (window, raise_, clear, widen)}
+
 
 def load_tuning(path: str | Path | None = None) -> UkfTuning:
     """Read the [ukf] table of a tuning file (the shipped observers.toml when None)."""
@@ -147,6 +184,7 @@ def load_tuning(path: str | Path | None = None) -> UkfTuning:
         r_sigma=u.four("measurement_noise", R_KEYS),
         p0_sigma=u.four("initial_sigma", P0_KEYS),
         max_rate=u.num("max_rate_rad_per_s"),
+        **u.augment(),
     )
 
 

@@ -1,9 +1,15 @@
-"""The UKF observer: owns its arrays and calls the kernels; a per-sample and a whole-run call."""
+"""The UKF observer: owns its arrays and calls the kernels; a per-sample and a whole-run call.
+
+The filter's state is the crane's 4 and the augmented unknowns the sensor set can observe
+(observers.augment): ``use_sensors`` chooses them. ``x`` and ``P`` are the crane's part (what
+every observer reports); ``augmented()`` the rest.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
+from observers import augment as A
 from observers.kernels import ukf as K
 from observers.kernels import ukf_work as W
 from observers.model.dynamics import CRANE, ND
@@ -14,30 +20,59 @@ from observers.tuning import UkfTuning
 
 
 class Ukf:
-    """The UKF on the 4-state crane model. ``step`` is the live per-sample call (no allocation);
-    ``run`` processes a batch or a whole recording in one jitted loop. State stays in place."""
+    """The UKF on the crane model, augmented per sensor set. ``step`` is the live per-sample
+    call (no allocation); ``run`` processes a batch or a whole recording in one jitted loop.
+    State stays in place."""
 
     name = "ukf"
 
     def __init__(self, params: CraneParams, tuning: UkfTuning):
         self.params, self.tuning = params, tuning
         self.p = params.vector()
-        self.Q, self.R, self.w = tuning.Q(), tuning.R(), tuning.weights()
+        self.R = tuning.R()
         self.method = tuning.method
         self.bounds = joint_bounds(self.p, tuning)
         self.x = np.zeros(4)
         self.P = np.eye(4)
-        self.sig = np.zeros((3, W.NSIG, 4))
-        self.mats = np.zeros((6, 4, 4))
-        self.vecs = np.zeros((W.NV, 4))
+        self.sig = np.zeros((3, W.NSIG, W.NMAX))
+        self.mats = np.zeros((6, W.NMAX, W.NMAX))
+        self.vecs = np.zeros((W.NV, W.NMAX))
         self._innov = np.full((1, 4), np.nan)
         self.innovation = self._innov[0]
+        self.mon = np.zeros(2)  # the consistency monitor's state (kernels.ukf.monitor)
+        self.mcfg = np.array(tuning.consistency, dtype=np.float64)
         self.repairs = 0
         self.divergences = 0
+        self._augment(())
+
+    def _augment(self, names: tuple[str, ...]) -> None:
+        """Size the filter for the crane's 4 states and the unknowns ``names``; their
+        estimates start from zero with their prior sigma, the crane's part is kept."""
+        self.names = tuple(sorted(names, key=A.NAMES.index))
+        n = W.N + len(self.names)
+        self.aug = A.index_map(self.names)
+        self.Q, self.w = self.tuning.Q(self.names), self.tuning.weights(n)
+        self.xa, self.Pa = np.zeros(n), np.zeros((n, n))
+        self.xa[:4], self.Pa[:4, :4] = self.x, self.P
+        self.Pa[W.N:, W.N:] = np.diag(self.tuning.aug_prior(self.names) ** 2)
+
+    def use_sensors(self, mask: np.ndarray) -> None:
+        """Estimate what the sensor set ``mask`` can observe (the tuning's augment mode
+        "auto"); a change of the augmented unknowns restarts them from their priors."""
+        names = A.choose(mask) if self.tuning.augment == "auto" else ()
+        if tuple(sorted(names, key=A.NAMES.index)) != self.names:
+            self._augment(names)
 
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803
         self.x[:] = x0
         self.P[:] = P0
+        self.mon[:] = (1.0, 0.0)
+        self._augment(self.names)
+
+    def augmented(self) -> dict[str, tuple[float, float]]:
+        """Each augmented unknown's (estimate, sigma), by name (observers.augment.NAMES)."""
+        return {n: (float(self.xa[W.N + i]), float(np.sqrt(self.Pa[W.N + i, W.N + i])))
+                for i, n in enumerate(self.names)}
 
     def start(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:
         """Initialise from a first sample (see :func:`initial_estimate`)."""
@@ -46,9 +81,10 @@ class Ukf:
     def step(self, u_hold: np.ndarray, z: np.ndarray, present: np.ndarray, dt: float):
         """One sample: predict over dt (s) with inputs u_hold, update with the present channels
         of z. Returns (flags, nis); the innovation is in ``self.innovation``."""
-        flags, nis = K.ukf_step(CRANE, self.x, self.P, u_hold, z, present, dt, self.p, self.Q,
-                                self.R, self.w, self.bounds, self.method, self.sig, self.mats,
-                                self.vecs, self._innov, 0)
+        flags, nis = K.ukf_sample(CRANE, self.xa, self.Pa, u_hold, z, present, dt, self.p,
+                                  self.Q, self.R, self.w, self.bounds, self.method, self.aug,
+                                  self.sig, self.mats, self.vecs, self._innov, self.mon,
+                                  self.mcfg, self.x, self.P)
         self._count(flags)
         return flags, nis
 
@@ -56,13 +92,22 @@ class Ukf:
         """Many samples in one call: arrays (k, 4), (k, 4), (k, 4), (k, 4) bool, (k,)."""
         k = z.shape[0]
         out = Run(x=np.empty((k, 4)), P=np.empty((k, 4, 4)), innovation=np.empty((k, 4)),
-                     nis=np.empty(k), derived=np.empty((k, ND)), flags=np.empty(k, np.uint8))
-        K.ukf_run(CRANE, self.x, self.P, u_hold, u_now, z, present, dt, self.p, self.Q,
-                  self.R, self.w, self.bounds, self.method, self.sig, self.mats, self.vecs,
-                  out.x, out.P, out.innovation, out.nis, out.derived, out.flags)
+                  nis=np.empty(k), derived=np.empty((k, ND)), flags=np.empty(k, np.uint8),
+                  augmented=np.empty((k, 2, W.NA)))
+        K.ukf_run(CRANE, self.xa, self.Pa, u_hold, u_now, z, present, dt, self.p, self.Q,
+                  self.R, self.w, self.bounds, self.method, self.aug, self.sig, self.mats,
+                  self.vecs, self.mon, self.mcfg, out.x, out.P, out.augmented, out.innovation,
+                  out.nis, out.derived, out.flags)
+        if k:
+            self.x[:], self.P[:] = out.x[-1], out.P[-1]
         self.repairs += int(np.count_nonzero(out.flags & K.FLAG_REPAIRED))
         self.divergences += int(np.count_nonzero(out.flags & K.FLAG_DIVERGED))
         return out
+
+    @property
+    def mismatch(self) -> bool:
+        """Whether the consistency monitor says the model no longer explains the data."""
+        return bool(self.mon[1])
 
     def _count(self, flags: int) -> None:
         if flags & K.FLAG_REPAIRED:
@@ -77,7 +122,12 @@ class Ukf:
         return {"divergences": self.divergences, "cholesky_repairs": self.repairs}
 
     def describe(self) -> dict[str, str | int]:
-        return {"observer": "ukf", "backend": "cpu"}
+        d: dict[str, str | int] = {"observer": "ukf", "backend": "cpu"}
+        if self.names:
+            d["augmented"] = ",".join(self.names)
+        return d
 
     def probe(self) -> Ukf:
-        return Ukf(self.params, self.tuning)
+        probe = Ukf(self.params, self.tuning)
+        probe._augment(self.names)
+        return probe

@@ -18,6 +18,12 @@ CHANNEL = {"theta1": ("s1",), "omega1": ("gyro1",), "theta2": ("s2",),
 SENSOR_KEYS = (("1", "s1"), ("2", "s2"), ("3", "gyro1"), ("4", "gyro2"))
 
 
+#: the augmented unknowns' labels and number formats
+UNKNOWN_LABEL = {"payload_kg": ("payload kg", ".1f"), "force_1": ("F1 lumped N", ".0f"),
+                 "force_2": ("F2 lumped N", ".0f"), "bias_gyro1": ("gyro1 bias", ".5f"),
+                 "bias_gyro2": ("gyro2 bias", ".5f")}
+
+
 def _f(v, fmt: str = "+.4f") -> str:
     return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else \
         format(v, fmt)
@@ -38,7 +44,13 @@ def state_table(snap: Snapshot, hist: History) -> Table:
         meas = Text(_f(m), style="" if used else "dim")
         t.add_row(LABEL[s] + ("" if used else "*"), meas, _f(e), _f(snap.sigma.get(s),
                   ".4f"), _f(res), _f(hist.rmse(s), ".4f"))
+    for name, (v, sg) in (snap.unknowns or {}).items():  # payload, forces, gyro biases
+        label, fmt = UNKNOWN_LABEL.get(name, (name, ".4g"))
+        t.add_row(label, "—", _f(v, "+" + fmt), _f(sg, fmt), "—", "—")
     t.caption = "* sensor off: the filter does not see it"
+    if snap.mismatch:
+        t.caption = Text("MODEL MISMATCH: the model no longer explains the data; sigmas "
+                         "widened", style="bold red")
     t.caption_justify = "left"
     return t
 

@@ -37,6 +37,12 @@ def format_report(name: str, r: dict) -> str:
     elif r["cholesky_repairs"] or r["divergences"]:
         lines.append(f"  Cholesky repairs {r['cholesky_repairs']}, divergences "
                      f"{r['divergences']}")
+    if r.get("augmented"):
+        lines += ["", "augmented with what this sensor set can observe (boomstate observability)"]
+        for name, a in r["augmented"].items():
+            lines.append(f"  {name:<11} {a['final']:12.5g} +- {a['sigma']:<10.3g} {a['why']}")
+    if r.get("mismatch_share"):
+        lines.append(f"  model mismatch flagged on {100 * r['mismatch_share']:.1f}% of the steps")
     if r.get("rmse_vs_measured"):
         lines += ["", "RMSE against the recorded sensors the filter did not use"]
         for st, v in r["rmse_vs_measured"].items():

@@ -11,7 +11,7 @@ Unknown keys are ignored (a newer client or appliance may send more).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, ClassVar
 
 #: values by name (a state, channel or derived output); None where not finite or not measured
@@ -52,6 +52,9 @@ class Snapshot:
     recording: dict[str, Any]
     health: dict[str, Any]
     replay: dict[str, Any] | None = None  # the player's place, on a replay
+    #: the augmented unknowns the observer estimates (payload_kg, force_1, ...): [value, sigma]
+    unknowns: dict[str, list] = field(default_factory=dict)
+    mismatch: bool = False  # the consistency monitor says the model no longer explains the data
 
     def to_wire(self) -> dict:
         out = {"type": "snapshot", **asdict(self)}
@@ -62,10 +65,11 @@ class Snapshot:
     @classmethod
     def from_wire(cls, m: dict) -> Snapshot:
         """A snapshot map from the socket; ValueError names a missing field."""
-        missing = [f.name for f in fields(cls) if f.name not in m and f.name != "replay"]
+        optional = ("replay", "unknowns", "mismatch")
+        missing = [f.name for f in fields(cls) if f.name not in m and f.name not in optional]
         if missing:
             raise ValueError(f"a snapshot lacks {', '.join(missing)}")
-        return cls(**{f.name: m.get(f.name) for f in fields(cls)})
+        return cls(**{f.name: m[f.name] for f in fields(cls) if f.name in m})
 
 
 # ---- commands ----------------------------------------------------------------------------

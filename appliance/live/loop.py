@@ -46,6 +46,7 @@ from appliance.live.loop_kernels import warm as warm_loop_kernels
 from appliance.live.timing import StepTimes
 from appliance.live.wakeup import Wakeup
 from appliance.recording.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, Block
+from observers.protocol import FLAG_MISMATCH
 
 BAD_TIME_RESTART = 50
 
@@ -82,6 +83,7 @@ class EstimationLoop:
         self.ring, self.counters, self.settings = ring, counters, settings
         self.observer = observer
         self.mask = np.array(mask, dtype=np.bool_)
+        observer.use_sensors(self.mask)
         self.sink = sink or (lambda kind, payload: None)
         self.on_estimate = on_estimate
         self.commands: queue.SimpleQueue = queue.SimpleQueue()
@@ -289,6 +291,9 @@ class EstimationLoop:
         self.last_seq, self.last_t = seq, t
         c, j = self.estimates_block.cols, self.estimates_block.n
         store_estimate(obs.x, obs.P, self.x, self.sigma, c["x"][j], c["sigma"][j], c["P"][j])
+        if (flags ^ self.flags) & FLAG_MISMATCH:
+            self.sink("event", {"event": "model_mismatch", "raised": bool(flags & FLAG_MISMATCH),
+                                "seq": seq})
         self.t_ns, self.seq, self.nis, self.flags = t, seq, nis, flags
         done = time.monotonic_ns()
         compute = time.perf_counter_ns() - c0
@@ -340,9 +345,11 @@ class EstimationLoop:
         match cmd:
             case UseSensors(mask=mask):
                 self.mask[:] = mask
+                self.observer.use_sensors(self.mask)
                 self.sink("event", {"event": "sensors", "mask": [bool(b) for b in self.mask],
                                     "seq": at, "step": step})
             case UseObserver(observer=new, description=description):
+                new.use_sensors(self.mask)
                 if self.started:
                     new.reset(self.observer.x.copy(), self.observer.P.copy())
                 self.observer = new

@@ -14,6 +14,7 @@ import numpy as np
 
 from appliance.core.channels import CHANNELS
 from appliance.live.loop_kernels import NM, take_run
+from observers.protocol import FLAG_MISMATCH
 
 if TYPE_CHECKING:
     from appliance.live.loop import EstimationLoop
@@ -74,11 +75,23 @@ def step_batch(loop: EstimationLoop, k: int, m: int) -> int:
                   loop.timeout_ns, STALE_CHECK_NS, u_hold, u_now, z, present, changes,
                   change_at)
     loop._stale_due = int(due[0])
-    for c in range(nc):  # the timeout events, as _update_stale sends them
-        loop._stale_events(before, changes[c], int(seq[change_at[c]]))
-        before = changes[c]
     dt = np.diff(t, prepend=loop.last_t) * 1e-9
     run = loop.observer.run(u_hold, u_now, z, present, dt)
+    # the timeout events, as _update_stale sends them, and the mismatch's as _step does,
+    # in the order one sample at a time sends them (a step's timeouts before its mismatch)
+    flips = np.flatnonzero(np.diff(run.flags & FLAG_MISMATCH, prepend=loop.flags
+                                   & FLAG_MISMATCH))
+    c = 0
+    for j in flips:
+        while c < nc and change_at[c] <= j:
+            loop._stale_events(before, changes[c], int(seq[change_at[c]]))
+            before = changes[c]
+            c += 1
+        loop.sink("event", {"event": "model_mismatch",
+                            "raised": bool(run.flags[j] & FLAG_MISMATCH), "seq": int(seq[j])})
+    for rest in range(c, nc):
+        loop._stale_events(before, changes[rest], int(seq[change_at[rest]]))
+        before = changes[rest]
     loop.u_prev[:], loop.z[:], loop.present[:] = u_hold[-1], z[-1], present[-1]
     loop.calls += m
     loop.bad_run = 0

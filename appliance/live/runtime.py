@@ -50,6 +50,7 @@ from drivers.udp.source import parse_address
 from observers.factory import make_observer, warm_up
 from observers.model.geometry import lift_angle, tilt_angle
 from observers.model.params import load_params
+from observers.protocol import FLAG_MISMATCH
 
 log = logging.getLogger("boomstate")
 
@@ -207,7 +208,9 @@ class Appliance:
                        else {"recording": False, "configured": False}),
             health={"healthy": self.watchdog.healthy, "reason": self.watchdog.reason,
                     "watchdog_pings": self.watchdog.pings},
-            replay=self.source.state())
+            replay=self.source.state(),
+            unknowns={k: [v, sg] for k, (v, sg) in lp.observer.augmented().items()},
+            mismatch=bool(lp.flags & FLAG_MISMATCH))
 
     def command(self, m: dict) -> dict:
         """A control-socket command map (appliance.core.messages; README, "Control socket"):

@@ -15,13 +15,31 @@ from appliance.core.channels import (
 )
 from appliance.core.errors import RecordingError
 from appliance.recording.csv_splice import write_lines
+from observers.augment import NAMES as AUG_NAMES
+from observers.augment import UNITS as AUG_UNITS
 
 ESTIMATE_TOPIC = "/estimate"
 
 
+def unknown_columns(run) -> list[tuple[str, np.ndarray]]:
+    """The augmented unknowns the run estimated, each as its column and its sigma's
+    ("payload_kg", "sigma_payload_kg", ...), after the columns of ESTIMATE_DTYPE."""
+    out = []
+    for name in AUG_NAMES:
+        got = run.unknown(name)
+        if got is not None:
+            out += [(name, got[0]), (f"sigma_{name}", got[1])]
+    return out
+
+
 def estimate_table(t_ns: np.ndarray, run) -> np.ndarray:
-    """ESTIMATE_DTYPE rows from an observer run (x, P or sigma, nis, flags, derived, innov)."""
-    out = np.zeros(t_ns.shape[0], dtype=ESTIMATE_DTYPE)
+    """ESTIMATE_DTYPE rows from an observer run (x, P or sigma, nis, flags, derived, innov),
+    and the augmented unknowns' columns where the observer estimated them."""
+    extra = unknown_columns(run)
+    dtype = np.dtype(ESTIMATE_DTYPE.descr + [(n, np.float64) for n, _ in extra])
+    out = np.zeros(t_ns.shape[0], dtype=dtype)
+    for n, v in extra:
+        out[n] = v
     out["t_ns"] = t_ns
     sigma = run.sigma
     for i, s in enumerate(STATE_NAMES):
@@ -50,14 +68,19 @@ def _unit(name: str) -> str:
 ESTIMATE_SCHEMA = {
     "title": "boomstate.Estimate",
     "description": "One estimation step: state, its standard deviations, NIS, flags (1 "
-                   "Cholesky repaired, 2 diverged, 4 predict only), virtual-sensor outputs and "
-                   "innovations (null when a channel was not used)",
+                   "Cholesky repaired, 2 diverged, 4 predict only, 32 model mismatch; the "
+                   "particle filter's 8 resampled, 16 recovered), "
+                   "virtual-sensor outputs and innovations (null when a channel was not used); "
+                   "the augmented unknowns (payload, lumped cylinder forces, gyro biases) and "
+                   "their sigmas where the observer estimated them",
     "type": "object",
     "properties": {
-        n: ({"type": "integer", "description": "sensor timestamp [ns]" if n == "t_ns" else
-             "bit flags"} if ESTIMATE_DTYPE[n].kind == "i"
-            else {"type": ["number", "null"], "description": f"[{_unit(n)}]"})
-        for n in ESTIMATE_DTYPE.names
+        **{n: ({"type": "integer", "description": "sensor timestamp [ns]" if n == "t_ns" else
+                "bit flags"} if ESTIMATE_DTYPE[n].kind == "i"
+               else {"type": ["number", "null"], "description": f"[{_unit(n)}]"})
+           for n in ESTIMATE_DTYPE.names},
+        **{f"{pre}{n}": {"type": ["number", "null"], "description": f"[{u}]"}
+           for n, u in zip(AUG_NAMES, AUG_UNITS, strict=True) for pre in ("", "sigma_")},
     },
     "required": list(ESTIMATE_DTYPE.names),
 }
@@ -82,9 +105,11 @@ _RUN_FLOATS = [n for n in ESTIMATE_DTYPE.names if ESTIMATE_DTYPE[n].kind == "f"]
 def write_run_csv(path: str | Path, t_ns: np.ndarray, run) -> None:
     """An observer run as the estimate CSV (the columns of ESTIMATE_DTYPE, integers first),
     straight from the run's arrays: the same file as write_table_csv(estimate_table(...))."""
-    floats = np.hstack([run.x, run.sigma, run.nis[:, None], run.derived, run.innovation])
+    extra = unknown_columns(run)
+    floats = np.hstack([run.x, run.sigma, run.nis[:, None], run.derived, run.innovation]
+                       + [v[:, None] for _, v in extra])
     write_blocks_csv(path, ["t_ns", "flags"], np.column_stack([t_ns, run.flags]),
-                      _RUN_FLOATS, floats)
+                      _RUN_FLOATS + [n for n, _ in extra], floats)
 
 
 def write_blocks_csv(path, int_names, int_block, float_names, float_block) -> None:

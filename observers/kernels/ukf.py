@@ -1,6 +1,7 @@
 """Unscented Kalman filter kernels: scaled sigma points, additive Q and R, channel masks.
 
-Symbols: n = 4 states, m <= 4 present channels, x (n,), P (n, n), Q (n, n) process noise per
+Symbols: n states (the crane's 4, and up to 5 augmented unknowns after them, placed by
+``aug``: see ukf_work), m <= 4 present channels, x (n,), P (n, n), Q (n, n) process noise per
 second (Q dt is added per step), R (4, 4) measurement noise, X sigma points (2n+1, n),
 Z their measurements, S innovation covariance, K gain, w = [Wm0, Wc0, Wi, gamma] with
 gamma = sqrt(n + lambda) and lambda = alpha^2 (n + kappa) - n.
@@ -38,15 +39,22 @@ from observers.kernels.ukf_sigma import (
     _sigma_points,
     centre_geometry,
     derived_centre,
+    loads,
 )
 from observers.kernels.ukf_work import (
+    MC_CLEAR,
+    MC_RAISE,
+    MC_WEIGHT,
+    MC_WIDEN,
     MK,
     ML,
     MLS,
+    MON_NIS,
+    MON_RAISED,
     MPB,
     MPXZ,
     MS,
-    NSIG,
+    NA,
     SX,
     SXF,
     SZ,
@@ -62,12 +70,13 @@ from observers.kernels.ukf_work import (
 )
 from observers.model.dynamics import CRANE, EULER, end_stops, observe, propagate
 
-FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY = 1, 2, 4
+FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY, FLAG_MISMATCH = 1, 2, 4, 32
 
 
 @kernel
 def limit_covariance(P, b):
-    """Cap each variance at its range's (uniform spread), scaling rows and columns."""
+    """Cap each crane state's variance at its range's (uniform spread), scaling rows and
+    columns (the augmented unknowns' rows and columns scale with the crane's)."""
     c0 = (b[1] - b[0]) ** 2 / 12.0
     c2 = (b[3] - b[2]) ** 2 / 12.0
     c1 = b[4] * b[4] / 3.0
@@ -78,25 +87,29 @@ def limit_covariance(P, b):
     if s0 == 1.0 and s1 == 1.0 and s2 == 1.0 and s3 == 1.0:
         return
     sc = (s0, s1, s2, s3)
-    for i in range(N):
-        for j in range(N):
-            P[i, j] *= sc[i] * sc[j]
+    n = P.shape[0]
+    for i in range(n):
+        si = sc[i] if i < N else 1.0
+        for j in range(n):
+            P[i, j] *= si * (sc[j] if j < N else 1.0)
 
 
 @kernel
 def _restore(x, P, vecs, mats):
-    for i in range(N):
+    n = x.shape[0]
+    for i in range(n):
         x[i] = vecs[VX0, i]
-        for j in range(N):
+        for j in range(n):
             P[i, j] = mats[MPB, i, j]
 
 
 @kernel
 def _finite(x, P):
-    for i in range(N):
+    n = x.shape[0]
+    for i in range(n):
         if not math.isfinite(x[i]):
             return False
-        for j in range(N):
+        for j in range(n):
             if not math.isfinite(P[i, j]):
                 return False
     return True
@@ -115,24 +128,27 @@ def _diverged(x, P, vecs, mats, flags):
 # one session): every inlined call still counts references to the half-dozen arrays it is
 # handed. The phases are marked by comments instead; the rare exits share _diverged.
 @kernel
-def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, vecs, innov, k,
-             geometry_known=False):
+def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mats, vecs, innov,
+             k, geometry_known=False):
     """One predict (if dt > 0) + update step, in place on x and P; returns (flags, nis).
 
     u: inputs held over the step (4,); z: measurements (4,); mask: channels present (4,) bool;
-    innov[k, :] receives the innovation of present channels, NaN elsewhere. sig, mats, vecs:
-    caller-owned work arrays (3, 9, 4), (6, 4, 4), (NV, 4). geometry_known: vecs[VG1],
+    aug (NA,): where each augmented unknown sits in x (-1: not estimated; all -1 on the linear
+    model); innov[k, :] receives the innovation of present channels, NaN elsewhere. sig,
+    mats, vecs: caller-owned work arrays of ukf_work's shapes. geometry_known: vecs[VG1],
     vecs[VG2] already hold centre_geometry(x) (a run's previous step computed it).
     """
     wm0, wc0, wi, gamma = w[0], w[1], w[2], w[3]
+    n = x.shape[0]
+    nsig = 2 * n + 1
     flags = 0
-    for i in range(N):
+    for i in range(n):
         vecs[VX0, i] = x[i]  # the last finite estimate, restored on divergence
-        for j in range(N):
+        for j in range(n):
             mats[MPB, i, j] = P[i, j]
             mats[MS, i, j] = P[i, j]
     # sigma points of the current estimate (P is loaded in mats[MS] if it needs repair)
-    ok, rep = _chol_repaired(mats, MS, ML, N)
+    ok, rep = _chol_repaired(mats, MS, ML, n)
     if rep:
         flags |= FLAG_REPAIRED
     if not ok:
@@ -142,30 +158,33 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, ve
     if dt > 0.0 and model == CRANE and method == EULER:
         if not geometry_known:
             centre_geometry(x, p, vecs)
-        _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs)
+        _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n)
     else:
-        for s in range(NSIG):
+        for s in range(nsig):
             if dt > 0.0:
+                d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
                 r = propagate(model, sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2],
-                              sig[SX, s, 3], u, dt, p, method)
+                              sig[SX, s, 3], u, dt, p, method, d1, d2, mp, mpi)
                 if model == CRANE:
                     r = end_stops(r[0], r[1], r[2], r[3], bnd)
                 sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
-            else:
-                for j in range(N):
+                for j in range(N, n):
                     sig[SXF, s, j] = sig[SX, s, j]
-    for j in range(N):
+            else:
+                for j in range(n):
+                    sig[SXF, s, j] = sig[SX, s, j]
+    for j in range(n):
         acc = wm0 * sig[SXF, 0, j]
-        for s in range(1, NSIG):
+        for s in range(1, nsig):
             acc += wi * sig[SXF, s, j]
         x[j] = acc
-    for s in range(NSIG):  # deviations from the mean, into X (no longer needed)
-        for j in range(N):
+    for s in range(nsig):  # deviations from the mean, into X (no longer needed)
+        for j in range(n):
             sig[SX, s, j] = sig[SXF, s, j] - x[j]
-    for i in range(N):
+    for i in range(n):
         for j in range(i + 1):
             acc = 0.0
-            for s in range(1, NSIG):
+            for s in range(1, nsig):
                 acc += sig[SX, s, i] * sig[SX, s, j]
             acc = wi * acc + wc0 * sig[SX, 0, i] * sig[SX, 0, j]
             if dt > 0.0:
@@ -186,47 +205,47 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, ve
         flags |= FLAG_PREDICT_ONLY
     else:
         # redraw the sigma points from the predicted estimate, so that Q enters the update
-        for i in range(N):
-            for j in range(N):
+        for i in range(n):
+            for j in range(n):
                 mats[MS, i, j] = P[i, j]
-        ok, rep = _chol_repaired(mats, MS, ML, N)
+        ok, rep = _chol_repaired(mats, MS, ML, n)
         if rep:
             flags |= FLAG_REPAIRED
-            for i in range(N):
+            for i in range(n):
                 P[i, i] = mats[MS, i, i]
         if not ok:
             return _diverged(x, P, vecs, mats, flags)
         _sigma_points(x, mats, sig, SXF, gamma)
         if model == CRANE:
-            _observe_crane(x, mats, sig, vecs, m, gamma, p)
+            _observe_crane(x, mats, sig, vecs, m, gamma, p, aug)
         else:
-            for s in range(NSIG):
+            for s in range(nsig):
                 x0, x1, x2, x3 = sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3]
                 for a in range(m):
                     sig[SZ, s, a] = observe(model, x0, x1, x2, x3, int(vecs[VIDX, a]), p)
         for a in range(m):
             acc = 0.0
-            for s in range(1, NSIG):
+            for s in range(1, nsig):
                 acc += sig[SZ, s, a]
             vecs[VZHAT, a] = wm0 * sig[SZ, 0, a] + wi * acc
-        for s in range(NSIG):  # measurement deviations, in place
+        for s in range(nsig):  # measurement deviations, in place
             for a in range(m):
                 sig[SZ, s, a] -= vecs[VZHAT, a]
         for a in range(m):
             ca = int(vecs[VIDX, a])
             for b in range(a + 1):
                 acc = 0.0
-                for s in range(1, NSIG):
+                for s in range(1, nsig):
                     acc += sig[SZ, s, a] * sig[SZ, s, b]
                 acc = wi * acc + wc0 * sig[SZ, 0, a] * sig[SZ, 0, b] + R[ca, int(vecs[VIDX, b])]
                 mats[MS, a, b] = acc
                 mats[MS, b, a] = acc
             # the redrawn points deviate from x by +-gamma L[:, c] (the centre by 0), so
-            # Pxz = Wi gamma sum_c L[:, c] (Z[1 + c] - Z[1 + N + c])
-            for i in range(N):
+            # Pxz = Wi gamma sum_c L[:, c] (Z[1 + c] - Z[1 + n + c])
+            for i in range(n):
                 acc = 0.0
                 for c in range(i + 1):
-                    acc += mats[ML, i, c] * (sig[SZ, 1 + c, a] - sig[SZ, 1 + N + c, a])
+                    acc += mats[ML, i, c] * (sig[SZ, 1 + c, a] - sig[SZ, 1 + n + c, a])
                 mats[MPXZ, i, a] = wi * gamma * acc
         ok, rep = _chol_repaired(mats, MS, MLS, m)
         if rep:
@@ -244,19 +263,19 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, ve
         for a in range(m):
             nis += vecs[VY, a] * vecs[VSY, a]
         # K = Pxz S^-1, one row at a time: S K[i]^T = Pxz[i]^T
-        for i in range(N):
+        for i in range(n):
             for a in range(m):
                 vecs[VROW, a] = mats[MPXZ, i, a]
             _solve(mats, MLS, vecs, VROW, m)
             for a in range(m):
                 mats[MK, i, a] = vecs[VROW, a]
-        for i in range(N):
+        for i in range(n):
             acc = 0.0
             for a in range(m):
                 acc += mats[MK, i, a] * vecs[VY, a]
             x[i] += acc
         # P -= K S K^T  (= K Pxz^T)
-        for i in range(N):
+        for i in range(n):
             for j in range(i + 1):
                 acc = 0.0
                 for a in range(m):
@@ -272,24 +291,82 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, ve
 
 
 @kernel
-def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, sig, mats, vecs,
-            out_x, out_p, out_innov, out_nis, out_derived, out_flags):
+def monitor(mon, mcfg, nis, mask, dt, P):
+    """The consistency monitor after a step of dt (s): a windowed mean of the NIS per
+    measured channel (an exponential window of mcfg[MC_WEIGHT] s; 1 where the model explains
+    the data). Above mcfg[MC_RAISE] the model no longer explains the data: the mismatch is raised
+    and the covariance widened by the excess, at most a factor mcfg[MC_WIDEN] per step, so
+    that the reported sigma grows to what the innovations show instead of staying falsely
+    small; it clears below mcfg[MC_CLEAR]. Returns FLAG_MISMATCH while raised, else 0."""
+    m = 0
+    for c in range(4):
+        if mask[c]:
+            m += 1
+    if m > 0 and math.isfinite(nis):
+        mon[MON_NIS] += min(dt / mcfg[MC_WEIGHT], 1.0) * (nis / m - mon[MON_NIS])
+        if mon[MON_NIS] > mcfg[MC_RAISE]:
+            mon[MON_RAISED] = 1.0
+        elif mon[MON_NIS] < mcfg[MC_CLEAR]:
+            mon[MON_RAISED] = 0.0
+    if mon[MON_RAISED] == 0.0:
+        return 0
+    f = min(mon[MON_NIS] / mcfg[MC_RAISE], mcfg[MC_WIDEN])
+    if f > 1.0:  # P <- D P D, D = sqrt(f) on the crane's states (1 on the augmented ones,
+        # which the data may not pin: widened they would grow without end); stays SPD
+        r = math.sqrt(f)
+        n = P.shape[0]
+        for i in range(n):
+            for j in range(n):
+                P[i, j] *= (r if i < N else 1.0) * (r if j < N else 1.0)
+    return FLAG_MISMATCH
+
+
+@kernel
+def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mats,
+            vecs, mon, mcfg, out_x, out_p, out_aug, out_innov, out_nis, out_derived,
+            out_flags):
     """Run k steps (k = z.shape[0]) in one loop, state in place; for whole files and batches.
 
     u_hold[k]: inputs held over the interval ending at sample k; u_now[k]: the inputs at sample
-    k (for derived outputs); dt[k] (s); outputs per step: state, covariance, innovation, NIS,
-    derived outputs (crane model only) and flags. The geometry computed for step k's derived
-    outputs is step k + 1's centre sigma point's.
+    k (for derived outputs); dt[k] (s); outputs per step: the crane's state (k, 4) and its
+    covariance (k, 4, 4), the augmented unknowns' estimates and variances (k, 2, NA; NaN where
+    not estimated), innovation, NIS, derived outputs (crane model only) and flags; mon, mcfg:
+    the consistency monitor's state and settings (see monitor). The geometry
+    computed for step k's derived outputs is step k + 1's centre sigma point's.
     """
     for k in range(z.shape[0]):
         flags, nis = ukf_step(model, x, P, u_hold[k], z[k], mask[k], dt[k], p, Q, R, w, bnd,
-                              method, sig, mats, vecs, out_innov, k, model == CRANE and k > 0)
+                              method, aug, sig, mats, vecs, out_innov, k,
+                              model == CRANE and k > 0)
+        if flags & FLAG_DIVERGED == 0:
+            flags |= monitor(mon, mcfg, nis, mask[k], dt[k], P)
         out_flags[k] = flags
         out_nis[k] = nis
         for i in range(N):
             out_x[k, i] = x[i]
             for j in range(N):
                 out_p[k, i, j] = P[i, j]
+        for a in range(NA):
+            j = aug[a]
+            out_aug[k, 0, a] = x[j] if j >= 0 else math.nan
+            out_aug[k, 1, a] = P[j, j] if j >= 0 else math.nan
         if model == CRANE:
             centre_geometry(x, p, vecs)
             derived_centre(x, u_now[k], p, vecs, out_derived[k])
+
+
+@kernel
+def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mats, vecs,
+               innov, mon, mcfg, x4, p4):
+    """ukf_step and the consistency monitor on the whole (augmented) state x, P, as ukf_run
+    steps, then the crane's part copied into x4 (4,) and p4 (4, 4): the live per-sample call,
+    whose estimate the loop reads from x4 and p4."""
+    flags, nis = ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mats,
+                          vecs, innov, 0)
+    if flags & FLAG_DIVERGED == 0:
+        flags |= monitor(mon, mcfg, nis, mask, dt, P)
+    for i in range(N):
+        x4[i] = x[i]
+        for j in range(N):
+            p4[i, j] = P[i, j]
+    return flags, nis

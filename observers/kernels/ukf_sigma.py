@@ -4,26 +4,66 @@ centre's, ``turn``), points with the centre's angle reuse the centre's geometry,
 carries each estimate's geometry (``centre_geometry``, computed for its derived outputs) into
 the next step's centre. The angle sums round differently from cos and sin of the summed
 angle, by an ulp or two.
+
+Augmented states (after the crane's 4, see ukf_work) sit below the angles in the lower
+triangular L, so their columns never move an angle: those points reuse the centre's geometry
+whole. They are constant over a step (random walks: Q gives their spread); the lumped forces
+and the payload enter the dynamics (deriv_cs), the gyro biases their gyro's measurement.
 """
 
 import math
 
 from appliance.core.jit import kernel
-from observers.kernels.ukf_work import ML, NSIG, SX, SXF, SZ, VG1, VG2, VIDX, N
+from observers.kernels.ukf_work import (
+    A_B1,
+    A_B2,
+    A_F1,
+    A_F2,
+    A_MP,
+    ML,
+    SX,
+    SXF,
+    SZ,
+    VG1,
+    VG2,
+    VIDX,
+    N,
+)
 from observers.model import layout as L
 from observers.model.dynamics import CRANE, deriv_cs, derived_from, end_stops, observe
 from observers.model.geometry import lift_length_cs, tilt_length_cs, tip_position_cs
 
+#: the lightest payload a sigma point is given, as a share of the jib's mass: far below any
+#: estimate, it keeps the mass matrix positive definite when a wide spread reaches below zero
+PAYLOAD_FLOOR = -0.5
+
 
 @kernel
 def _sigma_points(x, mats, sig, dst, gamma):
-    """sig[dst] = [x, x + gamma L_i, x - gamma L_i] with L = mats[ML]."""
-    for j in range(N):
+    """sig[dst] = [x, x + gamma L_i, x - gamma L_i] with L = mats[ML] (n = x.size)."""
+    n = x.shape[0]
+    for j in range(n):
         sig[dst, 0, j] = x[j]
-    for i in range(N):
-        for j in range(N):
+    for i in range(n):
+        for j in range(n):
             sig[dst, 1 + i, j] = x[j] + gamma * mats[ML, j, i]
-            sig[dst, 1 + N + i, j] = x[j] - gamma * mats[ML, j, i]
+            sig[dst, 1 + n + i, j] = x[j] - gamma * mats[ML, j, i]
+
+
+@kernel
+def aug_value(sig, dst, s, aug, a):
+    """Augmented unknown a (A_F1 ...) of sigma point s of sig[dst]; 0 where not estimated."""
+    return sig[dst, s, aug[a]] if aug[a] >= 0 else 0.0
+
+
+@kernel
+def loads(sig, dst, s, aug, p):
+    """(d1, d2, mp, mpi) of sigma point s: the lumped cylinder forces, its payload (in the
+    gravity torques) and the centre point's (in the inertia; see rigid_body_load)."""
+    floor = PAYLOAD_FLOOR * p[L.M2]
+    mp = max(aug_value(sig, dst, s, aug, A_MP), floor)
+    mpi = max(aug_value(sig, dst, 0, aug, A_MP), floor)
+    return aug_value(sig, dst, s, aug, A_F1), aug_value(sig, dst, s, aug, A_F2), mp, mpi
 
 
 @kernel
@@ -56,23 +96,26 @@ def turn(c, s, d):
 
 
 @kernel
-def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd):
+def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n):
     """Sigma point s: XF = end_stops(X + dt f(X)) from the geometry at its angles."""
     th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
-    d = deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, u[0], u[1], u[2], u[3], p)
+    d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
+    d = deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, mp, mpi)
     r = end_stops(th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3], bnd)
     sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
+    for j in range(N, n):
+        sig[SXF, s, j] = sig[SX, s, j]
 
 
 @kernel
-def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs):
+def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
     """Euler step of every sigma point of the crane (X = x +- gamma L[:, i], L = mats[ML]),
     from the centre's geometry in vecs[VG1], vecs[VG2]: the cos and sin of a point's angles by
     turn, a moment arm computed only where the angle differs from the centre's."""
     c1c, s1c, j1c = vecs[VG1, 0], vecs[VG1, 1], vecs[VG1, 3]
     c2c, s2c, j2c = vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 3]
-    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd)
-    for i in range(N):
+    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd, aug, n)
+    for i in range(n):
         d1, d2 = gamma * mats[ML, 0, i], gamma * mats[ML, 2, i]
         c1p, s1p, c1m, s1m = turn(c1c, s1c, d1)
         c2p, s2p, c2m, s2m = turn(c2c, s2c, d2)
@@ -81,8 +124,8 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs):
             j1p, j1m = lift_length_cs(c1p, s1p, p)[1], lift_length_cs(c1m, s1m, p)[1]
         if d2 != 0.0:
             j2p, j2m = tilt_length_cs(c2p, s2p, p)[1], tilt_length_cs(c2m, s2m, p)[1]
-        _euler_point(sig, 1 + i, c1p, s1p, j1p, c2p, s2p, j2p, u, dt, p, bnd)
-        _euler_point(sig, 1 + N + i, c1m, s1m, j1m, c2m, s2m, j2m, u, dt, p, bnd)
+        _euler_point(sig, 1 + i, c1p, s1p, j1p, c2p, s2p, j2p, u, dt, p, bnd, aug, n)
+        _euler_point(sig, 1 + n + i, c1m, s1m, j1m, c2m, s2m, j2m, u, dt, p, bnd, aug, n)
 
 
 @kernel
@@ -91,9 +134,12 @@ def _cylinder_length(c, cs, sn, p):
 
 
 @kernel
-def _observe_crane(x, mats, sig, vecs, m, gamma, p):
+def _observe_crane(x, mats, sig, vecs, m, gamma, p, aug):
     """Z = h(X) of the redrawn points X = x +- gamma L[:, i] (L = mats[ML]) on the m present
-    channels: a cylinder length from the centre's cos and sin turned per column (turn)."""
+    channels: a cylinder length from the centre's cos and sin turned per column (turn); a
+    gyro reads its rate plus its bias where that is estimated."""
+    n = x.shape[0]
+    nsig = 2 * n + 1
     for a in range(m):
         c = int(vecs[VIDX, a])
         if c == L.S1 or c == L.S2:
@@ -101,14 +147,15 @@ def _observe_crane(x, mats, sig, vecs, m, gamma, p):
             cc, sc = math.cos(x[row]), math.sin(x[row])
             zc = _cylinder_length(c, cc, sc, p)
             sig[SZ, 0, a] = zc
-            for i in range(N):
+            for i in range(n):
                 d = gamma * mats[ML, row, i]
                 zp, zm = zc, zc
                 if d != 0.0:
                     cp, sp, cm, sm = turn(cc, sc, d)
                     zp, zm = _cylinder_length(c, cp, sp, p), _cylinder_length(c, cm, sm, p)
-                sig[SZ, 1 + i, a], sig[SZ, 1 + N + i, a] = zp, zm
+                sig[SZ, 1 + i, a], sig[SZ, 1 + n + i, a] = zp, zm
         else:
-            for s in range(NSIG):
+            bias = A_B1 if c == L.GYRO1 else A_B2
+            for s in range(nsig):
                 sig[SZ, s, a] = observe(CRANE, sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2],
-                                        sig[SXF, s, 3], c, p)
+                                        sig[SXF, s, 3], c, p) + aug_value(sig, SXF, s, aug, bias)

@@ -1,10 +1,14 @@
 """The UKF's work arrays and the small linear algebra on them: Cholesky with repair and
-triangular solves, in place, on 4 x 4 and smaller blocks.
+triangular solves, in place, on n x n and smaller blocks (n <= NMAX states).
 
-Work arrays (caller-owned, no allocation per step): sig (3, NSIG, N) = X, XF, Z (sigma points,
-propagated points, their measurements); mats (6, N, N) = L, S, L_S, Pxz, K, P backup; vecs
-(NV, N) = x backup, zhat, y, S^-1 y, a row of K, the present channels' indices, and the
-geometry at the estimate's angles.
+Work arrays (caller-owned, no allocation per step), sized for the largest state: sig
+(3, NSIG, NMAX) = X, XF, Z (sigma points, propagated points, their measurements); mats
+(6, NMAX, NMAX) = L, S, L_S, Pxz, K, P backup; vecs (NV, NMAX) = x backup, zhat, y, S^-1 y, a
+row of K, the present channels' indices, and the geometry at the estimate's angles.
+
+The state is the crane's 4 (theta1, omega1, theta2, omega2) and, augmented, up to 5 unknowns
+after them: the lumped forces on the cylinders, the payload and the gyro biases. ``aug`` (NA,)
+holds each one's index in the state, -1 where it is not estimated.
 """
 
 import math
@@ -12,9 +16,19 @@ import math
 from appliance.core.jit import kernel
 
 N = 4
-NSIG = 2 * N + 1
-FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY = 1, 2, 4
-#: work arrays: sig (3, NSIG, N) = X, XF, Z; mats (6, N, N); vecs (NV, N)
+#: the augmented unknowns, in the order of ``aug``: lumped force on cylinder 1 and 2 (N),
+#: payload at the tip (kg), gyro1 and gyro2 bias (rad/s)
+A_F1, A_F2, A_MP, A_B1, A_B2 = range(5)
+NA = 5
+NMAX = N + NA
+NSIG = 2 * NMAX + 1
+FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY, FLAG_MISMATCH = 1, 2, 4, 32
+#: the consistency monitor's state (mon) and settings (mcfg): the windowed NIS per channel,
+#: whether the mismatch is raised; the window (s), the level that raises it,
+#: the level that clears it, and the largest covariance widening per step
+MON_NIS, MON_RAISED = 0, 1
+MC_WEIGHT, MC_RAISE, MC_CLEAR, MC_WIDEN = 0, 1, 2, 3
+#: work arrays: sig (3, NSIG, NMAX) = X, XF, Z; mats (6, NMAX, NMAX); vecs (NV, NMAX)
 SX, SXF, SZ = 0, 1, 2
 ML, MS, MLS, MPXZ, MK, MPB = 0, 1, 2, 3, 4, 5
 VX0, VZHAT, VY, VSY, VROW, VIDX = 0, 1, 2, 3, 4, 5

@@ -32,17 +32,54 @@ def rigid_body(theta1, theta2, omega1, omega2, p):
 @kernel
 def rigid_body_cs(c1t, s1t, ct, st, omega1, omega2, p):
     """:func:`rigid_body` from the cosines and sines of theta1 and theta2."""
-    m1, m2, g = p[L.M1], p[L.M2], p[L.GRAV]
+    return _rigid_body(c1t, s1t, ct, st, omega1, omega2, p, p[L.M2], p[L.CM2X], p[L.CM2Y],
+                       p[L.I2])
+
+
+@kernel
+def _fold_payload(p, mp):
+    """The jib's mass, centre of mass (x, y) and inertia about it with a point mass mp (kg) at
+    the tip point T, by the parallel-axis rule (as params.vector folds a known payload)."""
+    mj, cjx, cjy, tx, ty = p[L.M2], p[L.CM2X], p[L.CM2Y], p[L.TX], p[L.TY]
+    m2 = mj + mp
+    cx, cy = (mj * cjx + mp * tx) / m2, (mj * cjy + mp * ty) / m2
+    i2 = (p[L.I2] + mj * ((cjx - cx) ** 2 + (cjy - cy) ** 2)
+          + mp * ((tx - cx) ** 2 + (ty - cy) ** 2))
+    return m2, cx, cy, i2
+
+
+@kernel
+def rigid_body_load(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi):
+    """:func:`rigid_body_cs` with a point mass at the tip: mp (kg) in the gravity torques, mpi
+    in the mass matrix and the Coriolis terms. The UKF gives every sigma point its own mp but
+    the estimate's mpi: a payload's pull on the crane is what tells it, and a sigma point
+    whose inertia changed too would scale the measured pressures' noise by its payload, and
+    that noise, squared in the filter's gain, would drift the payload's estimate."""
+    if mp == 0.0 and mpi == 0.0:
+        return rigid_body_cs(c1t, s1t, ct, st, omega1, omega2, p)
+    m2, cx, cy, i2 = _fold_payload(p, mpi)
+    m11, m12, m22, c1, c2, _, _ = _rigid_body(c1t, s1t, ct, st, omega1, omega2, p, m2, cx, cy,
+                                              i2)
+    if mp != mpi:
+        m2, cx, cy, i2 = _fold_payload(p, mp)
+    _, _, _, _, _, g1, g2 = _rigid_body(c1t, s1t, ct, st, omega1, omega2, p, m2, cx, cy, i2)
+    return m11, m12, m22, c1, c2, g1, g2
+
+
+@kernel
+def _rigid_body(c1t, s1t, ct, st, omega1, omega2, p, m2, cx, cy, i2):
+    """The rigid-body terms with the jib's mass m2, centre of mass (cx, cy) in its frame and
+    inertia i2 about that centre."""
+    m1, g = p[L.M1], p[L.GRAV]
     ax, ay = p[L.O2X], p[L.O2Y]
-    cx, cy = p[L.CM2X], p[L.CM2Y]
     # h = a . R(theta2) c2 and its derivative a . R(theta2 + pi/2) c2
     rx, ry = ct * cx - st * cy, st * cx + ct * cy
     h = ax * rx + ay * ry
     hp = -ax * ry + ay * rx
     cc = cx * cx + cy * cy
-    m22 = p[L.I2] + m2 * cc
+    m22 = i2 + m2 * cc
     m12 = m22 + m2 * h
-    m11 = (p[L.I1] + m1 * (p[L.C1X] ** 2 + p[L.C1Y] ** 2) + p[L.I2]
+    m11 = (p[L.I1] + m1 * (p[L.C1X] ** 2 + p[L.C1Y] ** 2) + i2
            + m2 * (ax * ax + ay * ay + cc + 2.0 * h))
     c1 = m2 * hp * (2.0 * omega1 * omega2 + omega2 * omega2)
     c2 = -m2 * hp * omega1 * omega1
@@ -73,44 +110,52 @@ def friction_nominal(v, p):
 
 
 @kernel
-def deriv(th1, om1, th2, om2, pa1, pb1, pa2, pb2, p):
-    """Time derivative of the 4-state model, as a tuple (dtheta1, domega1, dtheta2, domega2)."""
+def deriv(th1, om1, th2, om2, pa1, pb1, pa2, pb2, p, d1=0.0, d2=0.0, mp=0.0, mpi=0.0):
+    """Time derivative of the 4-state model, as a tuple (dtheta1, domega1, dtheta2, domega2);
+    d1, d2 (N) add to the cylinder forces and mp (kg) hangs at the tip (the augmented UKF's
+    unknowns, see deriv_cs)."""
     c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
     return deriv_cs(c1, s1, lift_length_cs(c1, s1, p)[1], c2, s2, tilt_length_cs(c2, s2, p)[1],
-                    om1, om2, pa1, pb1, pa2, pb2, p)
+                    om1, om2, pa1, pb1, pa2, pb2, p, d1, d2, mp, mpi)
 
 
 @kernel
-def deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, pa1, pb1, pa2, pb2, p):
+def deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1=0.0, d2=0.0, mp=0.0,
+             mpi=0.0):
     """:func:`deriv` from the joint angles' cosines, sines and moment arms (which the UKF
-    shares between sigma points that have the same angle)."""
+    shares between sigma points that have the same angle). d1, d2: lumped forces (N) on the
+    cylinders beyond the pressures' and the nominal friction (what pressure-sensor biases
+    and worn seals add up to); mp, mpi: a payload (kg) at the tip, in the gravity torques and
+    in the inertia (see rigid_body_load). At zero they change nothing, to the bit."""
     aa, ab = p[L.AREA_A], p[L.AREA_B]
-    f1 = pa1 * aa - pb1 * ab - friction_nominal(j1 * om1, p)
-    f2 = pa2 * aa - pb2 * ab - friction_nominal(j2 * om2, p)
-    m11, m12, m22, k1, k2, g1, g2 = rigid_body_cs(c1, s1, c2, s2, om1, om2, p)
+    f1 = pa1 * aa - pb1 * ab - friction_nominal(j1 * om1, p) + d1
+    f2 = pa2 * aa - pb2 * ab - friction_nominal(j2 * om2, p) + d2
+    m11, m12, m22, k1, k2, g1, g2 = rigid_body_load(c1, s1, c2, s2, om1, om2, p, mp, mpi)
     a1, a2 = solve_mass(m11, m12, m22, j1 * f1 - k1 - g1, j2 * f2 - k2 - g2)
     return om1, a1, om2, a2
 
 
 @kernel
-def step_scalar(th1, om1, th2, om2, pa1, pb1, pa2, pb2, dt, p, method):
-    """One discrete step of length dt (s), inputs held; method EULER, HEUN or RK4."""
-    k1 = deriv(th1, om1, th2, om2, pa1, pb1, pa2, pb2, p)
+def step_scalar(th1, om1, th2, om2, pa1, pb1, pa2, pb2, dt, p, method, d1=0.0, d2=0.0,
+                mp=0.0, mpi=0.0):
+    """One discrete step of length dt (s), inputs held; method EULER, HEUN or RK4 (d1, d2,
+    mp: see deriv_cs)."""
+    k1 = deriv(th1, om1, th2, om2, pa1, pb1, pa2, pb2, p, d1, d2, mp, mpi)
     if method == EULER:
         return th1 + dt * k1[0], om1 + dt * k1[1], th2 + dt * k1[2], om2 + dt * k1[3]
     if method == HEUN:
         k2 = deriv(th1 + dt * k1[0], om1 + dt * k1[1], th2 + dt * k1[2], om2 + dt * k1[3],
-                   pa1, pb1, pa2, pb2, p)
+                   pa1, pb1, pa2, pb2, p, d1, d2, mp, mpi)
         hd = 0.5 * dt
         return (th1 + hd * (k1[0] + k2[0]), om1 + hd * (k1[1] + k2[1]),
                 th2 + hd * (k1[2] + k2[2]), om2 + hd * (k1[3] + k2[3]))
     hd = 0.5 * dt
     k2 = deriv(th1 + hd * k1[0], om1 + hd * k1[1], th2 + hd * k1[2], om2 + hd * k1[3],
-               pa1, pb1, pa2, pb2, p)
+               pa1, pb1, pa2, pb2, p, d1, d2, mp, mpi)
     k3 = deriv(th1 + hd * k2[0], om1 + hd * k2[1], th2 + hd * k2[2], om2 + hd * k2[3],
-               pa1, pb1, pa2, pb2, p)
+               pa1, pb1, pa2, pb2, p, d1, d2, mp, mpi)
     k4 = deriv(th1 + dt * k3[0], om1 + dt * k3[1], th2 + dt * k3[2], om2 + dt * k3[3],
-               pa1, pb1, pa2, pb2, p)
+               pa1, pb1, pa2, pb2, p, d1, d2, mp, mpi)
     w = dt / 6.0
     return (th1 + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
             om1 + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
@@ -186,10 +231,11 @@ CRANE, LINEAR = 0, 1
 
 
 @kernel
-def propagate(model, x0, x1, x2, x3, u, dt, p, method):
-    """x(t + dt) of one sigma point, as a tuple."""
+def propagate(model, x0, x1, x2, x3, u, dt, p, method, d1=0.0, d2=0.0, mp=0.0, mpi=0.0):
+    """x(t + dt) of one sigma point, as a tuple (d1, d2, mp: the crane's, see deriv_cs)."""
     if model == CRANE:
-        return step_scalar(x0, x1, x2, x3, u[0], u[1], u[2], u[3], dt, p, method)
+        return step_scalar(x0, x1, x2, x3, u[0], u[1], u[2], u[3], dt, p, method, d1, d2, mp,
+                           mpi)
     r0, r1, r2, r3 = 0.0, 0.0, 0.0, 0.0
     for j in range(L.NU):
         r0 += p[16 + j] * u[j]

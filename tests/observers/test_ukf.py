@@ -28,8 +28,13 @@ def weights(alpha, beta=2.0, kappa=0.0, n=4):
                      1 / (2 * (n + lam)), math.sqrt(n + lam)])
 
 
+#: the kernel's augmented-state map with nothing augmented (the crane's 4 states alone)
+NO_AUG = np.full(W.NA, -1, dtype=np.int64)
+
+
 def work():
-    return np.zeros((3, K.NSIG, 4)), np.zeros((6, 4, 4)), np.zeros((W.NV, 4)), np.zeros((1, 4))
+    return (np.zeros((3, W.NSIG, W.NMAX)), np.zeros((6, W.NMAX, W.NMAX)),
+            np.zeros((W.NV, W.NMAX)), np.zeros((1, 4)))
 
 
 def random_case(rng):
@@ -73,8 +78,8 @@ def test_equals_filterpy(p, alpha, tol, method):
         m.measure(truth, p, z)
         z += rng.normal(0, np.sqrt(np.diag(R)))
         mask = rng.random(4) < 0.6
-        flags, _ = K.ukf_step(m.CRANE, x, P, u, z, mask, dt, p, Q, R, w, BOUNDS, method, sig,
-                              mats, vecs, innov, 0)
+        flags, _ = K.ukf_step(m.CRANE, x, P, u, z, mask, dt, p, Q, R, w, BOUNDS, method,
+                              NO_AUG, sig, mats, vecs, innov, 0)
         assert flags & K.FLAG_DIVERGED == 0
         fp.predict(u=u)
         if mask.any():
@@ -105,7 +110,7 @@ def test_sensor_set_changing_every_step_equals_rebuilt_h(p):
         mask = np.array([(k >> b) & 1 for b in range(4)], dtype=bool)  # every set, in turn
         z = h(x0) + rng.normal(0, 1e-3, 4)
         K.ukf_step(m.CRANE, x, P, u, z, mask, dt, p, Q, R, weights(alpha), BOUNDS, m.EULER,
-                   sig, mats, vecs, innov, 0)
+                   NO_AUG, sig, mats, vecs, innov, 0)
         xr, Pr = ukf_step_numpy(f, h, xr, Pr, Q * dt, R, z, mask, alpha, 2.0, 0.0)
         assert np.abs(x - xr).max() < 1e-10 * np.abs(xr).max()
         assert np.abs(P - Pr).max() < 1e-9 * np.abs(Pr).max()  # relative to P's scale
@@ -128,7 +133,7 @@ def test_linear_model_equals_kalman_filter():
         z = rng.normal(size=4)
         mask = rng.random(4) < 0.7
         _, nis = K.ukf_step(m.LINEAR, x, P, u, z, mask, 1.0, p_lin, Q, R, weights(0.7), BOUNDS,
-                            0, sig, mats, vecs, innov, 0)
+                            0, NO_AUG, sig, mats, vecs, innov, 0)
         xk = A @ xk + B @ u
         Pk = A @ Pk @ A.T + Q
         if mask.any():
@@ -220,10 +225,14 @@ def test_whole_run_equals_per_sample_calls(params, tuning, reference):
     a, b = Ukf(params, tuning), Ukf(params, tuning)
     run = estimate(a, s, mask)
     u_hold, u_now, z, present, dt = prepare(s, mask)
+    b.use_sensors(mask)  # as estimate() does: augmented with what gyro1,s2 observes
+    assert b.names == a.names and len(a.names) == 4
     b.start(z[0], present[0], u_now[0])
     for k in range(s.shape[0]):
         b.step(u_hold[k], z[k], present[k], dt[k])
         assert np.array_equal(b.x, run.x[k]) and np.array_equal(b.P, run.P[k])
+        assert np.array_equal(b.xa[4:], run.augmented[k, 0, [0, 1, 2, 3]])
+
 
 
 def test_failed_cholesky_is_repaired_and_counted(params, tuning):
@@ -285,7 +294,7 @@ def sigma_points_case(rng, dst):
     """A random estimate and its sigma points (gamma 1.7) in sig[dst], L in mats[ML]."""
     _, _, x, P = random_case(rng)
     sig, mats, vecs, _ = work()
-    mats[K.MS] = P
+    mats[K.MS, :4, :4] = P
     assert W._chol(mats, W.MS, W.ML, 4)
     K._sigma_points(x, mats, sig, dst, 1.7)
     return x, sig, mats, vecs
@@ -299,10 +308,10 @@ def test_shared_geometry_predict_equals_stepping_each_point(p):
         x, sig, mats, vecs = sigma_points_case(rng, K.SX)
         u = np.array([48e5, 30e5, 30e5, 47e5]) + rng.normal(0, 2e5, 4)
         K.centre_geometry(x, p, vecs)
-        K._predict_euler_shared(u, 1e-3, p, BOUNDS, sig, mats, 1.7, vecs)
-        for s in range(K.NSIG):
-            one = m.end_stops(*m.propagate(m.CRANE, *sig[K.SX, s], u, 1e-3, p, m.EULER), BOUNDS)
-            np.testing.assert_allclose(sig[K.SXF, s], one, rtol=1e-14, atol=1e-14)
+        K._predict_euler_shared(u, 1e-3, p, BOUNDS, sig, mats, 1.7, vecs, NO_AUG, 4)
+        for s in range(9):
+            one = m.end_stops(*m.propagate(m.CRANE, *sig[K.SX, s, :4], u, 1e-3, p, m.EULER), BOUNDS)
+            np.testing.assert_allclose(sig[K.SXF, s, :4], one, rtol=1e-14, atol=1e-14)
 
 
 def test_shared_geometry_measurements_equal_h_of_each_point(p):
@@ -311,10 +320,10 @@ def test_shared_geometry_measurements_equal_h_of_each_point(p):
         x, sig, mats, vecs = sigma_points_case(rng, K.SXF)
         present = np.flatnonzero(rng.random(4) < 0.7)
         vecs[K.VIDX, :present.size] = present
-        K._observe_crane(x, mats, sig, vecs, present.size, 1.7, p)
-        for s in range(K.NSIG):
+        K._observe_crane(x, mats, sig, vecs, present.size, 1.7, p, NO_AUG)
+        for s in range(9):
             for a, c in enumerate(present):
-                want = m.observe(m.CRANE, *sig[K.SXF, s], c, p)
+                want = m.observe(m.CRANE, *sig[K.SXF, s, :4], c, p)
                 assert abs(sig[K.SZ, s, a] - want) <= 1e-15 * abs(want) + 1e-15, (s, c)
 
 

@@ -1,0 +1,62 @@
+"""What the UKF estimates beyond the crane's state, per sensor set.
+
+The unknowns that make a real crane differ from the nominal model (observers.observability's
+DEFAULT_EXTRA): a lumped force on each cylinder (pressure-sensor biases, worn seals), the
+payload at the tip and the two gyro biases. Augmenting the filter with one the sensor set
+cannot see gains nothing and costs a state, so ``choose`` takes only those the observability
+analysis sees with that set: ``boomstate observability`` over the reference cycle (2 s windows)
+finds the forces and the payload seen by every set (posterior / prior 0.0001 to 0.03), a
+gyro's bias seen where that gyro is measured and nothing else (a bias of an unmeasured gyro
+keeps its prior: ratio 1). tests/observers/test_augment.py checks this rule against the
+analysis on a twin run for every set.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from observers.kernels import ukf_work as W
+from observers.model import layout as L
+
+#: the unknowns in the order of the kernel's ``aug`` (ukf_work.A_F1 ...), with their units
+NAMES = ("force_1", "force_2", "payload_kg", "bias_gyro1", "bias_gyro2")
+UNITS = ("N", "N", "kg", "rad/s", "rad/s")
+
+_WHY = {
+    "force_1": "the lift cylinder's lumped force (pressure biases, seal wear)",
+    "force_2": "the tilt cylinder's lumped force",
+    "payload_kg": "the payload at the tip",
+    "bias_gyro1": "gyro1's bias (gyro1 measured)",
+    "bias_gyro2": "gyro2's bias (gyro2 measured)",
+}
+
+
+def choose(mask: np.ndarray) -> tuple[str, ...]:
+    """The unknowns the sensor set ``mask`` (s1, s2, gyro1, gyro2) can observe: the cylinder
+    forces and the payload with any channel measured, each measured gyro's bias."""
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any():
+        return ()
+    out = ["force_1", "force_2", "payload_kg"]
+    if mask[L.GYRO1]:
+        out.append("bias_gyro1")
+    if mask[L.GYRO2]:
+        out.append("bias_gyro2")
+    return tuple(out)
+
+
+def reasons(names: tuple[str, ...]) -> list[str]:
+    """One line per augmented unknown: what it is."""
+    return [f"{n}: {_WHY[n]}" for n in names]
+
+
+def index_map(names: tuple[str, ...]) -> np.ndarray:
+    """The kernel's ``aug`` (NA,): each unknown's index in the state (after the crane's 4),
+    -1 where it is not estimated."""
+    unknown = [n for n in names if n not in NAMES]
+    if unknown:
+        raise ValueError(f"unknown augmented state {unknown[0]!r}: one of {', '.join(NAMES)}")
+    aug = np.full(W.NA, -1, dtype=np.int64)
+    for i, n in enumerate(sorted(names, key=NAMES.index)):
+        aug[NAMES.index(n)] = W.N + i
+    return aug

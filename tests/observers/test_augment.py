@@ -1,0 +1,188 @@
+"""The augmented UKF: what it augments per sensor set, against filterpy, and what it gives a
+user: a payload that converges after a step, sigmas that cover the errors, a mismatch flag."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from appliance.core.channels import parse_sensor_set
+from appliance.evaluate.metrics import coverage, nees
+from drivers.twin.conditions import payload_at
+from drivers.twin.source import TwinSettings, simulate
+from observers import augment as A
+from observers.estimate import estimate
+from observers.kernels import ukf as K
+from observers.kernels import ukf_work as W
+from observers.model import dynamics as m
+from observers.model.params import load_params
+from observers.observability import analyse
+from observers.protocol import FLAG_MISMATCH
+from observers.tuning import load_tuning
+from observers.ukf import Ukf
+
+SETS = ("all", "gyro1,s2", "s1,s2", "gyro1,gyro2", "s2,gyro1,gyro2")
+
+
+@pytest.fixture(scope="module")
+def twin_10s():
+    return simulate(TwinSettings(seed=7, duration_s=10.0))
+
+
+@pytest.mark.parametrize("sensor_set", SETS)
+def test_choice_is_what_the_observability_analysis_sees(twin_10s, sensor_set):
+    """choose() augments exactly the unknowns the Gramian analysis sees with that set."""
+    sensors, truth = twin_10s
+    mask = parse_sensor_set(sensor_set)
+    seen = analyse(truth, sensors, load_params(), mask, window_s=2.0, every_s=2.0)["seen"]
+    assert set(A.choose(mask)) == {n for n, yes in seen.items() if yes}
+
+
+def test_index_map_places_the_unknowns_after_the_crane_state():
+    aug = A.index_map(("bias_gyro1", "force_1", "payload_kg"))
+    assert aug.tolist() == [4, -1, 5, 6, -1]
+    assert A.index_map(()).tolist() == [-1] * W.NA
+    with pytest.raises(ValueError, match="unknown augmented state"):
+        A.index_map(("mass",))
+
+
+def test_use_sensors_resizes_and_keeps_the_crane_estimate():
+    ukf = Ukf(load_params(), load_tuning())
+    assert ukf.names == () and ukf.xa.shape == (4,)
+    ukf.reset(np.array([0.2, 0.01, -1.5, 0.0]), np.diag([1e-4, 1e-5, 1e-4, 1e-5]))
+    ukf.use_sensors(parse_sensor_set("gyro1,s2"))
+    assert ukf.names == ("force_1", "force_2", "payload_kg", "bias_gyro1")
+    assert ukf.xa.shape == (8,) and ukf.Pa.shape == (8, 8)
+    np.testing.assert_array_equal(ukf.xa[:4], [0.2, 0.01, -1.5, 0.0])
+    assert ukf.augmented()["payload_kg"] == (0.0, 200.0)
+    off = Ukf(load_params(), dataclasses.replace(load_tuning(), augment="off"))
+    off.use_sensors(parse_sensor_set("all"))
+    assert off.names == ()
+
+
+def _augmented_fx_hx(p, method, names, centre):
+    """f and h of the augmented model for filterpy: the unknowns constant over a step, the
+    payload's inertia at the estimate's (centre[0], as the kernel's sigma points share it)."""
+    idx = {n: W.N + i for i, n in enumerate(names)}
+
+    def get(s, n):
+        return s[idx[n]] if n in idx else 0.0
+
+    def fx(s, dt, u):
+        r = m.step_scalar(*s[:4], *u, dt, p, method, get(s, "force_1"), get(s, "force_2"),
+                          get(s, "payload_kg"), centre[0])
+        return np.concatenate([r, s[4:]])
+
+    def hx_for(mask):
+        def hx(s):
+            z = np.empty(4)
+            m.measure(s[:4], p, z)
+            z[2] += get(s, "bias_gyro1")
+            z[3] += get(s, "bias_gyro2")
+            return z[mask]
+        return hx
+    return fx, hx_for
+
+
+@pytest.mark.parametrize("method", [m.RK4, m.HEUN])
+def test_augmented_ukf_equals_filterpy(method):
+    """The augmented kernel (all five unknowns) equals filterpy's UKF on the same augmented
+    model, to rounding, over 600 steps with random sensor masks."""
+    p = load_params().vector()
+    names = A.NAMES
+    n = 4 + len(names)
+    rng = np.random.default_rng(3 + method)
+    dt, alpha = 1e-3, 0.5
+    x0 = np.array([0.26, 0.01, -1.75, -0.02, 150.0, -80.0, 120.0, 1e-3, -2e-3])
+    P0 = np.diag([1e-4, 1e-4, 1e-4, 1e-4, 300.0**2, 300.0**2, 20.0**2, 1e-6, 1e-6])
+    Q = np.diag([1e-9, 1e-4, 1e-9, 1e-3, 1e3, 1e3, 1e3, 1e-10, 1e-10])
+    R = np.diag([1e-4, 1e-4, 2e-3, 2e-3]) ** 2
+    centre = [x0[6]]
+    fx, hx_for = _augmented_fx_hx(p, method, names, centre)
+    fp = UnscentedKalmanFilter(n, 4, dt, hx_for(np.ones(4, bool)), fx,
+                               MerweScaledSigmaPoints(n, alpha, 2.0, 0.0))
+    fp.x, fp.P, fp.Q = x0.copy(), P0.copy(), Q * dt
+    tun = load_tuning()
+    w = dataclasses.replace(tun, alpha=alpha, beta=2.0, kappa=0.0).weights(n)
+    x, P = x0.copy(), P0.copy()
+    sig, mats, vecs = (np.zeros((3, W.NSIG, W.NMAX)), np.zeros((6, W.NMAX, W.NMAX)),
+                       np.zeros((W.NV, W.NMAX)))
+    innov = np.zeros((1, 4))
+    bounds = np.array([-0.42, 1.59, -2.96, -0.024, 1.0])
+    aug = A.index_map(names)
+    truth = x0[:4].copy()
+    worst = 0.0
+    for _ in range(600):
+        u = np.array([48e5, 30e5, 30e5, 47e5]) + rng.normal(0, 2e5, 4)
+        truth = np.array(m.step_scalar(*truth, *u, dt, p, method, 0.0, 0.0, 100.0, 100.0))
+        z = np.empty(4)
+        m.measure(truth, p, z)
+        z += rng.normal(0, np.sqrt(np.diag(R)))
+        mask = rng.random(4) < 0.7
+        centre[0] = fp.x[6]
+        flags, _ = K.ukf_step(m.CRANE, x, P, u, z, mask, dt, p, Q, R, w, bounds, method, aug,
+                              sig, mats, vecs, innov, 0)
+        assert flags & K.FLAG_DIVERGED == 0
+        fp.predict(u=u)
+        if mask.any():
+            fp.update(z[mask], R=R[np.ix_(mask, mask)], hx=hx_for(mask))
+        scale = np.sqrt(np.diag(fp.P))
+        worst = max(worst, np.abs((x - fp.x) / scale).max(),
+                    np.abs((P - fp.P) / np.outer(scale, scale)).max())
+    assert worst < 1e-7
+
+
+def test_flag_bits_agree():
+    assert K.FLAG_MISMATCH == W.FLAG_MISMATCH == FLAG_MISMATCH
+
+
+@pytest.fixture(scope="module")
+def payload_step_run():
+    """A twin run with a 250 kg log gripped at 4 s, estimated with all four sensors."""
+    st = TwinSettings(seed=11, duration_s=12.0, payload_schedule=((4.0, 250.0),))
+    sensors, truth = simulate(st)
+    ukf = Ukf(load_params(), load_tuning())
+    run = estimate(ukf, sensors, parse_sensor_set("all"))
+    t = (truth["t_ns"] - truth["t_ns"][0]) * 1e-9
+    return run, truth, t, payload_at(0.0, st.payload_schedule, t)
+
+
+def test_payload_converges_within_3_s_of_a_step(payload_step_run):
+    run, _, t, true_kg = payload_step_run
+    kg, sigma = run.unknown("payload_kg")
+    settled = (t >= 7.0) | ((t >= 1.0) & (t < 4.0))
+    assert np.abs(kg - true_kg)[settled].max() <= 10.0
+    # and its sigma says so: the error inside 3 sigma once settled
+    assert np.mean(np.abs(kg - true_kg)[settled] <= 3 * sigma[settled]) > 0.95
+
+
+def test_nees_covers_the_errors_on_cranes_it_was_not_tuned_on(payload_step_run):
+    """Monte Carlo: all four sensors on the payload step and on a worn, perturbed crane; the
+    share of steps whose NEES lies in the 95% chi-square band is about 0.95."""
+    runs = [payload_step_run[:2]]
+    st = TwinSettings(seed=12, duration_s=12.0, friction_scale=(3.0, 1.0), perturbation=1.0)
+    sensors, truth = simulate(st)
+    runs.append((estimate(Ukf(load_params(), load_tuning()), sensors,
+                          parse_sensor_set("all")), truth))
+    for run, truth in runs:
+        x_true = np.column_stack([truth[s] for s in ("theta1", "omega1", "theta2", "omega2")])
+        share = coverage(nees(run.x, run.P, x_true)[1000:], 4)
+        assert 0.85 <= share <= 0.99, share
+
+
+def test_mismatch_is_raised_and_widens_the_sigma_where_the_model_is_wrong():
+    """A 400 kg log the plain filter cannot explain raises the flag and widens its sigma; the
+    augmented filter, which can, stays quiet."""
+    st = TwinSettings(seed=13, duration_s=8.0, payload_kg=400.0)
+    sensors, _ = simulate(st)
+    mask = parse_sensor_set("gyro1,s2")
+    plain = dataclasses.replace(load_tuning(), augment="off")
+    blind = dataclasses.replace(plain, consistency=(0.5, 1e9, 1e8, 1.0))
+    flagged = estimate(Ukf(load_params(), plain), sensors, mask)
+    unflagged = estimate(Ukf(load_params(), blind), sensors, mask)
+    assert np.mean(flagged.flags & FLAG_MISMATCH > 0) > 0.5
+    assert not (unflagged.flags & FLAG_MISMATCH).any()
+    assert np.median(flagged.sigma[:, 0]) > 3 * np.median(unflagged.sigma[:, 0])
+    quiet = estimate(Ukf(load_params(), load_tuning()), sensors, parse_sensor_set("all"))
+    assert np.mean(quiet.flags[1000:] & FLAG_MISMATCH > 0) < 0.05
