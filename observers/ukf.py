@@ -51,10 +51,13 @@ class Ukf:
         self.names = tuple(sorted(names, key=A.NAMES.index))
         n = W.N + len(self.names)
         self.aug = A.index_map(self.names)
+        # the augmented unknowns in the kernel's units (ukf_work.AUG_UNIT)
+        self.unit = np.array([W.AUG_UNIT[A.NAMES.index(k)] for k in self.names])
         self.Q, self.w = self.tuning.Q(self.names), self.tuning.weights(n)
+        self.Q[W.N:, W.N:] /= np.outer(self.unit, self.unit)
         self.xa, self.Pa = np.zeros(n), np.zeros((n, n))
         self.xa[:4], self.Pa[:4, :4] = self.x, self.P
-        self.Pa[W.N:, W.N:] = np.diag(self.tuning.aug_prior(self.names) ** 2)
+        self.Pa[W.N:, W.N:] = np.diag((self.tuning.aug_prior(self.names) / self.unit) ** 2)
 
     def use_sensors(self, mask: np.ndarray) -> None:
         """Estimate what the sensor set ``mask`` can observe (the tuning's augment mode
@@ -71,7 +74,8 @@ class Ukf:
 
     def augmented(self) -> dict[str, tuple[float, float]]:
         """Each augmented unknown's (estimate, sigma), by name (observers.augment.NAMES)."""
-        return {n: (float(self.xa[W.N + i]), float(np.sqrt(self.Pa[W.N + i, W.N + i])))
+        return {n: (float(self.xa[W.N + i] * self.unit[i]),
+                    float(np.sqrt(self.Pa[W.N + i, W.N + i]) * self.unit[i]))
                 for i, n in enumerate(self.names)}
 
     def start(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:

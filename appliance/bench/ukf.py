@@ -39,6 +39,29 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+def _time_augmented(params, tuning, sensors: np.ndarray, sensor_set: str, repeats: int
+                    ) -> dict:
+    """The augmented UKF (what the set observes: observers.augment) on a recording's
+    samples: whole-run and per-sample call, us per step, and its state's size."""
+    mask = parse_sensor_set(sensor_set)
+    u_hold, u_now, z, present, dt = prepare(sensors, mask)
+    n = z.shape[0]
+    ukf = Ukf(params, tuning)
+    ukf.use_sensors(mask)
+    ukf.start(z[0], present[0], u_now[0])
+    ukf.run(u_hold[:10], u_now[:10], z[:10], present[:10], dt[:10])
+    ukf.step(u_hold[1], z[1], present[1], dt[1])
+    whole = []
+    for _ in range(repeats):
+        ukf.start(z[0], present[0], u_now[0])
+        t = time.perf_counter()
+        ukf.run(u_hold, u_now, z, present, dt)
+        whole.append(time.perf_counter() - t)
+    live = time_live(ukf, (u_hold, u_now, z, present, dt), n, max(3, repeats // 2))
+    return {"states": 4 + len(ukf.names), "augmented": list(ukf.names),
+            "whole": stats(whole, n), "live": stats(live, n)}
+
+
 def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: int = 7,
               filterpy_steps: int = 2000, pf: bool = True) -> dict:
     """Time the whole-run call, the per-sample call and filterpy (and the particle filter);
@@ -63,6 +86,8 @@ def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: i
         whole.append(time.perf_counter() - t)
 
     live = time_live(ukf, (u_hold, u_now, z, present, dt), n, max(3, repeats // 2))
+    augmented = {s: _time_augmented(params, tuning, rec.sensors, s, repeats)
+                 for s in (sensors, "all")}
 
     p, method = ukf.p, ukf.method
 
@@ -114,6 +139,7 @@ def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: i
                     "numba": __import__("numba").__version__,
                     "filterpy": __import__("filterpy").__version__},
         "integrator": tuning.integrator,
+        "augmented_ukf": augmented,
         **pf_rows,
     }
 
@@ -135,6 +161,10 @@ def format_bench(r: dict) -> str:
         row("UKF, per-sample call (live path)", r["ukf_live_stats"]),
         row(f"filterpy UKF ({r['filterpy_steps_timed']} steps)", r["filterpy_stats"]),
         f"  {'speed-up over filterpy':<34} {r['speedup_vs_filterpy']:10.0f}x",
+        "  (the crane's 4 states alone, as filterpy runs them; augmented, as shipped:)",
+        *[line for s, a in r.get("augmented_ukf", {}).items() for line in (
+            row(f"UKF {a['states']} states ({s}), whole-run", a["whole"]),
+            row(f"UKF {a['states']} states ({s}), per-sample", a["live"]))],
         "",
         f"  estimate -> CSV, total            {r['estimate_total_s']:10.3f} s   (read "
         f"{split['read_s']:.3f}, calc {split['calc_s']:.3f}, write {split['write_s']:.3f})",

@@ -4,7 +4,8 @@ visualisers and other consumers on the machine's network.
 The map: ``seq``, ``t_ns`` (of the sample the estimate is for), the four states (``theta1``
 .. ``omega2``, rad and rad/s), ``sigma_theta1`` .. ``sigma_omega2``, ``nis``, ``flags`` and the
 derived outputs (appliance.core.channels.DERIVED_NAMES: strokes, stroke rates, forces, tip
-position).
+position), and the observer's augmented unknowns with their sigmas where it has them
+(``payload_kg``, ``sigma_payload_kg``, ``force_1`` ...: observers.augment).
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ def estimate_map(loop, p: np.ndarray) -> dict:
     m.update(zip((f"sigma_{s}" for s in STATE_NAMES), loop.sigma.tolist(), strict=True))
     m["nis"], m["flags"] = loop.nis, loop.flags
     m.update(derived_outputs(loop.x, loop.u, p))
+    for name, (v, sigma) in loop.observer.augmented().items():
+        m[name], m[f"sigma_{name}"] = v, sigma
     return m
 
 

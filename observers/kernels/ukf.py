@@ -32,7 +32,8 @@ The angle sums round differently from cos and sin of the summed angle, by an ulp
 
 import math
 
-from appliance.core.jit import kernel
+from appliance.core.jit import kernel, standalone_kernel
+from observers.kernels.ukf_consistency import keep_spread_at_stop, limit_covariance, monitor
 from observers.kernels.ukf_sigma import (
     _observe_crane,
     _predict_euler_shared,
@@ -42,15 +43,10 @@ from observers.kernels.ukf_sigma import (
     loads,
 )
 from observers.kernels.ukf_work import (
-    MC_CLEAR,
-    MC_RAISE,
-    MC_WEIGHT,
-    MC_WIDEN,
+    AUG_UNIT,
     MK,
     ML,
     MLS,
-    MON_NIS,
-    MON_RAISED,
     MPB,
     MPXZ,
     MS,
@@ -73,25 +69,24 @@ from observers.model.dynamics import CRANE, EULER, end_stops, observe, propagate
 FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY, FLAG_MISMATCH = 1, 2, 4, 32
 
 
-@kernel
-def limit_covariance(P, b):
-    """Cap each crane state's variance at its range's (uniform spread), scaling rows and
-    columns (the augmented unknowns' rows and columns scale with the crane's)."""
-    c0 = (b[1] - b[0]) ** 2 / 12.0
-    c2 = (b[3] - b[2]) ** 2 / 12.0
-    c1 = b[4] * b[4] / 3.0
-    s0 = math.sqrt(c0 / P[0, 0]) if P[0, 0] > c0 else 1.0
-    s1 = math.sqrt(c1 / P[1, 1]) if P[1, 1] > c1 else 1.0
-    s2 = math.sqrt(c2 / P[2, 2]) if P[2, 2] > c2 else 1.0
-    s3 = math.sqrt(c1 / P[3, 3]) if P[3, 3] > c1 else 1.0
-    if s0 == 1.0 and s1 == 1.0 and s2 == 1.0 and s3 == 1.0:
-        return
-    sc = (s0, s1, s2, s3)
-    n = P.shape[0]
-    for i in range(n):
-        si = sc[i] if i < N else 1.0
-        for j in range(n):
-            P[i, j] *= si * (sc[j] if j < N else 1.0)
+# compiled on its own, not inlined: the shared Euler step (ukf_sigma) is the shipped one; the
+# other integrators inlined into every caller of ukf_step doubled its compile time
+@standalone_kernel
+def _predict_each(model, u, dt, p, bnd, method, aug, sig, nsig, n):
+    """Each sigma point stepped on its own (the linear model, Heun, RK4, or dt = 0)."""
+    for s in range(nsig):
+        if dt > 0.0:
+            d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
+            r = propagate(model, sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3], u,
+                          dt, p, method, d1, d2, mp, mpi)
+            if model == CRANE:
+                r = end_stops(r[0], r[1], r[2], r[3], bnd)
+            sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
+            for j in range(N, n):
+                sig[SXF, s, j] = sig[SX, s, j]
+        else:
+            for j in range(n):
+                sig[SXF, s, j] = sig[SX, s, j]
 
 
 @kernel
@@ -160,19 +155,7 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mat
             centre_geometry(x, p, vecs)
         _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n)
     else:
-        for s in range(nsig):
-            if dt > 0.0:
-                d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
-                r = propagate(model, sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2],
-                              sig[SX, s, 3], u, dt, p, method, d1, d2, mp, mpi)
-                if model == CRANE:
-                    r = end_stops(r[0], r[1], r[2], r[3], bnd)
-                sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
-                for j in range(N, n):
-                    sig[SXF, s, j] = sig[SX, s, j]
-            else:
-                for j in range(n):
-                    sig[SXF, s, j] = sig[SX, s, j]
+        _predict_each(model, u, dt, p, bnd, method, aug, sig, nsig, n)
     for j in range(n):
         acc = wm0 * sig[SXF, 0, j]
         for s in range(1, nsig):
@@ -192,6 +175,8 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mat
             P[i, j] = acc
             P[j, i] = acc
     if model == CRANE:
+        keep_spread_at_stop(P, sig, nsig, 0, bnd[0], bnd[1], mats)
+        keep_spread_at_stop(P, sig, nsig, 2, bnd[2], bnd[3], mats)
         limit_covariance(P, bnd)
     # the present channels, compacted: vecs[VIDX, a] holds the a-th present channel
     m = 0
@@ -291,37 +276,6 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mat
 
 
 @kernel
-def monitor(mon, mcfg, nis, mask, dt, P):
-    """The consistency monitor after a step of dt (s): a windowed mean of the NIS per
-    measured channel (an exponential window of mcfg[MC_WEIGHT] s; 1 where the model explains
-    the data). Above mcfg[MC_RAISE] the model no longer explains the data: the mismatch is raised
-    and the covariance widened by the excess, at most a factor mcfg[MC_WIDEN] per step, so
-    that the reported sigma grows to what the innovations show instead of staying falsely
-    small; it clears below mcfg[MC_CLEAR]. Returns FLAG_MISMATCH while raised, else 0."""
-    m = 0
-    for c in range(4):
-        if mask[c]:
-            m += 1
-    if m > 0 and math.isfinite(nis):
-        mon[MON_NIS] += min(dt / mcfg[MC_WEIGHT], 1.0) * (nis / m - mon[MON_NIS])
-        if mon[MON_NIS] > mcfg[MC_RAISE]:
-            mon[MON_RAISED] = 1.0
-        elif mon[MON_NIS] < mcfg[MC_CLEAR]:
-            mon[MON_RAISED] = 0.0
-    if mon[MON_RAISED] == 0.0:
-        return 0
-    f = min(mon[MON_NIS] / mcfg[MC_RAISE], mcfg[MC_WIDEN])
-    if f > 1.0:  # P <- D P D, D = sqrt(f) on the crane's states (1 on the augmented ones,
-        # which the data may not pin: widened they would grow without end); stays SPD
-        r = math.sqrt(f)
-        n = P.shape[0]
-        for i in range(n):
-            for j in range(n):
-                P[i, j] *= (r if i < N else 1.0) * (r if j < N else 1.0)
-    return FLAG_MISMATCH
-
-
-@kernel
 def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mats,
             vecs, mon, mcfg, out_x, out_p, out_aug, out_innov, out_nis, out_derived,
             out_flags):
@@ -329,9 +283,9 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
 
     u_hold[k]: inputs held over the interval ending at sample k; u_now[k]: the inputs at sample
     k (for derived outputs); dt[k] (s); outputs per step: the crane's state (k, 4) and its
-    covariance (k, 4, 4), the augmented unknowns' estimates and variances (k, 2, NA; NaN where
-    not estimated), innovation, NIS, derived outputs (crane model only) and flags; mon, mcfg:
-    the consistency monitor's state and settings (see monitor). The geometry
+    covariance (k, 4, 4), the augmented unknowns' estimates and variances (k, 2, NA, in SI;
+    NaN where not estimated), innovation, NIS, derived outputs (crane model only) and flags;
+    mon, mcfg: the consistency monitor's state and settings (see monitor). The geometry
     computed for step k's derived outputs is step k + 1's centre sigma point's.
     """
     for k in range(z.shape[0]):
@@ -348,8 +302,8 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
                 out_p[k, i, j] = P[i, j]
         for a in range(NA):
             j = aug[a]
-            out_aug[k, 0, a] = x[j] if j >= 0 else math.nan
-            out_aug[k, 1, a] = P[j, j] if j >= 0 else math.nan
+            out_aug[k, 0, a] = x[j] * AUG_UNIT[a] if j >= 0 else math.nan
+            out_aug[k, 1, a] = P[j, j] * AUG_UNIT[a] ** 2 if j >= 0 else math.nan
         if model == CRANE:
             centre_geometry(x, p, vecs)
             derived_centre(x, u_now[k], p, vecs, out_derived[k])

@@ -20,6 +20,7 @@ from observers.kernels.ukf_work import (
     A_F1,
     A_F2,
     A_MP,
+    AUG_UNIT,
     ML,
     SX,
     SXF,
@@ -52,8 +53,9 @@ def _sigma_points(x, mats, sig, dst, gamma):
 
 @kernel
 def aug_value(sig, dst, s, aug, a):
-    """Augmented unknown a (A_F1 ...) of sigma point s of sig[dst]; 0 where not estimated."""
-    return sig[dst, s, aug[a]] if aug[a] >= 0 else 0.0
+    """Augmented unknown a (A_F1 ...) of sigma point s of sig[dst] in SI (the state holds it
+    in AUG_UNIT); 0 where not estimated."""
+    return sig[dst, s, aug[a]] * AUG_UNIT[a] if aug[a] >= 0 else 0.0
 
 
 @kernel

@@ -20,6 +20,10 @@ N = 4
 #: payload at the tip (kg), gyro1 and gyro2 bias (rad/s)
 A_F1, A_F2, A_MP, A_B1, A_B2 = range(5)
 NA = 5
+#: the unit each is estimated in (kN, 100 kg, mrad/s): variances of order one beside the
+#: angles', so that the covariance's small entries survive its updates in float64 (in SI,
+#: a force's 1e6 N^2 beside a bias's 1e-10 rad^2/s^2 loses them)
+AUG_UNIT = (1e3, 1e3, 1e2, 1e-3, 1e-3)
 NMAX = N + NA
 NSIG = 2 * NMAX + 1
 FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY, FLAG_MISMATCH = 1, 2, 4, 32

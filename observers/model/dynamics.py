@@ -9,7 +9,7 @@ the observer never knows the Stribeck hump, the valves or a payload (the twin ha
 import math
 
 from appliance.core.channels import DERIVED_NAMES
-from appliance.core.jit import kernel
+from appliance.core.jit import kernel, standalone_kernel
 from observers.model import layout as L
 from observers.model.geometry import (
     lift_length,
@@ -57,6 +57,13 @@ def rigid_body_load(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi):
     that noise, squared in the filter's gain, would drift the payload's estimate."""
     if mp == 0.0 and mpi == 0.0:
         return rigid_body_cs(c1t, s1t, ct, st, omega1, omega2, p)
+    return _rigid_body_payload(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi)
+
+
+# compiled on its own, not inlined: inlined into every derivative of every integrator of
+# every caller, its two copies of the rigid body made the UKF's kernels take minutes to compile
+@standalone_kernel
+def _rigid_body_payload(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi):
     m2, cx, cy, i2 = _fold_payload(p, mpi)
     m11, m12, m22, c1, c2, _, _ = _rigid_body(c1t, s1t, ct, st, omega1, omega2, p, m2, cx, cy,
                                               i2)

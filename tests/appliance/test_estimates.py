@@ -58,25 +58,33 @@ def test_empty_table_has_a_header(tmp_path):
 
 
 def test_estimate_schema_names_every_column():
-    assert set(ESTIMATE_SCHEMA["properties"]) == set(ESTIMATE_DTYPE.names)
+    from observers.augment import NAMES
+    unknowns = {f"{pre}{n}" for n in NAMES for pre in ("", "sigma_")}
+    assert set(ESTIMATE_SCHEMA["properties"]) == set(ESTIMATE_DTYPE.names) | unknowns
+    assert set(ESTIMATE_SCHEMA["required"]) == set(ESTIMATE_DTYPE.names)
+    assert ESTIMATE_SCHEMA["properties"]["sigma_payload_kg"]["description"] == "[kg]"
     assert ESTIMATE_SCHEMA["properties"]["sigma_theta1"]["description"] == "[rad]"
     assert ESTIMATE_SCHEMA["properties"]["force1_n"]["description"] == "[N]"
 
 
 def test_run_csv_equals_the_table_csv_across_pieces(tmp_path, monkeypatch):
     """The estimate writer prints a run a piece of rows at a time straight from its arrays:
-    the same bytes as the table of that run, wherever the pieces are cut."""
-    from types import SimpleNamespace
-
+    the same bytes as the table of that run, wherever the pieces are cut; the augmented
+    unknowns the run estimated (here the payload and gyro1's bias) follow as columns."""
     from appliance.recording import csv_splice
     from appliance.recording.estimates import estimate_table, write_run_csv
+    from observers.protocol import Run
 
     rng = np.random.default_rng(1)
     n = 1001
-    run = SimpleNamespace(x=rng.normal(size=(n, 4)), sigma=rng.random((n, 4)),
-                          nis=rng.random(n), flags=rng.integers(0, 8, n).astype(np.uint8),
-                          derived=rng.normal(size=(n, 8)) * 1e4,
-                          innovation=np.where(rng.random((n, 4)) < 0.5, np.nan, 1e-3))
+    aug = np.full((n, 2, 5), np.nan)
+    aug[:, :, 2] = rng.normal(100.0, 5.0, (n, 2)) ** 2 / 100
+    aug[:, :, 3] = rng.random((n, 2)) * 1e-6
+    P = np.einsum("ki,ij->kij", rng.random((n, 4)), np.eye(4))
+    run = Run(x=rng.normal(size=(n, 4)), P=P, nis=rng.random(n),
+              flags=rng.integers(0, 64, n).astype(np.uint8),
+              derived=rng.normal(size=(n, 8)) * 1e4,
+              innovation=np.where(rng.random((n, 4)) < 0.5, np.nan, 1e-3), augmented=aug)
     t_ns = np.arange(n, dtype=np.int64) * 1_000_000
     whole = tmp_path / "whole.csv"
     write_table_csv(whole, estimate_table(t_ns, run))
@@ -85,4 +93,8 @@ def test_run_csv_equals_the_table_csv_across_pieces(tmp_path, monkeypatch):
         f = tmp_path / f"run{rows}.csv"
         write_run_csv(f, t_ns, run)
         assert f.read_bytes() == whole.read_bytes(), rows
-    assert len(read_back(whole)) == n
+    back = read_back(whole)
+    assert len(back) == n
+    assert {"payload_kg", "sigma_payload_kg", "bias_gyro1"} <= set(back[0])
+    assert "force_1" not in back[0]
+    assert float(back[5]["payload_kg"]) == aug[5, 0, 2]

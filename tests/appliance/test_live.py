@@ -46,7 +46,11 @@ def test_run_estimates_every_sample_obeys_commands_and_finishes_its_file(tmp_pat
         assert snap["timing"]["steps"] == 3000 and snap["backlog"] == 0
         assert abs(snap["state"]["theta2"] - snap["measured_state"]["theta2"]) < 0.01
         est = msgpack.unpackb(out.recv(4096))  # the 40 Hz estimate stream
-        assert {"seq", "theta1", "sigma_theta1", "tip_x_m", "force1_n"} <= set(est)
+        assert {"seq", "theta1", "sigma_theta1", "tip_x_m", "force1_n", "payload_kg",
+                "sigma_payload_kg", "bias_gyro1"} <= set(est)  # from the gyro1,s2 part
+        assert 0 < est["sigma_payload_kg"] <= 200
+        assert set(snap["unknowns"]) == {"force_1", "force_2", "payload_kg", "bias_gyro1",
+                                         "bias_gyro2"} and snap["mismatch"] is False
     finally:
         rc = app.stop()
         out.close()

@@ -62,12 +62,13 @@ def test_use_sensors_resizes_and_keeps_the_crane_estimate():
 
 
 def _augmented_fx_hx(p, method, names, centre):
-    """f and h of the augmented model for filterpy: the unknowns constant over a step, the
-    payload's inertia at the estimate's (centre[0], as the kernel's sigma points share it)."""
+    """f and h of the augmented model for filterpy: the unknowns (in the kernel's units,
+    ukf_work.AUG_UNIT) constant over a step, the payload's inertia at the estimate's
+    (centre[0] kg, as the kernel's sigma points share it)."""
     idx = {n: W.N + i for i, n in enumerate(names)}
 
     def get(s, n):
-        return s[idx[n]] if n in idx else 0.0
+        return s[idx[n]] * W.AUG_UNIT[A.NAMES.index(n)] if n in idx else 0.0
 
     def fx(s, dt, u):
         r = m.step_scalar(*s[:4], *u, dt, p, method, get(s, "force_1"), get(s, "force_2"),
@@ -94,9 +95,10 @@ def test_augmented_ukf_equals_filterpy(method):
     n = 4 + len(names)
     rng = np.random.default_rng(3 + method)
     dt, alpha = 1e-3, 0.5
-    x0 = np.array([0.26, 0.01, -1.75, -0.02, 150.0, -80.0, 120.0, 1e-3, -2e-3])
-    P0 = np.diag([1e-4, 1e-4, 1e-4, 1e-4, 300.0**2, 300.0**2, 20.0**2, 1e-6, 1e-6])
-    Q = np.diag([1e-9, 1e-4, 1e-9, 1e-3, 1e3, 1e3, 1e3, 1e-10, 1e-10])
+    # in the kernel's units: kN, kN, 100 kg, mrad/s, mrad/s
+    x0 = np.array([0.26, 0.01, -1.75, -0.02, 0.15, -0.08, 1.2, 1.0, -2.0])
+    P0 = np.diag([1e-4, 1e-4, 1e-4, 1e-4, 0.3**2, 0.3**2, 0.2**2, 1.0, 1.0])
+    Q = np.diag([1e-9, 1e-4, 1e-9, 1e-3, 1e-3, 1e-3, 0.1, 1e-4, 1e-4])
     R = np.diag([1e-4, 1e-4, 2e-3, 2e-3]) ** 2
     centre = [x0[6]]
     fx, hx_for = _augmented_fx_hx(p, method, names, centre)
@@ -120,7 +122,7 @@ def test_augmented_ukf_equals_filterpy(method):
         m.measure(truth, p, z)
         z += rng.normal(0, np.sqrt(np.diag(R)))
         mask = rng.random(4) < 0.7
-        centre[0] = fp.x[6]
+        centre[0] = fp.x[6] * W.AUG_UNIT[W.A_MP]
         flags, _ = K.ukf_step(m.CRANE, x, P, u, z, mask, dt, p, Q, R, w, bounds, method, aug,
                               sig, mats, vecs, innov, 0)
         assert flags & K.FLAG_DIVERGED == 0
@@ -151,7 +153,8 @@ def payload_step_run():
 def test_payload_converges_within_3_s_of_a_step(payload_step_run):
     run, _, t, true_kg = payload_step_run
     kg, sigma = run.unknown("payload_kg")
-    settled = (t >= 7.0) | ((t >= 1.0) & (t < 4.0))
+    # 3 s after the start (from its 200 kg prior) and after the step
+    settled = (t >= 7.0) | ((t >= 3.0) & (t < 4.0))
     assert np.abs(kg - true_kg)[settled].max() <= 10.0
     # and its sigma says so: the error inside 3 sigma once settled
     assert np.mean(np.abs(kg - true_kg)[settled] <= 3 * sigma[settled]) > 0.95

@@ -24,7 +24,7 @@ def test_shipped_tuning_loads():
     ('integrator = "euler"', 'integrator = "midpoint"', r"'ukf\.integrator' must be one of"),
     ("q_omega1_rad2_per_s3 = 1.0e-4", "q_omega1_rad2_per_s3 = -1.0",
      r"'ukf\.process_noise\.q_omega1_rad2_per_s3' must be > 0"),
-    ("alpha = 0.5", "alpha = 2.0", r"'ukf\.alpha' must be in \(0, 1\]"),
+    ("alpha = 1.0", "alpha = 2.0", r"'ukf\.alpha' must be in \(0, 1\]"),
     ("sigma_s1_m = 1.0e-4", "sigma_s1_m = \"small\"",
      r"'ukf\.measurement_noise\.sigma_s1_m' must be a number"),
     ("[ukf.initial_sigma]", "[ukf.initial]", r"missing table \[ukf\.initial_sigma\]"),

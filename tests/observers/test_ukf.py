@@ -231,7 +231,7 @@ def test_whole_run_equals_per_sample_calls(params, tuning, reference):
     for k in range(s.shape[0]):
         b.step(u_hold[k], z[k], present[k], dt[k])
         assert np.array_equal(b.x, run.x[k]) and np.array_equal(b.P, run.P[k])
-        assert np.array_equal(b.xa[4:], run.augmented[k, 0, [0, 1, 2, 3]])
+        assert np.array_equal(b.xa[4:] * b.unit, run.augmented[k, 0, [0, 1, 2, 3]])
 
 
 

@@ -1,0 +1,97 @@
+"""What keeps the UKF's covariance honest: each variance capped at its joint's range, an
+angle's variance kept where an end stop clamps its points, and the consistency monitor that
+widens the covariance when the model no longer explains the data."""
+
+import math
+
+from appliance.core.jit import kernel
+from observers.kernels.ukf_work import (
+    FLAG_MISMATCH,
+    MC_CLEAR,
+    MC_RAISE,
+    MC_WEIGHT,
+    MC_WIDEN,
+    MON_NIS,
+    MON_RAISED,
+    MPB,
+    SXF,
+    N,
+)
+
+
+@kernel
+def limit_covariance(P, b):
+    """Cap each crane state's variance at its range's (uniform spread), scaling rows and
+    columns (the augmented unknowns' rows and columns scale with the crane's)."""
+    c0 = (b[1] - b[0]) ** 2 / 12.0
+    c2 = (b[3] - b[2]) ** 2 / 12.0
+    c1 = b[4] * b[4] / 3.0
+    s0 = math.sqrt(c0 / P[0, 0]) if P[0, 0] > c0 else 1.0
+    s1 = math.sqrt(c1 / P[1, 1]) if P[1, 1] > c1 else 1.0
+    s2 = math.sqrt(c2 / P[2, 2]) if P[2, 2] > c2 else 1.0
+    s3 = math.sqrt(c1 / P[3, 3]) if P[3, 3] > c1 else 1.0
+    if s0 == 1.0 and s1 == 1.0 and s2 == 1.0 and s3 == 1.0:
+        return
+    sc = (s0, s1, s2, s3)
+    n = P.shape[0]
+    for i in range(n):
+        si = sc[i] if i < N else 1.0
+        for j in range(n):
+            P[i, j] *= si * (sc[j] if j < N else 1.0)
+
+
+@kernel
+def keep_spread_at_stop(P, sig, nsig, i, lo, hi, mats):
+    """Where an end stop clamped some of angle i's propagated points, keep its variance at
+    least the step's prior one (in mats[MPB]), scaling row and column i: the stop clamps the
+    points, not what the filter knows, and an estimate held at a stop would otherwise grow
+    certain of a wrong angle there and stop listening to its measurements."""
+    clamped = False
+    for s in range(nsig):
+        v = sig[SXF, s, i]
+        if v == lo or v == hi:
+            clamped = True
+            break
+    if not clamped or not P[i, i] < mats[MPB, i, i]:
+        return
+    if P[i, i] <= 0.0:  # all clamped onto one value: only the prior's variance is left
+        for j in range(P.shape[0]):
+            P[i, j] = 0.0
+            P[j, i] = 0.0
+        P[i, i] = mats[MPB, i, i]
+        return
+    r = math.sqrt(mats[MPB, i, i] / P[i, i])
+    for j in range(P.shape[0]):
+        P[i, j] *= r
+        P[j, i] *= r
+
+
+@kernel
+def monitor(mon, mcfg, nis, mask, dt, P):
+    """The consistency monitor after a step of dt (s): a windowed mean of the NIS per
+    measured channel (an exponential window of mcfg[MC_WEIGHT] s; 1 where the model explains
+    the data). Above mcfg[MC_RAISE] the model no longer explains the data: the mismatch is raised
+    and the covariance widened by the excess, at most a factor mcfg[MC_WIDEN] per step, so
+    that the reported sigma grows to what the innovations show instead of staying falsely
+    small; it clears below mcfg[MC_CLEAR]. Returns FLAG_MISMATCH while raised, else 0."""
+    m = 0
+    for c in range(4):
+        if mask[c]:
+            m += 1
+    if m > 0 and math.isfinite(nis):
+        mon[MON_NIS] += min(dt / mcfg[MC_WEIGHT], 1.0) * (nis / m - mon[MON_NIS])
+        if mon[MON_NIS] > mcfg[MC_RAISE]:
+            mon[MON_RAISED] = 1.0
+        elif mon[MON_NIS] < mcfg[MC_CLEAR]:
+            mon[MON_RAISED] = 0.0
+    if mon[MON_RAISED] == 0.0:
+        return 0
+    f = min(mon[MON_NIS] / mcfg[MC_RAISE], mcfg[MC_WIDEN])
+    if f > 1.0:  # P <- D P D, D = sqrt(f) on the crane's states (1 on the augmented ones,
+        # which the data may not pin: widened they would grow without end); stays SPD
+        r = math.sqrt(f)
+        n = P.shape[0]
+        for i in range(n):
+            for j in range(n):
+                P[i, j] *= (r if i < N else 1.0) * (r if j < N else 1.0)
+    return FLAG_MISMATCH
