@@ -47,6 +47,20 @@ def test_the_state_table_shows_hidden_measurements_beside_the_estimate():
     assert "*" not in next(x for x in out.splitlines() if x.strip().startswith("θ2"))
 
 
+def test_the_state_table_shows_the_payload_and_the_mismatch():
+    s = dataclasses.replace(snapshots()[-1], unknowns={"payload_kg": [243.6, 4.2],
+                                                       "bias_gyro1": [-0.00278, 3e-5]},
+                            mismatch=False)
+    out = text_of(fmt.state_table(s, history()), width=100)
+    line = next(x for x in out.splitlines() if x.strip().startswith("payload kg"))
+    assert "+243.6" in line and "4.2" in line
+    assert any(x.strip().startswith("gyro1 bias") and "-0.00278" in x for x in out.splitlines())
+    assert "MODEL MISMATCH" not in out
+    flagged = text_of(fmt.state_table(dataclasses.replace(s, mismatch=True), history()),
+                      width=100)
+    assert "MODEL MISMATCH" in flagged
+
+
 def test_the_plot_draws_estimate_band_and_measurement_in_its_box():
     p = fmt.plot(history(), "theta1", 40, 8).plain.splitlines()
     assert len(p) == 8 and all(len(r) == 40 for r in p)
