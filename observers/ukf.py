@@ -39,7 +39,7 @@ class Ukf:
         self.vecs = np.zeros((W.NV, W.NMAX))
         self._innov = np.full((1, 4), np.nan)
         self.innovation = self._innov[0]
-        self.mon = np.zeros(2)  # the consistency monitor's state (kernels.ukf.monitor)
+        self.mon = np.zeros(2)  # the consistency monitor's state (kernels.ukf_consistency)
         self.mcfg = np.array(tuning.consistency, dtype=np.float64)
         self.repairs = 0
         self.divergences = 0
