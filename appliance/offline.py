@@ -21,7 +21,7 @@ from appliance.recording.files import load
 from appliance.recording.files import warm_up as warm_up_files
 from appliance.recording.json_mcap import Recording, write_recording
 from observers.augment import NAMES as AUG_NAMES
-from observers.augment import reasons as augment_reasons
+from observers.augment import WHY as AUG_WHY
 from observers.estimate import estimate, rmse
 from observers.factory import make_observer, warm_up
 from observers.protocol import FLAG_MISMATCH
@@ -81,10 +81,10 @@ def augmented_report(run) -> dict:
     """Each augmented unknown the observer estimated: why (observers.augment), its final
     estimate and sigma, in SI units."""
     out = {}
-    for name, why in zip(AUG_NAMES, augment_reasons(AUG_NAMES), strict=True):
+    for name in AUG_NAMES:
         got = run.unknown(name)
         if got is not None:
-            out[name] = {"why": why.split(": ", 1)[1], "final": float(got[0][-1]),
+            out[name] = {"why": AUG_WHY[name], "final": float(got[0][-1]),
                          "sigma": float(got[1][-1])}
     return out
 

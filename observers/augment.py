@@ -22,7 +22,8 @@ from observers.model import layout as L
 NAMES = ("force_1", "force_2", "payload_kg", "bias_gyro1", "bias_gyro2")
 UNITS = ("N", "N", "kg", "rad/s", "rad/s")
 
-_WHY = {
+#: what each unknown is, for reports
+WHY = {
     "force_1": "the lift cylinder's lumped force (pressure biases, seal wear)",
     "force_2": "the tilt cylinder's lumped force",
     "payload_kg": "the payload at the tip",
@@ -43,11 +44,6 @@ def choose(mask: np.ndarray) -> tuple[str, ...]:
     if mask[L.GYRO2]:
         out.append("bias_gyro2")
     return tuple(out)
-
-
-def reasons(names: tuple[str, ...]) -> list[str]:
-    """One line per augmented unknown: what it is."""
-    return [f"{n}: {_WHY[n]}" for n in names]
 
 
 def index_map(names: tuple[str, ...]) -> np.ndarray:

@@ -63,7 +63,7 @@ class Ukf:
         """Estimate what the sensor set ``mask`` can observe (the tuning's augment mode
         "auto"); a change of the augmented unknowns restarts them from their priors."""
         names = A.choose(mask) if self.tuning.augment == "auto" else ()
-        if tuple(sorted(names, key=A.NAMES.index)) != self.names:
+        if names != self.names:  # both in the order of A.NAMES
             self._augment(names)
 
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803

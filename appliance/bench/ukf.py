@@ -39,17 +39,12 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def _time_augmented(params, tuning, sensors: np.ndarray, sensor_set: str, repeats: int
-                    ) -> dict:
-    """The augmented UKF (what the set observes: observers.augment) on a recording's
-    samples: whole-run and per-sample call, us per step, and its state's size."""
-    mask = parse_sensor_set(sensor_set)
-    u_hold, u_now, z, present, dt = prepare(sensors, mask)
-    n = z.shape[0]
-    ukf = Ukf(params, tuning)
-    ukf.use_sensors(mask)
+def _time_calls(ukf: Ukf, arrays: tuple, repeats: int) -> tuple[list[float], list[float]]:
+    """Seconds of the whole-run call (``repeats`` times) and of the per-sample call over a
+    recording's arrays (u_hold, u_now, z, present, dt), kernels loaded first."""
+    u_hold, u_now, z, present, dt = arrays
     ukf.start(z[0], present[0], u_now[0])
-    ukf.run(u_hold[:10], u_now[:10], z[:10], present[:10], dt[:10])
+    ukf.run(u_hold[:10], u_now[:10], z[:10], present[:10], dt[:10])  # load the kernels
     ukf.step(u_hold[1], z[1], present[1], dt[1])
     whole = []
     for _ in range(repeats):
@@ -57,7 +52,19 @@ def _time_augmented(params, tuning, sensors: np.ndarray, sensor_set: str, repeat
         t = time.perf_counter()
         ukf.run(u_hold, u_now, z, present, dt)
         whole.append(time.perf_counter() - t)
-    live = time_live(ukf, (u_hold, u_now, z, present, dt), n, max(3, repeats // 2))
+    return whole, time_live(ukf, arrays, z.shape[0], max(3, repeats // 2))
+
+
+def _time_augmented(params, tuning, sensors: np.ndarray, sensor_set: str, repeats: int
+                    ) -> dict:
+    """The augmented UKF (what the set observes: observers.augment) on a recording's
+    samples: whole-run and per-sample call, us per step, and its state's size."""
+    mask = parse_sensor_set(sensor_set)
+    arrays = prepare(sensors, mask)
+    ukf = Ukf(params, tuning)
+    ukf.use_sensors(mask)
+    whole, live = _time_calls(ukf, arrays, repeats)
+    n = arrays[2].shape[0]
     return {"states": 4 + len(ukf.names), "augmented": list(ukf.names),
             "whole": stats(whole, n), "live": stats(live, n)}
 
@@ -73,19 +80,8 @@ def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: i
     mask = parse_sensor_set(sensors)
     u_hold, u_now, z, present, dt = prepare(rec.sensors, mask)
     n = z.shape[0]
-    ukf = Ukf(params, tuning)
-    ukf.start(z[0], present[0], u_now[0])
-    ukf.run(u_hold[:10], u_now[:10], z[:10], present[:10], dt[:10])  # load the kernels
-    ukf.step(u_hold[1], z[1], present[1], dt[1])
-
-    whole = []
-    for _ in range(repeats):
-        ukf.start(z[0], present[0], u_now[0])
-        t = time.perf_counter()
-        ukf.run(u_hold, u_now, z, present, dt)
-        whole.append(time.perf_counter() - t)
-
-    live = time_live(ukf, (u_hold, u_now, z, present, dt), n, max(3, repeats // 2))
+    ukf = Ukf(params, tuning)  # the crane's 4 states, as filterpy runs them
+    whole, live = _time_calls(ukf, (u_hold, u_now, z, present, dt), repeats)
     augmented = {s: _time_augmented(params, tuning, rec.sensors, s, repeats)
                  for s in (sensors, "all")}
 

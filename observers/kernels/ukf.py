@@ -42,8 +42,12 @@ from observers.kernels.ukf_sigma import (
     derived_centre,
     loads,
 )
-from observers.kernels.ukf_work import (
+from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for callers)
     AUG_UNIT,
+    FLAG_DIVERGED,
+    FLAG_MISMATCH,
+    FLAG_PREDICT_ONLY,
+    FLAG_REPAIRED,
     MK,
     ML,
     MLS,
@@ -65,8 +69,6 @@ from observers.kernels.ukf_work import (
     _solve,
 )
 from observers.model.dynamics import CRANE, EULER, end_stops, observe, propagate
-
-FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY, FLAG_MISMATCH = 1, 2, 4, 32
 
 
 # compiled on its own, not inlined: the shared Euler step (ukf_sigma) is the shipped one; the
