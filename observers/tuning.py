@@ -40,10 +40,13 @@ class UkfTuning:
     augment: str = "off"
     #: random-walk densities and prior sigmas of a lumped force, the payload, a gyro bias
     aug_q: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    aug_p0_sigma: tuple[float, float, float] = (600.0, 200.0, 3.5e-3)
+    aug_p0_sigma: tuple[float, float, float] = (1000.0, 200.0, 3.5e-3)
     #: the consistency monitor: window (s), NIS per channel that raises and clears the
     #: mismatch, the largest covariance widening per step (observers.kernels.ukf.monitor)
     consistency: tuple[float, float, float, float] = (0.5, 3.0, 1.5, 1.01)
+    #: the torque error (N m) the model may make on joints 1 and 2: it adds to
+    #: the reported variance of an angle no sensor measures (ukf_consistency.consider_variance)
+    torque_error: tuple[float, float] = (0.0, 0.0)
 
     @property
     def method(self) -> int:
@@ -161,7 +164,9 @@ class _Reader:
         if not clear < raise_ or widen < 1.0:
             raise ConfigError(f"{self.origin}: [{c.name}] needs clear_nis < raise_nis and "
                               f"widen_per_step >= 1, got {clear}, {raise_}, {widen}")
-        return {"augment": a.choice("mode", AUGMENT_MODES),
+        e = self.sub("model_error")
+        return {"torque_error": (e.nonneg("torque_joint1_n_m"), e.nonneg("torque_joint2_n_m")),
+                "augment": a.choice("mode", AUGMENT_MODES),
                 "aug_q": a.four("process_noise", AUG_Q_KEYS, positive=False),
                 "aug_p0_sigma": a.four("initial_sigma", AUG_P0_KEYS),
                 "consistency": (window, raise_, clear, widen)}

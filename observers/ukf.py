@@ -12,6 +12,7 @@ import numpy as np
 from observers import augment as A
 from observers.kernels import ukf as K
 from observers.kernels import ukf_work as W
+from observers.model import layout as L
 from observers.model.dynamics import CRANE, ND
 from observers.model.params import CraneParams
 from observers.protocol import Run
@@ -40,7 +41,8 @@ class Ukf:
         self._innov = np.full((1, 4), np.nan)
         self.innovation = self._innov[0]
         self.mon = np.zeros(2)  # the consistency monitor's state (kernels.ukf_consistency)
-        self.mcfg = np.array(tuning.consistency, dtype=np.float64)
+        self.mcfg = np.zeros(W.MC_SIZE)
+        self.mcfg[:4] = tuning.consistency
         self.repairs = 0
         self.divergences = 0
         self._augment(())
@@ -65,6 +67,9 @@ class Ukf:
         names = A.choose(mask) if self.tuning.augment == "auto" else ()
         if names != self.names:  # both in the order of A.NAMES
             self._augment(names)
+        # the model's torque error bounds what the filter can know of an unmeasured angle
+        self.mcfg[W.MC_TAU1] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
+        self.mcfg[W.MC_TAU2] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]
 
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803
         self.x[:] = x0

@@ -78,10 +78,9 @@ def tri(i, j):
 
 @kernel
 def constrain(th1, om1, th2, om2, bnd):
-    """End stops on the angles, and the rates bounded by bnd[4] (the valves' flow limit with a
-    margin): without measurements the open-loop model would fling some particles to any speed."""
-    th1, om1, th2, om2 = end_stops(th1, om1, th2, om2, bnd)
-    return th1, min(max(om1, -bnd[4]), bnd[4]), th2, min(max(om2, -bnd[4]), bnd[4])
+    """End stops on the angles, and the rates bounded by bnd[4] (dynamics.end_stops): without
+    measurements the open-loop model would fling some particles to any speed."""
+    return end_stops(th1, om1, th2, om2, bnd)
 
 
 @kernel

@@ -33,7 +33,12 @@ The angle sums round differently from cos and sin of the summed angle, by an ulp
 import math
 
 from appliance.core.jit import kernel, standalone_kernel
-from observers.kernels.ukf_consistency import keep_spread_at_stop, limit_covariance, monitor
+from observers.kernels.ukf_consistency import (
+    consider_variance,
+    keep_spread_at_stop,
+    limit_covariance,
+    monitor,
+)
 from observers.kernels.ukf_sigma import (
     _observe_crane,
     _predict_euler_shared,
@@ -144,6 +149,9 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mat
         for j in range(n):
             mats[MPB, i, j] = P[i, j]
             mats[MS, i, j] = P[i, j]
+    for i in range(u.shape[0]):  # the end stops would bound what an infinite input does to
+        if not math.isfinite(u[i]):  # the rates, and hide that it means nothing
+            return _diverged(x, P, vecs, mats, flags)
     # sigma points of the current estimate (P is loaded in mats[MS] if it needs repair)
     ok, rep = _chol_repaired(mats, MS, ML, n)
     if rep:
@@ -287,7 +295,8 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
     k (for derived outputs); dt[k] (s); outputs per step: the crane's state (k, 4) and its
     covariance (k, 4, 4), the augmented unknowns' estimates and variances (k, 2, NA, in SI;
     NaN where not estimated), innovation, NIS, derived outputs (crane model only) and flags;
-    mon, mcfg: the consistency monitor's state and settings (see monitor). The geometry
+    mon, mcfg: the consistency monitor's state and settings (see monitor). The covariance
+    out_p reports adds consider_variance (at the step's held inputs, as ukf_sample). The geometry
     computed for step k's derived outputs is step k + 1's centre sigma point's.
     """
     for k in range(z.shape[0]):
@@ -302,6 +311,10 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
             out_x[k, i] = x[i]
             for j in range(N):
                 out_p[k, i, j] = P[i, j]
+        if model == CRANE:
+            v1, v2 = consider_variance(x, u_hold[k], p, aug, mcfg, bnd)
+            out_p[k, 0, 0] += v1
+            out_p[k, 2, 2] += v2
         for a in range(NA):
             j = aug[a]
             out_aug[k, 0, a] = x[j] * AUG_UNIT[a] if j >= 0 else math.nan
@@ -325,4 +338,8 @@ def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, m
         x4[i] = x[i]
         for j in range(N):
             p4[i, j] = P[i, j]
+    if model == CRANE:
+        v1, v2 = consider_variance(x, u, p, aug, mcfg, bnd)
+        p4[0, 0] += v1
+        p4[2, 2] += v2
     return flags, nis

@@ -1,14 +1,21 @@
 """What keeps the UKF's covariance honest: each variance capped at its joint's range, an
-angle's variance kept where an end stop clamps its points, and the consistency monitor that
-widens the covariance when the model no longer explains the data."""
+angle's variance kept where an end stop clamps its points, the floor that the model's own
+torque error puts under an angle no sensor measures, and the consistency monitor that widens
+the covariance when the model no longer explains the data."""
 
 import math
 
 from appliance.core.jit import kernel
 from observers.kernels.ukf_work import (
+    A_F1,
+    A_F2,
+    A_MP,
+    AUG_UNIT,
     FLAG_MISMATCH,
     MC_CLEAR,
     MC_RAISE,
+    MC_TAU1,
+    MC_TAU2,
     MC_WEIGHT,
     MC_WIDEN,
     MON_NIS,
@@ -17,6 +24,12 @@ from observers.kernels.ukf_work import (
     SXF,
     N,
 )
+from observers.model import layout as L
+from observers.model.dynamics import rigid_body_load
+from observers.model.geometry import lift_length_cs, tilt_length_cs
+
+#: the angle step (rad) of the torque balance's central difference
+BALANCE_STEP = 1e-3
 
 
 @kernel
@@ -95,3 +108,52 @@ def monitor(mon, mcfg, nis, mask, dt, P):
             for j in range(n):
                 P[i, j] *= (r if i < N else 1.0) * (r if j < N else 1.0)
     return FLAG_MISMATCH
+
+
+@kernel
+def _unknown(x, aug, a):
+    """Augmented unknown a of the estimate x in SI; 0 where not estimated."""
+    return x[aug[a]] * AUG_UNIT[a] if aug[a] >= 0 else 0.0
+
+
+@kernel
+def _balance(th1, th2, u, p, d1, d2, mp):
+    """Joint torques (N m) left over at rest: the cylinders' forces (pressures and the lumped
+    forces d1, d2) through their moment arms, less gravity with the payload mp at the tip."""
+    c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
+    j1 = lift_length_cs(c1, s1, p)[1]
+    j2 = tilt_length_cs(c2, s2, p)[1]
+    rb = rigid_body_load(c1, s1, c2, s2, 0.0, 0.0, p, mp, mp)
+    g1, g2 = rb[5], rb[6]
+    f1 = u[L.P1A] * p[L.AREA_A] - u[L.P1B] * p[L.AREA_B] + d1
+    f2 = u[L.P2A] * p[L.AREA_A] - u[L.P2B] * p[L.AREA_B] + d2
+    return j1 * f1 - g1, j2 * f2 - g2
+
+
+@kernel
+def consider_variance(x, u, p, aug, mcfg, b):
+    """Where no sensor measures a joint's angle, the filter knows it only from the torque
+    balance r(theta) = J(theta) F - G(theta) (crane-model.md, section 9): a torque error dtau
+    the model cannot see (a mass, a seal's friction off the nominal) moves the angle that
+    balances by dtau / |dr/dtheta|. The filter cannot learn that error, so it is a consider
+    term: the estimate's own covariance does not hold it (widened, it would let the filter
+    move the angle, not the lumped force, to explain every torque mismatch, and lose it),
+    but the covariance reported adds it. Returns (var theta1, var theta2) for the torque
+    errors mcfg[MC_TAU1], mcfg[MC_TAU2] (0 where the angle is measured) at the estimate x
+    and inputs u, each at most its range's uniform spread (b, as limit_covariance)."""
+    t1, t2 = mcfg[MC_TAU1], mcfg[MC_TAU2]
+    v1, v2 = 0.0, 0.0
+    if t1 == 0.0 and t2 == 0.0:
+        return v1, v2
+    d1, d2 = _unknown(x, aug, A_F1), _unknown(x, aug, A_F2)
+    mp = max(_unknown(x, aug, A_MP), 0.0)
+    h = BALANCE_STEP
+    if t1 > 0.0:
+        rp = _balance(x[0] + h, x[2], u, p, d1, d2, mp)[0]
+        rm = _balance(x[0] - h, x[2], u, p, d1, d2, mp)[0]
+        v1 = min((t1 * 2.0 * h / max(abs(rp - rm), 2.0 * h)) ** 2, (b[1] - b[0]) ** 2 / 12.0)
+    if t2 > 0.0:
+        rp = _balance(x[0], x[2] + h, u, p, d1, d2, mp)[1]
+        rm = _balance(x[0], x[2] - h, u, p, d1, d2, mp)[1]
+        v2 = min((t2 * 2.0 * h / max(abs(rp - rm), 2.0 * h)) ** 2, (b[3] - b[2]) ** 2 / 12.0)
+    return v1, v2

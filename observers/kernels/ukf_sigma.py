@@ -34,8 +34,8 @@ from observers.model import layout as L
 from observers.model.dynamics import CRANE, deriv_cs, derived_from, end_stops, observe
 from observers.model.geometry import lift_length_cs, tilt_length_cs, tip_position_cs
 
-#: the lightest payload a sigma point is given, as a share of the jib's mass: far below any
-#: estimate, it keeps the mass matrix positive definite when a wide spread reaches below zero
+#: the lightest payload a sigma point's gravity torques are given, as a share of the jib's
+#: mass: a payload a little below zero stands for a jib lighter than the nominal one
 PAYLOAD_FLOOR = -0.5
 
 
@@ -61,10 +61,12 @@ def aug_value(sig, dst, s, aug, a):
 @kernel
 def loads(sig, dst, s, aug, p):
     """(d1, d2, mp, mpi) of sigma point s: the lumped cylinder forces, its payload (in the
-    gravity torques) and the centre point's (in the inertia; see rigid_body_load)."""
-    floor = PAYLOAD_FLOOR * p[L.M2]
-    mp = max(aug_value(sig, dst, s, aug, A_MP), floor)
-    mpi = max(aug_value(sig, dst, 0, aug, A_MP), floor)
+    gravity torques) and the centre point's (in the inertia; see rigid_body_load). The inertia
+    never takes a payload below zero: a point mass of -30 kg at the tip would leave the jib
+    almost no inertia (the nominal jib's 146 kg m^2 about its pin falls to 6), its dynamics 25
+    times faster than a 1 ms step can follow, and the filter would diverge."""
+    mp = max(aug_value(sig, dst, s, aug, A_MP), PAYLOAD_FLOOR * p[L.M2])
+    mpi = max(aug_value(sig, dst, 0, aug, A_MP), 0.0)
     return aug_value(sig, dst, s, aug, A_F1), aug_value(sig, dst, s, aug, A_F2), mp, mpi
 
 

@@ -257,7 +257,9 @@ def propagate(model, x0, x1, x2, x3, u, dt, p, method, d1=0.0, d2=0.0, mp=0.0, m
 
 @kernel
 def end_stops(th1, om1, th2, om2, b):
-    """Clamp the angles to their range; a rate that pushes into a stop is zeroed."""
+    """Clamp the angles to their range (b[0:4]); a rate that pushes into a stop is zeroed, and
+    every rate is bounded by b[4] (the valves' flow limit with a margin): without a measurement
+    of it a state far from the data would otherwise be flung to any speed by the model."""
     if th1 < b[0]:
         th1, om1 = b[0], max(om1, 0.0)
     elif th1 > b[1]:
@@ -266,7 +268,7 @@ def end_stops(th1, om1, th2, om2, b):
         th2, om2 = b[2], max(om2, 0.0)
     elif th2 > b[3]:
         th2, om2 = b[3], min(om2, 0.0)
-    return th1, om1, th2, om2
+    return th1, min(max(om1, -b[4]), b[4]), th2, min(max(om2, -b[4]), b[4])
 
 
 @kernel

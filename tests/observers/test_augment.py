@@ -180,7 +180,7 @@ def test_mismatch_is_raised_and_widens_the_sigma_where_the_model_is_wrong():
     st = TwinSettings(seed=13, duration_s=8.0, payload_kg=400.0)
     sensors, _ = simulate(st)
     mask = parse_sensor_set("gyro1,s2")
-    plain = dataclasses.replace(load_tuning(), augment="off")
+    plain = dataclasses.replace(load_tuning(), augment="off", torque_error=(0.0, 0.0))
     blind = dataclasses.replace(plain, consistency=(0.5, 1e9, 1e8, 1.0))
     flagged = estimate(Ukf(load_params(), plain), sensors, mask)
     unflagged = estimate(Ukf(load_params(), blind), sensors, mask)
