@@ -47,9 +47,12 @@ class Ukf:
         self.divergences = 0
         self._augment(())
 
-    def _augment(self, names: tuple[str, ...]) -> None:
+    def _augment(self, names: tuple[str, ...], keep: bool = False) -> None:
         """Size the filter for the crane's 4 states and the unknowns ``names``; their
-        estimates start from zero with their prior sigma, the crane's part is kept."""
+        estimates start from zero with their prior sigma, the crane's part is kept. keep: the
+        unknowns estimated before keep their estimates and covariances (the marginal of the
+        old estimate, so still positive definite), the new ones start from their priors."""
+        before, x_old, p_old = (self.names, self.xa, self.Pa) if keep else ((), None, None)
         self.names = tuple(sorted(names, key=A.NAMES.index))
         n = W.N + len(self.names)
         self.aug = A.index_map(self.names)
@@ -60,13 +63,20 @@ class Ukf:
         self.xa, self.Pa = np.zeros(n), np.zeros((n, n))
         self.xa[:4], self.Pa[:4, :4] = self.x, self.P
         self.Pa[W.N:, W.N:] = np.diag((self.tuning.aug_prior(self.names) / self.unit) ** 2)
+        if keep:
+            common = [k for k in self.names if k in before]
+            src = list(range(W.N)) + [W.N + before.index(k) for k in common]
+            dst = list(range(W.N)) + [W.N + self.names.index(k) for k in common]
+            self.xa[dst] = x_old[src]
+            self.Pa[np.ix_(dst, dst)] = p_old[np.ix_(src, src)]
 
     def use_sensors(self, mask: np.ndarray) -> None:
         """Estimate what the sensor set ``mask`` can observe (the tuning's augment mode
-        "auto"); a change of the augmented unknowns restarts them from their priors."""
+        "auto"). An unknown both sets estimate keeps its estimate (a payload stays known
+        when a sensor is switched off); one new to the set starts from its prior."""
         names = A.choose(mask) if self.tuning.augment == "auto" else ()
         if names != self.names:  # both in the order of A.NAMES
-            self._augment(names)
+            self._augment(names, keep=True)
         # the model's torque error bounds what the filter can know of an unmeasured angle
         self.mcfg[W.MC_TAU1] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
         self.mcfg[W.MC_TAU2] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]

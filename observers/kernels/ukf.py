@@ -63,6 +63,8 @@ from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for 
     SX,
     SXF,
     SZ,
+    VG1,
+    VG2,
     VIDX,
     VROW,
     VSY,
@@ -311,10 +313,6 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
             out_x[k, i] = x[i]
             for j in range(N):
                 out_p[k, i, j] = P[i, j]
-        if model == CRANE:
-            v1, v2 = consider_variance(x, u_hold[k], p, aug, mcfg, bnd)
-            out_p[k, 0, 0] += v1
-            out_p[k, 2, 2] += v2
         for a in range(NA):
             j = aug[a]
             out_aug[k, 0, a] = x[j] * AUG_UNIT[a] if j >= 0 else math.nan
@@ -322,6 +320,10 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
         if model == CRANE:
             centre_geometry(x, p, vecs)
             derived_centre(x, u_now[k], p, vecs, out_derived[k])
+            v1, v2 = consider_variance(vecs[VG1, 0], vecs[VG1, 1], vecs[VG2, 0], vecs[VG2, 1],
+                                       x, u_hold[k], p, aug, mcfg, bnd)
+            out_p[k, 0, 0] += v1
+            out_p[k, 2, 2] += v2
 
 
 @kernel
@@ -339,7 +341,8 @@ def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, m
         for j in range(N):
             p4[i, j] = P[i, j]
     if model == CRANE:
-        v1, v2 = consider_variance(x, u, p, aug, mcfg, bnd)
+        v1, v2 = consider_variance(math.cos(x[0]), math.sin(x[0]), math.cos(x[2]),
+                                   math.sin(x[2]), x, u, p, aug, mcfg, bnd)
         p4[0, 0] += v1
         p4[2, 2] += v2
     return flags, nis

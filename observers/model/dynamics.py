@@ -65,11 +65,14 @@ def rigid_body_load(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi):
 @standalone_kernel
 def _rigid_body_payload(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi):
     m2, cx, cy, i2 = _fold_payload(p, mpi)
-    m11, m12, m22, c1, c2, _, _ = _rigid_body(c1t, s1t, ct, st, omega1, omega2, p, m2, cx, cy,
-                                              i2)
-    if mp != mpi:
-        m2, cx, cy, i2 = _fold_payload(p, mp)
-    _, _, _, _, _, g1, g2 = _rigid_body(c1t, s1t, ct, st, omega1, omega2, p, m2, cx, cy, i2)
+    m11, m12, m22, c1, c2, g1, g2 = _rigid_body(c1t, s1t, ct, st, omega1, omega2, p, m2, cx,
+                                                cy, i2)
+    if mp != mpi:  # gravity is linear in the tip's mass: what mp adds to mpi pulls at T
+        cphi, sphi = c1t * ct - s1t * st, s1t * ct + c1t * st
+        dg = (mp - mpi) * p[L.GRAV]
+        gt = dg * (p[L.TX] * cphi - p[L.TY] * sphi)
+        g1 += dg * (p[L.O2X] * c1t - p[L.O2Y] * s1t) + gt
+        g2 += gt
     return m11, m12, m22, c1, c2, g1, g2
 
 

@@ -47,6 +47,30 @@ def test_index_map_places_the_unknowns_after_the_crane_state():
         A.index_map(("mass",))
 
 
+def test_a_sensor_switched_off_keeps_what_both_sets_estimate():
+    """all -> gyro1,s2 (gyro2 off): the payload, the forces and gyro1's bias keep their
+    estimates and covariance, gyro2's bias is dropped; back on, it restarts from its prior."""
+    ukf = Ukf(load_params(), load_tuning())
+    ukf.reset(np.array([0.2, 0.01, -1.5, 0.0]), np.diag([1e-4, 1e-5, 1e-4, 1e-5]))
+    ukf.use_sensors(parse_sensor_set("all"))
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(9, 9))
+    ukf.xa[:] = rng.normal(size=9)
+    ukf.Pa[:] = a @ a.T + np.eye(9)
+    x9, p9 = ukf.xa.copy(), ukf.Pa.copy()
+    ukf.use_sensors(parse_sensor_set("gyro1,s2"))
+    assert ukf.names == ("force_1", "force_2", "payload_kg", "bias_gyro1")
+    keep = [0, 1, 2, 3, 4, 5, 6, 7]  # bias_gyro2 (index 8) goes
+    np.testing.assert_array_equal(ukf.xa, x9[keep])
+    np.testing.assert_array_equal(ukf.Pa, p9[np.ix_(keep, keep)])
+    ukf.use_sensors(parse_sensor_set("all"))
+    np.testing.assert_array_equal(ukf.xa[:8], x9[keep])
+    np.testing.assert_array_equal(ukf.Pa[:8, :8], p9[np.ix_(keep, keep)])
+    assert ukf.xa[8] == 0.0 and ukf.Pa[8, 8] == pytest.approx(3.5**2)  # prior, in mrad/s
+    assert not ukf.Pa[8, :8].any()
+    np.linalg.cholesky(ukf.Pa)
+
+
 def test_use_sensors_resizes_and_keeps_the_crane_estimate():
     ukf = Ukf(load_params(), load_tuning())
     assert ukf.names == () and ukf.xa.shape == (4,)
