@@ -1,7 +1,7 @@
 """What keeps the UKF's covariance honest: each variance capped at its joint's range, an
-angle's variance kept where an end stop clamps its points, the floor that the model's own
-torque error puts under an angle no sensor measures, and the consistency monitor that widens
-the covariance when the model no longer explains the data."""
+angle's variance kept where an end stop clamps its points, the consistency monitor that widens
+the covariance when the model no longer explains the data, and the consider term the model's
+own torque error adds to the reported variance of an angle no sensor measures."""
 
 import math
 
