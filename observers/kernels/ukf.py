@@ -53,6 +53,8 @@ from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for 
     FLAG_MISMATCH,
     FLAG_PREDICT_ONLY,
     FLAG_REPAIRED,
+    MC_TAU1,
+    MC_TAU2,
     MK,
     ML,
     MLS,
@@ -340,7 +342,7 @@ def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, m
         x4[i] = x[i]
         for j in range(N):
             p4[i, j] = P[i, j]
-    if model == CRANE:
+    if model == CRANE and (mcfg[MC_TAU1] > 0.0 or mcfg[MC_TAU2] > 0.0):  # the trig only then
         v1, v2 = consider_variance(math.cos(x[0]), math.sin(x[0]), math.cos(x[2]),
                                    math.sin(x[2]), x, u, p, aug, mcfg, bnd)
         p4[0, 0] += v1

@@ -227,12 +227,20 @@ def holding_forces(theta1, theta2, p):
 @kernel
 def static_residual(theta1, theta2, u, p):
     """Joint torques (N m) left over at rest: tau(pressures) - G; zero where u holds the pose."""
-    _, j1 = lift_length(theta1, p)
-    _, j2 = tilt_length(theta2, p)
-    _, _, _, _, _, g1, g2 = rigid_body(theta1, theta2, 0.0, 0.0, p)
-    f1 = u[L.P1A] * p[L.AREA_A] - u[L.P1B] * p[L.AREA_B]
-    f2 = u[L.P2A] * p[L.AREA_A] - u[L.P2B] * p[L.AREA_B]
-    return j1 * f1 - g1, j2 * f2 - g2
+    return static_residual_cs(math.cos(theta1), math.sin(theta1), math.cos(theta2),
+                              math.sin(theta2), u, p)
+
+
+@kernel
+def static_residual_cs(c1, s1, c2, s2, u, p, d1=0.0, d2=0.0, mp=0.0):
+    """:func:`static_residual` from the angles' cosines and sines, with lumped forces d1, d2
+    (N) on the cylinders and a payload mp (kg) at the tip (the augmented UKF's unknowns)."""
+    j1 = lift_length_cs(c1, s1, p)[1]
+    j2 = tilt_length_cs(c2, s2, p)[1]
+    rb = rigid_body_load(c1, s1, c2, s2, 0.0, 0.0, p, mp, mp)
+    f1 = u[L.P1A] * p[L.AREA_A] - u[L.P1B] * p[L.AREA_B] + d1
+    f2 = u[L.P2A] * p[L.AREA_A] - u[L.P2B] * p[L.AREA_B] + d2
+    return j1 * f1 - rb[5], j2 * f2 - rb[6]
 
 
 #: model codes of the filters' kernels: the crane; or linear, x+ = A x + B u, z = C x (A, B, C

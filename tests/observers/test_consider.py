@@ -37,8 +37,9 @@ def _slope(fn, x0, h=1e-6):
                                                ("all", ())])
 def test_reported_variance_adds_torque_error_over_the_balance_slope(twin_4s, sensor_set,
                                                                     joints):
-    """Known answer, from the static torque balance (dynamics.static_residual, a separate
-    path from the kernel's) by a numpy central difference at the final estimate."""
+    """Known answer: the static torque balance (dynamics.static_residual, at the angles
+    themselves where the kernel turns cos and sin) by a numpy central difference at the final
+    estimate, without augmented unknowns."""
     sensors, _ = twin_4s
     ukf, run = _run(sensors, sensor_set, TORQUE)
     u = prepare(sensors, parse_sensor_set(sensor_set))[0][-1]
