@@ -6,6 +6,10 @@ core); serial and parallel give the same bits. "cuda" runs the same algorithm, w
 random streams, in the CUDA C library (observers/cuda: it agrees with the CPU to rounding per
 step, not bit for bit); "auto" is cuda where the library loads and a GPU is present, else cpu.
 
+On the CPU backends every particle also carries the unknowns the sensor set can observe, as
+the UKF's state does (observers.augment; the tuning's [pf.augment]): the lumped cylinder forces,
+the payload and the measured gyros' biases. The CUDA library runs the crane's 4 states alone.
+
 ``step`` is the live per-sample call (no allocation: it copies the sample into one-row buffers
 and runs the same loop as ``run``); ``run`` processes a batch or a whole recording in one
 jitted loop. A run is reproducible from its seed, and serial and parallel give the same bits.
@@ -20,9 +24,11 @@ import numba
 import numpy as np
 
 from appliance.core.errors import ConfigError
+from observers import augment as AUG
 from observers.kernels import pf as K
 from observers.kernels.pf_run import pf_prior, pf_run
 from observers.kernels.resample import block_count
+from observers.model import layout as L
 from observers.model.dynamics import CRANE, ND
 from observers.model.params import CraneParams
 from observers.protocol import Run
@@ -48,7 +54,8 @@ def choose_backend(tuning: PfTuning, n: int, backend: str | None = None) -> str:
 
 
 class ParticleFilter:
-    """SIR particle filter on the 4-state crane model (see observers.kernels.pf)."""
+    """SIR particle filter on the crane model and the unknowns its sensors can observe (see
+    observers.kernels.pf)."""
 
     name = "pf"
 
@@ -71,18 +78,26 @@ class ParticleFilter:
         self.rinv = 1.0 / np.array(tuning.r_sigma, dtype=np.float64) ** 2
         m = 0 if self.backend == "cuda" else n  # on the GPU the library owns the set
         self.XX, self.GG = np.zeros((2, m, 4)), np.zeros((2, m, K.NG))  # two buffers
+        # the unknowns: no columns until use_sensors asks for some (see _augment)
+        self.names: tuple[str, ...] = ()
+        self.AA = np.zeros((2, m, 0))
+        self.qa, self.sda = np.zeros(K.NQA), np.zeros(K.NA)
+        self.tau = np.zeros(2)  # the consider term's torque errors (use_sensors)
         self.lw, self.ew, self.cs = np.zeros(m), np.zeros(m), np.zeros(m)
         self.idx = np.zeros(m, dtype=np.int64)
         self.blk = np.zeros((block_count(m) + 1, K.NB_COLS))
-        self.wk = np.zeros(18)
+        self.wk = np.zeros(22)
         self.st = np.zeros(5, dtype=np.int64)  # step, counters, current buffer
-        self.fs = np.zeros(10)  # lwc, last estimate (4), pending roughening (4), 1 / total
+        # lwc, last estimate (4), pending roughening (4), 1 / total, then the unknowns' last
+        # estimate (5) and pending roughening (5), the gyro biases' variances and gains (2, 2)
+        self.fs = np.zeros(K.NFS)
         # one-sample buffers for the live call
         self._u, self._z = np.zeros((1, 4)), np.zeros((1, 4))
         self._mask, self._dt = np.zeros((1, 4), dtype=np.bool_), np.zeros(1)
         self._x, self._P = np.zeros((1, 4)), np.zeros((1, 4, 4))
         self._innov, self._nis, self._ess = np.zeros((1, 4)), np.zeros(1), np.zeros(1)
         self._derived, self._flags = np.zeros((1, ND)), np.zeros(1, dtype=np.uint8)
+        self._aug = np.full((1, 2, K.NA), np.nan)
         self.x, self.P, self.innovation = self._x[0], self._P[0], self._innov[0]
         self.engine = self._engine() if self.backend == "cuda" else None
         self.device = self.engine.device if self.engine is not None else ""
@@ -135,10 +150,58 @@ class ParticleFilter:
         return self.x, self.P
 
     def use_sensors(self, mask: np.ndarray) -> None:
-        """The particle filter keeps the crane's 4 states whatever the sensor set."""
+        """Carry the unknowns the sensor set ``mask`` can observe (the tuning's augment mode
+        "auto", CPU backends). One both sets estimate keeps every particle's value; one new to
+        the set is drawn from its prior; one the set cannot see is dropped."""
+        auto = self.tuning.augment == "auto" and self.engine is None
+        names = AUG.choose(mask) if auto else ()
+        if names != self.names:
+            self._augment(names)
+        # the model's torque error bounds what the filter can know of an unmeasured angle
+        if self.engine is None:
+            self.tau[0] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
+            self.tau[1] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]
+
+    def _augment(self, names: tuple[str, ...]) -> None:
+        new = [n for n in names if n not in self.names]
+        self.names = names
+        self.qa, self.sda = self.tuning.aug_noise(names)
+        if not names:
+            self.AA = np.zeros((2, self.n, 0))
+            self.fs[K.FS_AUG:] = 0.0
+            self._aug[:] = np.nan
+            return
+        if self.AA.shape[2] == 0:
+            self.AA = np.zeros((2, self.n, K.NA))
+        cur = self.AA[self.st[4]]
+        for i, n in enumerate(AUG.NAMES):
+            if n not in names or n in new:  # dropped, or to be drawn from its prior
+                cur[:, i] = 0.0
+                self.fs[K.FS_AUG + i] = 0.0
+                self.fs[K.FS_AUGR + i] = 0.0
+                if i >= K.A_B1:  # a gyro bias: its shared conditional variance
+                    self.fs[K.FS_PB + i - K.A_B1] = 0.0
+        sd_new = np.array([self.sda[i] if n in new else 0.0 for i, n in enumerate(AUG.NAMES)])
+        K.draw_unknowns(cur, sd_new, self.fs, self.p, np.uint64(self.seed),
+                        np.uint64(self.st[0]))
+        self._mark(self._aug)
+
+    def _mark(self, aug: np.ndarray) -> None:
+        """NaN in the columns of the unknowns not estimated (aug (k, 2, NA))."""
+        for i, n in enumerate(AUG.NAMES):
+            if n not in self.names:
+                aug[:, :, i] = np.nan
 
     def augmented(self) -> dict[str, tuple[float, float]]:
-        return {}
+        """Each carried unknown's (estimate, sigma), by name (observers.augment.NAMES)."""
+        out = {}
+        for i, n in enumerate(AUG.NAMES):
+            if n in self.names:
+                m, v = self._aug[0, 0, i], self._aug[0, 1, i]
+                if not np.isfinite(m):  # before the first step: the prior
+                    m, v = 0.0, self.sda[i] ** 2
+                out[n] = (float(m), float(np.sqrt(max(v, 0.0))))
+        return out
 
     def counters(self) -> dict[str, int | float]:
         return {"divergences": self.divergences, "resamples": self.resamples,
@@ -148,10 +211,13 @@ class ParticleFilter:
         return {"observer": "pf", "particles": self.n, "seed": self.seed,
                 "backend": self.backend, "threads": self.threads,
                 "resampling": self.tuning.resampling,
+                **({"augmented": ",".join(self.names)} if self.names else {}),
                 **({"device": self.device} if self.backend == "cuda" else {})}
 
     def probe(self) -> ParticleFilter:
-        return ParticleFilter(self.params, self.tuning, particles=16, backend=self.backend)
+        probe = ParticleFilter(self.params, self.tuning, particles=16, backend=self.backend)
+        probe._augment(self.names)
+        return probe
 
     def weights(self) -> np.ndarray:
         """The normalised weights of the current particle set (a new array)."""
@@ -168,8 +234,11 @@ class ParticleFilter:
             self.P[:] = P0
             return
         self.st[:] = 0
-        pf_prior(self.model, self.XX[0], self.GG[0], self.lw, self.ew, self.blk,
-                 np.asarray(x0, np.float64), sd0, self.p, self.bounds, np.uint64(self.seed))
+        self.fs[K.FS_AUG:] = 0.0  # the unknowns' prior mean (pf_prior sets their variances)
+        pf_prior(self.model, self.XX[0], self.GG[0], self.AA[0], self.lw, self.ew, self.blk,
+                 self.fs, np.asarray(x0, np.float64), sd0, self.sda, self.p, self.bounds,
+                 np.uint64(self.seed))
+        self._aug[:] = np.nan
         self.fs[0] = math.log(self.n)
         self.fs[1:5] = x0
         self.fs[5:9] = 0.0
@@ -185,7 +254,7 @@ class ParticleFilter:
         """One sample; returns (flags, nis). Estimate in ``x``, ``P``, ``innovation``."""
         self._u[0], self._z[0], self._mask[0], self._dt[0] = u_hold, z, present, dt
         self._call(self._u, self._u, self._z, self._mask, self._dt, self._x, self._P,
-                   self._innov, self._nis, self._ess, self._derived, self._flags)
+                   self._aug, self._innov, self._nis, self._ess, self._derived, self._flags)
         return int(self._flags[0]), float(self._nis[0])
 
     def run(self, u_hold, u_now, z, present, dt) -> Run:
@@ -193,15 +262,18 @@ class ParticleFilter:
         k = z.shape[0]
         out = Run(x=np.empty((k, 4)), P=np.empty((k, 4, 4)), innovation=np.empty((k, 4)),
                   nis=np.empty(k), derived=np.zeros((k, ND)), flags=np.empty(k, np.uint8),
-                  ess=np.empty(k))
-        self._call(u_hold, u_now, z, present, dt, out.x, out.P, out.innovation, out.nis,
-                   out.ess, out.derived, out.flags)
+                  ess=np.empty(k), augmented=np.full((k, 2, K.NA), np.nan))
+        self._call(u_hold, u_now, z, present, dt, out.x, out.P, out.augmented, out.innovation,
+                   out.nis, out.ess, out.derived, out.flags)
+        self._mark(out.augmented)
         if k:
             self.x[:], self.P[:] = out.x[-1], out.P[-1]
             self._ess[0] = out.ess[-1]
+            self._aug[0] = out.augmented[-1]
         return out
 
-    def _call(self, u_hold, u_now, z, present, dt, x, P, innov, nis, ess, derived, flags):  # noqa: N803
+    def _call(self, u_hold, u_now, z, present, dt, x, P, aug, innov, nis, ess, derived,  # noqa: N803
+              flags):
         if self.engine is not None:
             self.engine.run(u_hold, u_now, z, present, dt, x, P, innov, nis, ess, derived,
                             flags)
@@ -211,11 +283,11 @@ class ParticleFilter:
         if before != self.threads:
             numba.set_num_threads(self.threads)
         try:
-            pf_run(self.model, self.XX, self.GG, self.lw, self.ew, self.cs, self.idx, self.blk,
-                   self.wk, self.st, self.fs, u_hold, u_now, z, present, dt,
-                   self.p, self.qsd, self.rinv, self.bounds, t.method, np.uint64(self.seed),
-                   t.scheme, t.resample_threshold, t.roughening,
-                   x, P, innov, nis, ess, derived, flags)
+            pf_run(self.model, self.XX, self.AA, self.GG, self.lw, self.ew, self.cs, self.idx,
+                   self.blk, self.wk, self.st, self.fs, u_hold, u_now, z, present, dt,
+                   self.p, self.qsd, self.qa, self.tau, self.rinv, self.bounds, t.method,
+                   np.uint64(self.seed), t.scheme, t.resample_threshold, t.roughening,
+                   x, P, aug, innov, nis, ess, derived, flags)
         finally:
             if before != self.threads:
                 numba.set_num_threads(before)

@@ -98,6 +98,34 @@ class PfTuning:
     backend: str = "auto"
     #: with backend auto, the smallest N that runs in parallel over particle blocks
     parallel_min_particles: int = 512
+    #: "auto": carry the unknowns the sensor set can observe (observers.augment), as the UKF
+    #: does, on the CPU backends; "off": the crane's 4 states alone
+    augment: str = "off"
+    #: random-walk densities and prior sigmas of a lumped force, the payload, a gyro bias
+    aug_q: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    aug_p0_sigma: tuple[float, float, float] = (1000.0, 200.0, 3.5e-3)
+    #: how often (per second) a particle's payload, and its forces, are drawn afresh
+    aug_jump: float = 0.0
+    #: the torque errors (N m) of the consider term for an unmeasured angle (as the UKF's)
+    torque_error: tuple[float, float] = (0.0, 0.0)
+
+    def aug_noise(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's qa (kernels.pf.NQA: each unknown's random walk as the sqrt of its
+        density, the jumps' rate, the jumps' sigma: the prior's, for the forces and the
+        payload) and the prior sigmas, in the order of observers.augment.NAMES; zero for an
+        unknown not in ``names``."""
+        from observers.augment import NAMES
+
+        qa, sd = np.zeros(2 * len(NAMES) + 1), np.zeros(len(NAMES))
+        qa[len(NAMES)] = self.aug_jump
+        for i, n in enumerate(NAMES):
+            if n in names:
+                kind = _aug_kind(n)
+                qa[i] = math.sqrt(self.aug_q[kind])
+                sd[i] = self.aug_p0_sigma[kind]
+                if kind < 2:  # a force or the payload
+                    qa[len(NAMES) + 1 + i] = sd[i]
+        return qa, sd
 
     @property
     def method(self) -> int:
@@ -156,20 +184,27 @@ class _Reader:
         t = self.sub(table)
         return tuple(t.num(k) if positive else t.nonneg(k) for k in keys)
 
-    def augment(self) -> dict:
-        """The [ukf.augment] table's mode, process noise and initial sigmas."""
+    def unknowns(self) -> dict:
+        """The [<filter>.augment] table: mode, random walks and prior sigmas."""
         a = self.sub("augment")
+        return {"augment": a.choice("mode", AUGMENT_MODES),
+                "aug_q": a.four("process_noise", AUG_Q_KEYS, positive=False),
+                "aug_p0_sigma": a.four("initial_sigma", AUG_P0_KEYS)}
+
+    def augment(self) -> dict:
+        """The [ukf.augment] table, the consistency monitor and the model error."""
         c = self.sub("consistency")
         window, raise_, clear, widen = (c.num(k) for k in MONITOR_KEYS)
         if not clear < raise_ or widen < 1.0:
             raise ConfigError(f"{self.origin}: [{c.name}] needs clear_nis < raise_nis and "
                               f"widen_per_step >= 1, got {clear}, {raise_}, {widen}")
-        e = self.sub("model_error")
-        return {"torque_error": (e.nonneg("torque_joint1_n_m"), e.nonneg("torque_joint2_n_m")),
-                "augment": a.choice("mode", AUGMENT_MODES),
-                "aug_q": a.four("process_noise", AUG_Q_KEYS, positive=False),
-                "aug_p0_sigma": a.four("initial_sigma", AUG_P0_KEYS),
+        return {"torque_error": self.torque_error(), **self.unknowns(),
                 "consistency": (window, raise_, clear, widen)}
+
+    def torque_error(self) -> tuple[float, float]:
+        """The [<filter>.model_error] table: the torque errors on joints 1 and 2 (N m)."""
+        e = self.sub("model_error")
+        return e.nonneg("torque_joint1_n_m"), e.nonneg("torque_joint2_n_m")
 
 
 def load_tuning(path: str | Path | None = None) -> UkfTuning:
@@ -222,4 +257,6 @@ def load_pf_tuning(path: str | Path | None = None) -> PfTuning:
         max_rate=f.num("max_rate_rad_per_s"),
         backend=f.choice("backend", BACKENDS),
         parallel_min_particles=f.integer("parallel_min_particles", 1, MAX_PARTICLES),
+        **f.unknowns(), aug_jump=f.sub("augment").nonneg("jump_per_s"),
+        torque_error=f.torque_error(),
     )

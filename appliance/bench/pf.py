@@ -37,19 +37,28 @@ def _time_runs(pf: ParticleFilter, arrays, steps: int, repeats: int,
     return times
 
 
+def _filter(params, tuning, n: int, backend: str, mask) -> ParticleFilter:
+    """A particle filter as estimate runs one: with the unknowns the sensor set observes."""
+    pf = ParticleFilter(params, tuning, particles=n, backend=backend)
+    pf.use_sensors(mask)
+    return pf
+
+
 def bench_pf(arrays, truth, repeats: int = 5, scaling=SCALING) -> dict:
-    """Time the particle filter on prepared arrays (u_hold, u_now, z, present, dt)."""
+    """Time the particle filter on prepared arrays (u_hold, u_now, z, present, dt), with the
+    unknowns their sensor set observes (observers.augment)."""
     params, tuning = load_params(), load_pf_tuning()
+    mask = arrays[3].any(axis=0)
     n_steps = arrays[2].shape[0]
     chosen = choose_backend(tuning, 1024, "cpu")  # the GPU has its own: bench --gpu
     rows = {}
     for backend in ("serial", "parallel"):
-        pf = ParticleFilter(params, tuning, particles=1024, backend=backend)
+        pf = _filter(params, tuning, 1024, backend, mask)
         _time_runs(pf, arrays, 50, 1)  # load the kernels
         reps = repeats if backend == chosen else max(3, repeats // 2)
         rows[backend] = stats(_time_runs(pf, arrays, n_steps, reps), n_steps)
     u_hold, u_now, z, present, dt = arrays
-    pf = ParticleFilter(params, tuning, particles=1024, backend="cpu")
+    pf = _filter(params, tuning, 1024, "cpu", mask)
     pf.start(z[0], present[0], u_now[0])
     run = pf.run(u_hold, u_now, z, present, dt)
     accuracy = rmse(run, truth) if truth is not None else None
@@ -61,7 +70,7 @@ def bench_pf(arrays, truth, repeats: int = 5, scaling=SCALING) -> dict:
         steps = min(steps, n_steps - lead_in)
         row = {"particles": n, "steps_timed": steps, "lead_in_steps": lead_in}
         for backend in ("serial", "parallel"):
-            pf = ParticleFilter(params, tuning, particles=n, backend=backend)
+            pf = _filter(params, tuning, n, backend, mask)
             row[backend] = stats(_time_runs(pf, arrays, steps, 3, lead_in), steps)
         best = min(("serial", "parallel"), key=lambda b: row[b]["median"])
         row.update(best=best, us_per_step=row[best]["median"],
@@ -78,6 +87,7 @@ def bench_pf(arrays, truth, repeats: int = 5, scaling=SCALING) -> dict:
         "pf_rmse": accuracy,
         "pf_resampling": tuning.resampling, "pf_roughening": tuning.roughening,
         "pf_scaling": table,
+        "pf_augmented": ",".join(pf.names),
     }
 
 
@@ -87,7 +97,8 @@ def format_pf(r: dict) -> list[str]:
                 f"{s['max']:.2f}, {s['repeats']} repeats)")
 
     lines = ["", f"Particle filter, N = {r['pf_particles']}, {r['pf_resampling']} resampling "
-                 f"(auto picks {r['pf_backend']}):",
+                 f"(auto picks {r['pf_backend']}), carrying "
+                 f"{r.get('pf_augmented') or 'no unknowns'}:",
              row("PF, one thread", r["pf_stats"]["serial"]),
              row("PF, all threads", r["pf_stats"]["parallel"]),
              row("PF, per-sample call (live path)", r["pf_live_stats"]),

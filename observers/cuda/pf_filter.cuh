@@ -307,6 +307,15 @@ HD bool estimate_from(const double* mo, double total, const double* last, double
             ok = ok && is_finite(v);
         }
     }
+    // a state every particle holds alike (an angle clamped at its end stop) has no variance,
+    // so no covariance either: rounding leaves ~1e-17 there, which would make P indefinite
+    for (int a = 0; a < 4; ++a) {
+        if (P[4 * a + a] == 0.0) {
+            for (int c = 0; c < 4; ++c) {
+                if (c != a) { P[4 * a + c] = 0.0; P[4 * c + a] = 0.0; }
+            }
+        }
+    }
     return ok;
 }
 

@@ -1,6 +1,10 @@
 """SIR particle filter kernels on the observer's crane model (or a linear test model).
 
-Symbols: N particles, X (N, 4) their states, G (N, 8) their geometry at the current angles
+Symbols: N particles, X (N, 4) their states, A (N, NA) or (N, 0) their augmented unknowns
+(observers.augment.NAMES, in SI: the lumped cylinder forces, the payload, the gyro biases;
+a column the sensor set cannot observe has no spread and stays at zero, which changes
+nothing, to the bit; with (N, 0) the filter is the crane's 4 states alone, as the CUDA library
+runs it), G (N, 8) their geometry at the current angles
 [cos th1, sin th1, s1, J1, cos th2, sin th2, s2, J2] (shared by the next step's dynamics and
 this step's measurement; the cosines and sines are carried from step to step by small
 rotations, see rotate), lw (N,) log weights up to a common offset lwc (the log weight of
@@ -22,6 +26,17 @@ writes its partial sums into its own row of blk, and rows are combined serially 
 order. So the result is bit-identical with 1 or many threads, and the random numbers (Philox
 keyed by seed, step, particle, stream) do not depend on who draws them either.
 
+The forces and the payload are sampled (random walks and jumps: advance_unknowns). A gyro's
+bias is not: it enters only its gyro's reading, linearly, so given a particle's trajectory it
+is Gaussian, and each particle carries its conditional mean (Rao-Blackwellised). The
+conditional variance is the same for every particle (the reading's gain on the bias is 1
+whatever the state), so the filter keeps one per gyro (fs[FS_PB:]): each step it grows by the
+bias's random walk, a particle's likelihood takes the reading's variance plus it, the
+particle's mean moves by the Kalman gain times its residual, and it shrinks by that gain.
+Sampled biases would have to be found by particles that happen to hold the right one; the
+cloud collapses onto some value long before the angle sensor has shown which (measured: -1.6
+against a true +3 mrad/s).
+
 Rows of blk: see the B_* column indices below. Sums are shifted (the measurement for the
 predicted-measurement moments, the last estimate for the state moments) to avoid cancellation.
 """
@@ -32,12 +47,17 @@ import numpy as np
 
 from appliance.core.jit import kernel, standalone_kernel
 from observers.kernels.philox import (
+    STREAM_AUG_JUMP,
+    STREAM_AUG_PRIOR,
+    STREAM_AUG_PROCESS,
+    STREAM_AUG_ROUGHEN,
     STREAM_PRIOR,
     STREAM_PROCESS,
     STREAM_RECOVER,
     STREAM_ROUGHEN,
     draw,
     normal,
+    uniform,
 )
 from observers.kernels.resample import (
     B_OFFSET,
@@ -52,6 +72,12 @@ from observers.model.dynamics import CRANE, EULER, deriv_cs, end_stops, observe,
 from observers.model.geometry import lift_angle, lift_length_cs, tilt_angle, tilt_length_cs
 
 N = 4
+#: augmented unknowns (observers.augment.NAMES): force 1, force 2, payload, gyro biases 1, 2
+NA = 5
+A_F1, A_F2, A_MP, A_B1, A_B2 = range(NA)
+#: qa: the random walks' sqrt densities (NA), the jumps' rate (per second), the jumps'
+#: sigmas (NA; 0 where an unknown does not jump)
+QA_JUMP, QA_SD, NQA = NA, NA + 1, 2 * NA + 1
 NG = 8
 G_C1, G_S1, G_L1, G_J1, G_C2, G_S2, G_L2, G_J2 = range(NG)
 FLAG_DIVERGED, FLAG_PREDICT_ONLY, FLAG_RESAMPLED, FLAG_RECOVERED = 2, 4, 8, 16
@@ -65,9 +91,21 @@ B_PDD = 9          # 10: sum w d_a d_b, packed lower triangle
 B_E2 = 19          # sum e^2 (B_TOTAL holds sum e)
 B_EX = 20          # 4: sum e dx, dx = x - shift
 B_EXX = 24         # 10: sum e dx_i dx_j, packed
-B_MIN = 34         # 4: component minima (for roughening)
-B_MAXX = 38        # 4: component maxima
-NB_COLS = 42
+B_AX = 34          # NA: sum e da, da = a - shift (the augmented unknowns)
+B_AXX = 39         # NA: sum e da^2 (their variances only: what a report shows)
+B_MOM_END = 44     # the moments are columns B_E2 .. B_MOM_END - 1
+B_MIN = 44         # N + NA: component minima (for roughening)
+B_MAXX = 53        # N + NA: component maxima
+NB_COLS = 62
+# fs: [lwc, last estimate (4), pending roughening (4), 1 / total], then for the unknowns
+FS_AUG = 10        # NA: their last estimate
+FS_AUGR = 15       # NA: their pending roughening jitter
+FS_PB = 20         # 2: the gyro biases' conditional variance (shared: see the note below)
+FS_GAIN = 22       # 2: this step's Kalman gain of each gyro bias (0: not updated)
+NFS = 24
+#: the lightest payload a particle's gravity torques are given, as a share of the jib's mass
+#: (as the UKF's, ukf_sigma.PAYLOAD_FLOOR): a jib lighter than the nominal one shows so
+PAYLOAD_FLOOR = -0.5
 
 
 @kernel
@@ -121,16 +159,71 @@ def rotate(c, s, d, theta):
 
 
 @kernel
-def advance(model, i, X, G, u, dt, p, qsd, fs, bnd, method, seed, step):
-    """Propagate particle i over dt: model step, process noise, the roughening jitter left
-    by the last resampling (fs[5:9], zero when none), end stops and rate bounds (crane)."""
+def loads(i, A, fs, p):
+    """(d1, d2, mp, mpi) of particle i for deriv_cs: its lumped forces, its payload in the
+    gravity torques and the last estimate's in the inertia, never below zero there (as the
+    UKF's sigma points: see dynamics.rigid_body_load); zeros without unknowns."""
+    if A.shape[1] == 0:
+        return 0.0, 0.0, 0.0, 0.0
+    mp = max(A[i, A_MP], PAYLOAD_FLOOR * p[L.M2])
+    return A[i, A_F1], A[i, A_F2], mp, max(fs[FS_AUG + A_MP], 0.0)
+
+
+@kernel
+def advance_unknowns(i, A, qa, fs, sdt, p, seed, step):
+    """The sampled unknowns of particle i over a step (the forces, the payload): random walks
+    (qa[:NA]: the sqrt of each one's spectral density, 0 for one not estimated) plus the
+    roughening jitter (fs[FS_AUGR:]); the payload kept above the gravity floor, where its
+    value no longer matters.
+
+    The payload and the forces also jump: with probability qa[QA_JUMP] dt a step, a particle's
+    payload (and, independently, its pair of forces) is drawn afresh around the last estimate
+    with the prior's sigma (qa[QA_SD:]). A log gripped or let go changes the payload in an
+    instant, and a worn seal's friction flips with the motion; a random walk takes seconds
+    to follow such a step, and by then the particles' rates have been flung to their bounds
+    by the model's wrong load. A few fresh particles a step are there when it comes."""
+    if qa[A_F1] > 0.0 or qa[A_F2] > 0.0 or qa[A_MP] > 0.0:
+        r = draw(seed, step, i, STREAM_AUG_PROCESS)
+        for a in range(A_B1):  # the sampled ones (a gyro's bias is not: see the module note)
+            if qa[a] > 0.0:
+                A[i, a] += qa[a] * sdt * normal(r[a])
+    jit = fs[FS_AUGR:FS_AUGR + NA]
+    if jit[A_F1] > 0.0 or jit[A_F2] > 0.0 or jit[A_MP] > 0.0:
+        r = draw(seed, step, i, STREAM_AUG_ROUGHEN)
+        for a in range(A_B1):
+            if jit[a] > 0.0:
+                A[i, a] += jit[a] * normal(r[a])
+    jump = qa[QA_JUMP] * sdt * sdt
+    if jump > 0.0:
+        j = draw(seed, step, i, STREAM_AUG_JUMP)
+        if qa[QA_SD + A_MP] > 0.0 and uniform(j[0]) < jump:
+            A[i, A_MP] = fs[FS_AUG + A_MP] + qa[QA_SD + A_MP] * normal(j[1])
+        if qa[QA_SD + A_F1] > 0.0 and uniform(j[2]) < jump:
+            A[i, A_F1] = fs[FS_AUG + A_F1] + qa[QA_SD + A_F1] * normal(j[3])
+            j2 = draw(seed, step, i + X_WORDS, STREAM_AUG_JUMP)
+            A[i, A_F2] = fs[FS_AUG + A_F2] + qa[QA_SD + A_F2] * normal(j2[0])
+    A[i, A_MP] = max(A[i, A_MP], PAYLOAD_FLOOR * p[L.M2])
+
+
+#: a particle's second force jump takes the first word of a second Philox call, keyed by the
+#: particle's index plus this (above any particle count the filter accepts)
+X_WORDS = 1 << 31
+
+
+@kernel
+def advance(model, i, X, G, A, u, dt, p, qsd, fs, bnd, method, seed, step, qa):
+    """Propagate particle i over dt: model step (with its unknowns, if any), process noise,
+    the roughening jitter left by the last resampling (fs[5:9], zero when none), end stops
+    and rate bounds (crane); then its unknowns' random walks."""
     th1, om1, th2, om2 = X[i, 0], X[i, 1], X[i, 2], X[i, 3]
+    d1, d2, mp, mpi = loads(i, A, fs, p)
     if model == CRANE and method == EULER:
         d = deriv_cs(G[i, G_C1], G[i, G_S1], G[i, G_J1], G[i, G_C2], G[i, G_S2], G[i, G_J2],
-                     om1, om2, u[0], u[1], u[2], u[3], p)
+                     om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, mp, mpi)
         th1, om1, th2, om2 = th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3]
     else:
-        th1, om1, th2, om2 = propagate(model, th1, om1, th2, om2, u, dt, p, method)
+        th1, om1, th2, om2 = propagate(model, th1, om1, th2, om2, u, dt, p, method, d1, d2,
+                                       mp, mpi)
     r = draw(seed, step, i, STREAM_PROCESS)
     sdt = math.sqrt(dt)
     # one word per state component; a component without noise costs nothing
@@ -156,14 +249,21 @@ def advance(model, i, X, G, u, dt, p, qsd, fs, bnd, method, seed, step):
         c2, s2 = rotate(G[i, G_C2], G[i, G_S2], th2 - X[i, 2], th2)
         store_geometry(i, G, c1, s1, c2, s2, p)
     X[i, 0], X[i, 1], X[i, 2], X[i, 3] = th1, om1, th2, om2
+    if A.shape[1] > 0:
+        advance_unknowns(i, A, qa, fs, sdt, p, seed, step)
 
 
 @kernel
-def residuals(model, i, X, G, z, mask, p, rinv):
-    """d = h(x_i) - z on the present channels (0 elsewhere) and the log-likelihood."""
+def residuals(model, i, X, G, A, z, mask, p, rinv):
+    """d = h(x_i) - z on the present channels (0 elsewhere) and the log-likelihood; a gyro
+    reads its rate plus the particle's bias of it, where there are unknowns (rinv then holds
+    the reading's variance plus the bias's conditional one: see rb_prepare)."""
     if model == CRANE:
         h0, h1, h2 = G[i, G_L1], G[i, G_L2], X[i, 1]
         h3 = X[i, 1] + X[i, 3]
+        if A.shape[1] > 0:
+            h2 += A[i, A_B1]
+            h3 += A[i, A_B2]
     else:
         h0 = observe(model, X[i, 0], X[i, 1], X[i, 2], X[i, 3], 0, p)
         h1 = observe(model, X[i, 0], X[i, 1], X[i, 2], X[i, 3], 1, p)
@@ -178,8 +278,8 @@ def residuals(model, i, X, G, z, mask, p, rinv):
 
 
 @kernel
-def weigh_block(model, b, X, G, lw, fs, ew, cs, blk, u, z, mask, dt, p, qsd, rinv, bnd, method,
-                seed, step):
+def weigh_block(model, b, X, G, A, lw, fs, ew, cs, blk, u, z, mask, dt, p, qsd, qa, rinv, bnd,
+                method, seed, step):
     """Block b: propagate, add the log-likelihoods, prior-weighted measurement sums; then,
     while the block is in cache, its weights relative to its own largest and their moments."""
     lo, hi = block_range(b, X.shape[0])
@@ -190,8 +290,11 @@ def weigh_block(model, b, X, G, lw, fs, ew, cs, blk, u, z, mask, dt, p, qsd, rin
     mx = -math.inf
     for i in range(lo, hi):
         if dt > 0.0:
-            advance(model, i, X, G, u, dt, p, qsd, fs, bnd, method, seed, step)
-        d0, d1, d2, d3, ll = residuals(model, i, X, G, z, mask, p, rinv)
+            advance(model, i, X, G, A, u, dt, p, qsd, fs, bnd, method, seed, step, qa)
+        d0, d1, d2, d3, ll = residuals(model, i, X, G, A, z, mask, p, rinv)
+        if A.shape[1] > 0:  # each particle's bias given its trajectory (see the module note)
+            A[i, A_B1] -= fs[FS_GAIN] * d2
+            A[i, A_B2] -= fs[FS_GAIN + 1] * d3
         lp = lw[i] - lwc
         if math.isfinite(ll) and lp > -math.inf:
             w = ew[i] * wscale  # = exp(lp), without the exp
@@ -205,13 +308,14 @@ def weigh_block(model, b, X, G, lw, fs, ew, cs, blk, u, z, mask, dt, p, qsd, rin
         else:
             lw[i] = -math.inf
         mx = max(mx, lw[i])
-    block_moments(b, X, lw, mx, fs, ew, cs, blk)
+    block_moments(b, X, A, lw, mx, fs, ew, cs, blk)
 
 
 @standalone_kernel
-def recover_block(model, b, X, G, lw, fs, ew, cs, blk, z, mask, p, rinv, bnd, seed, step):
+def recover_block(model, b, X, G, A, lw, fs, ew, cs, blk, z, mask, p, rinv, bnd, seed, step):
     """After a weight collapse: redraw each particle's measured states around the measurement
-    (angles through the inverse geometry), keep the rest, and weigh afresh (uniform prior)."""
+    (angles through the inverse geometry; a rate from its gyro less the particle's bias of
+    it), keep the rest, and weigh afresh (uniform prior)."""
     lo, hi = block_range(b, X.shape[0])
     mx = -math.inf
     for i in range(lo, hi):
@@ -226,25 +330,27 @@ def recover_block(model, b, X, G, lw, fs, ew, cs, blk, z, mask, p, rinv, bnd, se
                 t = tilt_angle(z[L.S2] + n1 / math.sqrt(rinv[L.S2]), p)
                 if math.isfinite(t):
                     X[i, 2] = t
+            b1, b2 = (A[i, A_B1], A[i, A_B2]) if A.shape[1] > 0 else (0.0, 0.0)
             if mask[L.GYRO1]:
-                X[i, 1] = z[L.GYRO1] + n2 / math.sqrt(rinv[L.GYRO1])
+                X[i, 1] = z[L.GYRO1] + n2 / math.sqrt(rinv[L.GYRO1]) - b1
             if mask[L.GYRO2]:
-                X[i, 3] = z[L.GYRO2] + n3 / math.sqrt(rinv[L.GYRO2]) - X[i, 1]
+                X[i, 3] = z[L.GYRO2] + n3 / math.sqrt(rinv[L.GYRO2]) - X[i, 1] - b2
             r4 = constrain(X[i, 0], X[i, 1], X[i, 2], X[i, 3], bnd)
             X[i, 0], X[i, 1], X[i, 2], X[i, 3] = r4
             set_geometry(i, X, G, p)
-        ll = residuals(model, i, X, G, z, mask, p, rinv)[4]
+        ll = residuals(model, i, X, G, A, z, mask, p, rinv)[4]
         lw[i] = ll if math.isfinite(ll) else -math.inf
         mx = max(mx, lw[i])
-    block_moments(b, X, lw, mx, fs, ew, cs, blk)
+    block_moments(b, X, A, lw, mx, fs, ew, cs, blk)
 
 
 @kernel
-def block_moments(b, X, lw, mx, fs, ew, cs, blk):
+def block_moments(b, X, A, lw, mx, fs, ew, cs, blk):
     """e = exp(lw - mx) over block b (mx its largest log weight), the running sum, and the
-    moments shifted by the last estimate fs[1:5]; a block with no finite weight sums to 0."""
+    moments shifted by the last estimate fs[1:5] (the unknowns' by fs[FS_AUG:]); a block
+    with no finite weight sums to 0."""
     lo, hi = block_range(b, X.shape[0])
-    for c in range(B_E2, B_EXX + 10):
+    for c in range(B_E2, B_MOM_END):
         blk[b, c] = 0.0
     blk[b, B_MAX] = mx
     acc = 0.0
@@ -260,18 +366,27 @@ def block_moments(b, X, lw, mx, fs, ew, cs, blk):
                 blk[b, B_EX + a] += e * dx[a]
                 for c in range(a + 1):
                     blk[b, B_EXX + tri(a, c)] += e * dx[a] * dx[c]
+            for a in range(A.shape[1]):
+                da = A[i, a] - fs[FS_AUG + a]
+                blk[b, B_AX + a] += e * da
+                blk[b, B_AXX + a] += e * da * da
     blk[b, B_TOTAL] = acc
 
 
 @kernel
-def copy_particle(i, j, X, G, Xn, Gn, lw, ew, blk, b):
-    """Offspring j = particle i, into the other buffer (Xn, Gn), with equal weight; block b
-    keeps the component ranges of what it copied (for roughening)."""
+def copy_particle(i, j, X, G, A, Xn, Gn, An, lw, ew, blk, b):
+    """Offspring j = particle i, into the other buffer (Xn, Gn, An), with equal weight; block
+    b keeps the component ranges of what it copied (for roughening)."""
     for c in range(N):
         v = X[i, c]
         Xn[j, c] = v
         blk[b, B_MIN + c] = min(blk[b, B_MIN + c], v)
         blk[b, B_MAXX + c] = max(blk[b, B_MAXX + c], v)
+    for c in range(A.shape[1]):
+        v = A[i, c]
+        An[j, c] = v
+        blk[b, B_MIN + N + c] = min(blk[b, B_MIN + N + c], v)
+        blk[b, B_MAXX + N + c] = max(blk[b, B_MAXX + N + c], v)
     for c in range(NG):
         Gn[j, c] = G[i, c]
     lw[j] = 0.0
@@ -280,13 +395,13 @@ def copy_particle(i, j, X, G, Xn, Gn, lw, ew, blk, b):
 
 @kernel
 def clear_ranges(b, blk):
-    for c in range(N):
+    for c in range(N + NA):
         blk[b, B_MIN + c] = math.inf
         blk[b, B_MAXX + c] = -math.inf
 
 
 @kernel
-def systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, lw, ew):
+def systematic_copy_block(b, cs, blk, total, u0, X, G, A, Xn, Gn, An, lw, ew):
     """Systematic resampling of block b's particles straight into the other buffer: each
     particle writes its own offspring range, so blocks never write the same rows."""
     n = X.shape[0]
@@ -297,17 +412,17 @@ def systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, lw, ew):
     for i in range(lo, hi):
         j_hi = systematic_end(i, n, off, sc, cs, scale, u0)
         for j in range(j_lo, j_hi):
-            copy_particle(i, j, X, G, Xn, Gn, lw, ew, blk, b)
+            copy_particle(i, j, X, G, A, Xn, Gn, An, lw, ew, blk, b)
         j_lo = max(j_lo, j_hi)
 
 
 @kernel
-def gather_block(b, idx, X, G, Xn, Gn, lw, ew, blk):
+def gather_block(b, idx, X, G, A, Xn, Gn, An, lw, ew, blk):
     """Offspring of block b (parents in idx) into the other buffer."""
     lo, hi = block_range(b, X.shape[0])
     clear_ranges(b, blk)
     for j in range(lo, hi):
-        copy_particle(idx[j], j, X, G, Xn, Gn, lw, ew, blk, b)
+        copy_particle(idx[j], j, X, G, A, Xn, Gn, An, lw, ew, blk, b)
 
 
 @standalone_kernel
@@ -328,3 +443,50 @@ def prior_block(model, b, X, G, lw, ew, blk, x0, sd0, p, bnd, seed):
         lw[i] = 0.0
         ew[i] = 1.0
     blk[b, B_SCALE] = 1.0
+
+
+@standalone_kernel
+def draw_unknowns(A, sd, fs, p, seed, step):
+    """The prior of the unknowns a sensor set has just made observable (sd[a] > 0; the others
+    are kept): each particle's force or payload from N(0, sd[a]^2) (streams of step
+    ``step``), a gyro's bias at mean 0 in every particle with the shared variance sd[a]^2."""
+    if A.shape[1] == 0:
+        return
+    for j in range(2):
+        if sd[A_B1 + j] > 0.0:
+            fs[FS_PB + j] = sd[A_B1 + j] ** 2
+    for i in range(A.shape[0]):
+        r = draw(seed, step, i, STREAM_AUG_PRIOR)
+        for a in range(A_B1):
+            if sd[a] > 0.0:
+                A[i, a] = sd[a] * normal(r[a])
+        for a in range(A_B1, NA):
+            if sd[a] > 0.0:
+                A[i, a] = 0.0
+        A[i, A_MP] = max(A[i, A_MP], PAYLOAD_FLOOR * p[L.M2])
+
+
+@standalone_kernel
+def rb_prepare(fs, qa, dt, mask, rinv, reff):
+    """Before a step's weighing: each gyro bias's conditional variance grown by its random
+    walk, reff = the inverse variances of the readings given a particle (a gyro's its own
+    plus its bias's), and the gains its particles' means move by (fs[FS_GAIN:], 0 where the
+    gyro is absent or its bias not estimated)."""
+    for c in range(4):
+        reff[c] = rinv[c]
+    for j in range(2):
+        a, c = A_B1 + j, L.GYRO1 + j
+        fs[FS_GAIN + j] = 0.0
+        if fs[FS_PB + j] > 0.0:
+            fs[FS_PB + j] += qa[a] * qa[a] * dt
+            if mask[c]:
+                r = 1.0 / rinv[c]
+                reff[c] = 1.0 / (r + fs[FS_PB + j])
+                fs[FS_GAIN + j] = fs[FS_PB + j] / (r + fs[FS_PB + j])
+
+
+@standalone_kernel
+def rb_finish(fs):
+    """After the weighing: each updated bias's conditional variance shrunk by its gain."""
+    for j in range(2):
+        fs[FS_PB + j] *= 1.0 - fs[FS_GAIN + j]

@@ -6,12 +6,15 @@ ran a block, so any number of threads gives the same bits. The observer runs it 
 of this kernel is also faster than the same loops compiled without numba's parallel pipeline
 (measured: 170 against 250 ns per particle-step), so there is no separate serial build.
 
-Work arrays (owned by the caller): XX (2, N, 4) and GG (2, N, 8), two buffers of particle
-states and geometry (resampling copies from one into the other; st[4] says which holds the
-set), lw, ew, cs (N,), idx (N,) int64, blk (nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the
-last row holds the combined sums), wk (18,) scratch, st (5,) int64 = [step, resamples,
-recoveries, divergences, current buffer], fs (10,) = [lwc, last estimate (4), pending
-roughening jitter (4), 1 / the last total weight].
+Work arrays (owned by the caller): XX (2, N, 4), AA (2, N, NA) or (2, N, 0) and GG (2, N, 8),
+two buffers of particle states, augmented unknowns and geometry (resampling copies from one
+into the other; st[4] says which holds the set), lw, ew, cs (N,), idx (N,) int64, blk
+(nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the last row holds the combined sums), wk (22,)
+scratch, st (5,) int64 = [step, resamples,
+recoveries, divergences, current buffer], fs (NFS,) = [lwc, last estimate (4), pending
+roughening jitter (4), 1 / the last total weight, the unknowns' last estimate (NA) and
+pending jitter (NA), the gyro biases' conditional variances (2) and gains (2)] (the first 10
+only where AA has no columns).
 """
 
 import math
@@ -20,13 +23,21 @@ import numba
 import numpy as np
 
 from appliance.core.jit import parallel_kernel, standalone_kernel
+from observers.kernels.consider import balance_variance
 from observers.kernels.pf import (
+    A_B1,
+    A_F1,
+    A_F2,
+    A_MP,
+    B_AX,
+    B_AXX,
     B_E2,
     B_EX,
     B_EXX,
     B_MAX,
     B_MAXX,
     B_MIN,
+    B_MOM_END,
     B_PD,
     B_PDD,
     B_PW,
@@ -34,12 +45,18 @@ from observers.kernels.pf import (
     FLAG_PREDICT_ONLY,
     FLAG_RECOVERED,
     FLAG_RESAMPLED,
+    FS_AUG,
+    FS_AUGR,
+    FS_PB,
     LOG_TINY,
     NB_COLS,
     NG,
     block_moments,
+    draw_unknowns,
     gather_block,
     prior_block,
+    rb_finish,
+    rb_prepare,
     recover_block,
     systematic_copy_block,
     tri,
@@ -78,7 +95,7 @@ def scale_blocks(blk, nb):
         mx = max(mx, blk[b, B_MAX])
     for b in range(nb):
         blk[b, B_SCALE] = math.exp(blk[b, B_MAX] - mx) if blk[b, B_MAX] > -math.inf else 0.0
-    for c in range(B_E2, B_EXX + 10):
+    for c in range(B_E2, B_MOM_END):
         acc = 0.0
         for b in range(nb):
             sc = blk[b, B_SCALE]
@@ -147,7 +164,31 @@ def write_estimate(blk, nb, total, fs, out_x, out_p, k):
             out_p[k, a, c] = v
             out_p[k, c, a] = v
             ok = ok and math.isfinite(v)
+    for a in range(4):
+        # a state every particle holds alike (an angle clamped at its end stop) has no
+        # variance, so no covariance either: rounding leaves ~1e-17 there, which would make
+        # the matrix indefinite
+        if out_p[k, a, a] == 0.0:
+            for c in range(4):
+                if c != a:
+                    out_p[k, a, c] = 0.0
+                    out_p[k, c, a] = 0.0
     return ok
+
+
+@standalone_kernel
+def write_unknowns(blk, nb, total, fs, na, out_aug, k):
+    """The unknowns' weighted means and variances (out_aug[k, 0], out_aug[k, 1]; a gyro
+    bias's adds its conditional variance), and their means as the next step's shift
+    (fs[FS_AUG:]) where finite."""
+    for a in range(na):
+        m = blk[nb, B_AX + a] / total
+        v = max(blk[nb, B_AXX + a] / total - m * m, 0.0)
+        if a >= A_B1:
+            v += fs[FS_PB + a - A_B1]
+        out_aug[k, 0, a], out_aug[k, 1, a] = fs[FS_AUG + a] + m, v
+        if math.isfinite(out_aug[k, 0, a]) and math.isfinite(v):
+            fs[FS_AUG + a] = out_aug[k, 0, a]
 
 
 # Flat on purpose: with the work arrays, the model and the outputs as three named tuples
@@ -155,33 +196,46 @@ def write_estimate(blk, nb, total, fs, out_x, out_p, k):
 # numba's dispatcher types a tuple argument in Python on every call. The parameters come in
 # groups: the model code, the work arrays, the inputs, the model's vectors, the tuning, outputs.
 @parallel_kernel
-def pf_run(model, XX, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, mask,
-           dt, p, qsd, rinv, bnd, method, seed, scheme, threshold, rough,
-           out_x, out_p, out_innov, out_nis, out_ess, out_derived, out_flags):
+def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, mask,
+           dt, p, qsd, qa, tau, rinv, bnd, method, seed, scheme, threshold, rough,
+           out_x, out_p, out_aug, out_innov, out_nis, out_ess, out_derived, out_flags):
     """Run k = z.shape[0] steps, the particle set in place (inputs and outputs as for
-    ukf_run, plus out_ess (k,)); scheme, threshold and rough as in the [pf] tuning."""
+    ukf_run, plus out_ess (k,)); scheme, threshold and rough as in the [pf] tuning. qa (NA,):
+    the unknowns' random walks and jumps (see kernels.pf.advance_unknowns); out_aug (k, 2, NA)
+    their means and variances, written only where AA has columns. tau (2,): the torque errors
+    whose consider term (kernels.consider) the reported angle variances add (0: none)."""
     n = XX.shape[1]
+    na = AA.shape[2]
     nb = block_count(n)
     for k in range(z.shape[0]):
         step = np.uint64(st[0])
         cur = st[4]
         X, G, Xn, Gn = XX[cur], GG[cur], XX[1 - cur], GG[1 - cur]
+        A, An = AA[cur], AA[1 - cur]
         flags = 0
         zk, mk, uk, dtk = z[k], mask[k], u_hold[k], dt[k]
         if not (mk[0] or mk[1] or mk[2] or mk[3]):
             flags |= FLAG_PREDICT_ONLY
+        reff = rinv
+        if na > 0:  # the gyro biases' shared conditional variance (kernels.pf's note)
+            reff = wk[18:22]
+            rb_prepare(fs, qa, dtk, mk, rinv, reff)
         for b in numba.prange(nb):
-            weigh_block(model, b, X, G, lw, fs, ew, cs, blk, uk, zk, mk, dtk, p, qsd, rinv,
-                        bnd, method, seed, step)
+            weigh_block(model, b, X, G, A, lw, fs, ew, cs, blk, uk, zk, mk, dtk, p, qsd, qa,
+                        reff, bnd, method, seed, step)
+        if na > 0:
+            rb_finish(fs)
         for a in range(4):
             fs[5 + a] = 0.0  # a pending roughening jitter is spent
+        for a in range(na):
+            fs[FS_AUGR + a] = 0.0
         combine(blk, nb, B_PW, B_PDD + 10)
-        nis = innovation_nis(blk, nb, zk, mk, rinv, wk, out_innov, k)
+        nis = innovation_nis(blk, nb, zk, mk, reff, wk, out_innov, k)
         lmax = scale_blocks(blk, nb)
         if not lmax >= LOG_TINY:
             for b in numba.prange(nb):
-                recover_block(model, b, X, G, lw, fs, ew, cs, blk, zk, mk, p, rinv, bnd, seed,
-                              step)
+                recover_block(model, b, X, G, A, lw, fs, ew, cs, blk, zk, mk, p, reff, bnd,
+                              seed, step)
             lmax = scale_blocks(blk, nb)
             flags |= FLAG_RECOVERED
             st[2] += 1
@@ -189,7 +243,7 @@ def pf_run(model, XX, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, ma
                 for b in range(nb):
                     for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
                         lw[i] = 0.0
-                    block_moments(b, X, lw, 0.0, fs, ew, cs, blk)
+                    block_moments(b, X, A, lw, 0.0, fs, ew, cs, blk)
                 lmax = scale_blocks(blk, nb)
         total = block_offsets(blk, nb)
         ess = total * total / blk[nb, B_E2]
@@ -201,6 +255,10 @@ def pf_run(model, XX, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, ma
             st[3] += 1
             for a in range(4):
                 out_x[k, a] = fs[1 + a]
+        if na > 0:
+            write_unknowns(blk, nb, total, fs, na, out_aug, k)
+        if model == CRANE and (tau[0] > 0.0 or tau[1] > 0.0):
+            report_consider(out_x, out_p, k, fs, na, uk, p, tau, bnd)
         fs[0] = lmax + math.log(total)
         fs[9] = 1.0 / total
         out_nis[k] = nis
@@ -209,11 +267,11 @@ def pf_run(model, XX, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, ma
             if scheme == SYSTEMATIC:
                 u0 = uniform(draw(seed, step, 0, STREAM_RESAMPLE)[0])
                 for b in numba.prange(nb):
-                    systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, lw, ew)
+                    systematic_copy_block(b, cs, blk, total, u0, X, G, A, Xn, Gn, An, lw, ew)
             else:
                 stratified_walk(cs, ew, blk, total, seed, step, idx, scheme == RESIDUAL)
                 for b in numba.prange(nb):
-                    gather_block(b, idx, X, G, Xn, Gn, lw, ew, blk)
+                    gather_block(b, idx, X, G, A, Xn, Gn, An, lw, ew, blk)
             st[4] = 1 - cur  # the offspring are the particle set now
             fs[0] = math.log(n)
             fs[9] = 1.0 / n
@@ -226,6 +284,8 @@ def pf_run(model, XX, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, ma
                 scale = rough * n ** -0.25
                 for a in range(4):
                     fs[5 + a] = scale * (wk[4 + a] - wk[a])
+                for a in range(na):
+                    fs[FS_AUGR + a] = scale * unknown_range(blk, nb, a)
         if model == CRANE:
             derived(out_x[k], u_now[k], p, out_derived[k])
         out_flags[k] = flags
@@ -244,10 +304,35 @@ def combine_range(blk, nb, wk):
 
 
 @standalone_kernel
-def pf_prior(model, X, G, lw, ew, blk, x0, sd0, p, bnd, seed):
-    """Draw the prior particle set (serial: once per start)."""
+def report_consider(out_x, out_p, k, fs, na, u, p, tau, bnd):
+    """The consider term of the torque errors tau at estimate k (its unknowns' means, where
+    carried) added to the angle variances it reports; the particles do not hold it."""
+    d1, d2, mp = 0.0, 0.0, 0.0
+    if na > 0:
+        d1, d2, mp = fs[FS_AUG + A_F1], fs[FS_AUG + A_F2], fs[FS_AUG + A_MP]
+    th1, th2 = out_x[k, 0], out_x[k, 2]
+    v1, v2 = balance_variance(math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2), d1,
+                              d2, mp, u, p, tau[0], tau[1], bnd)
+    out_p[k, 0, 0] += v1
+    out_p[k, 2, 2] += v2
+
+
+@standalone_kernel
+def unknown_range(blk, nb, a):
+    """max - min of unknown a over the offspring of all blocks."""
+    lo, hi = math.inf, -math.inf
+    for b in range(nb):
+        lo = min(lo, blk[b, B_MIN + 4 + a])
+        hi = max(hi, blk[b, B_MAXX + 4 + a])
+    return hi - lo
+
+
+@standalone_kernel
+def pf_prior(model, X, G, A, lw, ew, blk, fs, x0, sd0, sda, p, bnd, seed):
+    """Draw the prior particle set (serial: once per start); the unknowns from N(0, sda^2)."""
     for b in range(block_count(X.shape[0])):
         prior_block(model, b, X, G, lw, ew, blk, x0, sd0, p, bnd, seed)
+    draw_unknowns(A, sda, fs, p, seed, np.uint64(0))
 
 
 
@@ -272,11 +357,12 @@ def resample_indices(scheme, w, seed, step, idx):
     if scheme == SYSTEMATIC:
         X, Xn = np.zeros((n, 4)), np.zeros((n, 4))
         G, Gn = np.zeros((n, NG)), np.zeros((n, NG))
+        A = np.zeros((n, 0))
         for i in range(n):
             X[i, 0] = i
         u0 = uniform(draw(seed, step, 0, STREAM_RESAMPLE)[0])
         for b in range(nb):
-            systematic_copy_block(b, cs, blk, total, u0, X, G, Xn, Gn, np.zeros(n), ew)
+            systematic_copy_block(b, cs, blk, total, u0, X, G, A, Xn, Gn, A, np.zeros(n), ew)
         for j in range(n):
             idx[j] = int(Xn[j, 0])
     else:

@@ -30,6 +30,8 @@ TWO_M32 = 2.3283064365386963e-10
 
 # streams (the counter's last word)
 STREAM_PRIOR, STREAM_PROCESS, STREAM_RESAMPLE, STREAM_ROUGHEN, STREAM_RECOVER = 0, 1, 2, 3, 4
+# the particle filter's augmented unknowns (the CUDA library does not carry them)
+STREAM_AUG_PRIOR, STREAM_AUG_PROCESS, STREAM_AUG_ROUGHEN, STREAM_AUG_JUMP = 5, 6, 7, 8
 
 
 @kernel

@@ -6,6 +6,7 @@ own torque error adds to the reported variance of an angle no sensor measures.""
 import math
 
 from appliance.core.jit import kernel
+from observers.kernels.consider import balance_variance
 from observers.kernels.ukf_work import (
     A_F1,
     A_F2,
@@ -24,11 +25,6 @@ from observers.kernels.ukf_work import (
     SXF,
     N,
 )
-from observers.model.dynamics import static_residual_cs
-
-#: the angle step (rad) of the torque balance's central difference, and its cos and sin
-BALANCE_STEP = 1e-3
-COS_STEP, SIN_STEP = math.cos(BALANCE_STEP), math.sin(BALANCE_STEP)
 
 
 @kernel
@@ -117,34 +113,10 @@ def _unknown(x, aug, a):
 
 @kernel
 def consider_variance(c1, s1, c2, s2, x, u, p, aug, mcfg, b):
-    """Where no sensor measures a joint's angle, the filter knows it only from the torque
-    balance r(theta) = J(theta) F - G(theta) (crane-model.md, section 9; static_residual_cs): a
-    torque error dtau the model cannot see (a mass, a seal's friction off the nominal) moves the
-    angle that balances by dtau / |dr/dtheta|. The filter cannot learn that error, so it is a
-    consider term: the estimate's own covariance does not hold it (widened, it would let the
-    filter move the angle, not the lumped force, to explain every torque mismatch, and lose it),
-    but the covariance reported adds it. Returns (var theta1, var theta2) for the torque errors
-    mcfg[MC_TAU1], mcfg[MC_TAU2] (0 where the angle is measured) at the estimate x (c1, s1, c2,
-    s2: the cos and sin of its angles) and inputs u, each at most its range's uniform spread (b,
-    as limit_covariance). The slope is a central difference of +-BALANCE_STEP, the angles turned
-    by the angle-sum formulas."""
-    t1, t2 = mcfg[MC_TAU1], mcfg[MC_TAU2]
-    v1, v2 = 0.0, 0.0
-    if t1 == 0.0 and t2 == 0.0:
-        return v1, v2
-    d1, d2 = _unknown(x, aug, A_F1), _unknown(x, aug, A_F2)
-    mp = max(_unknown(x, aug, A_MP), 0.0)
-    ch, sh, w = COS_STEP, SIN_STEP, 2.0 * BALANCE_STEP
-    if t1 > 0.0:
-        c, s = c1 * ch - s1 * sh, s1 * ch + c1 * sh
-        rp = static_residual_cs(c, s, c2, s2, u, p, d1, d2, mp)[0]
-        c, s = c1 * ch + s1 * sh, s1 * ch - c1 * sh
-        rm = static_residual_cs(c, s, c2, s2, u, p, d1, d2, mp)[0]
-        v1 = min((t1 * w / max(abs(rp - rm), w)) ** 2, (b[1] - b[0]) ** 2 / 12.0)
-    if t2 > 0.0:
-        c, s = c2 * ch - s2 * sh, s2 * ch + c2 * sh
-        rp = static_residual_cs(c1, s1, c, s, u, p, d1, d2, mp)[1]
-        c, s = c2 * ch + s2 * sh, s2 * ch - c2 * sh
-        rm = static_residual_cs(c1, s1, c, s, u, p, d1, d2, mp)[1]
-        v2 = min((t2 * w / max(abs(rp - rm), w)) ** 2, (b[3] - b[2]) ** 2 / 12.0)
-    return v1, v2
+    """The consider term (kernels.consider.balance_variance) of the torque errors
+    mcfg[MC_TAU1], mcfg[MC_TAU2] (0 where the angle is measured) at the estimate x (c1, s1,
+    c2, s2: the cos and sin of its angles) and inputs u. The estimate's own covariance does
+    not hold it: widened, it would let the filter move the angle, not the lumped force, to
+    explain every torque mismatch, and lose it."""
+    return balance_variance(c1, s1, c2, s2, _unknown(x, aug, A_F1), _unknown(x, aug, A_F2),
+                            _unknown(x, aug, A_MP), u, p, mcfg[MC_TAU1], mcfg[MC_TAU2], b)

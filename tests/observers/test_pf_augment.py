@@ -1,0 +1,167 @@
+"""The particle filter's augmented unknowns (forces, payload, gyro biases): they change nothing
+where they have no spread, they learn a gyro's bias and a payload, they keep the filter's
+reproducibility, and the sigma reported for an unmeasured angle adds the consider term."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from appliance.core.channels import STATE_NAMES, parse_sensor_set
+from drivers.twin.conditions import payload_at
+from drivers.twin.source import TwinSettings, simulate
+from observers.estimate import estimate, prepare
+from observers.kernels import pf as K
+from observers.kernels.consider import balance_variance
+from observers.model import layout as L
+from observers.model.params import load_params
+from observers.pf import ParticleFilter
+from observers.tuning import load_pf_tuning
+
+ALL = parse_sensor_set("all")
+
+
+@pytest.fixture(scope="module")
+def twin_6s():
+    """6 s of the cycle, no sensor biases (a test adds its own)."""
+    return simulate(TwinSettings(seed=21, duration_s=6.0, bias_scale=0.0))
+
+
+def _pf(tuning=None, n=512, seed=3, backend="serial"):
+    return ParticleFilter(load_params(), tuning or load_pf_tuning(), particles=n, seed=seed,
+                          backend=backend)
+
+
+def _same(a, b):
+    return all(np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)
+               for f in ("x", "P", "innovation", "nis", "ess", "flags", "augmented"))
+
+
+def test_unknowns_without_spread_change_nothing_to_the_bit(twin_6s):
+    """Columns for every unknown, all zero with no random walk, no jump and no consider term,
+    give the 4-state filter's bits (what the CUDA library runs)."""
+    sensors, _ = twin_6s
+    u_hold, u_now, z, present, dt = (a[:2000] for a in prepare(sensors, ALL))
+    plain = _pf()
+    plain.start(z[0], present[0], u_now[0])
+    ref = plain.run(u_hold, u_now, z, present, dt)
+    assert plain.AA.shape[2] == 0
+    wide = _pf()
+    wide.AA = np.zeros((2, wide.n, K.NA))
+    wide.start(z[0], present[0], u_now[0])
+    run = wide.run(u_hold, u_now, z, present, dt)
+    assert np.any(run.flags & K.FLAG_RESAMPLED)
+    for f in ("x", "P", "innovation", "nis", "ess", "flags"):
+        assert np.array_equal(getattr(ref, f), getattr(run, f), equal_nan=True), f
+    assert not wide.AA.any()
+
+
+def test_augmented_runs_reproduce_on_any_thread_count_and_sample_by_sample(twin_6s):
+    sensors, _ = twin_6s
+    u_hold, u_now, z, present, dt = (a[:1200] for a in prepare(sensors, ALL))
+    runs = []
+    for backend in ("serial", "parallel"):
+        pf = _pf(n=700, backend=backend)
+        pf.use_sensors(ALL)
+        pf.start(z[0], present[0], u_now[0])
+        runs.append(pf.run(u_hold, u_now, z, present, dt))
+    assert _same(*runs)
+    assert np.isfinite(runs[0].augmented).all()  # all four measured: all five carried
+    live = _pf(n=700)
+    live.use_sensors(ALL)
+    live.start(z[0], present[0], u_now[0])
+    for k in range(300):
+        live.step(u_hold[k], z[k], present[k], dt[k])
+        assert np.array_equal(live.x, runs[0].x[k]) and np.array_equal(live.P, runs[0].P[k])
+    assert live.augmented()["payload_kg"][0] == runs[0].augmented[299, 0, 2]
+
+
+def test_a_gyro_bias_is_learnt_and_the_rate_freed_of_it():
+    """Known answer: 3 mrad/s added to gyro1 of a bias-free twin's 20 s cycle. The filter's
+    bias estimate finds it once the crane has moved (at rest a bias and a rate differ only
+    by the angle's slow drift); without the unknowns the rate estimate carries it."""
+    sensors, truth = simulate(TwinSettings(seed=21, duration_s=20.0, bias_scale=0.0))
+    biased = sensors.copy()
+    biased["gyro1"] += 3e-3
+    late = slice(10_000, None)  # from 10 s
+    err = {}
+    for mode in ("auto", "off"):
+        pf = _pf(load_pf_tuning().with_values(augment=mode), n=1024)
+        run = estimate(pf, biased, ALL)
+        err[mode] = np.sqrt(np.mean((run.x[late, 1] - truth["omega1"][late]) ** 2))
+        if mode == "auto":
+            b, sd = run.unknown("bias_gyro1")
+            assert abs(np.median(b[late]) - 3e-3) < 0.7e-3, np.median(b[late])
+            assert np.median(sd[late]) < 0.5e-3
+        else:
+            assert run.unknown("bias_gyro1") is None
+    assert err["auto"] < 0.5 * err["off"], err
+
+
+def test_payload_is_found_after_a_log_is_gripped():
+    """A 250 kg log gripped at 3 s, all four sensors: 3 s after the step the payload's
+    estimate is within a quarter of the log (the UKF's within 10 kg: sampled payloads are
+    coarser than a Kalman gain), its sigma covering the error."""
+    st = TwinSettings(seed=22, duration_s=9.0, payload_schedule=((3.0, 250.0),))
+    sensors, truth = simulate(st)
+    run = estimate(_pf(n=1024), sensors, ALL)
+    t = (truth["t_ns"] - truth["t_ns"][0]) * 1e-9
+    kg, sd = run.unknown("payload_kg")
+    true_kg = payload_at(0.0, st.payload_schedule, t)
+    settled = t >= 6.0
+    err = np.abs(kg - true_kg)[settled]
+    assert np.median(err) <= 60.0, np.median(err)
+    assert np.mean(err <= 3 * sd[settled]) > 0.8, np.mean(err <= 3 * sd[settled])
+    x_true = np.column_stack([truth[s] for s in STATE_NAMES])
+    assert np.sqrt(np.mean((run.x[:, 3] - x_true[:, 3]) ** 2)) < 0.01  # omega2 held
+
+
+def test_switching_sensors_keeps_shared_unknowns_and_drops_the_rest(twin_6s):
+    sensors, _ = twin_6s
+    u_hold, u_now, z, present, dt = (a[:500] for a in prepare(sensors, ALL))
+    pf = _pf(n=256)
+    pf.use_sensors(ALL)
+    pf.start(z[0], present[0], u_now[0])
+    pf.run(u_hold, u_now, z, present, dt)
+    before = pf.AA[pf.st[4]].copy()
+    pf.use_sensors(parse_sensor_set("gyro1,s2"))  # gyro2 off: its bias goes
+    now = pf.AA[pf.st[4]]
+    assert pf.names == ("force_1", "force_2", "payload_kg", "bias_gyro1")
+    np.testing.assert_array_equal(now[:, :4], before[:, :4])
+    assert not now[:, K.A_B2].any() and "bias_gyro2" not in pf.augmented()
+    assert pf.fs[K.FS_PB + 1] == 0.0
+    pf.use_sensors(ALL)  # back on: its prior again (mean 0 in every particle, the variance
+    assert not pf.AA[pf.st[4]][:, K.A_B2].any()  # shared: see kernels.pf's note)
+    sd = pf.tuning.aug_p0_sigma[2]
+    assert pf.fs[K.FS_PB + 1] == sd**2 and pf.augmented()["bias_gyro2"] == (0.0, sd)
+    np.testing.assert_array_equal(pf.AA[pf.st[4]][:, :4], before[:, :4])
+
+
+@pytest.mark.parametrize("sensor_set,joints", [("gyro1,s2", (0,)), ("gyro1,gyro2", (0, 2)),
+                                               ("all", ())])
+def test_reported_angle_variance_adds_the_consider_term(twin_6s, sensor_set, joints):
+    """Known answer: the reported variance of an unmeasured angle is the cloud's plus the
+    torque error over the balance's slope at the estimate (its unknowns' means), the other
+    entries the cloud's own; the estimate itself is that of a filter without the term."""
+    sensors, _ = twin_6s
+    mask = parse_sensor_set(sensor_set)
+    u_hold, u_now, z, present, dt = (a[:800] for a in prepare(sensors, mask))
+    tun = load_pf_tuning()
+    runs = []
+    for torque in (tun.torque_error, (0.0, 0.0)):
+        pf = _pf(dataclasses.replace(tun, torque_error=torque), n=256)
+        pf.use_sensors(mask)
+        pf.start(z[0], present[0], u_now[0])
+        runs.append((pf, pf.run(u_hold, u_now, z, present, dt)))
+    (pf, a), (_, b) = runs
+    np.testing.assert_array_equal(a.x, b.x)
+    x, aug = a.x[-1], a.augmented[-1, 0]
+    v1, v2 = balance_variance(np.cos(x[0]), np.sin(x[0]), np.cos(x[2]), np.sin(x[2]),
+                              aug[K.A_F1], aug[K.A_F2], aug[K.A_MP], u_hold[-1], pf.p,
+                              pf.tau[0], pf.tau[1], pf.bounds)
+    expect = b.P[-1].copy()
+    expect[0, 0] += v1
+    expect[2, 2] += v2
+    np.testing.assert_array_equal(a.P[-1], expect)
+    assert (v1 > 0) == (0 in joints) and (v2 > 0) == (2 in joints)
+    assert pf.tau[0] == (0.0 if mask[L.S1] else tun.torque_error[0])
