@@ -225,10 +225,7 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
                         reff, bnd, method, seed, step)
         if na > 0:
             rb_finish(fs)
-        for a in range(4):
-            fs[5 + a] = 0.0  # a pending roughening jitter is spent
-        for a in range(na):
-            fs[FS_AUGR + a] = 0.0
+        spend_jitter(fs, na)
         combine(blk, nb, B_PW, B_PDD + 10)
         nis = innovation_nis(blk, nb, zk, mk, reff, wk, out_innov, k)
         lmax = scale_blocks(blk, nb)
@@ -247,18 +244,10 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
                 lmax = scale_blocks(blk, nb)
         total = block_offsets(blk, nb)
         ess = total * total / blk[nb, B_E2]
-        if write_estimate(blk, nb, total, fs, out_x, out_p, k):
-            for a in range(4):
-                fs[1 + a] = out_x[k, a]
-        else:
+        if not publish(model, blk, nb, total, fs, na, uk, p, tau, bnd, out_x, out_p, out_aug,
+                       k):
             flags |= FLAG_DIVERGED
             st[3] += 1
-            for a in range(4):
-                out_x[k, a] = fs[1 + a]
-        if na > 0:
-            write_unknowns(blk, nb, total, fs, na, out_aug, k)
-        if model == CRANE and (tau[0] > 0.0 or tau[1] > 0.0):
-            report_consider(out_x, out_p, k, fs, na, uk, p, tau, bnd)
         fs[0] = lmax + math.log(total)
         fs[9] = 1.0 / total
         out_nis[k] = nis
@@ -280,16 +269,48 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
             flags |= FLAG_RESAMPLED
             st[1] += 1
             if rough > 0.0:  # the jitter is added in the next step's propagation
-                combine_range(blk, nb, wk)
-                scale = rough * n ** -0.25
-                for a in range(4):
-                    fs[5 + a] = scale * (wk[4 + a] - wk[a])
-                for a in range(na):
-                    fs[FS_AUGR + a] = scale * unknown_range(blk, nb, a)
+                set_roughening(blk, nb, wk, fs, na, rough * n ** -0.25)
         if model == CRANE:
             derived(out_x[k], u_now[k], p, out_derived[k])
         out_flags[k] = flags
         st[0] += 1
+
+
+@standalone_kernel
+def spend_jitter(fs, na):
+    """A pending roughening jitter is spent by the step that added it."""
+    for a in range(4):
+        fs[5 + a] = 0.0
+    for a in range(na):
+        fs[FS_AUGR + a] = 0.0
+
+
+@standalone_kernel
+def set_roughening(blk, nb, wk, fs, na, scale):
+    """The next step's jitter: scale (max - min) of each component over the offspring."""
+    combine_range(blk, nb, wk)
+    for a in range(4):
+        fs[5 + a] = scale * (wk[4 + a] - wk[a])
+    for a in range(na):
+        fs[FS_AUGR + a] = scale * unknown_range(blk, nb, a)
+
+
+@standalone_kernel
+def publish(model, blk, nb, total, fs, na, u, p, tau, bnd, out_x, out_p, out_aug, k):
+    """Estimate k from the combined sums: the crane's state and covariance (the next step's
+    shift; where not finite, the last estimate is kept and False returned), the unknowns'
+    means and variances, and the consider term of an unmeasured angle."""
+    ok = write_estimate(blk, nb, total, fs, out_x, out_p, k)
+    for a in range(4):
+        if ok:
+            fs[1 + a] = out_x[k, a]
+        else:
+            out_x[k, a] = fs[1 + a]
+    if na > 0:
+        write_unknowns(blk, nb, total, fs, na, out_aug, k)
+    if model == CRANE and (tau[0] > 0.0 or tau[1] > 0.0):
+        report_consider(out_x, out_p, k, fs, na, u, p, tau, bnd)
+    return ok
 
 
 @standalone_kernel

@@ -151,7 +151,12 @@ def test_a_run_of_batched_datagrams_replays_bit_for_bit(tmp_path):
 def test_re_estimation_on_the_cuda_backend_gives_the_numba_filter_s_bits(live_ukf, monkeypatch):
     """--backend cuda, here on the host build of the CUDA library (the same C API and shared
     step code): through the same loop, batches and per-sample calls, 256 particles (one
-    block, sums in the same order) give the very bits of the numba filter."""
+    block, sums in the same order) give the very bits of the numba filter run as the library
+    runs it: the crane's 4 states, without unknowns or the consider term."""
+    import observers.factory as factory
+
+    four = factory.load_pf_tuning().with_values(augment="off", torque_error=(0.0, 0.0))
+    monkeypatch.setattr(factory, "load_pf_tuning", lambda path=None: four)
     monkeypatch.setenv("BOOMSTATE_CUDA_LIB", str(host_library()))
     runs = {b: replay(live_ukf.recording(), ReplayOptions(observer="pf", particles=256, seed=5,
                                                           backend=b, sensors="s2,gyro1"))

@@ -1,0 +1,142 @@
+"""The particle filter's augmented unknowns (observers.augment.NAMES): the lumped cylinder
+forces, the payload and the gyro biases, in A (N, NA) per particle, in SI; the kernels of
+observers.kernels.pf call these.
+
+The forces and the payload are sampled (random walks and jumps: advance_unknowns). A gyro's
+bias is not: it enters only its gyro's reading, linearly, so given a particle's trajectory it
+is Gaussian, and each particle carries its conditional mean (Rao-Blackwellised). The
+conditional variance is the same for every particle (the reading's gain on the bias is 1
+whatever the state), so the filter keeps one per gyro (fs[FS_PB:]): each step it grows by the
+bias's random walk, a particle's likelihood takes the reading's variance plus it, the
+particle's mean moves by the Kalman gain times its residual, and it shrinks by that gain.
+Sampled biases would have to be found by particles that happen to hold the right one; the
+cloud collapses onto some value long before the angle sensor has shown which (measured: -1.6
+against a true +3 mrad/s).
+"""
+
+from appliance.core.jit import kernel, standalone_kernel
+from observers.kernels.philox import (
+    STREAM_AUG_JUMP,
+    STREAM_AUG_PRIOR,
+    STREAM_AUG_PROCESS,
+    STREAM_AUG_ROUGHEN,
+    draw,
+    normal,
+    uniform,
+)
+from observers.model import layout as L
+
+#: augmented unknowns (observers.augment.NAMES): force 1, force 2, payload, gyro biases 1, 2
+NA = 5
+A_F1, A_F2, A_MP, A_B1, A_B2 = range(NA)
+#: qa: the random walks' sqrt densities (NA), the jumps' rate (per second), the jumps'
+#: sigmas (NA; 0 where an unknown does not jump)
+QA_JUMP, QA_SD, NQA = NA, NA + 1, 2 * NA + 1
+# fs: [lwc, last estimate (4), pending roughening (4), 1 / total], then for the unknowns
+FS_AUG = 10        # NA: their last estimate
+FS_AUGR = 15       # NA: their pending roughening jitter
+FS_PB = 20         # 2: the gyro biases' conditional variance (shared: see the note above)
+FS_GAIN = 22       # 2: this step's Kalman gain of each gyro bias (0: not updated)
+NFS = 24
+#: the lightest payload a particle's gravity torques are given, as a share of the jib's mass
+#: (as the UKF's, ukf_sigma.PAYLOAD_FLOOR): a jib lighter than the nominal one shows so
+PAYLOAD_FLOOR = -0.5
+
+
+@kernel
+def loads(i, A, fs, p):
+    """(d1, d2, mp, mpi) of particle i for deriv_cs: its lumped forces, its payload in the
+    gravity torques and the last estimate's in the inertia, never below zero there (as the
+    UKF's sigma points: see dynamics.rigid_body_load); zeros without unknowns."""
+    if A.shape[1] == 0:
+        return 0.0, 0.0, 0.0, 0.0
+    mp = max(A[i, A_MP], PAYLOAD_FLOOR * p[L.M2])
+    return A[i, A_F1], A[i, A_F2], mp, max(fs[FS_AUG + A_MP], 0.0)
+
+
+@kernel
+def advance_unknowns(i, A, qa, fs, sdt, p, seed, step):
+    """The sampled unknowns of particle i over a step (the forces, the payload): random walks
+    (qa[:NA]: the sqrt of each one's spectral density, 0 for one not estimated) plus the
+    roughening jitter (fs[FS_AUGR:]); the payload kept above the gravity floor, where its
+    value no longer matters.
+
+    The payload and the forces also jump: with probability qa[QA_JUMP] dt a step, a particle's
+    payload (and, independently, its pair of forces) is drawn afresh around the last estimate
+    with the prior's sigma (qa[QA_SD:]). A log gripped or let go changes the payload in an
+    instant, and a worn seal's friction flips with the motion; a random walk takes seconds
+    to follow such a step, and by then the particles' rates have been flung to their bounds
+    by the model's wrong load. A few fresh particles a step are there when it comes."""
+    if qa[A_F1] > 0.0 or qa[A_F2] > 0.0 or qa[A_MP] > 0.0:
+        r = draw(seed, step, i, STREAM_AUG_PROCESS)
+        for a in range(A_B1):  # the sampled ones (a gyro's bias is not: see the module note)
+            if qa[a] > 0.0:
+                A[i, a] += qa[a] * sdt * normal(r[a])
+    jit = fs[FS_AUGR:FS_AUGR + NA]
+    if jit[A_F1] > 0.0 or jit[A_F2] > 0.0 or jit[A_MP] > 0.0:
+        r = draw(seed, step, i, STREAM_AUG_ROUGHEN)
+        for a in range(A_B1):
+            if jit[a] > 0.0:
+                A[i, a] += jit[a] * normal(r[a])
+    jump = qa[QA_JUMP] * sdt * sdt
+    if jump > 0.0:
+        j = draw(seed, step, i, STREAM_AUG_JUMP)
+        if qa[QA_SD + A_MP] > 0.0 and uniform(j[0]) < jump:
+            A[i, A_MP] = fs[FS_AUG + A_MP] + qa[QA_SD + A_MP] * normal(j[1])
+        if qa[QA_SD + A_F1] > 0.0 and uniform(j[2]) < jump:
+            A[i, A_F1] = fs[FS_AUG + A_F1] + qa[QA_SD + A_F1] * normal(j[3])
+            j2 = draw(seed, step, i + X_WORDS, STREAM_AUG_JUMP)
+            A[i, A_F2] = fs[FS_AUG + A_F2] + qa[QA_SD + A_F2] * normal(j2[0])
+    A[i, A_MP] = max(A[i, A_MP], PAYLOAD_FLOOR * p[L.M2])
+
+
+#: a particle's second force jump takes the first word of a second Philox call, keyed by the
+#: particle's index plus this (above any particle count the filter accepts)
+X_WORDS = 1 << 31
+
+
+@standalone_kernel
+def draw_unknowns(A, sd, fs, p, seed, step):
+    """The prior of the unknowns a sensor set has just made observable (sd[a] > 0; the others
+    are kept): each particle's force or payload from N(0, sd[a]^2) (streams of step
+    ``step``), a gyro's bias at mean 0 in every particle with the shared variance sd[a]^2."""
+    if A.shape[1] == 0:
+        return
+    for j in range(2):
+        if sd[A_B1 + j] > 0.0:
+            fs[FS_PB + j] = sd[A_B1 + j] ** 2
+    for i in range(A.shape[0]):
+        r = draw(seed, step, i, STREAM_AUG_PRIOR)
+        for a in range(A_B1):
+            if sd[a] > 0.0:
+                A[i, a] = sd[a] * normal(r[a])
+        for a in range(A_B1, NA):
+            if sd[a] > 0.0:
+                A[i, a] = 0.0
+        A[i, A_MP] = max(A[i, A_MP], PAYLOAD_FLOOR * p[L.M2])
+
+
+@standalone_kernel
+def rb_prepare(fs, qa, dt, mask, rinv, reff):
+    """Before a step's weighing: each gyro bias's conditional variance grown by its random
+    walk, reff = the inverse variances of the readings given a particle (a gyro's its own
+    plus its bias's), and the gains its particles' means move by (fs[FS_GAIN:], 0 where the
+    gyro is absent or its bias not estimated)."""
+    for c in range(4):
+        reff[c] = rinv[c]
+    for j in range(2):
+        a, c = A_B1 + j, L.GYRO1 + j
+        fs[FS_GAIN + j] = 0.0
+        if fs[FS_PB + j] > 0.0:
+            fs[FS_PB + j] += qa[a] * qa[a] * dt
+            if mask[c]:
+                r = 1.0 / rinv[c]
+                reff[c] = 1.0 / (r + fs[FS_PB + j])
+                fs[FS_GAIN + j] = fs[FS_PB + j] / (r + fs[FS_PB + j])
+
+
+@standalone_kernel
+def rb_finish(fs):
+    """After the weighing: each updated bias's conditional variance shrunk by its gain."""
+    for j in range(2):
+        fs[FS_PB + j] *= 1.0 - fs[FS_GAIN + j]
