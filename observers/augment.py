@@ -46,6 +46,25 @@ def choose(mask: np.ndarray) -> tuple[str, ...]:
     return tuple(out)
 
 
+def choose_sampled(mask: np.ndarray) -> tuple[str, ...]:
+    """What the particle filter carries for the sensor set ``mask``: :func:`choose`, less the
+    lumped cylinder forces unless both angles are measured (s1 and s2).
+
+    Without an angle sensor a joint's angle is known only through the torque balance, in
+    which the lumped forces and the angle's gravity torque trade off (the mass matrix couples
+    the joints, so both forces do): sampled, they spread the cloud along that ridge, where
+    1,024 particles cannot hold it. Measured on four of the suite's cranes with gyro1,s2
+    (the reference and seed 101 ideal, biased, worst): theta1 0.05-0.40 rad with both forces
+    sampled, 0.05-0.42 rad (omega2 up to 0.7 rad/s) with force_2 alone, 0.02-0.08 rad with
+    neither. The consider term of the torque error ([pf.model_error]) stands for the forces
+    in the reported sigma instead. With both angles measured the forces are what holds the
+    rates (s1,s2 diverged without them: omega 0.9 rad/s). A measured gyro's bias enters its
+    reading linearly and is Rao-Blackwellised, so it costs no such spread."""
+    mask = np.asarray(mask, dtype=bool)
+    both = bool(mask[L.S1] and mask[L.S2])
+    return tuple(n for n in choose(mask) if both or not n.startswith("force_"))
+
+
 def index_map(names: tuple[str, ...]) -> np.ndarray:
     """The kernel's ``aug`` (NA,): each unknown's index in the state (after the crane's 4),
     -1 where it is not estimated."""

@@ -7,8 +7,9 @@ random streams, in the CUDA C library (observers/cuda: it agrees with the CPU to
 step, not bit for bit); "auto" is cuda where the library loads and a GPU is present, else cpu.
 
 On the CPU backends every particle also carries the unknowns the sensor set can observe, as
-the UKF's state does (observers.augment; the tuning's [pf.augment]): the lumped cylinder forces,
-the payload and the measured gyros' biases. The CUDA library runs the crane's 4 states alone.
+the UKF's state does (the tuning's [pf.augment]): the payload, the measured gyros' biases and,
+where both angles are measured, the lumped cylinder forces (observers.augment.choose_sampled
+says why not otherwise). The CUDA library runs the crane's 4 states alone.
 
 ``step`` is the live per-sample call (no allocation: it copies the sample into one-row buffers
 and runs the same loop as ``run``); ``run`` processes a batch or a whole recording in one
@@ -86,7 +87,7 @@ class ParticleFilter:
         self.lw, self.ew, self.cs = np.zeros(m), np.zeros(m), np.zeros(m)
         self.idx = np.zeros(m, dtype=np.int64)
         self.blk = np.zeros((block_count(m) + 1, K.NB_COLS))
-        self.wk = np.zeros(22)
+        self.wk = np.zeros(29)
         self.st = np.zeros(5, dtype=np.int64)  # step, counters, current buffer
         # lwc, last estimate (4), pending roughening (4), 1 / total, then the unknowns' last
         # estimate (5) and pending roughening (5), the gyro biases' variances and gains (2, 2)
@@ -151,10 +152,11 @@ class ParticleFilter:
 
     def use_sensors(self, mask: np.ndarray) -> None:
         """Carry the unknowns the sensor set ``mask`` can observe (the tuning's augment mode
-        "auto", CPU backends). One both sets estimate keeps every particle's value; one new to
-        the set is drawn from its prior; one the set cannot see is dropped."""
+        "auto", CPU backends; observers.augment.choose_sampled). One both sets estimate keeps
+        every particle's value; one new to the set is drawn from its prior; one the set cannot
+        see is dropped."""
         auto = self.tuning.augment == "auto" and self.engine is None
-        names = AUG.choose(mask) if auto else ()
+        names = AUG.choose_sampled(mask) if auto else ()
         if names != self.names:
             self._augment(names)
         # the model's torque error bounds what the filter can know of an unmeasured angle

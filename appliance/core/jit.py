@@ -23,7 +23,7 @@ KERNEL_MODULES = (
     "observers/model/dynamics.py", "observers/model/geometry.py", "observers/model/layout.py",
     "observers/kernels/consider.py",
     "observers/kernels/pf.py", "observers/kernels/pf_run.py", "observers/kernels/philox.py",
-    "observers/kernels/pf_unknowns.py",
+    "observers/kernels/pf_tools.py", "observers/kernels/pf_unknowns.py",
     "observers/kernels/resample.py", "observers/kernels/ukf.py",
     "observers/kernels/ukf_consistency.py",
     "observers/kernels/ukf_sigma.py", "observers/kernels/ukf_work.py",

@@ -3,8 +3,8 @@
 // a single host thread (pf_host.cpp, which the parity tests run against the numba filter).
 //
 // The algorithm, the random streams and the flags are the CPU filter's: propagate (Euler on
-// the carried geometry, process noise from STREAM_PROCESS, the pending roughening jitter from
-// STREAM_ROUGHEN, end stops, rate bounds), weigh with the Gaussian likelihood of the present
+// the carried geometry, process noise and the pending roughening jitter in one draw from
+// STREAM_PROCESS (pf.process_sd), end stops, rate bounds), weigh with the Gaussian likelihood of the present
 // channels, innovation and NIS from the prior-weighted predicted measurements, recovery from a
 // weight collapse (STREAM_RECOVER), the weighted mean and covariance shifted by the last
 // estimate, ESS, systematic resampling with u0 from STREAM_RESAMPLE and roughening. What
@@ -109,18 +109,15 @@ HD void advance(const PfModel& m, const PfState& s, double* x, double* g, uint32
     }
     uint64_t stepno = (uint64_t)s.st[0];
     U4 r = draw(s.seed, stepno, i, STREAM_PROCESS);
-    double sdt = sqrt(dt);
-    if (m.qsd[0] > 0.0) v.a += m.qsd[0] * sdt * normal(r.w[0]);
-    if (m.qsd[1] > 0.0) v.b += m.qsd[1] * sdt * normal(r.w[1]);
-    if (m.qsd[2] > 0.0) v.c += m.qsd[2] * sdt * normal(r.w[2]);
-    if (m.qsd[3] > 0.0) v.d += m.qsd[3] * sdt * normal(r.w[3]);
-    if (s.fs[5] > 0.0 || s.fs[6] > 0.0 || s.fs[7] > 0.0 || s.fs[8] > 0.0) {
-        r = draw(s.seed, stepno, i, STREAM_ROUGHEN);
-        v.a += s.fs[5] * normal(r.w[0]);
-        v.b += s.fs[6] * normal(r.w[1]);
-        v.c += s.fs[7] * normal(r.w[2]);
-        v.d += s.fs[8] * normal(r.w[3]);
-    }
+    // the process noise and the roughening jitter are independent Gaussians: one draw of
+    // their summed variance, as pf.process_sd (the same expression, so the same bits)
+    double sd[4];
+    for (int a = 0; a < 4; ++a)
+        sd[a] = sqrt(m.qsd[a] * m.qsd[a] * dt + s.fs[5 + a] * s.fs[5 + a]);
+    if (sd[0] > 0.0) v.a += sd[0] * normal(r.w[0]);
+    if (sd[1] > 0.0) v.b += sd[1] * normal(r.w[1]);
+    if (sd[2] > 0.0) v.c += sd[2] * normal(r.w[2]);
+    if (sd[3] > 0.0) v.d += sd[3] * normal(r.w[3]);
     v = constrain(v, m.bnd);
     double c1, s1, c2, s2;
     rotate(g[G_C1], g[G_S1], v.a - old.a, v.a, &c1, &s1);

@@ -7,8 +7,8 @@
 
 namespace bs {
 
-enum { STREAM_PRIOR = 0, STREAM_PROCESS = 1, STREAM_RESAMPLE = 2, STREAM_ROUGHEN = 3,
-       STREAM_RECOVER = 4 };
+// stream 3 was the roughening jitter's own: it is drawn with the process noise now
+enum { STREAM_PRIOR = 0, STREAM_PROCESS = 1, STREAM_RESAMPLE = 2, STREAM_RECOVER = 4 };
 
 struct U4 { uint32_t w[4]; };
 

@@ -9,14 +9,16 @@ runs it), G (N, 8) their geometry at the current angles
 this step's measurement; the cosines and sines are carried from step to step by small
 rotations, see rotate), lw (N,) log weights up to a common offset lwc (the log weight of
 particle i is lw[i] - lwc), e (N,) = exp(lw - max lw) the unnormalised weights, qsd (4,) process
-noise as sqrt of a spectral density (the per-step standard deviation is qsd sqrt(dt)), rinv (4,)
+noise as sqrt of a spectral density (the per-step standard deviation is qsd sqrt(dt)), sd
+this step's noise standard deviations (process_sd), rinv (4,)
 inverse measurement variances, bnd the joint bounds (as for the UKF).
 
 One step: propagate every particle (model step + Gaussian process noise + end stops); add the
 Gaussian log-likelihood of the present channels; normalise with log-sum-exp; estimate as the
 weighted mean and covariance; resample when the effective sample size falls below a threshold
 (or always), then optionally roughen (Gordon et al.: a jitter of K (max - min) N^-1/4 per
-component, added with the next step's process noise so that the geometry is computed once).
+component, added with the next step's process noise, in the same draw, so that the geometry
+is computed once and the generator called once).
 A weight collapse (the best particle's weighted likelihood under exp's range, e^-745: every
 likelihood would underflow) is recovered from by redrawing the measured states of every
 particle around the measurement, and flagged.
@@ -60,7 +62,6 @@ from observers.kernels.philox import (
     STREAM_PRIOR,
     STREAM_PROCESS,
     STREAM_RECOVER,
-    STREAM_ROUGHEN,
     draw,
     normal,
 )
@@ -73,7 +74,7 @@ from observers.kernels.resample import (
     systematic_start,
 )
 from observers.model import layout as L
-from observers.model.dynamics import CRANE, EULER, deriv_cs, end_stops, observe, propagate
+from observers.model.dynamics import CRANE, EULER, deriv_folded, end_stops, observe, propagate
 from observers.model.geometry import lift_angle, lift_length_cs, tilt_angle, tilt_length_cs
 
 N = 4
@@ -149,36 +150,44 @@ def rotate(c, s, d, theta):
 
 
 @kernel
-def advance(model, i, X, G, A, u, dt, p, qsd, fs, bnd, method, seed, step, qa):
-    """Propagate particle i over dt: model step (with its unknowns, if any), process noise,
-    the roughening jitter left by the last resampling (fs[5:9], zero when none), end stops
-    and rate bounds (crane); then its unknowns' random walks."""
+def process_sd(qsd, qa, fs, dt, sd):
+    """This step's noise standard deviations, the same for every particle: sd[0:4] for the
+    crane's states (the process noise qsd sqrt(dt) and the pending roughening jitter fs[5:9],
+    independent Gaussians, so one draw of their summed variance), sd[4:7] for the sampled
+    unknowns (their random walks and pending jitter, fs[FS_AUGR:]). One Philox call and one
+    normal per component a particle-step instead of two: the generator is most of what a
+    particle costs beyond the model."""
+    for a in range(4):
+        sd[a] = math.sqrt(qsd[a] * qsd[a] * dt + fs[5 + a] * fs[5 + a])
+    for a in range(A_B1):
+        sd[4 + a] = math.sqrt(qa[a] * qa[a] * dt + fs[FS_AUGR + a] * fs[FS_AUGR + a])
+
+
+@kernel
+def advance(model, i, X, G, A, u, dt, p, sd, fs, bnd, method, seed, step, qa, fold):
+    """Propagate particle i over dt: model step (with its unknowns, if any; fold: the jib
+    folded with the payload's last estimate, dynamics.fold_payload), process noise
+    with the roughening jitter left by the last resampling (sd: see process_sd), end stops
+    and rate bounds (crane); then its unknowns' random walks and jumps."""
     th1, om1, th2, om2 = X[i, 0], X[i, 1], X[i, 2], X[i, 3]
     d1, d2, mp, mpi = loads(i, A, fs, p)
     if model == CRANE and method == EULER:
-        d = deriv_cs(G[i, G_C1], G[i, G_S1], G[i, G_J1], G[i, G_C2], G[i, G_S2], G[i, G_J2],
-                     om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, mp, mpi)
+        d = deriv_folded(G[i, G_C1], G[i, G_S1], G[i, G_J1], G[i, G_C2], G[i, G_S2],
+                         G[i, G_J2], om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, mp, mpi, fold)
         th1, om1, th2, om2 = th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3]
     else:
         th1, om1, th2, om2 = propagate(model, th1, om1, th2, om2, u, dt, p, method, d1, d2,
                                        mp, mpi)
     r = draw(seed, step, i, STREAM_PROCESS)
-    sdt = math.sqrt(dt)
     # one word per state component; a component without noise costs nothing
-    if qsd[0] > 0.0:
-        th1 += qsd[0] * sdt * normal(r[0])
-    if qsd[1] > 0.0:
-        om1 += qsd[1] * sdt * normal(r[1])
-    if qsd[2] > 0.0:
-        th2 += qsd[2] * sdt * normal(r[2])
-    if qsd[3] > 0.0:
-        om2 += qsd[3] * sdt * normal(r[3])
-    if fs[5] > 0.0 or fs[6] > 0.0 or fs[7] > 0.0 or fs[8] > 0.0:
-        r = draw(seed, step, i, STREAM_ROUGHEN)
-        th1 += fs[5] * normal(r[0])
-        om1 += fs[6] * normal(r[1])
-        th2 += fs[7] * normal(r[2])
-        om2 += fs[8] * normal(r[3])
+    if sd[0] > 0.0:
+        th1 += sd[0] * normal(r[0])
+    if sd[1] > 0.0:
+        om1 += sd[1] * normal(r[1])
+    if sd[2] > 0.0:
+        th2 += sd[2] * normal(r[2])
+    if sd[3] > 0.0:
+        om2 += sd[3] * normal(r[3])
     if model == CRANE:
         th1, om1, th2, om2 = constrain(th1, om1, th2, om2, bnd)
     if model == CRANE:
@@ -188,7 +197,7 @@ def advance(model, i, X, G, A, u, dt, p, qsd, fs, bnd, method, seed, step, qa):
         store_geometry(i, G, c1, s1, c2, s2, p)
     X[i, 0], X[i, 1], X[i, 2], X[i, 3] = th1, om1, th2, om2
     if A.shape[1] > 0:
-        advance_unknowns(i, A, qa, fs, sdt, p, seed, step)
+        advance_unknowns(i, A, qa, sd, fs, dt, p, seed, step)
 
 
 @kernel
@@ -216,8 +225,8 @@ def residuals(model, i, X, G, A, z, mask, p, rinv):
 
 
 @kernel
-def weigh_block(model, b, X, G, A, lw, fs, ew, cs, blk, u, z, mask, dt, p, qsd, qa, rinv, bnd,
-                method, seed, step):
+def weigh_block(model, b, X, G, A, lw, fs, ew, cs, blk, u, z, mask, dt, p, sd, qa, rinv, bnd,
+                method, seed, step, fold):
     """Block b: propagate, add the log-likelihoods, prior-weighted measurement sums; then,
     while the block is in cache, its weights relative to its own largest and their moments."""
     lo, hi = block_range(b, X.shape[0])
@@ -228,7 +237,7 @@ def weigh_block(model, b, X, G, A, lw, fs, ew, cs, blk, u, z, mask, dt, p, qsd, 
     mx = -math.inf
     for i in range(lo, hi):
         if dt > 0.0:
-            advance(model, i, X, G, A, u, dt, p, qsd, fs, bnd, method, seed, step, qa)
+            advance(model, i, X, G, A, u, dt, p, sd, fs, bnd, method, seed, step, qa, fold)
         d0, d1, d2, d3, ll = residuals(model, i, X, G, A, z, mask, p, rinv)
         if A.shape[1] > 0:  # each particle's bias given its trajectory (see the module note)
             A[i, A_B1] -= fs[FS_GAIN] * d2

@@ -9,8 +9,9 @@ of this kernel is also faster than the same loops compiled without numba's paral
 Work arrays (owned by the caller): XX (2, N, 4), AA (2, N, NA) or (2, N, 0) and GG (2, N, 8),
 two buffers of particle states, augmented unknowns and geometry (resampling copies from one
 into the other; st[4] says which holds the set), lw, ew, cs (N,), idx (N,) int64, blk
-(nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the last row holds the combined sums), wk (22,)
-scratch, st (5,) int64 = [step, resamples,
+(nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the last row holds the combined sums), wk (29,)
+scratch (wk[18:22] the readings' effective inverse variances, wk[22:29] the step's noise:
+kernels.pf.process_sd), st (5,) int64 = [step, resamples,
 recoveries, divergences, current buffer], fs (NFS,) = [lwc, last estimate (4), pending
 roughening jitter (4), 1 / the last total weight, the unknowns' last estimate (NA) and
 pending jitter (NA), the gyro biases' conditional variances (2) and gains (2)] (the first 10
@@ -49,12 +50,11 @@ from observers.kernels.pf import (
     FS_AUGR,
     FS_PB,
     LOG_TINY,
-    NB_COLS,
-    NG,
     block_moments,
     draw_unknowns,
     gather_block,
     prior_block,
+    process_sd,
     rb_finish,
     rb_prepare,
     recover_block,
@@ -65,7 +65,6 @@ from observers.kernels.pf import (
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
 from observers.kernels.resample import (
     B_SCALE,
-    B_TOTAL,
     BLOCK,
     RESIDUAL,
     SYSTEMATIC,
@@ -73,7 +72,7 @@ from observers.kernels.resample import (
     block_offsets,
     stratified_walk,
 )
-from observers.model.dynamics import CRANE, derived
+from observers.model.dynamics import CRANE, derived, fold_payload
 
 
 @standalone_kernel
@@ -200,10 +199,11 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
            dt, p, qsd, qa, tau, rinv, bnd, method, seed, scheme, threshold, rough,
            out_x, out_p, out_aug, out_innov, out_nis, out_ess, out_derived, out_flags):
     """Run k = z.shape[0] steps, the particle set in place (inputs and outputs as for
-    ukf_run, plus out_ess (k,)); scheme, threshold and rough as in the [pf] tuning. qa (NA,):
-    the unknowns' random walks and jumps (see kernels.pf.advance_unknowns); out_aug (k, 2, NA)
-    their means and variances, written only where AA has columns. tau (2,): the torque errors
-    whose consider term (kernels.consider) the reported angle variances add (0: none)."""
+    ukf_run, plus out_ess (k,)); scheme, threshold and rough as in the [pf] tuning. qa (NQA,):
+    the unknowns' random walks and jumps (see kernels.pf_unknowns.advance_unknowns); out_aug
+    (k, 2, NA) their means and variances, written only where AA has columns. tau (2,): the
+    torque errors whose consider term (kernels.consider) the reported angle variances add
+    (0: none)."""
     n = XX.shape[1]
     na = AA.shape[2]
     nb = block_count(n)
@@ -217,12 +217,13 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
         if not (mk[0] or mk[1] or mk[2] or mk[3]):
             flags |= FLAG_PREDICT_ONLY
         reff = rinv
-        if na > 0:  # the gyro biases' shared conditional variance (kernels.pf's note)
+        if na > 0:  # the gyro biases' shared conditional variance (kernels.pf_unknowns' note)
             reff = wk[18:22]
             rb_prepare(fs, qa, dtk, mk, rinv, reff)
+        sd, fold = step_terms(model, na, qsd, qa, fs, dtk, p, wk)
         for b in numba.prange(nb):
-            weigh_block(model, b, X, G, A, lw, fs, ew, cs, blk, uk, zk, mk, dtk, p, qsd, qa,
-                        reff, bnd, method, seed, step)
+            weigh_block(model, b, X, G, A, lw, fs, ew, cs, blk, uk, zk, mk, dtk, p, sd, qa,
+                        reff, bnd, method, seed, step, fold)
         if na > 0:
             rb_finish(fs)
         spend_jitter(fs, na)
@@ -274,6 +275,17 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
             derived(out_x[k], u_now[k], p, out_derived[k])
         out_flags[k] = flags
         st[0] += 1
+
+
+@standalone_kernel
+def step_terms(model, na, qsd, qa, fs, dt, p, wk):
+    """What every particle of a step shares: its noise (sd = wk[22:29], kernels.pf.process_sd)
+    and the jib folded with the payload's last estimate (dynamics.fold_payload)."""
+    sd = wk[22:29]
+    process_sd(qsd, qa, fs, dt, sd)
+    if model == CRANE and na > 0:
+        return sd, fold_payload(p, max(fs[FS_AUG + A_MP], 0.0))
+    return sd, (0.0, 0.0, 0.0, 0.0)
 
 
 @standalone_kernel
@@ -354,37 +366,3 @@ def pf_prior(model, X, G, A, lw, ew, blk, fs, x0, sd0, sda, p, bnd, seed):
     for b in range(block_count(X.shape[0])):
         prior_block(model, b, X, G, lw, ew, blk, x0, sd0, p, bnd, seed)
     draw_unknowns(A, sda, fs, p, seed, np.uint64(0))
-
-
-
-
-@standalone_kernel
-def resample_indices(scheme, w, seed, step, idx):
-    """Parents of N offspring (idx, (N,)) for weights w (N,) under ``scheme``, by the particle
-    filter's own resampling code: for systematic resampling it copies particle rows, so here
-    each row holds its own index. For tests and tools."""
-    n = w.shape[0]
-    nb = block_count(n)
-    blk = np.zeros((nb, NB_COLS))
-    cs, ew = np.empty(n), w.copy()
-    for b in range(nb):
-        acc = 0.0
-        for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
-            acc += w[i]
-            cs[i] = acc
-        blk[b, B_TOTAL] = acc
-        blk[b, B_SCALE] = 1.0
-    total = block_offsets(blk, nb)
-    if scheme == SYSTEMATIC:
-        X, Xn = np.zeros((n, 4)), np.zeros((n, 4))
-        G, Gn = np.zeros((n, NG)), np.zeros((n, NG))
-        A = np.zeros((n, 0))
-        for i in range(n):
-            X[i, 0] = i
-        u0 = uniform(draw(seed, step, 0, STREAM_RESAMPLE)[0])
-        for b in range(nb):
-            systematic_copy_block(b, cs, blk, total, u0, X, G, A, Xn, Gn, A, np.zeros(n), ew)
-        for j in range(n):
-            idx[j] = int(Xn[j, 0])
-    else:
-        stratified_walk(cs, ew, blk, total, seed, step, idx, scheme == RESIDUAL)

@@ -19,7 +19,6 @@ from observers.kernels.philox import (
     STREAM_AUG_JUMP,
     STREAM_AUG_PRIOR,
     STREAM_AUG_PROCESS,
-    STREAM_AUG_ROUGHEN,
     draw,
     normal,
     uniform,
@@ -55,44 +54,37 @@ def loads(i, A, fs, p):
 
 
 @kernel
-def advance_unknowns(i, A, qa, fs, sdt, p, seed, step):
+def advance_unknowns(i, A, qa, sd, fs, dt, p, seed, step):
     """The sampled unknowns of particle i over a step (the forces, the payload): random walks
-    (qa[:NA]: the sqrt of each one's spectral density, 0 for one not estimated) plus the
-    roughening jitter (fs[FS_AUGR:]); the payload kept above the gravity floor, where its
-    value no longer matters.
+    with the roughening jitter (sd[4:7], kernels.pf.process_sd: 0 for one not estimated); the
+    payload kept above the gravity floor, where its value no longer matters.
 
-    The payload and the forces also jump: with probability qa[QA_JUMP] dt a step, a particle's
-    payload (and, independently, its pair of forces) is drawn afresh around the last estimate
-    with the prior's sigma (qa[QA_SD:]). A log gripped or let go changes the payload in an
+    The payload and the forces also jump: with probability qa[QA_JUMP] dt a step each, a
+    particle's payload (or its pair of forces) is drawn afresh around the last estimate with
+    the prior's sigma (qa[QA_SD:]). A log gripped or let go changes the payload in an
     instant, and a worn seal's friction flips with the motion; a random walk takes seconds
     to follow such a step, and by then the particles' rates have been flung to their bounds
-    by the model's wrong load. A few fresh particles a step are there when it comes."""
-    if qa[A_F1] > 0.0 or qa[A_F2] > 0.0 or qa[A_MP] > 0.0:
-        r = draw(seed, step, i, STREAM_AUG_PROCESS)
-        for a in range(A_B1):  # the sampled ones (a gyro's bias is not: see the module note)
-            if qa[a] > 0.0:
-                A[i, a] += qa[a] * sdt * normal(r[a])
-    jit = fs[FS_AUGR:FS_AUGR + NA]
-    if jit[A_F1] > 0.0 or jit[A_F2] > 0.0 or jit[A_MP] > 0.0:
-        r = draw(seed, step, i, STREAM_AUG_ROUGHEN)
-        for a in range(A_B1):
-            if jit[a] > 0.0:
-                A[i, a] += jit[a] * normal(r[a])
-    jump = qa[QA_JUMP] * sdt * sdt
+    by the model's wrong load. A few fresh particles a step are there when it comes. The
+    walk's draw has a word to spare, which decides the jump; only a jump draws again."""
+    jump = qa[QA_JUMP] * dt
+    jmp, jf = qa[QA_SD + A_MP] > 0.0, qa[QA_SD + A_F1] > 0.0 or qa[QA_SD + A_F2] > 0.0
+    if not (sd[4 + A_F1] > 0.0 or sd[4 + A_F2] > 0.0 or sd[4 + A_MP] > 0.0
+            or (jump > 0.0 and (jmp or jf))):
+        return
+    r = draw(seed, step, i, STREAM_AUG_PROCESS)
+    for a in range(A_B1):  # the sampled ones (a gyro's bias is not: see the module note)
+        if sd[4 + a] > 0.0:
+            A[i, a] += sd[4 + a] * normal(r[a])
     if jump > 0.0:
-        j = draw(seed, step, i, STREAM_AUG_JUMP)
-        if qa[QA_SD + A_MP] > 0.0 and uniform(j[0]) < jump:
-            A[i, A_MP] = fs[FS_AUG + A_MP] + qa[QA_SD + A_MP] * normal(j[1])
-        if qa[QA_SD + A_F1] > 0.0 and uniform(j[2]) < jump:
-            A[i, A_F1] = fs[FS_AUG + A_F1] + qa[QA_SD + A_F1] * normal(j[3])
-            j2 = draw(seed, step, i + X_WORDS, STREAM_AUG_JUMP)
-            A[i, A_F2] = fs[FS_AUG + A_F2] + qa[QA_SD + A_F2] * normal(j2[0])
+        u = uniform(r[3])
+        if jmp and u < jump:
+            A[i, A_MP] = fs[FS_AUG + A_MP] + qa[QA_SD + A_MP] * normal(
+                draw(seed, step, i, STREAM_AUG_JUMP)[0])
+        elif jf and jump <= u < 2.0 * jump:
+            j = draw(seed, step, i, STREAM_AUG_JUMP)
+            A[i, A_F1] = fs[FS_AUG + A_F1] + qa[QA_SD + A_F1] * normal(j[0])
+            A[i, A_F2] = fs[FS_AUG + A_F2] + qa[QA_SD + A_F2] * normal(j[1])
     A[i, A_MP] = max(A[i, A_MP], PAYLOAD_FLOOR * p[L.M2])
-
-
-#: a particle's second force jump takes the first word of a second Philox call, keyed by the
-#: particle's index plus this (above any particle count the filter accepts)
-X_WORDS = 1 << 31
 
 
 @standalone_kernel

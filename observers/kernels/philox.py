@@ -5,8 +5,9 @@ particle of every step gets its own numbers in any order, on any number of threa
 GPU implementation of the same function draws the very same bits.
 
 Keying used by the particle filter: key = the run's seed (low word, high word); counter =
-(step low word, step high word, particle, stream), one stream per use (prior, process noise,
-resampling, roughening, recovery). Each call gives four 32-bit words.
+(step low word, step high word, particle, stream), one stream per use (prior, process noise
+with the roughening jitter, resampling, recovery; stream 3 was the roughening's own). Each
+call gives four 32-bit words.
 
 All words are held in uint64 (numba has no unsigned 32-bit product high half); every
 constant is a uint64 so that no mixed signed/unsigned expression turns into a float.
@@ -29,9 +30,9 @@ ROUNDS = 10
 TWO_M32 = 2.3283064365386963e-10
 
 # streams (the counter's last word)
-STREAM_PRIOR, STREAM_PROCESS, STREAM_RESAMPLE, STREAM_ROUGHEN, STREAM_RECOVER = 0, 1, 2, 3, 4
+STREAM_PRIOR, STREAM_PROCESS, STREAM_RESAMPLE, STREAM_RECOVER = 0, 1, 2, 4
 # the particle filter's augmented unknowns (the CUDA library does not carry them)
-STREAM_AUG_PRIOR, STREAM_AUG_PROCESS, STREAM_AUG_ROUGHEN, STREAM_AUG_JUMP = 5, 6, 7, 8
+STREAM_AUG_PRIOR, STREAM_AUG_PROCESS, STREAM_AUG_JUMP = 5, 6, 8
 
 
 @kernel

@@ -37,7 +37,7 @@ def rigid_body_cs(c1t, s1t, ct, st, omega1, omega2, p):
 
 
 @kernel
-def _fold_payload(p, mp):
+def fold_payload(p, mp):
     """The jib's mass, centre of mass (x, y) and inertia about it with a point mass mp (kg) at
     the tip point T, by the parallel-axis rule (as params.vector folds a known payload)."""
     mj, cjx, cjy, tx, ty = p[L.M2], p[L.CM2X], p[L.CM2Y], p[L.TX], p[L.TY]
@@ -64,9 +64,20 @@ def rigid_body_load(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi):
 # every caller, its two copies of the rigid body made the UKF's kernels take minutes to compile
 @standalone_kernel
 def _rigid_body_payload(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi):
-    m2, cx, cy, i2 = _fold_payload(p, mpi)
-    m11, m12, m22, c1, c2, g1, g2 = _rigid_body(c1t, s1t, ct, st, omega1, omega2, p, m2, cx,
-                                                cy, i2)
+    return rigid_body_folded(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi,
+                             fold_payload(p, mpi))
+
+
+@kernel
+def rigid_body_folded(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi, fold):
+    """:func:`rigid_body_load` with the jib already folded with mpi (fold = fold_payload(p,
+    mpi)), inlined, to the bit the same: for a caller whose evaluations all share mpi and
+    that folds it once (the particle filter: a standalone call per particle, its array
+    argument's reference count touched by both threads, cost 160 ns a particle-step)."""
+    if mp == 0.0 and mpi == 0.0:
+        return rigid_body_cs(c1t, s1t, ct, st, omega1, omega2, p)
+    m11, m12, m22, c1, c2, g1, g2 = _rigid_body(c1t, s1t, ct, st, omega1, omega2, p, fold[0],
+                                                fold[1], fold[2], fold[3])
     if mp != mpi:  # gravity is linear in the tip's mass: what mp adds to mpi pulls at T
         cphi, sphi = c1t * ct - s1t * st, s1t * ct + c1t * st
         dg = (mp - mpi) * p[L.GRAV]
@@ -137,10 +148,26 @@ def deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1=0.0, d2
     cylinders beyond the pressures' and the nominal friction (what pressure-sensor biases
     and worn seals add up to); mp, mpi: a payload (kg) at the tip, in the gravity torques and
     in the inertia (see rigid_body_load). At zero they change nothing, to the bit."""
+    return accelerate(j1, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1, d2,
+                      rigid_body_load(c1, s1, c2, s2, om1, om2, p, mp, mpi))
+
+
+@kernel
+def deriv_folded(c1, s1, j1, c2, s2, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1, d2, mp, mpi,
+                 fold):
+    """:func:`deriv_cs` with the jib folded with mpi once by the caller (see
+    rigid_body_folded), to the bit the same."""
+    return accelerate(j1, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1, d2,
+                      rigid_body_folded(c1, s1, c2, s2, om1, om2, p, mp, mpi, fold))
+
+
+@kernel
+def accelerate(j1, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1, d2, rb):
+    """The state's derivative from the rigid-body terms rb and the cylinders' forces."""
     aa, ab = p[L.AREA_A], p[L.AREA_B]
     f1 = pa1 * aa - pb1 * ab - friction_nominal(j1 * om1, p) + d1
     f2 = pa2 * aa - pb2 * ab - friction_nominal(j2 * om2, p) + d2
-    m11, m12, m22, k1, k2, g1, g2 = rigid_body_load(c1, s1, c2, s2, om1, om2, p, mp, mpi)
+    m11, m12, m22, k1, k2, g1, g2 = rb
     a1, a2 = solve_mass(m11, m12, m22, j1 * f1 - k1 - g1, j2 * f2 - k2 - g2)
     return om1, a1, om2, a2
 

@@ -213,3 +213,18 @@ def test_mismatch_is_raised_and_widens_the_sigma_where_the_model_is_wrong():
     assert np.median(flagged.sigma[:, 0]) > 3 * np.median(unflagged.sigma[:, 0])
     quiet = estimate(Ukf(load_params(), load_tuning()), sensors, parse_sensor_set("all"))
     assert np.mean(quiet.flags[1000:] & FLAG_MISMATCH > 0) < 0.05
+
+
+@pytest.mark.parametrize("sensor_set, expect", [
+    ("all", ("force_1", "force_2", "payload_kg", "bias_gyro1", "bias_gyro2")),
+    ("s1,s2", ("force_1", "force_2", "payload_kg")),
+    ("gyro1,s2", ("payload_kg", "bias_gyro1")),
+    ("s1,gyro2", ("payload_kg", "bias_gyro2")),
+    ("gyro1,gyro2", ("payload_kg", "bias_gyro1", "bias_gyro2")),
+    ("s2,gyro1,gyro2", ("payload_kg", "bias_gyro1", "bias_gyro2")),
+])
+def test_the_particle_filter_samples_the_forces_only_with_both_angles_measured(sensor_set,
+                                                                                  expect):
+    mask = parse_sensor_set(sensor_set)
+    assert A.choose_sampled(mask) == expect
+    assert set(expect) <= set(A.choose(mask))

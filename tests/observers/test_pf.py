@@ -13,7 +13,7 @@ from appliance.core.errors import ConfigError
 from appliance.recording.json_mcap import read_recording
 from observers.estimate import prepare, rmse
 from observers.kernels import pf as K
-from observers.kernels.pf_run import resample_indices
+from observers.kernels.pf_tools import resample_indices
 from observers.kernels.philox import normal, philox4x32
 from observers.kernels.resample import RESIDUAL, STRATIFIED, SYSTEMATIC
 from observers.model.dynamics import LINEAR
