@@ -110,21 +110,22 @@ class PfTuning:
     torque_error: tuple[float, float] = (0.0, 0.0)
 
     def aug_noise(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-        """The kernel's qa (kernels.pf.NQA: each unknown's random walk as the sqrt of its
+        """The kernel's qa (kernels.pf_unknowns: each unknown's random walk as the sqrt of its
         density, the jumps' rate, the jumps' sigma: the prior's, for the forces and the
         payload) and the prior sigmas, in the order of observers.augment.NAMES; zero for an
         unknown not in ``names``."""
         from observers.augment import NAMES
+        from observers.kernels.pf_unknowns import NA, NQA, QA_JUMP, QA_SD
 
-        qa, sd = np.zeros(2 * len(NAMES) + 1), np.zeros(len(NAMES))
-        qa[len(NAMES)] = self.aug_jump
+        qa, sd = np.zeros(NQA), np.zeros(NA)
+        qa[QA_JUMP] = self.aug_jump
         for i, n in enumerate(NAMES):
             if n in names:
                 kind = _aug_kind(n)
                 qa[i] = math.sqrt(self.aug_q[kind])
                 sd[i] = self.aug_p0_sigma[kind]
                 if kind < 2:  # a force or the payload
-                    qa[len(NAMES) + 1 + i] = sd[i]
+                    qa[QA_SD + i] = sd[i]
         return qa, sd
 
     @property

@@ -4,10 +4,11 @@
 //
 // The algorithm, the random streams and the flags are the CPU filter's: propagate (Euler on
 // the carried geometry, process noise and the pending roughening jitter in one draw from
-// STREAM_PROCESS (pf.process_sd), end stops, rate bounds), weigh with the Gaussian likelihood of the present
-// channels, innovation and NIS from the prior-weighted predicted measurements, recovery from a
-// weight collapse (STREAM_RECOVER), the weighted mean and covariance shifted by the last
-// estimate, ESS, systematic resampling with u0 from STREAM_RESAMPLE and roughening. What
+// STREAM_PROCESS (pf.process_sd), end stops, rate bounds), weigh with the Gaussian likelihood
+// of the present channels, innovation and NIS from the prior-weighted predicted measurements,
+// recovery from a weight collapse (STREAM_RECOVER), the weighted mean and covariance shifted
+// by the last estimate, ESS, systematic resampling with u0 from STREAM_RESAMPLE and
+// roughening. What
 // differs is the order of the sums (a tree instead of blocks of 256 in sequence), so the two
 // agree to rounding per step and statistically over a run, not bit for bit.
 //

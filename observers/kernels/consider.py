@@ -29,17 +29,28 @@ def balance_variance(c1, s1, c2, s2, d1, d2, mp, u, p, t1, t2, b):
     if t1 == 0.0 and t2 == 0.0:
         return v1, v2
     mp = max(mp, 0.0)
-    ch, sh, w = COS_STEP, SIN_STEP, 2.0 * BALANCE_STEP
+    w = 2.0 * BALANCE_STEP
     if t1 > 0.0:
-        c, s = c1 * ch - s1 * sh, s1 * ch + c1 * sh
-        rp = static_residual_cs(c, s, c2, s2, u, p, d1, d2, mp)[0]
-        c, s = c1 * ch + s1 * sh, s1 * ch - c1 * sh
-        rm = static_residual_cs(c, s, c2, s2, u, p, d1, d2, mp)[0]
-        v1 = min((t1 * w / max(abs(rp - rm), w)) ** 2, (b[1] - b[0]) ** 2 / 12.0)
+        dr = balance_change(0, c1, s1, c2, s2, d1, d2, mp, u, p)
+        v1 = min((t1 * w / max(abs(dr), w)) ** 2, (b[1] - b[0]) ** 2 / 12.0)
     if t2 > 0.0:
-        c, s = c2 * ch - s2 * sh, s2 * ch + c2 * sh
-        rp = static_residual_cs(c1, s1, c, s, u, p, d1, d2, mp)[1]
-        c, s = c2 * ch + s2 * sh, s2 * ch - c2 * sh
-        rm = static_residual_cs(c1, s1, c, s, u, p, d1, d2, mp)[1]
-        v2 = min((t2 * w / max(abs(rp - rm), w)) ** 2, (b[3] - b[2]) ** 2 / 12.0)
+        dr = balance_change(1, c1, s1, c2, s2, d1, d2, mp, u, p)
+        v2 = min((t2 * w / max(abs(dr), w)) ** 2, (b[3] - b[2]) ** 2 / 12.0)
     return v1, v2
+
+
+@kernel
+def balance_change(j, c1, s1, c2, s2, d1, d2, mp, u, p):
+    """r_j(theta_j + BALANCE_STEP) - r_j(theta_j - BALANCE_STEP): joint j's torque balance
+    across the central difference in its own angle (N m)."""
+    ch, sh = COS_STEP, SIN_STEP
+    dr = 0.0
+    for sign in (1.0, -1.0):
+        if j == 0:
+            c, s = c1 * ch - sign * s1 * sh, s1 * ch + sign * c1 * sh
+            r = static_residual_cs(c, s, c2, s2, u, p, d1, d2, mp)[0]
+        else:
+            c, s = c2 * ch - sign * s2 * sh, s2 * ch + sign * c2 * sh
+            r = static_residual_cs(c1, s1, c, s, u, p, d1, d2, mp)[1]
+        dr += sign * r
+    return dr

@@ -55,6 +55,7 @@ from observers.kernels.pf_unknowns import (  # noqa: F401 (the unknowns' layout,
     advance_unknowns,
     draw_unknowns,
     loads,
+    payload_inertia,
     rb_finish,
     rb_prepare,
 )

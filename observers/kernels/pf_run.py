@@ -53,6 +53,7 @@ from observers.kernels.pf import (
     block_moments,
     draw_unknowns,
     gather_block,
+    payload_inertia,
     prior_block,
     process_sd,
     rb_finish,
@@ -270,7 +271,7 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
             flags |= FLAG_RESAMPLED
             st[1] += 1
             if rough > 0.0:  # the jitter is added in the next step's propagation
-                set_roughening(blk, nb, wk, fs, na, rough * n ** -0.25)
+                set_roughening(blk, nb, fs, na, rough * n ** -0.25)
         if model == CRANE:
             derived(out_x[k], u_now[k], p, out_derived[k])
         out_flags[k] = flags
@@ -284,7 +285,7 @@ def step_terms(model, na, qsd, qa, fs, dt, p, wk):
     sd = wk[22:29]
     process_sd(qsd, qa, fs, dt, sd)
     if model == CRANE and na > 0:
-        return sd, fold_payload(p, max(fs[FS_AUG + A_MP], 0.0))
+        return sd, fold_payload(p, payload_inertia(fs))
     return sd, (0.0, 0.0, 0.0, 0.0)
 
 
@@ -298,13 +299,12 @@ def spend_jitter(fs, na):
 
 
 @standalone_kernel
-def set_roughening(blk, nb, wk, fs, na, scale):
+def set_roughening(blk, nb, fs, na, scale):
     """The next step's jitter: scale (max - min) of each component over the offspring."""
-    combine_range(blk, nb, wk)
     for a in range(4):
-        fs[5 + a] = scale * (wk[4 + a] - wk[a])
+        fs[5 + a] = scale * component_range(blk, nb, a)
     for a in range(na):
-        fs[FS_AUGR + a] = scale * unknown_range(blk, nb, a)
+        fs[FS_AUGR + a] = scale * component_range(blk, nb, 4 + a)
 
 
 @standalone_kernel
@@ -326,17 +326,6 @@ def publish(model, blk, nb, total, fs, na, u, p, tau, bnd, out_x, out_p, out_aug
 
 
 @standalone_kernel
-def combine_range(blk, nb, wk):
-    """wk[0:4] = component minima, wk[4:8] = maxima over all blocks."""
-    for a in range(4):
-        lo, hi = math.inf, -math.inf
-        for b in range(nb):
-            lo = min(lo, blk[b, B_MIN + a])
-            hi = max(hi, blk[b, B_MAXX + a])
-        wk[a], wk[4 + a] = lo, hi
-
-
-@standalone_kernel
 def report_consider(out_x, out_p, k, fs, na, u, p, tau, bnd):
     """The consider term of the torque errors tau at estimate k (its unknowns' means, where
     carried) added to the angle variances it reports; the particles do not hold it."""
@@ -351,12 +340,13 @@ def report_consider(out_x, out_p, k, fs, na, u, p, tau, bnd):
 
 
 @standalone_kernel
-def unknown_range(blk, nb, a):
-    """max - min of unknown a over the offspring of all blocks."""
+def component_range(blk, nb, c):
+    """max - min of component c (the crane's 4 states, then the unknowns) over the offspring
+    of all blocks."""
     lo, hi = math.inf, -math.inf
     for b in range(nb):
-        lo = min(lo, blk[b, B_MIN + 4 + a])
-        hi = max(hi, blk[b, B_MAXX + 4 + a])
+        lo = min(lo, blk[b, B_MIN + c])
+        hi = max(hi, blk[b, B_MAXX + c])
     return hi - lo
 
 

@@ -50,7 +50,14 @@ def loads(i, A, fs, p):
     if A.shape[1] == 0:
         return 0.0, 0.0, 0.0, 0.0
     mp = max(A[i, A_MP], PAYLOAD_FLOOR * p[L.M2])
-    return A[i, A_F1], A[i, A_F2], mp, max(fs[FS_AUG + A_MP], 0.0)
+    return A[i, A_F1], A[i, A_F2], mp, payload_inertia(fs)
+
+
+@kernel
+def payload_inertia(fs):
+    """The payload every particle's inertia takes: the last estimate, never below zero (the
+    step folds the jib with it once: kernels.pf_run.step_terms)."""
+    return max(fs[FS_AUG + A_MP], 0.0)
 
 
 @kernel
