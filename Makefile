@@ -30,7 +30,9 @@ cuda:
 	    echo "nvcc not found: the CUDA particle filter is not built (every CPU feature works without it)"; \
 	fi
 
+# the kernels compiled first, side by side (`boomstate warm`): minutes saved on a cold cache
 test: lint cuda
+	$(BIN)/boomstate warm
 	$(BIN)/python -m pytest -q
 
 demo: $(STAMP)

@@ -9,7 +9,9 @@ step, not bit for bit); "auto" is cuda where the library loads and a GPU is pres
 On the CPU backends every particle also carries the unknowns the sensor set can observe, as
 the UKF's state does (the tuning's [pf.augment]): the payload, the measured gyros' biases and,
 where both angles are measured, the lumped cylinder forces (observers.augment.choose_sampled
-says why not otherwise). The CUDA library runs the crane's 4 states alone.
+says why not otherwise), and run the consistency monitor (kernels.mismatch: while the model
+no longer explains the data the cloud is spread, and its covariance widened, as the UKF's).
+The CUDA library runs the crane's 4 states alone, without the monitor.
 
 ``step`` is the live per-sample call (no allocation: it copies the sample into one-row buffers
 and runs the same loop as ``run``); ``run`` processes a batch or a whole recording in one
@@ -26,6 +28,7 @@ import numpy as np
 
 from appliance.core.errors import ConfigError
 from observers import augment as AUG
+from observers.kernels import mismatch as M
 from observers.kernels import pf as K
 from observers.kernels.pf_run import pf_prior, pf_run
 from observers.kernels.resample import block_count
@@ -83,14 +86,18 @@ class ParticleFilter:
         self.names: tuple[str, ...] = ()
         self.AA = np.zeros((2, m, 0))
         self.qa, self.sda = np.zeros(K.NQA), np.zeros(K.NA)
-        self.tau = np.zeros(2)  # the consider term's torque errors (use_sensors)
+        # the consistency monitor's settings (raising at inf: off) and the consider term's
+        # torque errors (use_sensors): kernels.mismatch
+        self.mcfg = np.zeros(M.MC_SIZE)
+        self.mcfg[:4] = tuning.consistency or (1.0, math.inf, 1.0, 1.0)
         self.lw, self.ew, self.cs = np.zeros(m), np.zeros(m), np.zeros(m)
         self.idx = np.zeros(m, dtype=np.int64)
         self.blk = np.zeros((block_count(m) + 1, K.NB_COLS))
         self.wk = np.zeros(29)
         self.st = np.zeros(5, dtype=np.int64)  # step, counters, current buffer
         # lwc, last estimate (4), pending roughening (4), 1 / total, then the unknowns' last
-        # estimate (5) and pending roughening (5), the gyro biases' variances and gains (2, 2)
+        # estimate (5) and pending roughening (5), the gyro biases' variances and gains (2, 2),
+        # the consistency monitor's state (2) and widening (4): kernels.pf_unknowns' FS_*
         self.fs = np.zeros(K.NFS)
         # one-sample buffers for the live call
         self._u, self._z = np.zeros((1, 4)), np.zeros((1, 4))
@@ -147,6 +154,12 @@ class ParticleFilter:
     def ess(self) -> float:
         return float(self._ess[0])
 
+    @property
+    def mismatch(self) -> bool:
+        """Whether the consistency monitor says the model no longer explains the data (the
+        CPU backends run it)."""
+        return self.engine is None and bool(self.fs[K.FS_MON + M.MON_RAISED])
+
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         return self.x, self.P
 
@@ -161,8 +174,8 @@ class ParticleFilter:
             self._augment(names)
         # the model's torque error bounds what the filter can know of an unmeasured angle
         if self.engine is None:
-            self.tau[0] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
-            self.tau[1] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]
+            self.mcfg[M.MC_TAU1] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
+            self.mcfg[M.MC_TAU2] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]
 
     def _augment(self, names: tuple[str, ...]) -> None:
         new = [n for n in names if n not in self.names]
@@ -170,7 +183,7 @@ class ParticleFilter:
         self.qa, self.sda = self.tuning.aug_noise(names)
         if not names:
             self.AA = np.zeros((2, self.n, 0))
-            self.fs[K.FS_AUG:] = 0.0
+            self.fs[K.FS_AUG:K.FS_MON] = 0.0
             self._aug[:] = np.nan
             return
         if self.AA.shape[2] == 0:
@@ -287,7 +300,7 @@ class ParticleFilter:
         try:
             pf_run(self.model, self.XX, self.AA, self.GG, self.lw, self.ew, self.cs, self.idx,
                    self.blk, self.wk, self.st, self.fs, u_hold, u_now, z, present, dt,
-                   self.p, self.qsd, self.qa, self.tau, self.rinv, self.bounds, t.method,
+                   self.p, self.qsd, self.qa, self.mcfg, self.rinv, self.bounds, t.method,
                    np.uint64(self.seed), t.scheme, t.resample_threshold, t.roughening,
                    x, P, aug, innov, nis, ess, derived, flags)
         finally:

@@ -108,6 +108,9 @@ class PfTuning:
     aug_jump: float = 0.0
     #: the torque errors (N m) of the consider term for an unmeasured angle (as the UKF's)
     torque_error: tuple[float, float] = (0.0, 0.0)
+    #: the consistency monitor as the UKF's (window, raise, clear, widen), on the CPU backends;
+    #: None: off
+    consistency: tuple[float, float, float, float] | None = None
 
     def aug_noise(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
         """The kernel's qa (kernels.pf_unknowns: each unknown's random walk as the sqrt of its
@@ -138,6 +141,11 @@ class PfTuning:
 
     def with_values(self, **kw) -> PfTuning:
         return replace(self, **kw)
+
+    def as_the_gpu_runs(self) -> PfTuning:
+        """The filter the CUDA library runs: the crane's 4 states alone, without the consider
+        term or the consistency monitor (a CPU filter to compare a GPU one with)."""
+        return replace(self, augment="off", torque_error=(0.0, 0.0), consistency=None)
 
 
 class _Reader:
@@ -194,13 +202,18 @@ class _Reader:
 
     def augment(self) -> dict:
         """The [ukf.augment] table, the consistency monitor and the model error."""
+        return {"torque_error": self.torque_error(), **self.unknowns(),
+                "consistency": self.consistency()}
+
+    def consistency(self) -> tuple[float, float, float, float]:
+        """The [<filter>.consistency] table: the monitor's window (s), raising and clearing
+        NIS, the largest widening per step."""
         c = self.sub("consistency")
         window, raise_, clear, widen = (c.num(k) for k in MONITOR_KEYS)
         if not clear < raise_ or widen < 1.0:
             raise ConfigError(f"{self.origin}: [{c.name}] needs clear_nis < raise_nis and "
                               f"widen_per_step >= 1, got {clear}, {raise_}, {widen}")
-        return {"torque_error": self.torque_error(), **self.unknowns(),
-                "consistency": (window, raise_, clear, widen)}
+        return window, raise_, clear, widen
 
     def torque_error(self) -> tuple[float, float]:
         """The [<filter>.model_error] table: the torque errors on joints 1 and 2 (N m)."""
@@ -260,4 +273,6 @@ def load_pf_tuning(path: str | Path | None = None) -> PfTuning:
         parallel_min_particles=f.integer("parallel_min_particles", 1, MAX_PARTICLES),
         **f.unknowns(), aug_jump=f.sub("augment").nonneg("jump_per_s"),
         torque_error=f.torque_error(),
+        consistency=(f.consistency() if f.sub("consistency").choice("mode", ("on", "off"))
+                     == "on" else None),
     )

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from observers import augment as A
+from observers.kernels import mismatch as M
 from observers.kernels import ukf as K
 from observers.kernels import ukf_work as W
 from observers.model import layout as L
@@ -40,8 +41,8 @@ class Ukf:
         self.vecs = np.zeros((W.NV, W.NMAX))
         self._innov = np.full((1, 4), np.nan)
         self.innovation = self._innov[0]
-        self.mon = np.zeros(2)  # the consistency monitor's state (kernels.ukf_consistency)
-        self.mcfg = np.zeros(W.MC_SIZE)
+        self.mon = np.zeros(2)  # the consistency monitor's state (kernels.mismatch)
+        self.mcfg = np.zeros(M.MC_SIZE)
         self.mcfg[:4] = tuning.consistency
         self.repairs = 0
         self.divergences = 0
@@ -78,8 +79,8 @@ class Ukf:
         if names != self.names:  # both in the order of A.NAMES
             self._augment(names, keep=True)
         # the model's torque error bounds what the filter can know of an unmeasured angle
-        self.mcfg[W.MC_TAU1] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
-        self.mcfg[W.MC_TAU2] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]
+        self.mcfg[M.MC_TAU1] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
+        self.mcfg[M.MC_TAU2] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]
 
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803
         self.x[:] = x0

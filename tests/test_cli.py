@@ -166,3 +166,18 @@ def test_estimate_bad_input_exits_2(tmp_path, capsys, setup, argv_tail, message)
     assert main(["estimate", str(path), *argv_tail]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+
+def test_warm_reports_each_task_and_leaves_the_kernels_in_the_cache(capsys):
+    """`boomstate warm` (here on the cache `make test` warmed, so in seconds): every task
+    says it is ready, and the cache holds the filters' whole-run kernels."""
+    from appliance.core.jit import CACHE_DIR
+
+    assert main(["warm", "--jobs", "2"]) == 0
+    out = capsys.readouterr().out
+    for task in ("pf", "ukf", "rest"):
+        assert f"  {task} " in out
+    assert out.count("kernels ready in") == 3 and "kernel cache warm in" in out
+    cached = {p.name.split(".")[1].split("-")[0] for p in Path(CACHE_DIR).rglob("*.nbi")}
+    assert {"pf_run", "ukf_run"} <= cached, cached

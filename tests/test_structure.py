@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("appliance", "drivers", "observers", "tui")
 MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 80
-DECORATORS = {"kernel", "standalone_kernel", "parallel_kernel"}
+DECORATORS = {"kernel", "inline_kernel", "standalone_kernel", "parallel_kernel"}
 
 
 def sources() -> list[Path]:

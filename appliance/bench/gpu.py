@@ -156,7 +156,7 @@ def bench_gpu(recording: Path, sensors: str = "gyro1,s2", build: bool = True) ->
         built = "built" if binding.library_path().exists() else "not built"
         raise ObserverError(f"bench --gpu: no NVIDIA GPU is usable here (the library "
                             f"{binding.library_path()}: {built}; GPUs seen: 0)")
-    params, tuning = load_params(), load_pf_tuning()
+    params, tuning = load_params(), load_pf_tuning().as_the_gpu_runs()
     rec = load(recording)
     arrays = prepare(rec.sensors, parse_sensor_set(sensors))
     k = arrays[2].shape[0]

@@ -18,11 +18,12 @@ from appliance.cli import (
     replay,
     run,
     sim,
+    warm,
 )
 from appliance.core.errors import BoomstateError
 
 #: the commands, in the order ``boomstate --help`` lists them
-COMMANDS = (sim, run, recordings, estimate, evaluate, observability, bench, demo, replay)
+COMMANDS = (sim, run, recordings, estimate, evaluate, observability, bench, demo, replay, warm)
 
 
 def build_parser() -> argparse.ArgumentParser:

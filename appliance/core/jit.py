@@ -21,7 +21,7 @@ KERNEL_MODULES = (
     "appliance/recording/csv_splice.py", "appliance/recording/json_rows.py",
     "appliance/recording/mcap_scan.py", "drivers/twin/plant.py",
     "observers/model/dynamics.py", "observers/model/geometry.py", "observers/model/layout.py",
-    "observers/kernels/consider.py",
+    "observers/kernels/consider.py", "observers/kernels/mismatch.py",
     "observers/kernels/pf.py", "observers/kernels/pf_run.py", "observers/kernels/philox.py",
     "observers/kernels/pf_tools.py", "observers/kernels/pf_unknowns.py",
     "observers/kernels/resample.py", "observers/kernels/ukf.py",
@@ -47,13 +47,22 @@ CACHE_DIR = _cache_dir()
 numba.config.CACHE_DIR = CACHE_DIR
 
 #: cache=True keeps compiled kernels across processes; error_model="numpy" makes a division by
-#: zero give inf/nan (checked by callers) instead of raising inside the 1 kHz loop.
-kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False, inline="always")
+#: zero give inf/nan (checked by callers) instead of raising inside the 1 kHz loop. A call from
+#: one kernel to another is left to LLVM, which inlines what pays: inlining every call at
+#: numba's level too made a cold cache cost 6 minutes of compiling (the UKF alone 142 s, now
+#: 28 s) for no gain outside the particle filter's per-particle code (with it the augmented
+#: UKF was 16% slower, the 4-state one 15% faster)
+kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)
 
-#: the same flags, compiled on its own instead of inlined: for entry points called from Python
-#: (the file and loop kernels) and for the particle filter's code that runs once per step or
-#: less (combining block sums, collapse recovery, the prior), which would otherwise be compiled
-#: again inside every caller at no gain in speed
+#: the same flags, inlined into each caller at numba's level: the particle filter's
+#: per-particle code (kernels.pf, pf_unknowns, philox, resample), 1.5 times faster so than
+#: with calls (600 against 400 us a step at N = 1024 on one thread) at a minute of compiling
+inline_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False,
+                           inline="always")
+
+#: kernel's flags, named for what is never to be inlined: entry points called from Python (the
+#: file and loop kernels) and the particle filter's code that runs once per step or less
+#: (combining block sums, collapse recovery, the prior), beside its inline_kernel code
 standalone_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)
 
 #: the same flags with numba's parallel loops (prange): the particle filter's block-parallel run

@@ -27,6 +27,7 @@ enum { FLAG_DIVERGED = 2, FLAG_PREDICT_ONLY = 4, FLAG_RESAMPLED = 8, FLAG_RECOVE
 enum { NG = 8, G_C1 = 0, G_S1, G_L1, G_J1, G_C2, G_S2, G_L2, G_J2 };
 const double LOG_TINY = -745.0;
 const double ROTATE_MAX = 1e-2;
+const double RECOVER_RATE_SPREAD = 0.05;  // pf.RECOVER_RATE_SPREAD
 
 // what does not change from step to step
 struct PfModel {
@@ -205,7 +206,8 @@ HD void prior_range(const PfModel& m, PfState& s, const double* x0, const double
     }
 }
 
-// redraw the measured states of particle i around the measurement (pf.recover_block)
+// redraw the measured states of particle i around the measurement, spread an unmeasured
+// rate (pf.recover_block)
 HD double recover(const PfModel& m, PfState& s, double* x, double* g, uint32_t i,
                   const PfIn& in) {
     U4 r = draw(s.seed, (uint64_t)s.st[0], i, STREAM_RECOVER);
@@ -220,7 +222,9 @@ HD double recover(const PfModel& m, PfState& s, double* x, double* g, uint32_t i
         if (is_finite(t)) x[2] = t;
     }
     if (in.mask[2]) x[1] = in.z[2] + n2 / sqrt(m.rinv[2]);
+    else x[1] += RECOVER_RATE_SPREAD * m.bnd[4] * n2;
     if (in.mask[3]) x[3] = in.z[3] + n3 / sqrt(m.rinv[3]) - x[1];
+    else x[3] += RECOVER_RATE_SPREAD * m.bnd[4] * n3;
     save4(x, constrain(load4(x), m.bnd));
     store_geometry(g, cos(x[0]), sin(x[0]), cos(x[2]), sin(x[2]), m.p);
     double d[4];

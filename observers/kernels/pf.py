@@ -1,10 +1,10 @@
 """SIR particle filter kernels on the observer's crane model (or a linear test model).
 
 Symbols: N particles, X (N, 4) their states, A (N, NA) or (N, 0) their augmented unknowns
-(observers.augment.NAMES, in SI: the lumped cylinder forces, the payload, the gyro biases;
-a column the sensor set cannot observe has no spread and stays at zero, which changes
-nothing, to the bit; with (N, 0) the filter is the crane's 4 states alone, as the CUDA library
-runs it), G (N, 8) their geometry at the current angles
+(kernels.pf_unknowns; observers.augment.NAMES, in SI: the lumped cylinder forces, the
+payload, the gyro biases; a column the sensor set cannot observe has no spread and stays at
+zero, which changes nothing, to the bit; with (N, 0) the filter is the crane's 4 states
+alone, as the CUDA library runs it), G (N, 8) their geometry at the current angles
 [cos th1, sin th1, s1, J1, cos th2, sin th2, s2, J2] (shared by the next step's dynamics and
 this step's measurement; the cosines and sines are carried from step to step by small
 rotations, see rotate), lw (N,) log weights up to a common offset lwc (the log weight of
@@ -28,8 +28,6 @@ writes its partial sums into its own row of blk, and rows are combined serially 
 order. So the result is bit-identical with 1 or many threads, and the random numbers (Philox
 keyed by seed, step, particle, stream) do not depend on who draws them either.
 
-The augmented unknowns: see kernels.pf_unknowns.
-
 Rows of blk: see the B_* column indices below. Sums are shifted (the measurement for the
 predicted-measurement moments, the last estimate for the state moments) to avoid cancellation.
 """
@@ -38,7 +36,7 @@ import math
 
 import numpy as np
 
-from appliance.core.jit import kernel, standalone_kernel
+from appliance.core.jit import inline_kernel, standalone_kernel
 from observers.kernels.pf_unknowns import (  # noqa: F401 (the unknowns' layout, re-exported)
     A_B1,
     A_B2,
@@ -48,7 +46,9 @@ from observers.kernels.pf_unknowns import (  # noqa: F401 (the unknowns' layout,
     FS_AUG,
     FS_AUGR,
     FS_GAIN,
+    FS_MON,
     FS_PB,
+    FS_WIDEN,
     NA,
     NFS,
     NQA,
@@ -84,6 +84,9 @@ G_C1, G_S1, G_L1, G_J1, G_C2, G_S2, G_L2, G_J2 = range(NG)
 FLAG_DIVERGED, FLAG_PREDICT_ONLY, FLAG_RESAMPLED, FLAG_RECOVERED = 2, 4, 8, 16
 #: below this the weighted likelihood of every particle underflows a double
 LOG_TINY = -745.0
+#: a collapse's redraw spreads a rate no gyro measures by this share of the rate bound: a
+#: collapsed cloud may hold one wrong rate, which a redraw of the angles alone would keep
+RECOVER_RATE_SPREAD = 0.05
 # blk columns after the resampling ones (B_TOTAL, B_OFFSET, B_SCALE): the partial sums
 B_MAX = 3          # largest log weight of the block (its weights are relative to it)
 B_PW = 4           # sum of prior weights
@@ -100,20 +103,20 @@ B_MAXX = 53        # N + NA: component maxima
 NB_COLS = 62
 
 
-@kernel
+@inline_kernel
 def tri(i, j):
     """Packed index of (i, j), j <= i, in a lower triangle."""
     return i * (i + 1) // 2 + j
 
 
-@kernel
+@inline_kernel
 def constrain(th1, om1, th2, om2, bnd):
     """End stops on the angles, and the rates bounded by bnd[4] (dynamics.end_stops): without
     measurements the open-loop model would fling some particles to any speed."""
     return end_stops(th1, om1, th2, om2, bnd)
 
 
-@kernel
+@inline_kernel
 def set_geometry(i, X, G, p):
     """G[i] from the angles of particle i."""
     c1, s1 = math.cos(X[i, 0]), math.sin(X[i, 0])
@@ -121,7 +124,7 @@ def set_geometry(i, X, G, p):
     store_geometry(i, G, c1, s1, c2, s2, p)
 
 
-@kernel
+@inline_kernel
 def store_geometry(i, G, c1, s1, c2, s2, p):
     l1, j1 = lift_length_cs(c1, s1, p)
     l2, j2 = tilt_length_cs(c2, s2, p)
@@ -135,7 +138,7 @@ def store_geometry(i, G, c1, s1, c2, s2, p):
 ROTATE_MAX = 1e-2
 
 
-@kernel
+@inline_kernel
 def rotate(c, s, d, theta):
     """cos and sin of theta = (angle of (c, s)) + d: for a small step d, (c, s) turned by the
     Taylor series of cos d and sin d and renormalised (one Newton step keeps |(c, s)| = 1 to
@@ -150,21 +153,20 @@ def rotate(c, s, d, theta):
     return cn * g, sn * g
 
 
-@kernel
+@inline_kernel
 def process_sd(qsd, qa, fs, dt, sd):
-    """This step's noise standard deviations, the same for every particle: sd[0:4] for the
-    crane's states (the process noise qsd sqrt(dt) and the pending roughening jitter fs[5:9],
-    independent Gaussians, so one draw of their summed variance), sd[4:7] for the sampled
-    unknowns (their random walks and pending jitter, fs[FS_AUGR:]). One Philox call and one
-    normal per component a particle-step instead of two: the generator is most of what a
-    particle costs beyond the model."""
+    """This step's noise sigmas, the same for every particle: sd[0:4] for the crane's states
+    (process noise qsd sqrt(dt), the pending roughening jitter fs[5:9], the monitor's widening
+    fs[FS_WIDEN:], a variance: one draw of their summed variance), sd[4:7] for the sampled
+    unknowns (random walks, pending jitter fs[FS_AUGR:]). One normal per component a
+    particle-step: the generator is most of what a particle costs beyond the model."""
     for a in range(4):
-        sd[a] = math.sqrt(qsd[a] * qsd[a] * dt + fs[5 + a] * fs[5 + a])
+        sd[a] = math.sqrt(qsd[a] * qsd[a] * dt + fs[5 + a] * fs[5 + a] + fs[FS_WIDEN + a])
     for a in range(A_B1):
         sd[4 + a] = math.sqrt(qa[a] * qa[a] * dt + fs[FS_AUGR + a] * fs[FS_AUGR + a])
 
 
-@kernel
+@inline_kernel
 def advance(model, i, X, G, A, u, dt, p, sd, fs, bnd, method, seed, step, qa, fold):
     """Propagate particle i over dt: model step (with its unknowns, if any; fold: the jib
     folded with the payload's last estimate, dynamics.fold_payload), process noise
@@ -201,7 +203,7 @@ def advance(model, i, X, G, A, u, dt, p, sd, fs, bnd, method, seed, step, qa, fo
         advance_unknowns(i, A, qa, sd, fs, dt, p, seed, step)
 
 
-@kernel
+@inline_kernel
 def residuals(model, i, X, G, A, z, mask, p, rinv):
     """d = h(x_i) - z on the present channels (0 elsewhere) and the log-likelihood; a gyro
     reads its rate plus the particle's bias of it, where there are unknowns (rinv then holds
@@ -225,7 +227,7 @@ def residuals(model, i, X, G, A, z, mask, p, rinv):
     return d0, d1, d2, d3, ll
 
 
-@kernel
+@inline_kernel
 def weigh_block(model, b, X, G, A, lw, fs, ew, cs, blk, u, z, mask, dt, p, sd, qa, rinv, bnd,
                 method, seed, step, fold):
     """Block b: propagate, add the log-likelihoods, prior-weighted measurement sums; then,
@@ -262,8 +264,8 @@ def weigh_block(model, b, X, G, A, lw, fs, ew, cs, blk, u, z, mask, dt, p, sd, q
 @standalone_kernel
 def recover_block(model, b, X, G, A, lw, fs, ew, cs, blk, z, mask, p, rinv, bnd, seed, step):
     """After a weight collapse: redraw each particle's measured states around the measurement
-    (angles through the inverse geometry; a rate from its gyro less the particle's bias of
-    it), keep the rest, and weigh afresh (uniform prior)."""
+    (angles through the inverse geometry; a rate from its gyro less the particle's bias),
+    spread the unmeasured rates (RECOVER_RATE_SPREAD), and weigh afresh (uniform prior)."""
     lo, hi = block_range(b, X.shape[0])
     mx = -math.inf
     for i in range(lo, hi):
@@ -281,8 +283,12 @@ def recover_block(model, b, X, G, A, lw, fs, ew, cs, blk, z, mask, p, rinv, bnd,
             b1, b2 = (A[i, A_B1], A[i, A_B2]) if A.shape[1] > 0 else (0.0, 0.0)
             if mask[L.GYRO1]:
                 X[i, 1] = z[L.GYRO1] + n2 / math.sqrt(rinv[L.GYRO1]) - b1
+            else:
+                X[i, 1] += RECOVER_RATE_SPREAD * bnd[4] * n2
             if mask[L.GYRO2]:
                 X[i, 3] = z[L.GYRO2] + n3 / math.sqrt(rinv[L.GYRO2]) - X[i, 1] - b2
+            else:
+                X[i, 3] += RECOVER_RATE_SPREAD * bnd[4] * n3
             r4 = constrain(X[i, 0], X[i, 1], X[i, 2], X[i, 3], bnd)
             X[i, 0], X[i, 1], X[i, 2], X[i, 3] = r4
             set_geometry(i, X, G, p)
@@ -292,7 +298,7 @@ def recover_block(model, b, X, G, A, lw, fs, ew, cs, blk, z, mask, p, rinv, bnd,
     block_moments(b, X, A, lw, mx, fs, ew, cs, blk)
 
 
-@kernel
+@inline_kernel
 def block_moments(b, X, A, lw, mx, fs, ew, cs, blk):
     """e = exp(lw - mx) over block b (mx its largest log weight), the running sum, and the
     moments shifted by the last estimate fs[1:5] (the unknowns' by fs[FS_AUG:]); a block
@@ -321,7 +327,7 @@ def block_moments(b, X, A, lw, mx, fs, ew, cs, blk):
     blk[b, B_TOTAL] = acc
 
 
-@kernel
+@inline_kernel
 def copy_particle(i, j, X, G, A, Xn, Gn, An, lw, ew, blk, b):
     """Offspring j = particle i, into the other buffer (Xn, Gn, An), with equal weight; block
     b keeps the component ranges of what it copied (for roughening)."""
@@ -341,14 +347,14 @@ def copy_particle(i, j, X, G, A, Xn, Gn, An, lw, ew, blk, b):
     ew[j] = 1.0
 
 
-@kernel
+@inline_kernel
 def clear_ranges(b, blk):
     for c in range(N + NA):
         blk[b, B_MIN + c] = math.inf
         blk[b, B_MAXX + c] = -math.inf
 
 
-@kernel
+@inline_kernel
 def systematic_copy_block(b, cs, blk, total, u0, X, G, A, Xn, Gn, An, lw, ew):
     """Systematic resampling of block b's particles straight into the other buffer: each
     particle writes its own offspring range, so blocks never write the same rows."""
@@ -364,7 +370,7 @@ def systematic_copy_block(b, cs, blk, total, u0, X, G, A, Xn, Gn, An, lw, ew):
         j_lo = max(j_lo, j_hi)
 
 
-@kernel
+@inline_kernel
 def gather_block(b, idx, X, G, A, Xn, Gn, An, lw, ew, blk):
     """Offspring of block b (parents in idx) into the other buffer."""
     lo, hi = block_range(b, X.shape[0])

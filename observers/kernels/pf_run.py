@@ -25,6 +25,7 @@ import numpy as np
 
 from appliance.core.jit import parallel_kernel, standalone_kernel
 from observers.kernels.consider import balance_variance
+from observers.kernels.mismatch import FLAG_MISMATCH, MC_TAU1, MC_TAU2, mismatch_widening
 from observers.kernels.pf import (
     A_B1,
     A_F1,
@@ -48,7 +49,9 @@ from observers.kernels.pf import (
     FLAG_RESAMPLED,
     FS_AUG,
     FS_AUGR,
+    FS_MON,
     FS_PB,
+    FS_WIDEN,
     LOG_TINY,
     block_moments,
     draw_unknowns,
@@ -197,14 +200,14 @@ def write_unknowns(blk, nb, total, fs, na, out_aug, k):
 # groups: the model code, the work arrays, the inputs, the model's vectors, the tuning, outputs.
 @parallel_kernel
 def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, mask,
-           dt, p, qsd, qa, tau, rinv, bnd, method, seed, scheme, threshold, rough,
+           dt, p, qsd, qa, mcfg, rinv, bnd, method, seed, scheme, threshold, rough,
            out_x, out_p, out_aug, out_innov, out_nis, out_ess, out_derived, out_flags):
     """Run k = z.shape[0] steps, the particle set in place (inputs and outputs as for
     ukf_run, plus out_ess (k,)); scheme, threshold and rough as in the [pf] tuning. qa (NQA,):
     the unknowns' random walks and jumps (see kernels.pf_unknowns.advance_unknowns); out_aug
-    (k, 2, NA) their means and variances, written only where AA has columns. tau (2,): the
-    torque errors whose consider term (kernels.consider) the reported angle variances add
-    (0: none)."""
+    (k, 2, NA) their means and variances, written only where AA has columns. mcfg (MC_SIZE,):
+    the consistency monitor's settings and the torque errors whose consider term the reported
+    angle variances add (kernels.mismatch; 0: none)."""
     n = XX.shape[1]
     na = AA.shape[2]
     nb = block_count(n)
@@ -246,10 +249,10 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
                 lmax = scale_blocks(blk, nb)
         total = block_offsets(blk, nb)
         ess = total * total / blk[nb, B_E2]
-        if not publish(model, blk, nb, total, fs, na, uk, p, tau, bnd, out_x, out_p, out_aug,
-                       k):
+        if not publish(blk, nb, total, fs, na, out_x, out_p, out_aug, k):
             flags |= FLAG_DIVERGED
             st[3] += 1
+        flags |= doubt(model, out_x, out_p, k, fs, na, uk, p, mcfg, bnd, nis, mk, dtk)
         fs[0] = lmax + math.log(total)
         fs[9] = 1.0 / total
         out_nis[k] = nis
@@ -291,9 +294,11 @@ def step_terms(model, na, qsd, qa, fs, dt, p, wk):
 
 @standalone_kernel
 def spend_jitter(fs, na):
-    """A pending roughening jitter is spent by the step that added it."""
+    """A pending roughening jitter, and the monitor's widening, are spent by the step that
+    added them."""
     for a in range(4):
         fs[5 + a] = 0.0
+        fs[FS_WIDEN + a] = 0.0
     for a in range(na):
         fs[FS_AUGR + a] = 0.0
 
@@ -308,10 +313,10 @@ def set_roughening(blk, nb, fs, na, scale):
 
 
 @standalone_kernel
-def publish(model, blk, nb, total, fs, na, u, p, tau, bnd, out_x, out_p, out_aug, k):
+def publish(blk, nb, total, fs, na, out_x, out_p, out_aug, k):
     """Estimate k from the combined sums: the crane's state and covariance (the next step's
     shift; where not finite, the last estimate is kept and False returned), the unknowns'
-    means and variances, and the consider term of an unmeasured angle."""
+    means and variances."""
     ok = write_estimate(blk, nb, total, fs, out_x, out_p, k)
     for a in range(4):
         if ok:
@@ -320,21 +325,39 @@ def publish(model, blk, nb, total, fs, na, u, p, tau, bnd, out_x, out_p, out_aug
             out_x[k, a] = fs[1 + a]
     if na > 0:
         write_unknowns(blk, nb, total, fs, na, out_aug, k)
-    if model == CRANE and (tau[0] > 0.0 or tau[1] > 0.0):
-        report_consider(out_x, out_p, k, fs, na, u, p, tau, bnd)
     return ok
 
 
 @standalone_kernel
-def report_consider(out_x, out_p, k, fs, na, u, p, tau, bnd):
-    """The consider term of the torque errors tau at estimate k (its unknowns' means, where
-    carried) added to the angle variances it reports; the particles do not hold it."""
+def doubt(model, out_x, out_p, k, fs, na, u, p, mcfg, bnd, nis, mask, dt):
+    """What estimate k adds to its covariance beyond the cloud's; returns FLAG_MISMATCH while
+    the consistency monitor (kernels.mismatch, on this step's NIS) has it raised, else 0.
+    While raised the reported covariance of the crane's states is widened by the monitor's
+    factor f, and the cloud with it: the next step's noise adds (f - 1) times each state's
+    variance (fs[FS_WIDEN:], kernels.pf.process_sd). A cloud whose model has lost the data
+    keeps its spread otherwise, and resampling makes it narrower still. Then the consider
+    term of an unmeasured angle, which the particles do not hold."""
+    f = mismatch_widening(fs[FS_MON:FS_MON + 2], mcfg, nis, mask, dt)
+    if f > 1.0:
+        for a in range(4):
+            fs[FS_WIDEN + a] = (f - 1.0) * out_p[k, a, a]
+            for c in range(4):
+                out_p[k, a, c] *= f
+    if model == CRANE and (mcfg[MC_TAU1] > 0.0 or mcfg[MC_TAU2] > 0.0):
+        report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd)
+    return FLAG_MISMATCH if f > 0.0 else 0
+
+
+@standalone_kernel
+def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd):
+    """The consider term of the torque errors mcfg[MC_TAU1:] at estimate k (its unknowns'
+    means, where carried) added to the angle variances it reports."""
     d1, d2, mp = 0.0, 0.0, 0.0
     if na > 0:
         d1, d2, mp = fs[FS_AUG + A_F1], fs[FS_AUG + A_F2], fs[FS_AUG + A_MP]
     th1, th2 = out_x[k, 0], out_x[k, 2]
     v1, v2 = balance_variance(math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2), d1,
-                              d2, mp, u, p, tau[0], tau[1], bnd)
+                              d2, mp, u, p, mcfg[MC_TAU1], mcfg[MC_TAU2], bnd)
     out_p[k, 0, 0] += v1
     out_p[k, 2, 2] += v2
 

@@ -14,7 +14,7 @@ cloud collapses onto some value long before the angle sensor has shown which (me
 against a true +3 mrad/s).
 """
 
-from appliance.core.jit import kernel, standalone_kernel
+from appliance.core.jit import inline_kernel, standalone_kernel
 from observers.kernels.philox import (
     STREAM_AUG_JUMP,
     STREAM_AUG_PRIOR,
@@ -36,13 +36,16 @@ FS_AUG = 10        # NA: their last estimate
 FS_AUGR = 15       # NA: their pending roughening jitter
 FS_PB = 20         # 2: the gyro biases' conditional variance (shared: see the note above)
 FS_GAIN = 22       # 2: this step's Kalman gain of each gyro bias (0: not updated)
-NFS = 24
+# and then for the whole filter
+FS_MON = 24        # 2: the consistency monitor's state (kernels.mismatch)
+FS_WIDEN = 26      # 4: the variance the next step adds to the crane's states (mismatch raised)
+NFS = 30
 #: the lightest payload a particle's gravity torques are given, as a share of the jib's mass
 #: (as the UKF's, ukf_sigma.PAYLOAD_FLOOR): a jib lighter than the nominal one shows so
 PAYLOAD_FLOOR = -0.5
 
 
-@kernel
+@inline_kernel
 def loads(i, A, fs, p):
     """(d1, d2, mp, mpi) of particle i for deriv_cs: its lumped forces, its payload in the
     gravity torques and the last estimate's in the inertia, never below zero there (as the
@@ -53,14 +56,14 @@ def loads(i, A, fs, p):
     return A[i, A_F1], A[i, A_F2], mp, payload_inertia(fs)
 
 
-@kernel
+@inline_kernel
 def payload_inertia(fs):
     """The payload every particle's inertia takes: the last estimate, never below zero (the
     step folds the jib with it once: kernels.pf_run.step_terms)."""
     return max(fs[FS_AUG + A_MP], 0.0)
 
 
-@kernel
+@inline_kernel
 def advance_unknowns(i, A, qa, sd, fs, dt, p, seed, step):
     """The sampled unknowns of particle i over a step (the forces, the payload): random walks
     with the roughening jitter (sd[4:7], kernels.pf.process_sd: 0 for one not estimated); the

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from appliance.core.jit import kernel
+from appliance.core.jit import inline_kernel
 
 M0 = np.uint64(0xD2511F53)
 M1 = np.uint64(0xCD9E8D57)
@@ -35,7 +35,7 @@ STREAM_PRIOR, STREAM_PROCESS, STREAM_RESAMPLE, STREAM_RECOVER = 0, 1, 2, 4
 STREAM_AUG_PRIOR, STREAM_AUG_PROCESS, STREAM_AUG_JUMP = 5, 6, 8
 
 
-@kernel
+@inline_kernel
 def philox4x32(c0, c1, c2, c3, k0, k1):
     """The four output words of Philox4x32-10 for counter (c0..c3) and key (k0, k1).
 
@@ -51,14 +51,14 @@ def philox4x32(c0, c1, c2, c3, k0, k1):
     return c0, c1, c2, c3
 
 
-@kernel
+@inline_kernel
 def draw(seed, step, particle, stream):
     """Philox words keyed by (seed, step, particle, stream); seed and step are uint64."""
     return philox4x32(step & MASK32, step >> SHIFT32, np.uint64(particle), np.uint64(stream),
                       seed & MASK32, seed >> SHIFT32)
 
 
-@kernel
+@inline_kernel
 def uniform(word):
     """A 32-bit word as a double in the open interval (0, 1)."""
     return (np.float64(word) + 0.5) * TWO_M32
@@ -82,13 +82,13 @@ _D = (1.0, 2.05319162663775882187e0, 1.67638483018380384940e0, 6.897673349851000
       1.05075007164441684324e-9)
 
 
-@kernel
+@inline_kernel
 def _poly7(c, x):
     return (((((((c[7] * x + c[6]) * x + c[5]) * x + c[4]) * x + c[3]) * x + c[2]) * x
              + c[1]) * x + c[0])
 
 
-@kernel
+@inline_kernel
 def normal(word):
     """A standard normal from one 32-bit word: the inverse CDF of its uniform (AS241).
     One word per normal (four per Philox call), no rejection, the same on any device."""

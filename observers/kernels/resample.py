@@ -19,7 +19,7 @@ into its range). Stratified (one uniform per point) and residual
 
 import math
 
-from appliance.core.jit import kernel, standalone_kernel
+from appliance.core.jit import inline_kernel, standalone_kernel
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
 
 SYSTEMATIC, STRATIFIED, RESIDUAL = 0, 1, 2
@@ -28,13 +28,13 @@ BLOCK = 256
 B_TOTAL, B_OFFSET, B_SCALE = 0, 1, 2
 
 
-@kernel
+@inline_kernel
 def block_range(b, n):
     lo = b * BLOCK
     return lo, min(lo + BLOCK, n)
 
 
-@kernel
+@inline_kernel
 def block_count(n):
     return (n + BLOCK - 1) // BLOCK
 
@@ -49,7 +49,7 @@ def block_offsets(blk, nb):
     return acc
 
 
-@kernel
+@inline_kernel
 def systematic_end(i, n, off, sc, cs, scale, u0):
     """One past the last offspring of particle i (of a block with offset off, scale sc)."""
     if i == n - 1:
@@ -57,7 +57,7 @@ def systematic_end(i, n, off, sc, cs, scale, u0):
     return min(n, max(0, int(math.ceil((off + cs[i] * sc) * scale - u0))))
 
 
-@kernel
+@inline_kernel
 def systematic_start(b, blk, total, u0, n):
     """The first offspring of block b's first particle."""
     return 0 if b == 0 else min(n, max(0, int(math.ceil(blk[b, B_OFFSET] * n / total - u0))))

@@ -33,6 +33,7 @@ The angle sums round differently from cos and sin of the summed angle, by an ulp
 import math
 
 from appliance.core.jit import kernel, standalone_kernel
+from observers.kernels.mismatch import FLAG_MISMATCH, MC_TAU1, MC_TAU2  # noqa: F401
 from observers.kernels.ukf_consistency import (
     consider_variance,
     keep_spread_at_stop,
@@ -50,11 +51,8 @@ from observers.kernels.ukf_sigma import (
 from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for callers)
     AUG_UNIT,
     FLAG_DIVERGED,
-    FLAG_MISMATCH,
     FLAG_PREDICT_ONLY,
     FLAG_REPAIRED,
-    MC_TAU1,
-    MC_TAU2,
     MK,
     ML,
     MLS,

@@ -7,20 +7,12 @@ import math
 
 from appliance.core.jit import kernel
 from observers.kernels.consider import balance_variance
+from observers.kernels.mismatch import FLAG_MISMATCH, MC_TAU1, MC_TAU2, mismatch_widening
 from observers.kernels.ukf_work import (
     A_F1,
     A_F2,
     A_MP,
     AUG_UNIT,
-    FLAG_MISMATCH,
-    MC_CLEAR,
-    MC_RAISE,
-    MC_TAU1,
-    MC_TAU2,
-    MC_WEIGHT,
-    MC_WIDEN,
-    MON_NIS,
-    MON_RAISED,
     MPB,
     SXF,
     N,
@@ -76,25 +68,13 @@ def keep_spread_at_stop(P, sig, nsig, i, lo, hi, mats):
 
 @kernel
 def monitor(mon, mcfg, nis, mask, dt, P):
-    """The consistency monitor after a step of dt (s): a windowed mean of the NIS per
-    measured channel (an exponential window of mcfg[MC_WEIGHT] s; 1 where the model explains
-    the data). Above mcfg[MC_RAISE] the model no longer explains the data: the mismatch is raised
-    and the covariance widened by the excess, at most a factor mcfg[MC_WIDEN] per step, so
-    that the reported sigma grows to what the innovations show instead of staying falsely
-    small; it clears below mcfg[MC_CLEAR]. Returns FLAG_MISMATCH while raised, else 0."""
-    m = 0
-    for c in range(4):
-        if mask[c]:
-            m += 1
-    if m > 0 and math.isfinite(nis):
-        mon[MON_NIS] += min(dt / mcfg[MC_WEIGHT], 1.0) * (nis / m - mon[MON_NIS])
-        if mon[MON_NIS] > mcfg[MC_RAISE]:
-            mon[MON_RAISED] = 1.0
-        elif mon[MON_NIS] < mcfg[MC_CLEAR]:
-            mon[MON_RAISED] = 0.0
-    if mon[MON_RAISED] == 0.0:
+    """The consistency monitor (kernels.mismatch) after a step of dt (s): while the model no
+    longer explains the data the covariance is widened by the window's excess, at most a
+    factor mcfg[MC_WIDEN] per step, so that the reported sigma grows to what the innovations
+    show instead of staying falsely small. Returns FLAG_MISMATCH while raised, else 0."""
+    f = mismatch_widening(mon, mcfg, nis, mask, dt)
+    if f == 0.0:
         return 0
-    f = min(mon[MON_NIS] / mcfg[MC_RAISE], mcfg[MC_WIDEN])
     if f > 1.0:  # P <- D P D, D = sqrt(f) on the crane's states (1 on the augmented ones,
         # which the data may not pin: widened they would grow without end); stays SPD
         r = math.sqrt(f)

@@ -26,14 +26,7 @@ NA = 5
 AUG_UNIT = (1e3, 1e3, 1e2, 1e-3, 1e-3)
 NMAX = N + NA
 NSIG = 2 * NMAX + 1
-FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY, FLAG_MISMATCH = 1, 2, 4, 32
-#: the consistency monitor's state (mon) and settings (mcfg): the windowed NIS per channel,
-#: whether the mismatch is raised; the window (s), the level that raises it,
-#: the level that clears it, the largest covariance widening per step, and the torque error
-#: (N m) the model may make on each joint whose angle is not measured (0 where it is)
-MON_NIS, MON_RAISED = 0, 1
-MC_WEIGHT, MC_RAISE, MC_CLEAR, MC_WIDEN, MC_TAU1, MC_TAU2 = 0, 1, 2, 3, 4, 5
-MC_SIZE = 6
+FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY = 1, 2, 4
 #: work arrays: sig (3, NSIG, NMAX) = X, XF, Z; mats (6, NMAX, NMAX); vecs (NV, NMAX)
 SX, SXF, SZ = 0, 1, 2
 ML, MS, MLS, MPXZ, MK, MPB = 0, 1, 2, 3, 4, 5

@@ -71,7 +71,7 @@ def _rigid_body_payload(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi):
 @kernel
 def rigid_body_folded(c1t, s1t, ct, st, omega1, omega2, p, mp, mpi, fold):
     """:func:`rigid_body_load` with the jib already folded with mpi (fold = fold_payload(p,
-    mpi)), inlined, to the bit the same: for a caller whose evaluations all share mpi and
+    mpi)), to the bit the same: for a caller whose evaluations all share mpi and
     that folds it once a step (the particle filter: a standalone call per particle cost 57 ns
     a particle-step more, 419 against 361 us a step with gyro1,s2 on one thread)."""
     if mp == 0.0 and mpi == 0.0:

@@ -160,7 +160,10 @@ def test_augmented_ukf_equals_filterpy(method):
 
 
 def test_flag_bits_agree():
-    assert K.FLAG_MISMATCH == W.FLAG_MISMATCH == FLAG_MISMATCH
+    """Both filters' kernels raise the mismatch with the bit the protocol names."""
+    from observers.kernels import pf_run
+
+    assert K.FLAG_MISMATCH == pf_run.FLAG_MISMATCH == FLAG_MISMATCH
 
 
 @pytest.fixture(scope="module")

@@ -36,7 +36,7 @@ def run(pf, arrays):
 
 @pytest.mark.parametrize("path", ["block", "graph"])
 def test_gpu_follows_the_cpu_filter(params, arrays, path):
-    tuning = load_pf_tuning()
+    tuning = load_pf_tuning().as_the_gpu_runs()
     cpu = run(ParticleFilter(params, tuning, particles=1024, backend="serial"), arrays)
     gpu_pf = ParticleFilter(params, tuning, particles=1024, backend="cuda")
     gpu_pf.engine.set_path(path)
@@ -46,7 +46,7 @@ def test_gpu_follows_the_cpu_filter(params, arrays, path):
 
 
 def test_live_calls_continue_a_run(params, arrays):
-    tuning = load_pf_tuning()
+    tuning = load_pf_tuning().as_the_gpu_runs()
     a = ParticleFilter(params, tuning, particles=1024, backend="cuda")
     b = ParticleFilter(params, tuning, particles=1024, backend="cuda")
     u_hold, u_now, z, present, dt = (x[:200] for x in arrays)
@@ -59,7 +59,7 @@ def test_live_calls_continue_a_run(params, arrays):
 
 def test_resampling_keeps_every_particle(params, arrays):
     """After resampling, the set is N particles drawn from the old set (no row left unset)."""
-    tuning = load_pf_tuning().with_values(resample_threshold=1.0, roughening=0.0)
+    tuning = load_pf_tuning().as_the_gpu_runs().with_values(resample_threshold=1.0, roughening=0.0)
     pf = ParticleFilter(params, tuning, particles=4096, backend="cuda")
     run(pf, tuple(x[:50] for x in arrays))
     X = pf.X

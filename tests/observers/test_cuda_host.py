@@ -177,7 +177,7 @@ def test_whole_filter_equals_the_numba_filter(host_backend, params, reference_ar
     """The same algorithm and streams: with one block of 256 (the numba filter's sums in the
     same order) the very same bits; with 1024 (four blocks summed in another order) the same
     to rounding, with the sensor set changing at every step."""
-    tuning = load_pf_tuning()
+    tuning = load_pf_tuning().as_the_gpu_runs()
     s = reference_arrays
     u_hold, u_now, z, present, dt = prepare(s, np.ones(4, bool))
     present = present & masks_changing_every_step(len(s))
@@ -200,7 +200,7 @@ def test_whole_filter_equals_the_numba_filter(host_backend, params, reference_ar
 
 def test_live_steps_equal_one_run(host_backend, params, reference_arrays):
     """The per-sample call continues the same filter as a whole-run call."""
-    tuning = load_pf_tuning()
+    tuning = load_pf_tuning().as_the_gpu_runs()
     s = reference_arrays[:400]
     u_hold, u_now, z, present, dt = prepare(s, parse_sensor_set("gyro1,s2"))
     whole = ParticleFilter(params, tuning, particles=256, backend="cuda")
@@ -217,7 +217,7 @@ def test_live_steps_equal_one_run(host_backend, params, reference_arrays):
 def test_a_fleet_is_independent_filters(host_lib, params, reference_arrays):
     """Three filters in one handle (their own seeds and sensor sets) give what three
     handles of one filter give."""
-    tuning = load_pf_tuning()
+    tuning = load_pf_tuning().as_the_gpu_runs()
     s = reference_arrays[:300]
     probe = ParticleFilter(params, tuning, particles=64, backend="serial")
     seeds, sets = [0, 7, 2**63 + 5], ["gyro1,s2", "all", "s1"]
@@ -246,7 +246,7 @@ def test_a_fleet_is_independent_filters(host_lib, params, reference_arrays):
 
 
 def test_bad_arguments_are_named(host_lib, params):
-    tuning = load_pf_tuning()
+    tuning = load_pf_tuning().as_the_gpu_runs()
     probe = ParticleFilter(params, tuning, particles=64, backend="serial")
     args = (probe.p, probe.qsd, probe.rinv, probe.bounds, tuning.method, 0.5, 0.1, [0])
     with pytest.raises(ObserverError, match="particle count 8"):
@@ -258,7 +258,7 @@ def test_bad_arguments_are_named(host_lib, params):
 
 
 def test_backends_are_picked_and_refused_clearly(params, monkeypatch):
-    tuning = load_pf_tuning()
+    tuning = load_pf_tuning().as_the_gpu_runs()
     monkeypatch.setattr(binding, "gpu_available", lambda: False)
     assert ParticleFilter(params, tuning, particles=64, backend="auto").backend == "serial"
     assert ParticleFilter(params, tuning, particles=4096, backend="cpu").backend in (
@@ -278,7 +278,7 @@ def team_case(host_lib, params, reference_arrays, particles: int, steps: int):
     """The numba filter and the host build's (teams set with bsh_set_team) on the first steps
     of the reference, all channels with the set changing every step: (cpu, cuda, arrays)."""
     host_lib.bsh_set_team.argtypes = [ctypes.c_void_p, ctypes.c_int]
-    tuning = load_pf_tuning()
+    tuning = load_pf_tuning().as_the_gpu_runs()
     s = reference_arrays[:steps]
     u_hold, u_now, z, present, dt = prepare(s, np.ones(4, bool))
     present = present & masks_changing_every_step(len(s))
@@ -331,7 +331,7 @@ def test_weight_collapse_is_recovered_the_same_way(host_backend, host_lib, param
     """A measurement far off every particle (a cylinder sensor jumping by 5 cm) collapses the
     weights: the redraw around the measurement, and what follows, as in the numba filter."""
     host_lib.bsh_set_team.argtypes = [ctypes.c_void_p, ctypes.c_int]
-    tuning = load_pf_tuning()
+    tuning = load_pf_tuning().as_the_gpu_runs()
     s = reference_arrays[:600].copy()
     s["s2"][300:305] += 0.05
     u_hold, u_now, z, present, dt = prepare(s, parse_sensor_set("gyro1,s2"))

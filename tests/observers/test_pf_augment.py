@@ -13,9 +13,12 @@ from drivers.twin.source import TwinSettings, simulate
 from observers.estimate import estimate, prepare
 from observers.kernels import pf as K
 from observers.kernels.consider import balance_variance
+from observers.kernels.mismatch import MC_TAU1, MC_TAU2
+from observers.kernels.pf_run import doubt, spend_jitter
 from observers.model import layout as L
 from observers.model.params import load_params
 from observers.pf import ParticleFilter
+from observers.protocol import FLAG_MISMATCH
 from observers.tuning import load_pf_tuning
 
 ALL = parse_sensor_set("all")
@@ -174,10 +177,67 @@ def test_reported_angle_variance_adds_the_consider_term(twin_6s, sensor_set, joi
     x, aug = a.x[-1], np.nan_to_num(a.augmented[-1, 0])  # an unknown not carried is zero
     v1, v2 = balance_variance(np.cos(x[0]), np.sin(x[0]), np.cos(x[2]), np.sin(x[2]),
                               aug[K.A_F1], aug[K.A_F2], aug[K.A_MP], u_hold[-1], pf.p,
-                              pf.tau[0], pf.tau[1], pf.bounds)
+                              pf.mcfg[MC_TAU1], pf.mcfg[MC_TAU2], pf.bounds)
     expect = b.P[-1].copy()
     expect[0, 0] += v1
     expect[2, 2] += v2
     np.testing.assert_array_equal(a.P[-1], expect)
     assert (v1 > 0) == (0 in joints) and (v2 > 0) == (2 in joints)
-    assert pf.tau[0] == (0.0 if mask[L.S1] else tun.torque_error[0])
+    assert pf.mcfg[MC_TAU1] == (0.0 if mask[L.S1] else tun.torque_error[0])
+
+
+
+def test_mismatch_is_raised_where_the_model_cannot_explain_the_data():
+    """As the UKF's monitor (test_augment): a 400 kg log the crane's 4 states cannot explain
+    raises the flag, and stays raised; without the monitor nothing is flagged."""
+    sensors, _ = simulate(TwinSettings(seed=13, duration_s=8.0, payload_kg=400.0))
+    mask = parse_sensor_set("gyro1,s2")
+    plain = load_pf_tuning().as_the_gpu_runs()
+    flagged_pf = _pf(plain.with_values(consistency=load_pf_tuning().consistency), n=1024)
+    flagged = estimate(flagged_pf, sensors, mask)
+    blind_pf = _pf(plain, n=1024)
+    blind = estimate(blind_pf, sensors, mask)
+    assert np.mean(flagged.flags[3000:] & FLAG_MISMATCH > 0) > 0.9 and flagged_pf.mismatch
+    assert not (blind.flags & FLAG_MISMATCH).any() and not blind_pf.mismatch
+
+
+def test_a_raised_mismatch_widens_the_report_and_the_next_steps_noise():
+    """While raised, estimate k's covariance is scaled by the monitor's factor f, and the
+    next step's noise variance of each state grows by (f - 1) times its variance (the
+    cloud is spread, not only the report); then the widening is spent."""
+    fs = np.zeros(K.NFS)
+    fs[K.FS_MON:K.FS_MON + 2] = 6.0, 1.0  # the window at twice the raising level
+    mcfg = np.array([0.5, 3.0, 1.5, 1.01, 0.0, 0.0])
+    cov = np.array([[4.0, 1.0, 0, 0], [1.0, 9.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 2.0]]) * 1e-6
+    out_x, out_p = np.zeros((1, 4)), cov[None].copy()
+    mask = np.ones(4, np.bool_)
+    flag = doubt(0, out_x, out_p, 0, fs, 0, np.zeros(4), load_params().vector(), mcfg,
+                 np.zeros(5), 24.0, mask, 1e-3)
+    assert flag == FLAG_MISMATCH
+    f = 1.01  # the window's excess (2) capped at widen_per_step
+    np.testing.assert_allclose(out_p[0], f * cov, rtol=1e-15)
+    np.testing.assert_allclose(fs[K.FS_WIDEN:K.FS_WIDEN + 4], (f - 1) * np.diag(cov),
+                               rtol=1e-12)
+    qsd, sd = np.array([1e-3, 2e-2, 1e-3, 1e-1]), np.zeros(7)
+    K.process_sd(qsd, np.zeros(K.NQA), fs, 1e-3, sd)
+    np.testing.assert_allclose(sd[:4] ** 2, qsd ** 2 * 1e-3 + (f - 1) * np.diag(cov),
+                               rtol=1e-12)
+    spend_jitter(fs, 0)
+    assert not fs[K.FS_WIDEN:K.FS_WIDEN + 4].any()
+
+def test_a_collapsed_cloud_at_one_wrong_rate_is_spread_again():
+    """Every particle at the rate bound, a rate no gyro measures: each collapse redraws the
+    angles around s1 and s2 and spreads the rates (pf.RECOVER_RATE_SPREAD), so the cloud
+    finds the rates again instead of collapsing at every step."""
+    sensors, truth = simulate(TwinSettings(seed=21, duration_s=3.0, bias_scale=0.0))
+    mask = parse_sensor_set("s1,s2")
+    u_hold, u_now, z, present, dt = prepare(sensors, mask)
+    pf = _pf(load_pf_tuning().as_the_gpu_runs(), n=1024)
+    pf.start(z[0], present[0], u_now[0])
+    pf.run(*(a[:500] for a in (u_hold, u_now, z, present, dt)))
+    pf.X[:, 1], pf.X[:, 3] = pf.bounds[4], -pf.bounds[4]
+    run = pf.run(*(a[500:] for a in (u_hold, u_now, z, present, dt)))
+    assert np.any(run.flags & K.FLAG_RECOVERED)
+    err = run.x[1000:] - np.column_stack([truth[k] for k in STATE_NAMES])[1500:]
+    assert np.sqrt(np.mean(err[:, 1] ** 2)) < 0.02 and np.sqrt(np.mean(err[:, 3] ** 2)) < 0.05
+    assert np.count_nonzero(run.flags[1000:] & K.FLAG_RECOVERED) < 10

@@ -1,0 +1,42 @@
+"""The consistency monitor both filters run: a windowed NIS test that says when the model no
+longer explains the data, and by how much each filter widens what it believes then.
+
+mon (2,) is its state: the windowed NIS per measured channel and whether the mismatch is
+raised. mcfg (MC_SIZE,) its settings: the window (s), the level that raises the mismatch, the
+level that clears it, the largest covariance widening per step; then the torque error (N m)
+the model may make on each joint whose angle is not measured (0 where it is: the consider
+term, kernels.consider), which the filters keep in the same array.
+"""
+
+import math
+
+from appliance.core.jit import kernel
+
+#: the flag both filters raise with it (observers.protocol.FLAG_MISMATCH)
+FLAG_MISMATCH = 32
+MON_NIS, MON_RAISED = 0, 1
+MC_WEIGHT, MC_RAISE, MC_CLEAR, MC_WIDEN, MC_TAU1, MC_TAU2 = 0, 1, 2, 3, 4, 5
+MC_SIZE = 6
+
+
+@kernel
+def mismatch_widening(mon, mcfg, nis, mask, dt):
+    """Update the monitor with a step of dt (s) and its NIS over the channels in mask: an
+    exponential window of mcfg[MC_WEIGHT] s of the NIS per channel (about 1 where the model
+    explains the data). Above mcfg[MC_RAISE] the mismatch is raised, below mcfg[MC_CLEAR] it
+    clears. Returns 0.0 while it is not raised, else the factor to widen the covariance by this
+    step: the window's excess over the raising level, at most mcfg[MC_WIDEN] (below 1 as the
+    window falls towards the clearing level: no widening then, the mismatch still raised)."""
+    m = 0
+    for c in range(4):
+        if mask[c]:
+            m += 1
+    if m > 0 and math.isfinite(nis):
+        mon[MON_NIS] += min(dt / mcfg[MC_WEIGHT], 1.0) * (nis / m - mon[MON_NIS])
+        if mon[MON_NIS] > mcfg[MC_RAISE]:
+            mon[MON_RAISED] = 1.0
+        elif mon[MON_NIS] < mcfg[MC_CLEAR]:
+            mon[MON_RAISED] = 0.0
+    if mon[MON_RAISED] == 0.0:
+        return 0.0
+    return min(mon[MON_NIS] / mcfg[MC_RAISE], mcfg[MC_WIDEN])
