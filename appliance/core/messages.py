@@ -5,12 +5,14 @@ On the socket every message is a msgpack map (appliance.core.framing). A snapsho
 ``{"type": "snapshot", ...fields}``; a command is ``{"cmd": NAME, "id": ..., ...fields}``.
 Decoding checks every field a handler relies on and raises ``ValueError`` naming it, so that
 a bad frame from a client is refused with a reply and never reaches the running appliance.
-Unknown keys are ignored (a newer client or appliance may send more).
+A command with a key it does not know is refused too, naming the key and those it knows: what
+the appliance records and carries out is then all that was sent.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, ClassVar
 
@@ -133,8 +135,20 @@ class SetObserver:
         backend = m.get("backend")
         if backend is not None and not isinstance(backend, str):
             raise ValueError("backend must be a string")
-        return cls(_text(m, "observer", ("ukf", "pf")), _whole(m, "particles", 1, 1 << 31),
+        return cls(_text(m, "observer", ("ukf", "pf")),
+                   _whole(m, "particles", 16, live_particle_cap() + 1),
                    _whole(m, "seed", 0, 1 << 64), backend)
+
+
+#: particles a running appliance may be switched to, per core: what one core steps at 1 kHz
+#: with a margin (0.2 to 0.4 us a particle-step); more would fall behind the sensors, and a
+#: count up to 2^31 would ask for hundreds of GB
+LIVE_PARTICLES_PER_CORE = 2048
+
+
+def live_particle_cap() -> int:
+    """The most particles set_observer accepts on this machine."""
+    return LIVE_PARTICLES_PER_CORE * (os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -195,11 +209,21 @@ COMMANDS: dict[str, type] = {c.cmd: c for c in (SetSensors, SetObserver, Reset, 
                                                  ReplayControl, Status)}
 
 
+#: the keys every command may carry besides its fields (the client's reply id)
+COMMON_KEYS = ("cmd", "id")
+
+
 def decode_command(m: dict) -> Command:
-    """A command map from the socket; ValueError for an unknown command or a bad field."""
+    """A command map from the socket; ValueError for an unknown command, an unknown key or a
+    bad field."""
     kind = COMMANDS.get(m.get("cmd")) if isinstance(m.get("cmd"), str) else None
     if kind is None:
-        raise ValueError(f"unknown command {m.get('cmd')!r}")
+        raise ValueError(f"unknown command {repr(m.get('cmd'))[:40]}")
+    known = COMMON_KEYS + tuple(f.name for f in fields(kind))
+    extra = [k for k in m if k not in known]
+    if extra:
+        raise ValueError(f"{kind.cmd}: unknown key {repr(extra[0])[:40]} (known: "
+                         f"{', '.join(known)})")
     return kind.decode(m)
 
 

@@ -157,12 +157,15 @@ def test_the_control_socket_answers_bad_commands_and_survives_bad_frames(tmp_pat
     try:
         assert app.client.request("frobnicate")["ok"] is False
         r = app.client.request("set_observer", observer="pf", particles=3)
-        assert not r["ok"] and "particle" in r["error"]
+        assert not r["ok"] and "particles must be in [16, " in r["error"]
+        r = app.client.request("set_sensors", sensors="gyro9")  # decodes, fails carried out
+        assert not r["ok"] and "gyro9" in r["error"]
         r = app.client.request("record", action="pause")
         assert not r["ok"]
-        # a field the command does not have (bytes the recorder cannot write as JSON) and a
-        # particle count of inf: refused or ignored by the typed decode, and nothing dies
-        assert app.client.request("status", x=b"\x00\xff")["ok"]
+        # a key the command does not have (bytes the recorder cannot write as JSON) and a
+        # particle count of inf: refused by the typed decode, and nothing dies
+        r = app.client.request("status", x=b"\x00\xff")
+        assert not r["ok"] and "status: unknown key 'x'" in r["error"]
         r = app.client.request("set_observer", observer="pf", particles=math.inf)
         assert not r["ok"] and "particles must be a whole number" in r["error"]
         assert app.client.request("status")["ok"]  # the control thread is alive
@@ -181,9 +184,8 @@ def test_the_control_socket_answers_bad_commands_and_survives_bad_frames(tmp_pat
     assert not rec.truncated  # the recorder lived to finish its file
     # what decoded is recorded with its outcome; what did not decode never reaches the file
     commands = [e for e in rec.events if e["event"] == "command"]
-    assert [(c["cmd"], c["ok"]) for c in commands] == [
-        ("set_observer", False), ("status", True), ("status", True)]
-    assert commands[0]["particles"] == 3 and "particle" in commands[0]["error"]
+    assert [(c["cmd"], c["ok"]) for c in commands] == [("set_sensors", False), ("status", True)]
+    assert commands[0]["sensors"] == "gyro9" and "gyro9" in commands[0]["error"]
     assert all("x" not in c for c in commands)
 
 

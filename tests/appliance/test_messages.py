@@ -66,6 +66,12 @@ def test_the_ui_list_form_of_a_sensor_set_is_read_as_the_string_form():
     ({"cmd": "set_observer", "observer": "pf", "particles": True}, "particles must be a whole"),
     ({"cmd": "set_observer", "observer": "pf", "particles": b"\x00"}, "particles must be"),
     ({"cmd": "set_observer", "observer": "pf", "particles": 1 << 40}, r"particles must be in"),
+    ({"cmd": "set_observer", "observer": "pf", "particles": 8}, r"particles must be in \[16, "),
+    ({"cmd": "status", "x": b"\x00" * 10}, r"status: unknown key 'x' \(known: cmd, id\)"),
+    ({"cmd": "reset", "event": "reset"}, r"reset: unknown key 'event'"),
+    ({"cmd": "set_sensors", "sensors": "s1", "recv_ns": 5}, r"unknown key 'recv_ns' \(known: "
+                                                             r"cmd, id, sensors\)"),
+    ({"cmd": "set_sensors", "sensors": "s1", 7: 1}, r"unknown key 7 "),
     ({"cmd": "set_observer", "observer": "pf", "seed": -1}, r"seed must be in \[0, "),
     ({"cmd": "set_observer", "observer": "pf", "backend": 1}, "backend must be a string"),
     ({"cmd": "record", "action": "pause"}, "action must be one of start, stop, rotate"),
@@ -81,3 +87,17 @@ def test_a_bad_command_is_refused_naming_its_field(message, error):
 def test_a_whole_float_is_a_whole_number():
     c = decode_command({"cmd": "set_observer", "observer": "pf", "particles": 512.0})
     assert c.particles == 512 and isinstance(c.particles, int)
+
+
+def test_particles_are_capped_by_the_cores_there_are(monkeypatch):
+    """set_observer takes at most LIVE_PARTICLES_PER_CORE a core: a count that cannot keep
+    1 kHz, or cannot be allocated, is refused before any observer is built."""
+    from appliance.core import messages
+
+    monkeypatch.setattr(messages.os, "cpu_count", lambda: 4)
+    cap = 4 * messages.LIVE_PARTICLES_PER_CORE
+    assert messages.live_particle_cap() == cap
+    ok = decode_command({"cmd": "set_observer", "observer": "pf", "particles": cap, "id": 3})
+    assert ok.particles == cap
+    with pytest.raises(ValueError, match=rf"particles must be in \[16, {cap + 1}\)"):
+        decode_command({"cmd": "set_observer", "observer": "pf", "particles": cap + 1})
