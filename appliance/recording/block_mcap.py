@@ -13,13 +13,15 @@ from pathlib import Path
 
 import numpy as np
 from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Channel, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Message, Metadata
+from mcap.stream_reader import StreamReader, breakup_chunk
+from zstandard import ZstdError
 
 from appliance.core.channels import CHANNELS, SENSOR_DTYPE
 from appliance.core.errors import RecordingError
 from appliance.recording.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, decode_block, decode_raw
 from appliance.recording.json_mcap import Recording
+from appliance.recording.mcap_records import check_chunk_size
 from appliance.recording.recorder import PROFILE
 
 
@@ -61,7 +63,7 @@ def read_live_recording(path: str | Path) -> LiveRecording:
     rec = LiveRecording({}, {}, [], [], [], [], [])
     with fh:
         try:
-            for r in StreamReader(fh, validate_crcs=True).records:
+            for r in _records(fh):
                 if isinstance(r, Channel):
                     topics[r.id] = r.topic
                 elif isinstance(r, Metadata):
@@ -70,6 +72,10 @@ def read_live_recording(path: str | Path) -> LiveRecording:
                     _message(rec, blocks, topics.get(r.channel_id), r.data)
         except EndOfFile:
             rec.truncated = True
+        except RecordingError as e:
+            raise RecordingError(f"{origin}: {e}") from None
+        except (ZstdError, MemoryError) as e:
+            raise RecordingError(f"{origin}: a chunk does not decompress ({e!r})") from None
         except (McapError, ValueError, KeyError, TypeError) as e:
             if _cut_off(e):
                 rec.truncated = True
@@ -80,6 +86,16 @@ def read_live_recording(path: str | Path) -> LiveRecording:
     rec.estimate_crcs = [(int(b["seq"][0]), len(b["seq"]), b["crc"])
                          for b in blocks["/estimates"] if len(b["seq"])]
     return rec
+
+
+def _records(fh):
+    """The file's records, each chunk's size checked before it is decompressed."""
+    for r in StreamReader(fh, validate_crcs=True, emit_chunks=True).records:
+        if isinstance(r, Chunk):
+            check_chunk_size(r.uncompressed_size)
+            yield from breakup_chunk(r, validate_crc=True)
+        else:
+            yield r
 
 
 def _cut_off(e: Exception) -> bool:

@@ -287,8 +287,9 @@ def read_recording(path: str | Path) -> Recording:
                 (cid,) = struct.unpack_from("<H", content, 0)
                 if topics.get(cid) in datas:
                     datas[topics[cid]].append((1, content[22:]))
-    except (struct.error, UnicodeDecodeError, zstandard.ZstdError) as e:
-        raise RecordingError(f"{origin}: not a readable MCAP file: {e}") from e
+    except (struct.error, UnicodeDecodeError, zstandard.ZstdError, IndexError,
+            MemoryError) as e:
+        raise RecordingError(f"{origin}: not a readable MCAP file: {e!r}") from e
     except RecordingError as e:
         raise RecordingError(f"{origin}: {e}") from e
     if fast is not None:

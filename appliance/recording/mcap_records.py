@@ -52,17 +52,34 @@ class Chunk:
     count: int
 
 
+#: the largest chunk either reader decompresses: the recorder's close at 4 MiB, mcap's writer
+#: at 1 MiB; a file's chunk may claim any size up to 2^64, and would be given it
+MAX_CHUNK_BYTES = 64 << 20
+
+
+def check_chunk_size(usize: int) -> None:
+    """RecordingError for a chunk that claims more than MAX_CHUNK_BYTES uncompressed."""
+    if usize > MAX_CHUNK_BYTES:
+        raise RecordingError(f"a chunk claims {usize:,} bytes uncompressed, over the reader's "
+                             f"limit of {MAX_CHUNK_BYTES >> 20} MiB (the file is damaged or "
+                             "not one of ours)")
+
+
 def open_chunk(content: bytes) -> Chunk:
     """Decompress and check one chunk record's content and find its records (no Python
     object per record; run on the reader's threads)."""
     _, _, usize, crc = struct.unpack_from("<QQQI", content, 0)
+    check_chunk_size(usize)
     compression, pos = record_string(content, 28)
     (dlen,) = struct.unpack_from("<Q", content, pos)
     packed = content[pos + 8:pos + 8 + dlen]
     if len(packed) != dlen:
         raise RecordingError("a chunk is shorter than it says")
     if compression == "zstd":
-        data = zstandard.ZstdDecompressor().decompress(packed, max_output_size=usize)
+        try:
+            data = zstandard.ZstdDecompressor().decompress(packed, max_output_size=usize)
+        except zstandard.ZstdError as e:
+            raise RecordingError(f"a chunk does not decompress ({e})") from None
     elif compression == "":
         data = packed
     else:

@@ -3,10 +3,17 @@
 import time
 
 import numpy as np
+import pytest
 
+from appliance.core.errors import RecordingError
 from appliance.recording.block_mcap import as_recording, read_live_recording
 from appliance.recording.blocks import SAMPLE_COLUMNS, Block
+from appliance.recording.json_mcap import read_recording, write_recording
 from appliance.recording.recorder import Recorder
+from appliance.recording.simulation import simulated_recording
+from drivers.twin.source import TwinSettings
+from observers.model.params import load_params
+from tests.files import claim_huge_chunks
 
 
 def sample_block(k0, n=100):
@@ -76,3 +83,22 @@ def test_an_appliance_recording_reads_as_an_ordinary_one(tmp_path):
     rec = as_recording(read_live_recording(next(tmp_path.glob("*.mcap"))))
     assert rec.sensors["seq"].tolist() == list(range(200))
     assert rec.topics["/samples"] == 200
+
+
+def test_a_chunk_that_claims_a_terabyte_is_refused_not_allocated(tmp_path):
+    """Both readers check a chunk's declared size before decompressing it: a small file that
+    claims 1 TiB per chunk is an error naming the file, not a MemoryError or an OOM kill."""
+    r = Recorder(tmp_path, flush_s=0.1, fsync=False)
+    r.start()
+    r.put("samples", sample_block(0))
+    time.sleep(0.2)
+    r.stop()
+    live = next(tmp_path.glob("*.mcap"))
+    assert claim_huge_chunks(live) >= 1
+    with pytest.raises(RecordingError, match=r"claims 1,099,511,627,776 bytes .* 64 MiB"):
+        read_live_recording(live)
+    sim = tmp_path / "sim.mcap"
+    write_recording(sim, simulated_recording(TwinSettings(duration_s=0.2), load_params()))
+    assert claim_huge_chunks(sim) >= 1
+    with pytest.raises(RecordingError, match=rf"{sim.name}: a chunk claims 1,099,511,627,776"):
+        read_recording(sim)
