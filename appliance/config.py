@@ -18,6 +18,7 @@ from types import MappingProxyType
 
 from appliance.core.channels import MEASUREMENT_CHANNELS
 from appliance.core.errors import ConfigError
+from drivers.udp.allow import parse_networks
 
 
 def default_socket() -> str:
@@ -66,11 +67,20 @@ def _any(v) -> None:
     return None
 
 
+def _networks(v: list) -> str | None:
+    try:
+        parse_networks(v)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
 #: (section, key, type, default, check, help)
 OPTIONS = (
     ("input", "udp", str, "127.0.0.1:9870", _address,
      "UDP HOST:PORT to receive sensor datagrams on ('' : off)"),
-    ("input", "udp_allow", list, [], _any, "sender addresses accepted ([]: any)"),
+    ("input", "udp_allow", list, [], _networks,
+     "sender addresses and networks accepted, e.g. [\"10.0.0.7\", \"10.0.1.0/24\"] ([]: any)"),
     ("input", "can", str, "", _can, "CAN INTERFACE:CHANNEL ('': off), e.g. socketcan:can0"),
     ("input", "can_bitrate", int, 1_000_000, _range(10_000, 1_000_000), "CAN bit rate (bit/s)"),
     ("input", "can_cycle_timeout_ms", float, 2.0, _range(0.1, 10_000),

@@ -12,6 +12,7 @@ import numpy as np
 from appliance.core.errors import DriverError
 from appliance.core.ring import NCH, SampleRing
 from drivers.base import SequenceTracker, Source, new_counters
+from drivers.udp.allow import SenderFilter
 from drivers.udp.wire import MAX_BATCH, MAX_DATAGRAM, WireError, decode
 
 #: called with (receive time ns, datagram bytes, sender address) for every datagram
@@ -37,14 +38,15 @@ class UdpDecoder:
     """Datagrams -> samples into ``ring``: the decoding, counting and sequence bookkeeping of
     the UDP source without its socket (a replay feeds recorded datagrams through it).
 
-    ``allow``: sender addresses accepted (None: any). ``raw_sink`` sees every datagram as it
-    arrived (the recorder). Counters: see drivers.base.new_counters.
+    ``allow``: sender addresses and networks accepted (None: any; drivers.udp.allow).
+    ``raw_sink`` sees every datagram as it arrived (the recorder). Counters: see
+    drivers.base.new_counters.
     """
 
     def __init__(self, ring: SampleRing, allow: list[str] | None = None,
                  raw_sink: RawSink | None = None):
         self.ring, self.raw_sink = ring, raw_sink
-        self.allow = frozenset(allow) if allow else None
+        self.allow = SenderFilter(allow) if allow else None
         self.counters = new_counters()
         self.tracker = SequenceTracker()
         self.last_error = ""
@@ -57,7 +59,7 @@ class UdpDecoder:
         c["received"] += 1
         if self.raw_sink is not None:
             self.raw_sink(recv_ns, data, sender)
-        if self.allow is not None and sender not in self.allow:
+        if self.allow is not None and not self.allow.allowed(sender):
             c["rejected"] += 1
             return
         try:

@@ -35,6 +35,8 @@ def test_a_can_input_replaces_the_default_udp_one(tmp_path):
     ("[input]\nudp = 'h:70000'\n", "\\[input\\] udp: must be HOST:PORT"),
     ("[input]\ncan = 'socketcan'\n", "\\[input\\] can: must be INTERFACE:CHANNEL"),
     ("[input]\nudp_allow = '1.2.3.4'\n", "udp_allow: must be a list"),
+    ("[input]\nudp_allow = ['10.0.0.7', 'crane-1']\n",
+     "\\[input\\] udp_allow: 'crane-1' is not an IP address or network"),
     ("[observer]\nkind = 'ekf'\n", "\\[observer\\] kind: must be one of ukf, pf"),
     ("[observer]\nparticles = 3\n", "\\[observer\\] particles: must be in"),
     ("[observer]\nparticles = 1024.5\n", "\\[observer\\] particles: must be int"),

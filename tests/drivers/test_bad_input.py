@@ -3,6 +3,7 @@ and handed to the recorder, and every good sample between the garbage comes thro
 
 import msgpack
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -10,6 +11,7 @@ from appliance.core.ring import SampleRing
 from drivers.base import new_counters
 from drivers.canbus.layout import load_layout
 from drivers.canbus.source import CycleAssembler
+from drivers.udp.allow import CACHE_MAX, SenderFilter
 from drivers.udp.source import UdpSource
 from drivers.udp.wire import encode
 
@@ -61,6 +63,26 @@ def test_a_sender_not_allowed_is_rejected_and_still_recorded():
     finally:
         src.close()
     assert src.counters["rejected"] == 1 and len(ring) == 1 and len(raw) == 2
+
+
+@pytest.mark.parametrize("sender, ok", [
+    ("10.0.0.7", True), ("::ffff:10.0.0.7", True), ("::ffff:a00:7", True),
+    ("10.0.1.200", True), ("::ffff:10.0.1.200", True), ("0::1", True), ("::1", True),
+    ("fe80::1%eth0", False), ("10.0.0.8", False), ("10.0.2.1", False), ("::2", False),
+    ("", False), ("not-an-address", False)])
+def test_senders_are_matched_as_addresses_and_networks_in_any_form(sender, ok):
+    """An allow-list of an address, a network and an IPv6 address: a sender matches in the
+    forms a socket reports (IPv4-mapped IPv6 on a dual-stack socket, compressed IPv6)."""
+    f = SenderFilter(["10.0.0.7", "10.0.1.0/24", "[::1]"])
+    assert f.allowed(sender) is ok
+    assert f.allowed(sender) is ok  # the remembered decision
+
+
+def test_a_flood_of_forged_senders_does_not_grow_the_filter():
+    f = SenderFilter(["10.0.0.7"])
+    for i in range(3 * CACHE_MAX):
+        assert not f.allowed(f"10.9.{i >> 8 & 255}.{i & 255}")
+    assert len(f._seen) == CACHE_MAX and f.allowed("::ffff:10.0.0.7")
 
 
 frames = st.one_of(
