@@ -39,7 +39,7 @@ class UdpDecoder:
     the UDP source without its socket (a replay feeds recorded datagrams through it).
 
     ``allow``: sender addresses and networks accepted (None: any; drivers.udp.allow).
-    ``raw_sink`` sees every datagram as it arrived (the recorder). Counters: see
+    ``raw_sink`` sees every datagram of an accepted sender as it arrived (the recorder). Counters: see
     drivers.base.new_counters.
     """
 
@@ -57,11 +57,13 @@ class UdpDecoder:
         """One datagram: count it, record it, decode it into the ring (or count why not)."""
         c = self.counters
         c["received"] += 1
-        if self.raw_sink is not None:
-            self.raw_sink(recv_ns, data, sender)
         if self.allow is not None and not self.allow.allowed(sender):
+            # counted only: a flood from a sender not allowed must cost neither the recorder
+            # nor the disk (nor, replayed, anything: it never decoded)
             c["rejected"] += 1
             return
+        if self.raw_sink is not None:
+            self.raw_sink(recv_ns, data, sender)
         try:
             seq, k, bad = decode(data, self._t, self._v)
         except WireError as e:

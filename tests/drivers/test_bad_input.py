@@ -52,7 +52,7 @@ def test_udp_garbage_between_good_samples(bad, every):
     assert [int(ring.seq[ring.slot(i)]) for i in range(len(ring))] == list(range(40))
 
 
-def test_a_sender_not_allowed_is_rejected_and_still_recorded():
+def test_a_sender_not_allowed_is_counted_and_neither_decoded_nor_recorded():
     ring = SampleRing(16)
     raw = []
     src = UdpSource(ring, "127.0.0.1", 0, allow=["10.0.0.7"],
@@ -62,7 +62,8 @@ def test_a_sender_not_allowed_is_rejected_and_still_recorded():
         src.handle(2, encode(2, 2, VALS), "10.0.0.7")
     finally:
         src.close()
-    assert src.counters["rejected"] == 1 and len(ring) == 1 and len(raw) == 2
+    assert src.counters["rejected"] == 1 and len(ring) == 1 and len(raw) == 1
+    assert src.counters["received"] == 2
 
 
 @pytest.mark.parametrize("sender, ok", [
