@@ -5,7 +5,10 @@ time (ns). Order: samples go through a small reorder buffer (a heap on the seque
 leave it when next in line, or when they have waited ``reorder_ms`` (by receive times) for a
 missing predecessor; before a sample enters, whatever was due at its receipt is stepped, so
 the order of steps follows from the arrivals alone and a replay repeats it exactly. A sample
-at or below the last processed number is late and dropped. dt comes from the sensor
+at or below the last processed number is late and dropped. A jump of the sequence (more than
+JUMP_SAMPLES ahead, or far below: the sender started over) is believed only when the next
+sample confirms it (within JUMP_CONFIRM after it); one forged or corrupt number would
+otherwise make every real sample late, or restart the filter. dt comes from the sensor
 timestamps; a sample whose time does not advance, or advances by more than four times or less
 than a quarter of what its sequence step says (give or take 10 ms), is dropped as a bad time
 (after ``BAD_TIME_RESTART`` of them in a row the filter restarts: the sender's clock jumped);
@@ -49,6 +52,12 @@ from appliance.recording.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, Block
 from observers.protocol import FLAG_MISMATCH
 
 BAD_TIME_RESTART = 50
+#: a sequence step past this is a jump, held until the next sample confirms it; at most
+#: JUMP_CONFIRM past the held one does (a loss of a few samples around the jump)
+JUMP_SAMPLES = 100
+JUMP_CONFIRM = 16
+#: a sample this far below the last stepped one is the sender starting over, not a late one
+RESTART_BELOW = 100_000
 
 
 @dataclass(frozen=True)
@@ -92,7 +101,8 @@ class EstimationLoop:
         self.estimates_block = Block(ESTIMATE_COLUMNS, settings.block_rows)
         self.heap: list = []
         self.stats = dict.fromkeys(("processed", "bad_time", "restarts", "waiting",
-                                    "stale_events"), 0)
+                                    "stale_events", "unconfirmed_jumps"), 0)
+        self.jump: tuple | None = None  # (seq, recv, t, values) of a jump held to confirm
         self.period_ns = int(round(1e9 / settings.rate_hz))
         self.timeout_ns = int(settings.sensor_timeout_ms * 1e6)
         self.wait_ns = int(settings.reorder_ms * 1e6)
@@ -236,9 +246,25 @@ class EstimationLoop:
         return done
 
     def _take(self, seq: int, recv: int, t: int, vals: np.ndarray) -> int:
-        """Step a sample that is due, or drop it as late; returns the steps done (0 or 1)."""
+        """Step a sample that is due, drop it as late, or hold a jump until the next sample
+        confirms it; returns the steps done."""
+        last = self.last_seq
+        if last >= 0 and (seq > last + JUMP_SAMPLES or seq < last - RESTART_BELOW):
+            held, self.jump = self.jump, None
+            if held is not None and 0 < seq - held[0] <= JUMP_CONFIRM:
+                return self._believed(*held) + self._believed(seq, recv, t, vals)
+            if held is not None:
+                self.stats["unconfirmed_jumps"] += 1
+            self.jump = (seq, recv, t, vals.copy())
+            return 0
+        if self.jump is not None:  # the sequence went on where it was: the jump was stray
+            self.jump = None
+            self.stats["unconfirmed_jumps"] += 1
+        return self._believed(seq, recv, t, vals)
+
+    def _believed(self, seq: int, recv: int, t: int, vals: np.ndarray) -> int:
         if seq <= self.last_seq:
-            if seq >= self.last_seq - 100_000:
+            if seq >= self.last_seq - RESTART_BELOW:
                 self.counters["late"] += 1
                 return 0
             self._restart("sequence restarted")  # far below: the sender started over
@@ -246,8 +272,13 @@ class EstimationLoop:
         return 1
 
     def finish(self) -> int:
-        """Step everything still held for the reorder window (the end of a stream)."""
-        return self._process_due(2**62)
+        """Step everything still held for the reorder window (the end of a stream); a jump
+        still held was never confirmed."""
+        done = self._process_due(2**62)
+        if self.jump is not None:
+            self.jump = None
+            self.stats["unconfirmed_jumps"] += 1
+        return done
 
     # ---- one sample -------------------------------------------------------------------
 
@@ -333,6 +364,7 @@ class EstimationLoop:
         self.started = False
         self.bad_run = 0
         self.last_seq = -1
+        self.jump = None
         self.u[:] = np.nan
         self.sink("event", {"event": "restart", "reason": why})
 

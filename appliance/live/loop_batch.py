@@ -39,10 +39,10 @@ def _slots(loop: EstimationLoop, k: int, m: int) -> np.ndarray:
 
 def batch_length(loop: EstimationLoop, k: int, n: int) -> int:
     """How many samples from the k-th unread one on can be stepped as one run: the filter
-    is running, nothing waits in the heap, each is next in sequence, its time step is good
-    and within max_gap (what the loop's _take and _step would check), and no replayed command falls
-    inside. 0 when fewer than BATCH_MIN."""
-    if loop.heap or not loop.started:
+    is running, nothing waits in the heap or to confirm a jump, each is next in sequence,
+    its time step is good and within max_gap (what the loop's _take and _step would check),
+    and no replayed command falls inside. 0 when fewer than BATCH_MIN."""
+    if loop.heap or not loop.started or loop.jump is not None:
         return 0
     m = min(n - k, BATCH_MAX)
     if loop.schedule:

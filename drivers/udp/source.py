@@ -39,8 +39,8 @@ class UdpDecoder:
     the UDP source without its socket (a replay feeds recorded datagrams through it).
 
     ``allow``: sender addresses and networks accepted (None: any; drivers.udp.allow).
-    ``raw_sink`` sees every datagram of an accepted sender as it arrived (the recorder). Counters: see
-    drivers.base.new_counters.
+    ``raw_sink`` sees every datagram of an accepted sender as it arrived (the recorder).
+    Counters: see drivers.base.new_counters.
     """
 
     def __init__(self, ring: SampleRing, allow: list[str] | None = None,

@@ -228,3 +228,50 @@ def test_runs_of_samples_step_as_one_sample_at_a_time(sensors, observer, monkeyp
         for name in ("t_ns", "seq", "x", "P", "sigma", "nis", "flags", "mask"):
             assert np.array_equal(est[name], one[0][name], equal_nan=True), name
         assert ev == one[1] and stats == one[2] and calls == one[3]
+
+
+def _one_at_a_time(loop, ring, s):
+    for k in range(len(s)):  # one poll per arrival, as live
+        push_all(ring, s[k:k + 1])
+        loop.poll()
+    loop.flush()
+
+
+def test_a_forged_sequence_far_ahead_is_not_believed_and_no_real_sample_is_lost(sensors):
+    """One datagram with a number 50,000 ahead (its time inside the gap rule) between real
+    samples: held for the next sample to confirm, which continues the old numbering, so it
+    is dropped and counted; every real sample is stepped, none late."""
+    s = sensors[:400].copy()
+    forged = s[200:201].copy()
+    forged["seq"] += 50_000
+    forged["t_ns"] = s["t_ns"][199] + 1_000_000
+    loop, ring, events = make_loop()
+    _one_at_a_time(loop, ring, np.concatenate([s[:200], forged, s[200:]]))
+    seqs = estimates(events)["seq"]
+    assert seqs.tolist() == s["seq"].tolist()
+    assert loop.counters["late"] == 0 and loop.stats["unconfirmed_jumps"] == 1
+    s["seq"] += 1_000_000
+    low = s[300:301].copy()
+    low["seq"] = 0  # a forged restart: far below, unconfirmed too
+    loop, ring, events = make_loop()
+    _one_at_a_time(loop, ring, np.concatenate([s[:300], low, s[300:]]))
+    assert loop.stats["restarts"] == 0 and loop.stats["unconfirmed_jumps"] == 1
+    assert estimates(events)["seq"].tolist() == s["seq"].tolist()
+
+
+def test_a_real_jump_is_confirmed_by_the_next_sample_and_both_are_stepped(sensors):
+    """A sender that skips 300 numbers (an outage) and one that starts over at 0: the next
+    sample confirms each, one sample later; nothing is lost."""
+    s = sensors[:600].copy()
+    s["seq"][300:] += 300
+    s["t_ns"][300:] += 300_000_000
+    loop, ring, events = make_loop()
+    _one_at_a_time(loop, ring, s)
+    assert estimates(events)["seq"].tolist() == s["seq"].tolist()
+    assert loop.stats["unconfirmed_jumps"] == 0 and loop.counters["late"] == 0
+    r = sensors[:600].copy()
+    r["seq"] = np.r_[np.arange(200_000, 200_300), np.arange(300)]  # the sender restarted
+    loop, ring, events = make_loop()
+    _one_at_a_time(loop, ring, r)
+    assert loop.stats["restarts"] == 1 and loop.stats["unconfirmed_jumps"] == 0
+    assert len(estimates(events)["seq"]) == 600
