@@ -170,7 +170,9 @@ def timing(snap: Snapshot) -> Text:
         ("obs ", "bold"), f"{name} {obs.get('backend', '')} ",
         ("rec ", "bold"))
     rec = snap.recording
-    if rec.get("recording"):
+    if rec.get("failed"):
+        out.append(f"✖ failed: {str(rec['failed'])[:48]} (retrying)", "bold red")
+    elif rec.get("recording"):
         name = (rec.get("file") or "").rsplit("/", 1)[-1]
         name = name.removeprefix("boomstate-").removesuffix(".mcap")
         out.append(f"● {name} {rec['bytes'] / 1e6:.1f} MB {_clock(rec['duration_s'])}", "red")

@@ -97,7 +97,8 @@ def cmd_status(a: argparse.Namespace) -> int:
               f"{e if e is not None else float('nan'):.5f}")
     rec = s.recording
     print(f"  recording: {rec.get('file') or 'off'}"
-          + (f" ({rec['bytes'] / 1e6:.1f} MB)" if rec.get("recording") else ""))
+          + (f" ({rec['bytes'] / 1e6:.1f} MB)" if rec.get("recording") else "")
+          + (f"; FAILED: {rec['failed']} (retrying)" if rec.get("failed") else ""))
     print(f"  health: {'ok' if s.health['healthy'] else s.health['reason']}")
     return 0
 

@@ -87,6 +87,7 @@ class Appliance:
             self.sender = EstimateSender(host, port, self.p, cfg.output.rate_hz)
         self.watchdog = Watchdog(self.notifier, cfg.input.rate_hz,
                                  cfg.watchdog.require_input_s, cfg.watchdog.max_backlog_ms)
+        self.watchdog.recorder = self.recorder
         self.loop = EstimationLoop(self.ring, self.source.counters, self.observer,
                                    parse_sensor_set(cfg.observer.sensors), settings,
                                    sink=self.recorder.put if self.recorder else None,

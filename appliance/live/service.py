@@ -2,9 +2,11 @@
 bad input that do not flood the journal.
 
 The watchdog is pinged from the estimation loop's own thread and only while the loop is
-healthy: fed (a sample within ``require_input_s``, counted from start-up) and keeping real
-time (less than ``max_backlog_ms`` of input waiting). A loop that is stuck, or starved of
-input, stops the pings, and systemd restarts the service.
+healthy: fed (a sample within ``require_input_s``, counted from start-up), keeping real
+time (less than ``max_backlog_ms`` of input waiting), and with the recorder's thread alive
+where there is one. A loop that is stuck or starved of input, or a recorder that died, stops
+the pings, and systemd restarts the service. (A recording that fails, a full disk say, is
+retried by the recorder itself and shown in the status: a restart would not free the disk.)
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ class Watchdog:
         self.next_ns = 0
         self.healthy, self.reason = True, ""
         self.pings = 0
+        self.recorder = None  # the appliance's recorder, whose thread must stay alive
 
     def __call__(self, loop) -> None:
         now = time.monotonic_ns()
@@ -40,7 +43,10 @@ class Watchdog:
         self.next_ns = now + (self.period_ns or 500_000_000)
         backlog = len(loop.ring) + len(loop.heap)
         fed_ns = max(loop.last_recv_ns, self.started_ns)
-        if backlog > self.max_backlog:
+        rec = self.recorder
+        if rec is not None and rec.started and not rec.alive:
+            self.healthy, self.reason = False, "the recorder's thread has stopped"
+        elif backlog > self.max_backlog:
             self.healthy, self.reason = False, f"{backlog} samples waiting"
         elif self.require_ns and now - fed_ns > self.require_ns:
             self.healthy, self.reason = False, f"no input for {(now - fed_ns) / 1e9:.0f} s"
@@ -76,4 +82,6 @@ def status_line(app) -> str:
     return (f"{r['input_rate_hz']:.0f} Hz in, latency p99 "
             + (f"{p99:.0f} us" if p99 == p99 else "-")
             + f", {drops} dropped, {getattr(obs, 'name', 'ukf')}"
-            + (f", recording {rec['bytes'] / 1e6:.1f} MB" if rec and rec["recording"] else ""))
+            + (f", recording {rec['bytes'] / 1e6:.1f} MB" if rec and rec["recording"] else "")
+            + (f", recording FAILED ({rec['failed']}), retrying" if rec and rec.get("failed")
+               else ""))

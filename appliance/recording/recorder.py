@@ -12,12 +12,20 @@ Topics (message encoding ``msgpack`` for the 1 kHz data, ``json`` for the rare o
 log_time is the monotonic receive time (ns); the ``clock`` metadata maps it to wall time.
 Chunks are zstd-compressed and closed every ``flush_s`` (1 s), written and fsync'ed: a crash
 loses at most the last flush interval. A new file starts every ``rotate_s`` or
-``rotate_bytes``. Writing happens on the recorder's thread: the loop only appends to a deque.
+``rotate_bytes``. Writing happens on the recorder's thread: the loop only appends to a deque,
+bounded (``max_queued`` items each; more are dropped and counted).
+
+No fault stops the recording for good: a file that cannot be written (a full disk, its
+directory deleted, anything the writer raises) is abandoned, the fault is reported in
+``state()`` (``failed``) and the log, and a new file is tried every ``retry_s`` while
+recording is on. Files are created exclusively (never through a link planted at the name),
+and the directory is synced when one is created or finished.
 """
 
 from __future__ import annotations
 
 import collections
+import errno
 import json
 import logging
 import os
@@ -51,7 +59,7 @@ class Recorder:
 
     def __init__(self, directory: str | Path, metadata: dict[str, dict] | None = None,
                  rotate_s: float = 600.0, rotate_bytes: float = 256e6, flush_s: float = 1.0,
-                 fsync: bool = True):
+                 fsync: bool = True, retry_s: float = 5.0, max_queued: int = 200_000):
         self.directory = Path(directory)
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
@@ -62,6 +70,11 @@ class Recorder:
         self.metadata = metadata or {}
         self.rotate_s, self.rotate_bytes = rotate_s, rotate_bytes
         self.flush_s, self.fsync = flush_s, fsync
+        self.retry_s, self.max_queued = retry_s, max_queued
+        self.failed: str | None = None  # the fault that abandoned the last file, until a new one
+        self._retry_at = 0.0
+        # items dropped per queue (full), and while failed: each has one writer thread
+        self.dropped = {"q": 0, "udp": 0, "can": 0, "failed": 0}
         self.q: collections.deque = collections.deque()
         self.raw = {"udp": collections.deque(), "can": collections.deque()}
         self.recording = False
@@ -84,19 +97,25 @@ class Recorder:
     def put(self, kind: str, payload) -> None:
         """From the loop: ("samples" | "estimates", column block) or ("event", dict)."""
         if self.recording:
-            self.q.append((kind, time.monotonic_ns(), payload))
+            self._push(self.q, "q", (kind, time.monotonic_ns(), payload))
 
     def diagnostics(self, d: dict) -> None:
         if self.recording:
-            self.q.append(("diagnostics", time.monotonic_ns(), d))
+            self._push(self.q, "q", ("diagnostics", time.monotonic_ns(), d))
 
     def raw_udp(self, recv_ns: int, data: bytes, peer: str = "") -> None:
         if self.recording:
-            self.raw["udp"].append((recv_ns, peer, data))
+            self._push(self.raw["udp"], "udp", (recv_ns, peer, data))
 
     def raw_can(self, recv_ns: int, can_id: int, data: bytes) -> None:
         if self.recording:
-            self.raw["can"].append((recv_ns, can_id, data))
+            self._push(self.raw["can"], "can", (recv_ns, can_id, data))
+
+    def _push(self, dq: collections.deque, name: str, item) -> None:
+        if len(dq) < self.max_queued:
+            dq.append(item)
+        else:  # the writer is behind (a stalled disk): drop, count, never grow without end
+            self.dropped[name] += 1
 
     def command(self, what: str) -> None:
         """"start", "stop" or "rotate": carried out on the recorder's thread."""
@@ -110,7 +129,8 @@ class Recorder:
         return {"recording": self.recording, "file": str(self.path) if self.path else None,
                 "bytes": self.bytes, "messages": self.messages,
                 "duration_s": (time.monotonic_ns() - self.started_ns) / 1e9
-                if self.path else 0.0, "errors": self.errors, "files": len(self.files)}
+                if self.path else 0.0, "errors": self.errors, "files": len(self.files),
+                "failed": self.failed, "dropped": sum(self.dropped.values())}
 
     # ---- the thread -------------------------------------------------------------------
 
@@ -118,6 +138,14 @@ class Recorder:
         if recording:
             self.command("start")
         self._thread.start()
+
+    @property
+    def started(self) -> bool:
+        return self._thread.ident is not None and not self._stop.is_set()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
 
     def stop(self) -> None:
         """Write what is queued, finish the file (summary and footer) and stop the thread."""
@@ -132,20 +160,40 @@ class Recorder:
             try:
                 while self._control:
                     self._do(self._control.popleft())
+                self._retry()
                 self._write_pending()
                 if self._w is not None and (stopping or time.monotonic() - last_flush
                                             >= self.flush_s):
                     self._flush()
                     last_flush = time.monotonic()
                     self._maybe_rotate()
-            except (OSError, RecordingError) as e:
-                self.errors += 1
-                self.last_error = str(e)
-                log.error("recording failed: %s; recording stopped", e)
-                self._abandon()
+            except Exception as e:  # noqa: BLE001 (no fault may end the thread: see above)
+                self._fail(e)
             if stopping:
-                self._close()
+                try:
+                    self._close()
+                except Exception as e:  # noqa: BLE001
+                    self._fail(e)
                 return
+
+    def _fail(self, e: Exception) -> None:
+        self.errors += 1
+        self.last_error = self.failed = str(e) or type(e).__name__
+        log.error("recording failed: %s; a new file is tried every %g s", self.failed,
+                  self.retry_s)
+        self._abandon()
+        self._retry_at = time.monotonic() + self.retry_s
+
+    def _retry(self) -> None:
+        """While recording is on and the last file was abandoned: a new one, when due."""
+        if self.failed is None or not self.recording or self._w is not None \
+                or time.monotonic() < self._retry_at:
+            return
+        self._retry_at = time.monotonic() + self.retry_s
+        self.directory.mkdir(parents=True, exist_ok=True)  # it may have been deleted
+        self._open()
+        log.info("recording resumed after: %s", self.failed)
+        self.failed = None
 
     def _do(self, what: str) -> None:
         if what == "start" and self._w is None:
@@ -161,9 +209,15 @@ class Recorder:
     def _open(self) -> None:
         stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
         k = 0  # names sort in the order written: time, then a counter within the second
-        while (path := self.directory / f"boomstate-{stamp}-{k:03d}.mcap").exists():
-            k += 1
-        self._fh = path.open("wb")
+        while True:
+            path = self.directory / f"boomstate-{stamp}-{k:03d}.mcap"
+            try:  # exclusively: never through a link, or over a file, planted at the name
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW
+                             | os.O_CLOEXEC, 0o640)
+                break
+            except FileExistsError:
+                k += 1
+        self._fh = os.fdopen(fd, "wb")
         w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=4 << 20)
         w.start(profile=PROFILE, library=f"boomstate {__version__}")
         meta = {"boomstate": {"version": __version__},
@@ -183,11 +237,24 @@ class Recorder:
         self.files.append(path)
         self.started_ns = time.monotonic_ns()
         self.bytes = 0
+        self._sync_directory()
         log.info("recording to %s", path)
+
+    def _sync_directory(self) -> None:
+        """The file's name made durable with its data (a crash would otherwise lose it)."""
+        if not self.fsync:
+            return
+        fd = os.open(self.directory, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
     def _write_pending(self) -> None:
         w = self._w
-        if w is None:
+        if w is None:  # stopped, or failed until the next try: what came meanwhile is lost
+            if self.failed is not None:
+                self.dropped["failed"] += len(self.q) + sum(len(d) for d in self.raw.values())
             self.q.clear()
             for d in self.raw.values():
                 d.clear()
@@ -207,7 +274,8 @@ class Recorder:
                 self._add(f"/{kind}", now, encode_block(payload, COLUMNS[kind]))
             else:
                 topic = "/events" if kind == "event" else "/diagnostics"
-                self._add(topic, now, json.dumps({"recv_ns": now, **payload}).encode())
+                self._add(topic, now, json.dumps({**payload, "recv_ns": now},
+                                                 default=repr).encode())
 
     def _add(self, topic: str, log_ns: int, data: bytes) -> None:
         self._w.add_message(self._ids[topic], log_time=log_ns, publish_time=log_ns, data=data)
@@ -218,6 +286,9 @@ class Recorder:
         if self.fsync:
             os.fsync(self._fh.fileno())
         self.bytes = self._fh.tell()
+        if os.fstat(self._fh.fileno()).st_nlink == 0:
+            raise RecordingError(f"{self.path}: deleted while being written "
+                                 f"({errno.errorcode[errno.ENOENT]})")
 
     def _maybe_rotate(self) -> None:
         age = (time.monotonic_ns() - self.started_ns) / 1e9
@@ -234,11 +305,11 @@ class Recorder:
             os.fsync(self._fh.fileno())
         self.bytes = self._fh.tell()
         self._fh.close()
+        self._sync_directory()
         log.info("recording closed: %s (%.1f MB)", self.path, self.bytes / 1e6)
         self._w = self._fh = None
 
     def _abandon(self) -> None:
-        self.recording = False
         try:
             if self._fh is not None:
                 self._fh.close()

@@ -102,3 +102,113 @@ def test_a_chunk_that_claims_a_terabyte_is_refused_not_allocated(tmp_path):
     assert claim_huge_chunks(sim) >= 1
     with pytest.raises(RecordingError, match=rf"{sim.name}: a chunk claims 1,099,511,627,776"):
         read_recording(sim)
+
+
+def _samples_in(directory):
+    return sorted(int(s) for f in sorted(directory.glob("*.mcap"))
+                  for s in read_live_recording(f).samples["seq"])
+
+
+def test_a_full_disk_abandons_the_file_says_so_and_recording_resumes_once_freed(
+        tmp_path, monkeypatch):
+    """ENOSPC while writing: the state says failed (recording still on), nothing raises,
+    what comes meanwhile is dropped and counted; once the disk has room again a new file
+    is opened and every later block is in it."""
+    import errno
+    import os
+
+    from appliance.recording import recorder as rec_module
+
+    full = {"on": False}
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        if full["on"]:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_fsync(fd)
+
+    monkeypatch.setattr(rec_module.os, "fsync", fsync)
+    r = Recorder(tmp_path, flush_s=0.05, retry_s=0.2)
+    r.start()
+    r.put("samples", sample_block(0))
+    wait_for(lambda: r.messages >= 1)
+    full["on"] = True
+    wait_for(lambda: r.state()["failed"] is not None)
+    assert "No space left" in r.state()["failed"] and r.state()["recording"]
+    r.put("samples", sample_block(100))  # while failed: lost, counted
+    wait_for(lambda: r.state()["dropped"] >= 1)
+    full["on"] = False
+    wait_for(lambda: r.state()["failed"] is None and len(r.files) == 2)
+    r.put("samples", sample_block(200))
+    time.sleep(0.2)
+    r.stop()
+    assert r._thread.is_alive() is False
+    got = _samples_in(tmp_path)
+    assert set(range(200, 300)) <= set(got) and not set(range(100, 200)) & set(got)
+
+
+def test_a_deleted_directory_is_made_again_and_recorded_into(tmp_path):
+    import shutil
+
+    d = tmp_path / "rec"
+    r = Recorder(d, flush_s=0.05, retry_s=0.1, fsync=False)
+    r.start()
+    r.put("samples", sample_block(0))
+    wait_for(lambda: r.messages >= 1)
+    shutil.rmtree(d)
+    wait_for(lambda: r.state()["failed"] is not None)
+    assert "deleted while being written" in r.last_error
+    wait_for(lambda: r.state()["failed"] is None and d.is_dir())
+    r.put("samples", sample_block(100))
+    time.sleep(0.2)
+    r.stop()
+    assert set(range(100, 200)) <= set(_samples_in(d))
+
+
+def test_a_link_planted_at_the_next_name_is_not_written_through(tmp_path):
+    """Names are predictable (time and a counter): a link planted at one is skipped, never
+    followed, and what it points at is untouched."""
+    target = tmp_path / "target"
+    target.write_bytes(b"precious")
+    d = tmp_path / "rec"
+    d.mkdir()
+    now = time.time()
+    for s in range(-1, 4):
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(now + s))
+        (d / f"boomstate-{stamp}-000.mcap").symlink_to(target)
+    r = Recorder(d, flush_s=0.05, fsync=False)
+    r.start()
+    r.put("samples", sample_block(0))
+    time.sleep(0.2)
+    r.stop()
+    assert target.read_bytes() == b"precious"
+    assert r.path is not None and not r.path.is_symlink() and r.path.name.endswith("-001.mcap")
+    assert _samples_in_files([r.path]) == list(range(100))
+
+
+def _samples_in_files(files):
+    return sorted(int(s) for f in files for s in read_live_recording(f).samples["seq"])
+
+
+def test_queues_are_bounded_and_count_what_they_drop(tmp_path):
+    r = Recorder(tmp_path, fsync=False, max_queued=10)
+    r.recording = True  # the thread not started: nothing drains the queues
+    for k in range(25):
+        r.put("samples", sample_block(k, 1))
+        r.raw_udp(k, b"x", "10.0.0.1")
+    assert len(r.q) == 10 and len(r.raw["udp"]) == 10
+    assert r.state()["dropped"] == 30
+
+
+def test_an_event_that_is_not_json_is_written_anyway(tmp_path):
+    """A payload json cannot write (bytes) does not cost the file: it is written in repr."""
+    r = Recorder(tmp_path, flush_s=0.05, fsync=False)
+    r.start()
+    r.put("event", {"event": "odd", "raw": b"\x00\xff", "recv_ns": 5})
+    r.put("samples", sample_block(0))
+    time.sleep(0.2)
+    r.stop()
+    assert r.state()["failed"] is None and r.errors == 0
+    rec = read_live_recording(r.path)
+    ev = next(e for e in rec.events if e["event"] == "odd")
+    assert ev["raw"] == repr(b"\x00\xff") and ev["recv_ns"] != 5

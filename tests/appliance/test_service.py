@@ -255,3 +255,21 @@ def test_journal_lines_carry_syslog_priorities_and_bad_frames_are_rate_limited(t
     assert seen == ["udp: malformed: 1; last: not msgpack",
                     "udp: malformed: 899 more (900 in all); last: not msgpack",
                     "udp: malformed: 50 more (950 in all); last: not msgpack"]
+
+
+def test_a_dead_recorder_thread_makes_the_appliance_unhealthy():
+    """The recorder's thread is supervised by the watchdog: once it has died the pings stop
+    (systemd restarts the service), where a failing recording alone is retried in place."""
+    from types import SimpleNamespace
+
+    from appliance.live.service import Watchdog
+
+    wd = Watchdog(Notifier({}), 1000.0, 0.0, 100.0)
+    loop = SimpleNamespace(ring=[], heap=[], last_recv_ns=time.monotonic_ns())
+    wd.recorder = SimpleNamespace(started=True, alive=True)
+    wd(loop)
+    assert wd.healthy
+    wd.recorder.alive = False
+    wd.next_ns = 0
+    wd(loop)
+    assert not wd.healthy and wd.reason == "the recorder's thread has stopped"
