@@ -6,6 +6,13 @@ Clients send commands, maps with ``cmd`` and an optional ``id``; every command g
 starts a stream of ``{"type": "snapshot", ...}`` maps at the asked rate (at most
 ``max_hz``). The handler (the runtime) builds snapshots and carries out commands; the server
 only moves frames, on its own thread, so a slow or broken client never reaches the loop.
+
+Limits, so that no client can take the socket from the others: at most MAX_CLIENTS at once
+(one more is told so and closed); near the process's file limit the listening socket rests
+for ACCEPT_REST_S instead of spinning on a failing accept; each client may send
+COMMANDS_PER_S commands a second (a burst of twice that; more are refused with a reply), and
+one that does not read its replies is dropped past MAX_UNREAD bytes. Commands that change the
+appliance are logged with the sender's process and user (SO_PEERCRED).
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ import logging
 import os
 import selectors
 import socket
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -27,6 +35,12 @@ from appliance.core.messages import Snapshot
 log = logging.getLogger("boomstate.control")
 
 MAX_PENDING = 1 << 18  # a client this far behind misses snapshots until it catches up
+MAX_UNREAD = 1 << 20  # a client this far behind on its replies is dropped
+MAX_CLIENTS = 64
+ACCEPT_REST_S = 0.5
+COMMANDS_PER_S = 50.0
+#: commands that only read: not logged with their sender
+READ_ONLY = ("subscribe", "unsubscribe", "snapshot", "status")
 
 
 class _Client:
@@ -36,6 +50,29 @@ class _Client:
         self.out = bytearray()
         self.period_ns = 0  # 0: not subscribed
         self.due_ns = 0
+        self.tokens, self.refill_ns = 2 * COMMANDS_PER_S, time.monotonic_ns()
+        self.peer = _peer(sock)
+
+    def allow_command(self) -> bool:
+        """A token bucket: COMMANDS_PER_S a second, bursts of twice that."""
+        now = time.monotonic_ns()
+        self.tokens = min(2 * COMMANDS_PER_S,
+                          self.tokens + (now - self.refill_ns) * 1e-9 * COMMANDS_PER_S)
+        self.refill_ns = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
+
+def _peer(sock: socket.socket) -> str:
+    """'pid P uid U' of the process at the other end (Linux), or '' where not known."""
+    try:
+        pid, uid, _ = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                          struct.calcsize("3i")))
+    except (OSError, AttributeError, struct.error):
+        return ""
+    return f"pid {pid} uid {uid}"
 
 
 class ControlServer:
@@ -49,6 +86,8 @@ class ControlServer:
         self.min_period_ns = int(1e9 / max_hz)
         self.clients: dict[int, _Client] = {}
         self.dropped_snapshots = 0
+        self.refused = {"clients": 0, "rate": 0, "unread": 0}
+        self._rest_until = 0.0  # the listening socket rests until then (file limit reached)
         self.sock = self._bind()
         self.sel = selectors.DefaultSelector()
         self.sel.register(self.sock, selectors.EVENT_READ)
@@ -72,7 +111,7 @@ class ControlServer:
             p.parent.mkdir(parents=True, exist_ok=True)
             s.bind(self.path)
             os.chmod(self.path, 0o660)  # the owner and its group (the TUI's users) may attach
-            s.listen(8)
+            s.listen(MAX_CLIENTS)
         except OSError as e:
             s.close()
             raise DriverError(f"control socket {self.path}: {e.strerror}") from e
@@ -97,6 +136,9 @@ class ControlServer:
 
     def _run(self) -> None:
         while not self._stop.is_set():
+            if self._rest_until and time.monotonic() >= self._rest_until:
+                self._rest_until = 0.0
+                self.sel.register(self.sock, selectors.EVENT_READ)
             now = time.monotonic_ns()
             due = [c.due_ns for c in self.clients.values() if c.period_ns]
             timeout = min(max((min(due) - now) / 1e9, 0.0), 0.1) if due else 0.1
@@ -114,9 +156,33 @@ class ControlServer:
             self._publish()
 
     def _accept(self) -> None:
-        try:
-            s, _ = self.sock.accept()
-        except OSError:
+        """Every connection waiting (a burst of them must not overflow the backlog)."""
+        for _ in range(MAX_CLIENTS):
+            try:
+                s, _ = self.sock.accept()
+            except BlockingIOError:
+                return
+            except OSError as e:
+                if e.errno in (errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM):
+                    # the connection stays queued and the socket readable: rest instead of
+                    # spinning on it
+                    self.sel.unregister(self.sock)
+                    self._rest_until = time.monotonic() + ACCEPT_REST_S
+                    log.warning("control socket: cannot accept (%s); resting %.1f s",
+                                e.strerror, ACCEPT_REST_S)
+                return
+            self._admit(s)
+
+    def _admit(self, s: socket.socket) -> None:
+        if len(self.clients) >= MAX_CLIENTS:
+            self.refused["clients"] += 1
+            try:
+                s.setblocking(False)
+                s.send(pack({"type": "error", "error": f"too many clients (at most "
+                                                       f"{MAX_CLIENTS})"}))
+            except OSError:
+                pass
+            s.close()
             return
         s.setblocking(False)
         c = _Client(s)
@@ -150,11 +216,19 @@ class ControlServer:
             self._drop(c)
             return
         for m in msgs:
+            if c.sock.fileno() not in self.clients:
+                return  # dropped while answering (it does not read its replies)
             self._queue(c, self._answer(c, m))
 
     def _answer(self, c: _Client, m: dict) -> dict:
         cmd = m.get("cmd")
         reply = {"type": "reply", "id": m.get("id"), "cmd": cmd}
+        if not c.allow_command():
+            self.refused["rate"] += 1
+            return {**reply, "ok": False, "error": f"rate limited: at most "
+                                                   f"{COMMANDS_PER_S:g} commands a second"}
+        if cmd not in READ_ONLY:
+            log.info("control: %r from %s", str(cmd)[:40], c.peer or "an unknown peer")
         try:
             if cmd == "subscribe":
                 hz = m.get("rate_hz", 20.0)
@@ -187,6 +261,10 @@ class ControlServer:
             self._write(c)
 
     def _queue(self, c: _Client, msg: dict) -> None:
+        if len(c.out) > MAX_UNREAD:  # it sends and never reads
+            self.refused["unread"] += 1
+            self._drop(c)
+            return
         c.out += pack(msg)
         self._write(c)
 
