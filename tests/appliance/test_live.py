@@ -132,7 +132,7 @@ def test_bad_input_is_counted_and_recorded_and_every_good_sample_estimated(tmp_p
                 app.send(encode(int(s["seq"][k]), int(s["t_ns"][k]), vals[k]))
                 app.send(encode(int(s["seq"][k - 50]), int(s["t_ns"][k - 50]), vals[k - 50]))
                 sent_raw += 2
-            if k % 151 == 0:  # a sequence number far ahead of its timestamp: a bad time
+            if k % 151 == 0:  # a sequence number far ahead: a jump the next sample disowns
                 app.send(encode(k + 5000, int(s["t_ns"][k]) + 1, vals[k]))
                 sent_raw += 1
             if k % 10 == 0:
@@ -141,7 +141,8 @@ def test_bad_input_is_counted_and_recorded_and_every_good_sample_estimated(tmp_p
         assert app.proc.poll() is None
         c = snap["counters"]
         assert c["malformed"] == n_bad and c["duplicates"] == 16 and c["late"] == 0
-        assert c["bad_values"] == 7 and snap["loop"]["bad_time"] == 5  # inf, not NaN (nil)
+        assert c["bad_values"] == 7  # inf, not NaN (nil)
+        assert snap["loop"]["unconfirmed_jumps"] == 5 and snap["loop"]["bad_time"] == 0
         assert c["restarts"] == 0 and c["gaps"] == 0
     finally:
         rc = app.stop()
