@@ -5,10 +5,8 @@ time (ns). Order: samples go through a small reorder buffer (a heap on the seque
 leave it when next in line, or when they have waited ``reorder_ms`` (by receive times) for a
 missing predecessor; before a sample enters, whatever was due at its receipt is stepped, so
 the order of steps follows from the arrivals alone and a replay repeats it exactly. A sample
-at or below the last processed number is late and dropped. A jump of the sequence (more than
-JUMP_SAMPLES ahead, or far below: the sender started over) is believed only when the next
-sample confirms it (within JUMP_CONFIRM after it); one forged or corrupt number would
-otherwise make every real sample late, or restart the filter. dt comes from the sensor
+at or below the last processed number is late and dropped; a jump of the numbering is believed
+only when the next sample confirms it (appliance.live.loop_sequence). dt comes from the sensor
 timestamps; a sample whose time does not advance, or advances by more than four times or less
 than a quarter of what its sequence step says (give or take 10 ms), is dropped as a bad time
 (after ``BAD_TIME_RESTART`` of them in a row the filter restarts: the sender's clock jumped);
@@ -46,20 +44,14 @@ from appliance.live.loop_commands import (
 )
 from appliance.live.loop_kernels import NM, store_estimate, take_sample
 from appliance.live.loop_kernels import warm as warm_loop_kernels
+from appliance.live.loop_sequence import take_in_sequence
+from appliance.live.loop_view import LoopView, consistent_view
 from appliance.live.timing import StepTimes
 from appliance.live.wakeup import Wakeup
 from appliance.recording.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, Block
 from observers.protocol import FLAG_MISMATCH
 
 BAD_TIME_RESTART = 50
-#: a sequence step past this is a jump, held until the next sample confirms it; at most
-#: JUMP_CONFIRM past the held one does (a loss of a few samples around the jump)
-JUMP_SAMPLES = 100
-JUMP_CONFIRM = 16
-#: a sample this far below the last stepped one is the sender starting over, not a late one
-RESTART_BELOW = 100_000
-
-
 @dataclass(frozen=True)
 class LoopSettings:
     rate_hz: float = 1000.0          # the sender's nominal rate: time steps are checked with it
@@ -101,8 +93,9 @@ class EstimationLoop:
         self.estimates_block = Block(ESTIMATE_COLUMNS, settings.block_rows)
         self.heap: list = []
         self.stats = dict.fromkeys(("processed", "bad_time", "restarts", "waiting",
-                                    "stale_events", "unconfirmed_jumps"), 0)
+                                    "stale_events", "unconfirmed_jumps", "late"), 0)
         self.jump: tuple | None = None  # (seq, recv, t, values) of a jump held to confirm
+        self.version = 0  # even between steps, odd while a step writes (a seqlock: view())
         self.period_ns = int(round(1e9 / settings.rate_hz))
         self.timeout_ns = int(settings.sensor_timeout_ms * 1e6)
         self.wait_ns = int(settings.reorder_ms * 1e6)
@@ -247,29 +240,12 @@ class EstimationLoop:
 
     def _take(self, seq: int, recv: int, t: int, vals: np.ndarray) -> int:
         """Step a sample that is due, drop it as late, or hold a jump until the next sample
-        confirms it; returns the steps done."""
-        last = self.last_seq
-        if last >= 0 and (seq > last + JUMP_SAMPLES or seq < last - RESTART_BELOW):
-            held, self.jump = self.jump, None
-            if held is not None and 0 < seq - held[0] <= JUMP_CONFIRM:
-                return self._believed(*held) + self._believed(seq, recv, t, vals)
-            if held is not None:
-                self.stats["unconfirmed_jumps"] += 1
-            self.jump = (seq, recv, t, vals.copy())
-            return 0
-        if self.jump is not None:  # the sequence went on where it was: the jump was stray
-            self.jump = None
-            self.stats["unconfirmed_jumps"] += 1
-        return self._believed(seq, recv, t, vals)
+        confirms it (appliance.live.loop_sequence); returns the steps done."""
+        return take_in_sequence(self, seq, recv, t, vals)
 
-    def _believed(self, seq: int, recv: int, t: int, vals: np.ndarray) -> int:
-        if seq <= self.last_seq:
-            if seq >= self.last_seq - RESTART_BELOW:
-                self.counters["late"] += 1
-                return 0
-            self._restart("sequence restarted")  # far below: the sender started over
-        self._step(seq, recv, t, vals)
-        return 1
+    def view(self) -> LoopView:
+        """The published estimate, copied whole from another thread (appliance.live.loop_view)."""
+        return consistent_view(self)
 
     def finish(self) -> int:
         """Step everything still held for the reorder window (the end of a stream); a jump
@@ -301,6 +277,14 @@ class EstimationLoop:
             if dt_ns > self.settings.max_gap_s * 1e9:
                 self._restart(f"a gap of {dt_ns / 1e9:.3f} s")
         self.bad_run = 0
+        self.version += 1  # odd while the published state is written: see view()
+        try:
+            self._estimate(seq, recv, t, vals, c0)
+        finally:
+            self.version += 1
+
+    def _estimate(self, seq: int, recv: int, t: int, vals: np.ndarray, c0: int) -> None:
+        """The sample into the inputs and measurements, one filter step, the estimate out."""
         take_sample(vals, self.mask, t, self.u, self.u_prev, self.z, self.present,
                     self.last_seen)
         if t >= self._stale_due:  # timeouts are checked every 10 ms of sensor time

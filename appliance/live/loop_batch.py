@@ -59,7 +59,16 @@ def batch_length(loop: EstimationLoop, k: int, n: int) -> int:
     return m if good.all() else int(np.argmin(good))
 
 def step_batch(loop: EstimationLoop, k: int, m: int) -> int:
-    """Step the m samples from the k-th unread one on (see batch_length) in one call."""
+    """Step the m samples from the k-th unread one on (see batch_length) in one call (the
+    loop's version odd meanwhile, as for one step: EstimationLoop.view)."""
+    loop.version += 1
+    try:
+        return _step_batch(loop, k, m)
+    finally:
+        loop.version += 1
+
+
+def _step_batch(loop: EstimationLoop, k: int, m: int) -> int:
     c0 = time.perf_counter_ns()
     r = loop.ring
     idx = _slots(loop, k, m)

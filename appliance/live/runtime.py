@@ -94,7 +94,7 @@ class Appliance:
                                    on_estimate=self.sender,
                                    pump=self.source if self.source.pumped else None,
                                    watchdog=self.watchdog)
-        self.bad_input = BadInputLog(self.source)
+        self.bad_input = BadInputLog(self.source, self.counters)
         self.control = ControlServer(cfg.control.socket, self.snapshot, self.command,
                                      cfg.control.max_snapshot_hz)
         self.started_ns = time.monotonic_ns()
@@ -178,14 +178,20 @@ class Appliance:
 
     def diagnostics(self) -> dict:
         return {"rates": self.rates, "timing": self.loop.times.summary(),
-                "counters": dict(self.source.counters), "loop": dict(self.loop.stats),
+                "counters": self.counters(), "loop": dict(self.loop.stats),
                 "backlog": len(self.ring) + len(self.loop.heap),
                 "ring_pushed": self.ring.head, "ring_overflows": self.ring.overflows}
 
+    def counters(self) -> dict[str, int]:
+        """The source's counters, with the loop's late samples added to its late frames (each
+        counted on its own thread)."""
+        c = dict(self.source.counters)
+        c["late"] += self.loop.stats["late"]
+        return c
+
     def snapshot(self) -> Snapshot:
-        lp = self.loop
-        z, u = lp.z.copy(), lp.u.copy()
-        x = lp.x.copy()
+        lp = self.loop.view()  # one step's estimate, whole, while the loop runs on
+        z, u, x = lp.z, lp.u, lp.x
         th1 = float(lift_angle(z[0], self.p)) if math.isfinite(z[0]) else math.nan
         th2 = float(tilt_angle(z[1], self.p)) if math.isfinite(z[1]) else math.nan
         om2 = z[3] - z[2] if math.isfinite(z[2]) and math.isfinite(z[3]) else math.nan
@@ -255,7 +261,7 @@ class Appliance:
             case ReplayControl(action=action, value=value):
                 return self.source.control(action, value)
             case Status():
-                return {"counters": dict(self.source.counters), "loop": dict(self.loop.stats)}
+                return {"counters": self.counters(), "loop": dict(self.loop.stats)}
         raise ValueError(f"unknown command {c.cmd!r}")
 
 

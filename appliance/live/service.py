@@ -59,13 +59,14 @@ class Watchdog:
 class BadInputLog:
     """One rate-limited log per bad-input counter of a source."""
 
-    def __init__(self, source):
+    def __init__(self, source, counters=None):
         self.source = source
+        self.counters = counters or (lambda: source.counters)  # the appliance's, merged
         self.logs = {k: RateLimitedCounterLog(log, f"{source.name}: {k.replace('_', ' ')}")
                      for k in BAD_INPUT}
 
     def update(self, now_s: float) -> None:
-        c = self.source.counters
+        c = self.counters()
         reason = getattr(self.source, "last_error", "")
         for k, rl in self.logs.items():
             rl.update(c[k], now_s, reason if k == "malformed" else "")
@@ -74,7 +75,7 @@ class BadInputLog:
 def status_line(app) -> str:
     """What `systemctl status` shows: input rate, latency p99, drops, observer, recording."""
     r, t = app.rates, app.loop.times.summary()
-    c = app.source.counters
+    c = app.counters()
     drops = c["malformed"] + c["late"] + c["overflows"] + app.loop.stats["bad_time"]
     p99 = t["latency_p99_us"]
     obs = app.loop.observer

@@ -78,7 +78,7 @@ def test_reordered_samples_within_the_window_are_stepped_in_order(sensors):
     loop.poll()
     loop.flush()
     np.testing.assert_array_equal(estimates(events)["seq"], s["seq"])
-    assert loop.counters["late"] == 0
+    assert loop.stats["late"] == 0
 
 
 def test_without_a_window_a_late_sample_is_counted_and_dropped(sensors):
@@ -91,7 +91,7 @@ def test_without_a_window_a_late_sample_is_counted_and_dropped(sensors):
         loop.poll()
     loop.flush()
     seqs = estimates(events)["seq"]
-    assert loop.counters["late"] == 1
+    assert loop.stats["late"] == 1
     assert 50 not in seqs and len(seqs) == 199
 
 
@@ -249,7 +249,7 @@ def test_a_forged_sequence_far_ahead_is_not_believed_and_no_real_sample_is_lost(
     _one_at_a_time(loop, ring, np.concatenate([s[:200], forged, s[200:]]))
     seqs = estimates(events)["seq"]
     assert seqs.tolist() == s["seq"].tolist()
-    assert loop.counters["late"] == 0 and loop.stats["unconfirmed_jumps"] == 1
+    assert loop.stats["late"] == 0 and loop.stats["unconfirmed_jumps"] == 1
     s["seq"] += 1_000_000
     low = s[300:301].copy()
     low["seq"] = 0  # a forged restart: far below, unconfirmed too
@@ -268,10 +268,57 @@ def test_a_real_jump_is_confirmed_by_the_next_sample_and_both_are_stepped(sensor
     loop, ring, events = make_loop()
     _one_at_a_time(loop, ring, s)
     assert estimates(events)["seq"].tolist() == s["seq"].tolist()
-    assert loop.stats["unconfirmed_jumps"] == 0 and loop.counters["late"] == 0
+    assert loop.stats["unconfirmed_jumps"] == 0 and loop.stats["late"] == 0
     r = sensors[:600].copy()
     r["seq"] = np.r_[np.arange(200_000, 200_300), np.arange(300)]  # the sender restarted
     loop, ring, events = make_loop()
     _one_at_a_time(loop, ring, r)
     assert loop.stats["restarts"] == 1 and loop.stats["unconfirmed_jumps"] == 0
     assert len(estimates(events)["seq"]) == 600
+
+
+def test_a_view_from_another_thread_is_never_half_of_one_step():
+    """A writer that fills the published state element by element (as a step does: the
+    measurements, then the estimate) under the loop's version: every view taken meanwhile is
+    one step's whole, where plain copies catch writes half done."""
+    import sys
+    import threading
+    from types import SimpleNamespace
+
+    from appliance.live.loop_view import consistent_view
+
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # threads switch as often as they can
+    try:
+        lp = SimpleNamespace(version=0, t_ns=0, seq=0, started=True, x=np.zeros(4),
+                             sigma=np.zeros(4), nis=0.0, flags=0, z=np.zeros(4), u=np.zeros(4),
+                             mask=np.ones(4, bool), stale=np.zeros(8, bool), observer=None)
+        stop = threading.Event()
+
+        def writer():
+            k = 0
+            while not stop.is_set():
+                k += 1
+                lp.version += 1
+                for a in (lp.z, lp.x, lp.sigma):
+                    for i in range(4):
+                        a[i] = k
+                lp.seq = k
+                lp.version += 1
+
+        th = threading.Thread(target=writer)
+        th.start()
+        torn_plain, views = 0, []
+        try:
+            for _ in range(3000):
+                plain = np.concatenate([lp.z, lp.x, lp.sigma])
+                torn_plain += int(np.ptp(plain) > 0)
+                v = consistent_view(lp)
+                views.append(np.concatenate([v.z, v.x, v.sigma, [v.seq]]))
+        finally:
+            stop.set()
+            th.join()
+    finally:
+        sys.setswitchinterval(before)
+    assert all(np.ptp(w) == 0 for w in views)
+    assert torn_plain > 0  # the race is real: without the version, copies are torn
