@@ -62,6 +62,10 @@ class Source(ABC):
     def start(self) -> None:
         self._thread.start()
 
+    def alive(self) -> bool:
+        """Whether the receive thread runs (False before start and after close)."""
+        return self._thread.is_alive()
+
     @property
     def stopping(self) -> bool:
         return self._stop.is_set()

@@ -121,6 +121,9 @@ class ControlServer:
     def start(self) -> None:
         self._thread.start()
 
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
     def close(self) -> None:
         self._stop.set()
         if self._thread.is_alive():
@@ -245,6 +248,9 @@ class ControlServer:
             return {**reply, "ok": True, **self.command(m)}
         except (ValueError, TypeError, KeyError) as e:
             return {**reply, "ok": False, "error": str(e)}
+        except Exception as e:  # noqa: BLE001 (a fault in a handler must not end the server)
+            log.exception("control: %r failed", str(cmd)[:40])
+            return {**reply, "ok": False, "error": f"internal error: {type(e).__name__}: {e}"}
 
     def _publish(self) -> None:
         now = time.monotonic_ns()

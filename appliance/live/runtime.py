@@ -87,7 +87,6 @@ class Appliance:
             self.sender = EstimateSender(host, port, self.p, cfg.output.rate_hz)
         self.watchdog = Watchdog(self.notifier, cfg.input.rate_hz,
                                  cfg.watchdog.require_input_s, cfg.watchdog.max_backlog_ms)
-        self.watchdog.recorder = self.recorder
         self.loop = EstimationLoop(self.ring, self.source.counters, self.observer,
                                    parse_sensor_set(cfg.observer.sensors), settings,
                                    sink=self.recorder.put if self.recorder else None,
@@ -126,6 +125,7 @@ class Appliance:
         self.control.start()
         if self.loop.pump is None:
             self.source.start()  # a source the loop does not read itself has its own thread
+        self._supervise()
         # sockets bound, kernels loaded and warmed up, the loop waiting: a sample sent now is
         # estimated
         self.notifier.notify("READY=1", f"STATUS=waiting for samples on {self.source.name}")
@@ -133,11 +133,25 @@ class Appliance:
                  self.observer.describe()["observer"], self.cfg.observer.sensors,
                  self.cfg.control.socket)
 
+    def _supervise(self) -> None:
+        """The threads the watchdog checks are alive (the loop's own is checked by the pings
+        coming at all: the watchdog runs on it)."""
+        w = self.watchdog.threads
+        w.append(("control", self.control.alive))
+        if self.loop.pump is None:
+            w.append((f"{self.source.kind} source", self.source.alive))
+        if self.recorder:
+            w.append(("recorder", lambda: self.recorder.alive))
+
     def stop(self) -> None:
         self.notifier.notify("STOPPING=1")
         self.stopping.set()
-        self.source.close()
-        self.loop.stop()
+        if self.loop.pump is None:
+            self.source.close()
+            self.loop.stop()
+        else:  # the loop reads this source on its own thread: stop it before closing it
+            self.loop.stop()
+            self.source.close()
         self.control.close()
         if self.sender:
             self.sender.close()

@@ -3,10 +3,11 @@ bad input that do not flood the journal.
 
 The watchdog is pinged from the estimation loop's own thread and only while the loop is
 healthy: fed (a sample within ``require_input_s``, counted from start-up), keeping real
-time (less than ``max_backlog_ms`` of input waiting), and with the recorder's thread alive
-where there is one. A loop that is stuck or starved of input, or a recorder that died, stops
-the pings, and systemd restarts the service. (A recording that fails, a full disk say, is
-retried by the recorder itself and shown in the status: a restart would not free the disk.)
+time (less than ``max_backlog_ms`` of input waiting), and with every supervised thread alive
+(the control server's, the recorder's, a source's own). A loop that is stuck or starved of
+input, or a thread that died, stops the pings, and systemd restarts the service. (A
+recording that fails, a full disk say, is retried by the recorder itself and shown in the
+status: a restart would not free the disk.)
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ class Watchdog:
         self.next_ns = 0
         self.healthy, self.reason = True, ""
         self.pings = 0
-        self.recorder = None  # the appliance's recorder, whose thread must stay alive
+        #: (name, alive()) of the threads that must stay alive (the runtime's supervise)
+        self.threads: list[tuple[str, object]] = []
 
     def __call__(self, loop) -> None:
         now = time.monotonic_ns()
@@ -43,9 +45,9 @@ class Watchdog:
         self.next_ns = now + (self.period_ns or 500_000_000)
         backlog = len(loop.ring) + len(loop.heap)
         fed_ns = max(loop.last_recv_ns, self.started_ns)
-        rec = self.recorder
-        if rec is not None and rec.started and not rec.alive:
-            self.healthy, self.reason = False, "the recorder's thread has stopped"
+        dead = [name for name, alive in self.threads if not alive()]
+        if dead:
+            self.healthy, self.reason = False, f"the {dead[0]} thread has stopped"
         elif backlog > self.max_backlog:
             self.healthy, self.reason = False, f"{backlog} samples waiting"
         elif self.require_ns and now - fed_ns > self.require_ns:

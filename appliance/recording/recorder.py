@@ -140,12 +140,9 @@ class Recorder:
         self._thread.start()
 
     @property
-    def started(self) -> bool:
-        return self._thread.ident is not None and not self._stop.is_set()
-
-    @property
     def alive(self) -> bool:
-        return self._thread.is_alive()
+        """Whether the thread runs, or has not been started yet (it then cannot have died)."""
+        return self._thread.is_alive() or self._thread.ident is None
 
     def stop(self) -> None:
         """Write what is queued, finish the file (summary and footer) and stop the thread."""

@@ -128,6 +128,8 @@ class UdpSource(UdpDecoder, Source):
     def pump(self) -> int:
         """Read every datagram waiting in the socket, without blocking (for a consumer that
         reads the source on its own thread instead of start()); returns how many."""
+        if self.sock.fileno() < 0:  # closed
+            return 0
         if self.sock.gettimeout() != 0.0:
             self.sock.setblocking(False)
         n = 0

@@ -257,19 +257,34 @@ def test_journal_lines_carry_syslog_priorities_and_bad_frames_are_rate_limited(t
                     "udp: malformed: 50 more (950 in all); last: not msgpack"]
 
 
-def test_a_dead_recorder_thread_makes_the_appliance_unhealthy():
-    """The recorder's thread is supervised by the watchdog: once it has died the pings stop
-    (systemd restarts the service), where a failing recording alone is retried in place."""
+def test_a_dead_thread_makes_the_appliance_unhealthy():
+    """The recorder's, the control server's and a source's threads are supervised by the
+    watchdog: once one has died the pings stop (systemd restarts the service), where a
+    failing recording alone is retried in place."""
     from types import SimpleNamespace
 
     from appliance.live.service import Watchdog
 
     wd = Watchdog(Notifier({}), 1000.0, 0.0, 100.0)
     loop = SimpleNamespace(ring=[], heap=[], last_recv_ns=time.monotonic_ns())
-    wd.recorder = SimpleNamespace(started=True, alive=True)
+    alive = {"recorder": True, "control": True}
+    wd.threads = [(n, lambda n=n: alive[n]) for n in alive]
     wd(loop)
     assert wd.healthy
-    wd.recorder.alive = False
+    alive["control"] = False
     wd.next_ns = 0
     wd(loop)
-    assert not wd.healthy and wd.reason == "the recorder's thread has stopped"
+    assert not wd.healthy and wd.reason == "the control thread has stopped"
+
+
+def test_a_running_appliance_supervises_its_threads(tmp_path):
+    port = free_udp_port()
+    cfg = load_config(None, {"input.udp": f"127.0.0.1:{port}", "record.dir": str(tmp_path / "r"),
+                             "control.socket": str(tmp_path / "c.sock")})
+    app = Appliance(cfg, Notifier({}))
+    app.start()
+    try:
+        assert [n for n, _ in app.watchdog.threads] == ["control", "recorder"]
+        assert all(alive() for _, alive in app.watchdog.threads)
+    finally:
+        app.stop()
