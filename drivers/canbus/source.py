@@ -11,6 +11,7 @@ sensor time is sequence x period.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -22,6 +23,8 @@ from appliance.core.errors import DriverError
 from appliance.core.ring import NCH, SampleRing
 from drivers.base import SequenceTracker, Source
 from drivers.canbus.layout import CanLayout, load_layout
+
+log = logging.getLogger("boomstate.can")
 
 RawCanSink = Callable[[int, int, bytes], None]
 
@@ -113,8 +116,22 @@ class CycleAssembler:
         return max(seq, 0)
 
 
+#: read errors in a row (or one bus-off error frame) after which the bus is closed and opened
+#: again; the tries back off from REOPEN_FIRST_S to REOPEN_MAX_S
+REOPEN_AFTER = 20
+REOPEN_FIRST_S, REOPEN_MAX_S = 0.2, 5.0
+#: the bus-off bit of a SocketCAN error frame's id (linux/can/error.h CAN_ERR_BUSOFF)
+CAN_ERR_BUSOFF = 0x40
+
+
 class CanSource(Source):
-    """Reads ``interface:channel`` with python-can on its own thread into ``ring``."""
+    """Reads ``interface:channel`` with python-can on its own thread into ``ring``.
+
+    A bus that keeps failing (REOPEN_AFTER read errors in a row: an adapter unplugged) or
+    reports bus-off is closed and opened again, with back-off, until it works or the source
+    is closed: the appliance comes back by itself when the adapter does, instead of retrying
+    a dead handle for ever (``reopens`` counts the reopenings, ``last_error`` says why).
+    """
 
     kind = "can"
 
@@ -126,7 +143,13 @@ class CanSource(Source):
         self.layout = load_layout(dbc)
         self.ring, self.raw_sink = ring, raw_sink
         self.interface, self.channel = interface, channel
+        self.bitrate = bitrate
         self.bus = bus or open_bus(interface, channel, bitrate)
+        #: how a new handle is made (None: a bus handed in cannot be reopened)
+        self.opener = (lambda: open_bus(interface, channel, bitrate)) if bus is None else None
+        self.reopens = 0
+        self._errors_in_row = 0
+        self._backoff = REOPEN_FIRST_S
         self.assembler = CycleAssembler(self.layout, ring, self.counters, period_ns,
                                         cycle_timeout_ns)
 
@@ -142,8 +165,13 @@ class CanSource(Source):
             except (can.CanError, OSError, ValueError) as e:
                 self.last_error = str(e)
                 self.counters["malformed"] += 1
-                time.sleep(0.01)
+                self._errors_in_row += 1
+                if self._errors_in_row >= REOPEN_AFTER:
+                    self._reopen(f"{REOPEN_AFTER} read errors in a row ({e})")
+                else:
+                    time.sleep(0.01)
                 continue
+            self._errors_in_row = 0
             now = time.monotonic_ns()
             if msg is None:
                 self.assembler.idle(now)
@@ -151,11 +179,40 @@ class CanSource(Source):
             if msg.is_error_frame or msg.is_remote_frame:
                 self.counters["received"] += 1
                 self.counters["malformed"] += 1
+                if msg.is_error_frame and msg.arbitration_id & CAN_ERR_BUSOFF:
+                    self._reopen("the controller went bus-off")
                 continue
             data = bytes(msg.data)
             if self.raw_sink is not None:
                 self.raw_sink(now, msg.arbitration_id, data)
             self.assembler.frame(now, msg.arbitration_id, data)
+
+    def _reopen(self, why: str) -> None:
+        """Close the handle and open a new one, waiting the back-off first (the stop event
+        ends the wait)."""
+        self.last_error = f"can: {why}; reopening {self.interface}:{self.channel}"
+        log.warning("%s", self.last_error)
+        self._errors_in_row = 0
+        if self.opener is None:  # nothing to reopen with: wait, and read on
+            self._stop.wait(self._backoff)
+            return
+        try:
+            self.bus.shutdown()
+        except (can.CanError, OSError, ValueError):
+            pass
+        while not self.stopping:
+            if self._stop.wait(self._backoff):
+                return
+            self._backoff = min(2 * self._backoff, REOPEN_MAX_S)
+            try:
+                self.bus = self.opener()
+            except DriverError as e:
+                self.last_error = str(e)
+                continue
+            self.reopens += 1
+            self._backoff = REOPEN_FIRST_S
+            log.info("can: %s:%s open again", self.interface, self.channel)
+            return
 
     def _release(self) -> None:
         self.assembler.close()

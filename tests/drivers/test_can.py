@@ -172,3 +172,54 @@ def test_error_frames_count_as_malformed():
         tx.shutdown()
         src.close()
     assert src.counters["malformed"] == 1
+
+
+class _UnpluggedBus(can.BusABC):
+    """A handle whose adapter is gone: every read fails (as a USB adapter pulled out)."""
+
+    def __init__(self):
+        super().__init__(channel="gone")
+        self.closed = False
+
+    def _recv_internal(self, timeout):
+        raise can.CanOperationError("Network is down")
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError("Network is down")
+
+    def shutdown(self):
+        self.closed = True
+        super().shutdown()
+
+
+@pytest.mark.parametrize("fault", ["read errors", "bus-off"])
+def test_a_bus_that_fails_is_opened_again_and_the_samples_come_back(fault):
+    """An unplugged adapter (reads failing) or a bus-off error frame: the source closes the
+    handle, opens the bus again after its back-off, and reads the cycles sent after."""
+    from drivers.canbus import source as can_source
+
+    channel = f"test-can-reopen-{fault.replace(' ', '-')}"
+    ring = SampleRing(256)
+    first = _UnpluggedBus() if fault == "read errors" else can.Bus(interface="virtual",
+                                                                    channel=channel)
+    src = CanSource(ring, "virtual", channel, bus=first, cycle_timeout_ns=500_000_000)
+    src.opener = lambda: can_source.open_bus("virtual", channel)
+    tx = can.Bus(interface="virtual", channel=channel)
+    send, close, _ = can_sender(f"virtual:{channel}", 1000.0)
+    src.start()
+    try:
+        if fault == "bus-off":
+            tx.send(can.Message(is_error_frame=True, arbitration_id=can_source.CAN_ERR_BUSOFF))
+        t0 = time.monotonic()
+        while src.reopens == 0 and time.monotonic() - t0 < 10.0:
+            time.sleep(0.01)
+        assert src.reopens == 1, src.last_error
+        send(0, np.arange(20) * 1_000_000, np.array([VALS] * 20))
+        while len(ring) < 20 and time.monotonic() - t0 < 10.0:
+            time.sleep(0.01)
+    finally:
+        close()
+        tx.shutdown()
+        src.close()
+    assert len(ring) == 20 and "reopening virtual:" in src.last_error
+    assert fault != "read errors" or first.closed
