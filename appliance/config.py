@@ -81,6 +81,8 @@ OPTIONS = (
      "UDP HOST:PORT to receive sensor datagrams on ('' : off)"),
     ("input", "udp_allow", list, [], _networks,
      "sender addresses and networks accepted, e.g. [\"10.0.0.7\", \"10.0.1.0/24\"] ([]: any)"),
+    ("input", "udp_key", str, "", _any,
+     "a key file: datagrams must carry its HMAC-SHA256 tag (drivers/udp/auth.py; '': off)"),
     ("input", "can", str, "", _can, "CAN INTERFACE:CHANNEL ('': off), e.g. socketcan:can0"),
     ("input", "can_bitrate", int, 1_000_000, _range(10_000, 1_000_000), "CAN bit rate (bit/s)"),
     ("input", "can_cycle_timeout_ms", float, 2.0, _range(0.1, 10_000),
@@ -125,6 +127,7 @@ _BY_KEY = {(o[0], o[1]): o for o in OPTIONS}
 class InputConfig:
     udp: str
     udp_allow: tuple[str, ...]
+    udp_key: str
     can: str
     can_bitrate: int
     can_cycle_timeout_ms: float

@@ -47,8 +47,10 @@ def _sim_live(a: argparse.Namespace) -> int:
     settings = dataclasses.replace(given, duration_s=40.0, rate_hz=a.rate)
     if a.udp is not None:
         from appliance.replay.player import udp_sender
+        from drivers.udp.auth import load_key
 
-        send, close, where = udp_sender(a.udp, single_float=not a.double)
+        key = load_key(a.key) if a.key else None
+        send, close, where = udp_sender(a.udp, single_float=not a.double, key=key)
     else:
         from drivers.canbus.source import can_sender
 
@@ -81,6 +83,8 @@ def register(sub) -> None:
     twin_args(sp)
     sp.add_argument("--out", type=Path, help="FILE.mcap or FILE.csv")
     sp.add_argument("--udp", metavar="HOST:PORT", help="play in real time to an appliance")
+    sp.add_argument("--key", metavar="FILE",
+                    help="--udp: sign every datagram with this key file's HMAC-SHA256")
     sp.add_argument("--can", metavar="INTERFACE:CHANNEL", help="play in real time on a CAN bus")
     sp.add_argument("--rate", type=positive, default=1000.0, help="samples per second")
     sp.add_argument("--batch", type=int, default=1, choices=range(1, 65), metavar="K",

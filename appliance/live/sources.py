@@ -9,13 +9,15 @@ from appliance.config import Config
 from appliance.core.ring import SampleRing
 from appliance.recording.recorder import Recorder
 from drivers.base import Source
+from drivers.udp.auth import load_key
 from drivers.udp.source import UdpSource, parse_address
 
 
 def _udp(cfg: Config, ring: SampleRing, recorder: Recorder | None) -> Source:
     host, port = parse_address(cfg.input.udp)
+    key = load_key(cfg.input.udp_key) if cfg.input.udp_key else None
     return UdpSource(ring, host, port, list(cfg.input.udp_allow) or None,
-                     raw_sink=recorder.raw_udp if recorder else None)
+                     raw_sink=recorder.raw_udp if recorder else None, key=key)
 
 
 def _can(cfg: Config, ring: SampleRing, recorder: Recorder | None) -> Source:

@@ -90,10 +90,12 @@ def sleep_until(due_ns: int) -> None:
         time.sleep(max(left - 80_000, 0) / 1e9 if left > 200_000 else 0)
 
 
-def udp_sender(target: str, single_float: bool = False):
-    """(send, close, description) for datagrams to ``target`` (HOST:PORT)."""
+def udp_sender(target: str, single_float: bool = False, key: bytes | None = None):
+    """(send, close, description) for datagrams to ``target`` (HOST:PORT), each signed with
+    ``key`` where given (drivers.udp.auth)."""
     import socket
 
+    from drivers.udp.auth import sign
     from drivers.udp.source import parse_address
     from drivers.udp.wire import encode
 
@@ -106,6 +108,8 @@ def udp_sender(target: str, single_float: bool = False):
     def send(seq: int, t_ns: np.ndarray, values: np.ndarray) -> None:
         data = (encode(seq, int(t_ns[0]), values[0], single_float) if len(t_ns) == 1
                 else encode(seq, t_ns, values, single_float))
+        if key is not None:
+            data = sign(key, data)
         try:
             sock.sendto(data, (host, port))
         except OSError:

@@ -221,7 +221,9 @@ def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> f
 def decoder(kind: str, cfg: Config, ring: SampleRing):
     """(the live source's decoder for ``kind``, its counters), built from the configuration."""
     if kind == "udp":
-        dec = UdpDecoder(ring, list(cfg.input.udp_allow) or None)
+        # recorded datagrams were verified when they came: their tags are cut off unread
+        dec = UdpDecoder(ring, list(cfg.input.udp_allow) or None,
+                         tagged=bool(cfg.input.udp_key))
         return dec, dec.counters
     if kind == "samples":
         feeder = SampleFeeder(ring)

@@ -13,6 +13,7 @@ from appliance.core.errors import DriverError
 from appliance.core.ring import NCH, SampleRing
 from drivers.base import SequenceTracker, Source, new_counters
 from drivers.udp.allow import SenderFilter
+from drivers.udp.auth import TAG_BYTES, verify
 from drivers.udp.wire import MAX_BATCH, MAX_DATAGRAM, WireError, decode
 
 #: called with (receive time ns, datagram bytes, sender address) for every datagram
@@ -40,12 +41,16 @@ class UdpDecoder:
 
     ``allow``: sender addresses and networks accepted (None: any; drivers.udp.allow).
     ``raw_sink`` sees every datagram of an accepted sender as it arrived (the recorder).
-    Counters: see drivers.base.new_counters.
+    ``key``: datagrams must carry an HMAC tag that verifies with it (drivers.udp.auth);
+    ``tagged`` without a key: they carry one, already verified (a replay of a recording),
+    which is cut off unread. Counters: see drivers.base.new_counters.
     """
 
     def __init__(self, ring: SampleRing, allow: list[str] | None = None,
-                 raw_sink: RawSink | None = None):
+                 raw_sink: RawSink | None = None, key: bytes | None = None,
+                 tagged: bool = False):
         self.ring, self.raw_sink = ring, raw_sink
+        self.key, self.tagged = key, tagged or key is not None
         self.allow = SenderFilter(allow) if allow else None
         self.counters = new_counters()
         self.tracker = SequenceTracker()
@@ -62,10 +67,19 @@ class UdpDecoder:
             # nor the disk (nor, replayed, anything: it never decoded)
             c["rejected"] += 1
             return
+        body = data
+        if self.key is not None:
+            body = verify(self.key, data)
+            if body is None:  # not from a holder of the key: counted only, as above
+                c["rejected"] += 1
+                self.last_error = "a datagram failed its authentication (udp_key)"
+                return
+        elif self.tagged:
+            body = data[:-TAG_BYTES]
         if self.raw_sink is not None:
             self.raw_sink(recv_ns, data, sender)
         try:
-            seq, k, bad = decode(data, self._t, self._v)
+            seq, k, bad = decode(body, self._t, self._v)
         except WireError as e:
             c["malformed"] += 1
             self.last_error = str(e)
@@ -86,8 +100,9 @@ class UdpSource(UdpDecoder, Source):
     pumped = True
 
     def __init__(self, ring: SampleRing, host: str = "127.0.0.1", port: int = 9870,
-                 allow: list[str] | None = None, raw_sink: RawSink | None = None):
-        UdpDecoder.__init__(self, ring, allow, raw_sink)
+                 allow: list[str] | None = None, raw_sink: RawSink | None = None,
+                 key: bytes | None = None):
+        UdpDecoder.__init__(self, ring, allow, raw_sink, key)
         Source.__init__(self, self.counters)
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self.sock = socket.socket(family, socket.SOCK_DGRAM)

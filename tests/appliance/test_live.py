@@ -3,6 +3,7 @@ the control socket, stopped by SIGTERM or killed, its recording read back."""
 
 import json
 import math
+import os
 import signal
 import socket
 import time
@@ -233,3 +234,28 @@ def test_switching_to_the_particle_filter_at_run_time(tmp_path):
 
 def test_a_channel_name_list_is_the_snapshot_vocabulary():
     assert CHANNELS[:4] == ("s1", "s2", "gyro1", "gyro2")
+
+
+def test_with_a_udp_key_the_appliance_takes_signed_datagrams_only(tmp_path):
+    """`--input-udp-key FILE`: the signed stream is estimated whole; a forged unsigned
+    datagram between its samples is rejected, and so is not recorded."""
+    from drivers.udp.auth import load_key, sign
+
+    key_file = tmp_path / "udp.key"
+    key_file.write_bytes(os.urandom(32))
+    key = load_key(key_file)
+    app = RunningAppliance(tmp_path, "--input-udp-key", str(key_file))
+    s, vals = twin_samples(300)
+    try:
+        for k in range(300):
+            app.send(sign(key, encode(int(s["seq"][k]), int(s["t_ns"][k]), vals[k])))
+            if k == 150:
+                app.send(encode(int(s["seq"][k]) + 1, int(s["t_ns"][k]) + 1, vals[k] * 2))
+            if k % 10 == 0:
+                time.sleep(0.004)
+        snap = app.wait_processed(300, timeout=20)
+        assert snap["counters"]["rejected"] == 1 and snap["counters"]["duplicates"] == 0
+    finally:
+        assert app.stop() == 0
+    rec = read_live_recording(app.recording())
+    assert len(rec.raw_udp) == 300 and sorted(rec.samples["seq"].tolist()) == list(range(300))

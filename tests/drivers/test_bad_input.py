@@ -107,3 +107,44 @@ def test_can_garbage_between_good_cycles(bad):
     assert [int(ring.seq[ring.slot(i)]) for i in range(300)] == list(range(300))
     assert c["unknown"] + c["malformed"] == 900 * len(bad)
     assert not np.isnan(ring.values[ring.slot(299)]).any()
+
+
+def test_with_a_key_only_datagrams_whose_tag_verifies_are_decoded_and_recorded(tmp_path):
+    """HMAC-SHA256 (drivers.udp.auth): a signed datagram is decoded; one unsigned, signed
+    with another key, cut short or changed in one byte is counted as rejected, never decoded
+    nor recorded; a replay of the recording (tagged, no key) decodes what was accepted."""
+    from appliance.core.errors import ConfigError
+    from drivers.udp.auth import load_key, sign
+    from drivers.udp.source import UdpDecoder
+
+    key_file = tmp_path / "udp.key"
+    key_file.write_bytes(bytes(range(32)))
+    key = load_key(key_file)
+    ring, raw = SampleRing(16), []
+    src = UdpSource(ring, "127.0.0.1", 0, key=key,
+                    raw_sink=lambda t, d, peer: raw.append(d))
+    good = sign(key, encode(1, 1, VALS))
+    changed = bytearray(sign(key, encode(2, 2, VALS)))
+    changed[5] ^= 1
+    try:
+        src.handle(1, good, "10.0.0.7")
+        src.handle(2, encode(2, 2, VALS), "10.0.0.7")  # not signed
+        src.handle(3, sign(b"another key of 16+ b", encode(3, 3, VALS)), "10.0.0.7")
+        src.handle(4, bytes(changed), "10.0.0.7")
+        src.handle(5, good[:20], "10.0.0.7")
+        src.handle(6, sign(key, encode(7, 7, VALS)), "10.0.0.7")
+    finally:
+        src.close()
+    c = src.counters
+    assert (c["received"], c["rejected"], c["malformed"], len(ring)) == (6, 4, 0, 2)
+    assert raw == [good, sign(key, encode(7, 7, VALS))]
+    replayed = UdpDecoder(SampleRing(16), tagged=True)
+    for d in raw:
+        replayed.handle(0, d, "10.0.0.7")
+    assert replayed.counters["samples"] == 2 and replayed.counters["malformed"] == 0
+    short = tmp_path / "short.key"
+    short.write_bytes(b"abc")
+    with pytest.raises(ConfigError, match="short.key: a UDP key needs at least 16 bytes"):
+        load_key(short)
+    with pytest.raises(ConfigError, match="cannot read the UDP key"):
+        load_key(tmp_path / "none.key")
