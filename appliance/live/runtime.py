@@ -141,7 +141,7 @@ class Appliance:
         if self.loop.pump is None:
             w.append((f"{self.source.kind} source", self.source.alive))
         if self.recorder:
-            w.append(("recorder", lambda: self.recorder.alive))
+            w.append(("recorder", self.recorder.alive))
 
     def stop(self) -> None:
         self.notifier.notify("STOPPING=1")

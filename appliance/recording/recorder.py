@@ -25,7 +25,6 @@ and the directory is synced when one is created or finished.
 from __future__ import annotations
 
 import collections
-import errno
 import json
 import logging
 import os
@@ -139,7 +138,6 @@ class Recorder:
             self.command("start")
         self._thread.start()
 
-    @property
     def alive(self) -> bool:
         """Whether the thread runs, or has not been started yet (it then cannot have died)."""
         return self._thread.is_alive() or self._thread.ident is None
@@ -284,8 +282,7 @@ class Recorder:
             os.fsync(self._fh.fileno())
         self.bytes = self._fh.tell()
         if os.fstat(self._fh.fileno()).st_nlink == 0:
-            raise RecordingError(f"{self.path}: deleted while being written "
-                                 f"({errno.errorcode[errno.ENOENT]})")
+            raise RecordingError(f"{self.path}: deleted while being written")
 
     def _maybe_rotate(self) -> None:
         age = (time.monotonic_ns() - self.started_ns) / 1e9

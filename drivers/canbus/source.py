@@ -143,7 +143,6 @@ class CanSource(Source):
         self.layout = load_layout(dbc)
         self.ring, self.raw_sink = ring, raw_sink
         self.interface, self.channel = interface, channel
-        self.bitrate = bitrate
         self.bus = bus or open_bus(interface, channel, bitrate)
         #: how a new handle is made (None: a bus handed in cannot be reopened)
         self.opener = (lambda: open_bus(interface, channel, bitrate)) if bus is None else None

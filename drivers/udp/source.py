@@ -50,7 +50,7 @@ class UdpDecoder:
                  raw_sink: RawSink | None = None, key: bytes | None = None,
                  tagged: bool = False):
         self.ring, self.raw_sink = ring, raw_sink
-        self.key, self.tagged = key, tagged or key is not None
+        self.key, self.tagged = key, tagged
         self.allow = SenderFilter(allow) if allow else None
         self.counters = new_counters()
         self.tracker = SequenceTracker()
