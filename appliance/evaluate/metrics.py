@@ -97,8 +97,19 @@ def nees(x: np.ndarray, P: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 def coverage(values: np.ndarray, dof: int, band: float = NEES_BAND) -> float:
     """The share of steps inside the two-sided ``band`` of chi-square(dof) (NaN counts out)."""
+    return tails(values, dof, band)[1]
+
+
+def tails(values: np.ndarray, dof: int, band: float = NEES_BAND) -> tuple[float, float, float]:
+    """The shares of steps below, inside and above the two-sided ``band`` of chi-square(dof):
+    below means a sigma too cautious for its errors, above one too confident (NaN counts
+    above: no usable covariance)."""
+    if not len(values):
+        return math.nan, math.nan, math.nan
     lo, hi = chi2_ppf((1 - band) / 2, dof), chi2_ppf((1 + band) / 2, dof)
-    return float(np.mean((values >= lo) & (values <= hi))) if len(values) else math.nan
+    below = float(np.mean(values < lo))
+    inside = float(np.mean((values >= lo) & (values <= hi)))
+    return below, inside, 1.0 - below - inside
 
 
 def settle_times(t_s: np.ndarray, err: np.ndarray, steps: list[float]) -> list[float]:
@@ -133,10 +144,13 @@ def run_metrics(run, truth: np.ndarray, n_measured: int, payload_steps: list[flo
     n = nees(run.x, run.P, x_true)
     nis = run.nis[np.isfinite(run.nis)]
     settle = settle_times(t_s, err, payload_steps)
+    below, inside, above = tails(n, len(STATE_NAMES))
     return {
         "rmse": {s: float(np.sqrt(np.nanmean(err[:, i] ** 2)))
                  for i, s in enumerate(STATE_NAMES)},
-        "nees_coverage": coverage(n, len(STATE_NAMES)),
+        "nees_coverage": inside,
+        "nees_below": below,
+        "nees_above": above,
         "nees_median": float(np.nanmedian(n)) if np.isfinite(n).any() else math.nan,
         "nis_per_channel": (float(np.mean(nis)) / n_measured
                             if n_measured and nis.size else math.nan),

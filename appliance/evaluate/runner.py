@@ -95,6 +95,10 @@ def summarise(rows: list[dict]) -> list[dict]:
             "rmse": {s: _median(r["rmse"][s] for r in mine) for s in STATE_NAMES},
             "nees_coverage": _median(r["nees_coverage"] for r in mine),
             "nees_coverage_min": min(r["nees_coverage"] for r in mine),
+            # where the rest of the steps fall: below the band a sigma too cautious, above
+            # it one too confident
+            "nees_below": _median(r["nees_below"] for r in mine),
+            "nees_above": _median(r["nees_above"] for r in mine),
             "nis_per_channel": _median(r["nis_per_channel"] for r in mine),
             "settle_s": _median(settle), "never_settled": sum(not math.isfinite(s)
                                                               for s in settle),
@@ -112,7 +116,7 @@ def _f(v: float, width: int = 8, digits: int = 4) -> str:
 def format_table(summary: list[dict], header: str) -> str:
     lines = [header, "",
              "medians over the runs     RMSE: theta1   omega1   theta2   omega2   "
-             "NEES cov (worst)  NIS/ch  settle s  div",
+             "NEES cov (worst) lo/hi  NIS/ch  settle s  div",
              "                                  rad    rad/s      rad    rad/s"]
     for s in summary:
         r = s["rmse"]
@@ -122,6 +126,7 @@ def format_table(summary: list[dict], header: str) -> str:
         lines.append(f"  {s['observer']:<4} {s['sensors']:<16}     "
                      + " ".join(_f(r[k]) for k in STATE_NAMES)
                      + f"   {_f(s['nees_coverage'], 5, 2)} ({_f(s['nees_coverage_min'], 4, 2)})"
+                     + f" {_f(s['nees_below'], 4, 2)}/{_f(s['nees_above'], 4, 2)}"
                      + f"  {_f(s['nis_per_channel'], 6, 1)}  {settle}  {s['divergences']}")
         if s["paper"]:
             p = s["paper"]

@@ -9,7 +9,7 @@ import pytest
 from scipy import stats
 
 from appliance.cli.main import main
-from appliance.evaluate.metrics import chi2_ppf, coverage, gamma_p, nees, settle_times
+from appliance.evaluate.metrics import chi2_ppf, coverage, gamma_p, nees, settle_times, tails
 from appliance.evaluate.suite import SENSOR_SETS, suite
 
 
@@ -38,6 +38,20 @@ def test_an_honest_sigma_covers_95_percent_and_a_lying_one_none():
     honest = coverage(nees(e, Ps, np.zeros_like(e)), 4)
     assert 0.94 < honest < 0.96
     assert coverage(nees(e, Ps / 100, np.zeros_like(e)), 4) < 0.01  # sigma 10x too small
+
+
+def test_the_tails_tell_a_cautious_sigma_from_a_confident_one():
+    rng = np.random.default_rng(1)
+    e = rng.normal(size=(20000, 4))
+    Ps = np.broadcast_to(np.eye(4), (len(e), 4, 4))
+    lo, inside, hi = tails(nees(e, Ps, np.zeros_like(e)), 4)
+    assert 0.02 < lo < 0.03 and 0.94 < inside < 0.96 and 0.02 < hi < 0.03
+    lo, inside, hi = tails(nees(e, Ps * 100, np.zeros_like(e)), 4)  # sigma 10x too large
+    assert lo > 0.99 and hi == 0.0
+    lo, inside, hi = tails(nees(e, Ps / 100, np.zeros_like(e)), 4)  # 10x too small
+    assert hi > 0.99 and lo == 0.0
+    lo, inside, hi = tails(np.array([np.nan, 4.0]), 4)  # no covariance counts as confident
+    assert (lo, inside, hi) == (0.0, 0.5, 0.5)
 
 
 def test_settling_is_the_time_back_to_the_pre_step_error():
