@@ -20,13 +20,12 @@ from appliance.bench.stats import stats, time_live
 from appliance.core.channels import parse_sensor_set
 from appliance.offline import run_estimate
 from appliance.recording.json_mcap import read_recording
+from appliance.recording.reference import reference_recording
 from observers.estimate import prepare
 from observers.model.dynamics import measure, step_scalar
 from observers.model.params import load_params
 from observers.tuning import load_tuning
 from observers.ukf import Ukf
-
-REFERENCE = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
 
 
 def _cpu_model() -> str:
@@ -69,22 +68,69 @@ def _time_augmented(params, tuning, sensors: np.ndarray, sensor_set: str, repeat
             "whole": stats(whole, n), "live": stats(live, n)}
 
 
-def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: int = 7,
+def bench_ukf(recording: Path | None = None, sensors: str = "gyro1,s2", repeats: int = 7,
               filterpy_steps: int = 2000, pf: bool = True) -> dict:
-    """Time the whole-run call, the per-sample call and filterpy (and the particle filter);
-    returns the report."""
-    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
-
+    """Time the whole-run call, the per-sample call and, where it is installed, filterpy
+    (and the particle filter) on ``recording`` (default: the reference cycle); returns the
+    report."""
+    recording = recording or reference_recording()
     rec = read_recording(recording)
     params, tuning = load_params(), load_tuning()
     mask = parse_sensor_set(sensors)
-    u_hold, u_now, z, present, dt = prepare(rec.sensors, mask)
+    u_hold, u_now, z, present, dt = arrays = prepare(rec.sensors, mask)
     n = z.shape[0]
     ukf = Ukf(params, tuning)  # the crane's 4 states, as filterpy runs them
-    whole, live = _time_calls(ukf, (u_hold, u_now, z, present, dt), repeats)
+    whole, live = _time_calls(ukf, arrays, repeats)
     augmented = {s: _time_augmented(params, tuning, rec.sensors, s, repeats)
                  for s in (sensors, "all")}
+    m = min(filterpy_steps, n)
+    fp_times = _time_filterpy(ukf, tuning, mask, arrays, m, max(3, repeats // 2))
 
+    with tempfile.TemporaryDirectory() as d:
+        totals = [run_estimate(recording, sensors, Path(d) / "e.csv")
+                  for _ in range(max(3, repeats // 2))]
+    whole_s, live_s = stats(whole, n), stats(live, n)
+    fp_s = stats(fp_times, n) if fp_times else None
+    pf_rows = bench_pf(arrays, rec.truth, max(3, repeats // 2 + 1)) if pf else {}
+    return {
+        "recording": str(recording), "steps": n, "sensors": sensors,
+        "ukf_us_per_step": whole_s["median"], "ukf_live_us_per_step": live_s["median"],
+        "filterpy_us_per_step": fp_s["median"] if fp_s else None,
+        "speedup_vs_filterpy": fp_s["median"] / whole_s["median"] if fp_s else None,
+        "ukf_stats": whole_s, "ukf_live_stats": live_s, "filterpy_stats": fp_s,
+        "filterpy_steps_timed": m if fp_s else 0,
+        "estimate_total_s": float(np.median([t["total_s"] for t in totals])),
+        "estimate_split_s": {k: float(np.median([t[k] for t in totals]))
+                             for k in ("read_s", "calc_s", "write_s")},
+        "machine": {"cpu": _cpu_model(), "cores": os.cpu_count(),
+                    "python": platform.python_version(), "numpy": np.__version__,
+                    "numba": __import__("numba").__version__,
+                    "filterpy": _filterpy_version()},
+        "integrator": tuning.integrator,
+        "augmented_ukf": augmented,
+        **pf_rows,
+    }
+
+
+def _filterpy_version() -> str | None:
+    try:
+        import filterpy
+    except ImportError:
+        return None
+    return filterpy.__version__
+
+
+def _time_filterpy(ukf: Ukf, tuning, mask: np.ndarray, arrays: tuple, m: int,
+                   repeats: int) -> list[float]:
+    """Seconds of filterpy's UKF on the same model, noise and data, over the first ``m``
+    steps scaled to the whole recording; [] where filterpy is not installed (it is a dev
+    extra: an installed appliance benchmarks without it)."""
+    try:
+        from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+    except ImportError:
+        return []
+    u_hold, u_now, z, present, dt = arrays
+    n = z.shape[0]
     p, method = ukf.p, ukf.method
 
     def fx(x, dt, u):
@@ -97,9 +143,8 @@ def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: i
         measure(x, p, zbuf)
         return zbuf[mask].copy()
 
-    m = min(filterpy_steps, n)
-    fp_times = []
-    for _ in range(max(3, repeats // 2)):
+    out = []
+    for _ in range(repeats):
         fp = UnscentedKalmanFilter(4, int(mask.sum()), 1e-3, hx, fx,
                                    MerweScaledSigmaPoints(4, tuning.alpha, tuning.beta,
                                                           tuning.kappa))
@@ -112,32 +157,8 @@ def bench_ukf(recording: Path = REFERENCE, sensors: str = "gyro1,s2", repeats: i
             fp.predict(dt=dt[k], u=u_hold[k])
             if present[k][mask].all():
                 fp.update(z[k][mask], R=R)
-        fp_times.append((time.perf_counter() - t) * (n - 1) / (m - 1))
-
-    with tempfile.TemporaryDirectory() as d:
-        totals = [run_estimate(recording, sensors, Path(d) / "e.csv")
-                  for _ in range(max(3, repeats // 2))]
-    whole_s, live_s, fp_s = stats(whole, n), stats(live, n), stats(fp_times, n)
-    pf_rows = bench_pf((u_hold, u_now, z, present, dt), rec.truth, max(3, repeats // 2 + 1)) \
-        if pf else {}
-    return {
-        "recording": str(recording), "steps": n, "sensors": sensors,
-        "ukf_us_per_step": whole_s["median"], "ukf_live_us_per_step": live_s["median"],
-        "filterpy_us_per_step": fp_s["median"],
-        "speedup_vs_filterpy": fp_s["median"] / whole_s["median"],
-        "ukf_stats": whole_s, "ukf_live_stats": live_s, "filterpy_stats": fp_s,
-        "filterpy_steps_timed": m,
-        "estimate_total_s": float(np.median([t["total_s"] for t in totals])),
-        "estimate_split_s": {k: float(np.median([t[k] for t in totals]))
-                             for k in ("read_s", "calc_s", "write_s")},
-        "machine": {"cpu": _cpu_model(), "cores": os.cpu_count(),
-                    "python": platform.python_version(), "numpy": np.__version__,
-                    "numba": __import__("numba").__version__,
-                    "filterpy": __import__("filterpy").__version__},
-        "integrator": tuning.integrator,
-        "augmented_ukf": augmented,
-        **pf_rows,
-    }
+        out.append((time.perf_counter() - t) * (n - 1) / (m - 1))
+    return out
 
 
 def format_bench(r: dict) -> str:
@@ -151,12 +172,15 @@ def format_bench(r: dict) -> str:
         f"boomstate bench on {r['recording']} ({r['steps']} steps, sensors {r['sensors']}, "
         f"{r['integrator']} step)",
         f"  machine: {m['cpu']}, {m['cores']} cores; Python {m['python']}, numpy "
-        f"{m['numpy']}, numba {m['numba']}, filterpy {m['filterpy']}",
+        f"{m['numpy']}, numba {m['numba']}, filterpy {m['filterpy'] or 'not installed'}",
         "",
         row("UKF, whole-run call", r["ukf_stats"]),
         row("UKF, per-sample call (live path)", r["ukf_live_stats"]),
-        row(f"filterpy UKF ({r['filterpy_steps_timed']} steps)", r["filterpy_stats"]),
-        f"  {'speed-up over filterpy':<34} {r['speedup_vs_filterpy']:10.0f}x",
+        *([row(f"filterpy UKF ({r['filterpy_steps_timed']} steps)", r["filterpy_stats"]),
+           f"  {'speed-up over filterpy':<34} {r['speedup_vs_filterpy']:10.0f}x"]
+          if r["filterpy_stats"] else
+          ["  filterpy UKF                       not installed (pip install filterpy: the "
+           "comparison)"]),
         "  (the crane's 4 states alone, as filterpy runs them; augmented, as shipped:)",
         *[line for s, a in r.get("augmented_ukf", {}).items() for line in (
             row(f"UKF {a['states']} states ({s}), whole-run", a["whole"]),

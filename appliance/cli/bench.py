@@ -15,14 +15,15 @@ def cmd_bench(a: argparse.Namespace) -> int:
         return _bench_live(a)
     if a.gpu:
         from appliance.bench.gpu import bench_gpu, format_gpu
-        from appliance.bench.ukf import REFERENCE
+        from appliance.recording.reference import reference_recording
 
-        r = bench_gpu(a.recording or REFERENCE, a.sensors, build=not a.no_build)
+        r = bench_gpu(a.recording or reference_recording(), a.sensors, build=not a.no_build)
         print(json.dumps(r, indent=2) if a.json else format_gpu(r))
         return 0 if r["parity"]["ok"] else 1
-    from appliance.bench.ukf import REFERENCE, bench_ukf, format_bench
+    from appliance.bench.ukf import bench_ukf, format_bench
+    from appliance.recording.reference import reference_recording
 
-    r = bench_ukf(a.recording or REFERENCE, a.sensors, a.repeats, pf=not a.no_pf)
+    r = bench_ukf(a.recording or reference_recording(), a.sensors, a.repeats, pf=not a.no_pf)
     print(json.dumps(r, indent=2) if a.json else format_bench(r))
     return 0
 
@@ -50,7 +51,8 @@ def _bench_live(a: argparse.Namespace) -> int:
 def register(sub) -> None:
     sp = sub.add_parser("bench", help="time the observers, against filterpy")
     sp.add_argument("--json", action="store_true", help="print one JSON object")
-    sp.add_argument("--recording", type=Path, help="default: recordings/cycle-40s.mcap")
+    sp.add_argument("--recording", type=Path, 
+                    help="default: the reference cycle (recordings/cycle-40s.mcap)")
     sp.add_argument("--sensors", default="gyro1,s2")
     sp.add_argument("--repeats", type=int, default=7, choices=range(1, 1001),
                     metavar="N", help="repeats per timing (default 7)")

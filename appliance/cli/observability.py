@@ -14,13 +14,13 @@ STATES = ("theta1", "omega1", "theta2", "omega2")
 
 
 def cmd_observability(a: argparse.Namespace) -> int:
-    from appliance.bench.ukf import REFERENCE
     from appliance.evaluate.suite import SENSOR_SETS
     from appliance.recording.files import load
+    from appliance.recording.reference import reference_recording
     from observers.model.params import load_params
     from observers.observability import analyse
 
-    path = a.recording or REFERENCE
+    path = a.recording or reference_recording()
     rec = load(path)
     if rec.truth is None:
         raise BoomstateError(f"{path}: no /truth: the analysis runs along a simulated run")

@@ -14,7 +14,6 @@ import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 #: one task a process: the particle filter's kernels, the UKF's, and the rest (the live
 #: loop's, the recording readers' and writer's, the twin's, the observability analysis')
@@ -42,6 +41,7 @@ def _warm_rest() -> None:
     from appliance.live import loop_kernels
     from appliance.recording import csv_splice, mcap_scan
     from appliance.recording.json_mcap import read_recording
+    from appliance.recording.reference import reference_recording
     from drivers.twin.source import TwinSettings, simulate
     from observers.model.params import load_params
     from observers.observability import analyse
@@ -49,9 +49,7 @@ def _warm_rest() -> None:
     loop_kernels.warm()
     csv_splice.warm()
     mcap_scan.warm()
-    ref = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
-    if ref.exists():
-        read_recording(ref)
+    read_recording(reference_recording())
     sensors, truth = simulate(TwinSettings(seed=1, duration_s=0.3))
     analyse(truth, sensors, load_params(), np.ones(4, np.bool_), window_s=0.1, every_s=0.2)
 

@@ -32,15 +32,20 @@ KERNEL_MODULES = (
 _KERNEL_SOURCES = [_ROOT / m for m in KERNEL_MODULES]
 
 
+def cache_base() -> Path:
+    """$BOOMSTATE_CACHE_DIR, else $NUMBA_CACHE_DIR, else ~/.cache/boomstate: where the kernel
+    cache (and what else is built once per install, such as the reference recording) lives."""
+    return Path(os.environ.get("BOOMSTATE_CACHE_DIR") or os.environ.get("NUMBA_CACHE_DIR")
+                or Path.home() / ".cache" / "boomstate")
+
+
 def _cache_dir() -> str:
     h = hashlib.sha256(numba.__version__.encode())
     for f in _KERNEL_SOURCES:
         if f.exists():
             h.update(f.name.encode())
             h.update(f.read_bytes())
-    base = (os.environ.get("BOOMSTATE_CACHE_DIR") or os.environ.get("NUMBA_CACHE_DIR")
-            or str(Path.home() / ".cache" / "boomstate"))
-    return str(Path(base) / f"numba-{h.hexdigest()[:16]}")
+    return str(cache_base() / f"numba-{h.hexdigest()[:16]}")
 
 
 CACHE_DIR = _cache_dir()

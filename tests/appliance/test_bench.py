@@ -1,10 +1,17 @@
-"""The benchmark's particle filter rows: keys, consistency, and the table in N."""
+"""The benchmark: the particle filter rows (keys, consistency, the table in N) and the UKF's
+against filterpy, with and without filterpy installed."""
 
+import sys
 from pathlib import Path
 
+import pytest
+
 from appliance.bench.pf import bench_pf, format_pf
+from appliance.bench.ukf import bench_ukf, format_bench
 from appliance.core.channels import parse_sensor_set
-from appliance.recording.json_mcap import read_recording
+from appliance.recording.json_mcap import read_recording, write_recording
+from appliance.recording.simulation import simulated_recording
+from drivers.twin.source import TwinSettings
 from observers.estimate import prepare
 
 REFERENCE = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
@@ -23,3 +30,28 @@ def test_pf_rows_report_both_backends_and_the_scaling_table():
         assert t["ns_per_particle_step"] == t["us_per_step"] / t["particles"] * 1e3
     text = "\n".join(format_pf(r))
     assert "N = 1024" in text and "3,000" in text
+
+
+@pytest.fixture(scope="module")
+def two_seconds(tmp_path_factory, params):
+    f = tmp_path_factory.mktemp("bench") / "two.mcap"
+    write_recording(f, simulated_recording(TwinSettings(duration_s=2.0, seed=4), params))
+    return f
+
+
+def test_the_ukf_rows_compare_with_filterpy_where_it_is_installed(two_seconds):
+    r = bench_ukf(two_seconds, repeats=1, filterpy_steps=200, pf=False)
+    assert r["steps"] >= 1990 and r["filterpy_steps_timed"] == 200
+    assert r["speedup_vs_filterpy"] == r["filterpy_us_per_step"] / r["ukf_us_per_step"] > 1
+    assert r["machine"]["filterpy"] and "speed-up over filterpy" in format_bench(r)
+
+
+def test_the_bench_runs_without_filterpy_and_says_so(two_seconds, monkeypatch):
+    """filterpy is a dev extra: an installed appliance benchmarks without it."""
+    monkeypatch.setitem(sys.modules, "filterpy", None)  # import raises ImportError
+    monkeypatch.setitem(sys.modules, "filterpy.kalman", None)
+    r = bench_ukf(two_seconds, repeats=1, filterpy_steps=200, pf=False)
+    assert r["filterpy_stats"] is None and r["speedup_vs_filterpy"] is None
+    assert r["machine"]["filterpy"] is None and r["ukf_us_per_step"] > 0
+    text = format_bench(r)
+    assert "filterpy UKF" in text and "not installed" in text and "speed-up" not in text

@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from appliance.core.errors import RecordingError
+from appliance.recording import reference
 from appliance.recording.files import load, save
 from appliance.recording.json_mcap import Recording, read_recording, write_recording
 from appliance.recording.simulation import simulated_recording
@@ -182,6 +183,7 @@ def test_truncated_file_reads_up_to_its_last_complete_chunk(tmp_path, params):
 
 
 def test_reference_recording_info():
+    assert reference.reference_recording() == reference.SOURCE_TREE == REFERENCE
     info = summarise(read_recording(REFERENCE))
     assert info["samples"] >= 39_993
     assert info["rate_hz"] == pytest.approx(1000.0)
@@ -189,10 +191,17 @@ def test_reference_recording_info():
     assert info["topics"] == {"/sensors": info["samples"], "/truth": info["samples"]}
 
 
-def test_reference_recording_regenerates_identically(tmp_path, params):
-    """`make recording` (boomstate sim --duration 40 --seed 1) gives the committed messages."""
-    f = tmp_path / "again.mcap"
-    write_recording(f, simulated_recording(TwinSettings(duration_s=40.0, seed=1), params))
+def test_reference_recording_regenerates_identically(tmp_path, monkeypatch):
+    """An installed package, which has no recordings/, simulates the reference into its cache
+    folder (appliance.recording.reference), and that gives the committed messages, as
+    `make recording` (boomstate sim --duration 40 --seed 1) does; the second call reuses it."""
+    monkeypatch.setattr(reference, "SOURCE_TREE", tmp_path / "no-source-tree" / reference.NAME)
+    monkeypatch.setenv("BOOMSTATE_CACHE_DIR", str(tmp_path / "cache"))
+    f = reference.reference_recording()
+    assert f == tmp_path / "cache" / "recordings" / reference.NAME
+    assert [p.name for p in f.parent.iterdir()] == [reference.NAME]  # no temporary left
+    stamp = f.stat().st_mtime_ns
+    assert reference.reference_recording() == f and f.stat().st_mtime_ns == stamp
 
     def messages(path):
         with path.open("rb") as fh:
