@@ -11,6 +11,7 @@ import numpy as np
 
 from appliance.core.channels import STATE_NAMES, format_sensor_set, parse_sensor_set
 from appliance.core.errors import RecordingError
+from appliance.core.progress import Progress
 from appliance.recording.estimates import (
     ESTIMATE_SCHEMA,
     ESTIMATE_TOPIC,
@@ -30,8 +31,9 @@ from observers.protocol import FLAG_MISMATCH
 def run_estimate(input_path: Path, sensors: str, out: Path | None,
                  params_path: Path | None = None, tuning_path: Path | None = None,
                  observer: str = "ukf", particles: int | None = None, seed: int | None = None,
-                 backend: str | None = None) -> dict:
-    """Estimate over a recording; returns the report (times in s, RMSE per state)."""
+                 backend: str | None = None, progress: bool = False) -> dict:
+    """Estimate over a recording; returns the report (times in s, RMSE per state).
+    progress: a bar on stderr where it is a terminal."""
     mask = parse_sensor_set(sensors)
     if out is not None and out.suffix.lower() not in (".csv", ".mcap"):
         raise RecordingError(f"{out}: unknown output type '{out.suffix}' (use .csv or .mcap)")
@@ -42,7 +44,9 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
     t1 = time.perf_counter()
     rec = load(input_path)
     t2 = time.perf_counter()
-    run = estimate(obs, rec.sensors, mask)
+    with Progress("estimate", rec.sensors.shape[0], "steps",
+                  enabled=None if progress else False) as bar:
+        run = estimate(obs, rec.sensors, mask, bar.update if bar.enabled else None)
     t3 = time.perf_counter()
     if out is not None:
         if out.suffix.lower() == ".csv":

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
+
 import numpy as np
 
 from appliance.core.channels import MEASUREMENT_CHANNELS, PRESSURE_CHANNELS, STATE_NAMES
@@ -43,12 +46,38 @@ def prepare(sensors: np.ndarray, sensor_mask: np.ndarray):
     return u_hold, u, np.ascontiguousarray(z), present, dt
 
 
-def estimate(observer: Observer, sensors: np.ndarray, sensor_mask: np.ndarray) -> Run:
-    """Initialise from the first sample and run the whole recording (UKF or PF)."""
-    u_hold, u_now, z, present, dt = prepare(sensors, sensor_mask)
+#: steps per call where progress is shown (20 s of a 1 kHz recording)
+PROGRESS_CHUNK = 20_000
+
+
+def estimate(observer: Observer, sensors: np.ndarray, sensor_mask: np.ndarray,
+             progress: Callable[[int], None] | None = None) -> Run:
+    """Initialise from the first sample and run the whole recording (UKF or PF). With
+    ``progress``, the run goes in chunks of PROGRESS_CHUNK steps and progress(steps done) is
+    called after each: the same estimates bit for bit, as both observers keep their state
+    (and the particle filter its random stream's position) between calls."""
+    u_hold, u_now, z, present, dt = arrays = prepare(sensors, sensor_mask)
     observer.use_sensors(sensor_mask)
     observer.start(z[0], present[0], u_now[0])
-    return observer.run(u_hold, u_now, z, present, dt)
+    n = z.shape[0]
+    if progress is None or n <= PROGRESS_CHUNK:
+        run = observer.run(u_hold, u_now, z, present, dt)
+        if progress is not None:
+            progress(n)
+        return run
+    parts = []
+    for k in range(0, n, PROGRESS_CHUNK):
+        parts.append(observer.run(*(a[k:k + PROGRESS_CHUNK] for a in arrays)))
+        progress(min(k + PROGRESS_CHUNK, n))
+    return concat_runs(parts)
+
+
+def concat_runs(parts: list[Run]) -> Run:
+    """One Run of consecutive runs' steps."""
+    first = parts[0]
+    return Run(**{f.name: (None if getattr(first, f.name) is None
+                           else np.concatenate([getattr(r, f.name) for r in parts]))
+                  for f in dataclasses.fields(Run)})
 
 
 def rmse(run: Run, truth: np.ndarray) -> dict[str, float]:

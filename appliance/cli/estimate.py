@@ -63,7 +63,7 @@ def cmd_estimate(a: argparse.Namespace) -> int:
     from appliance.offline import run_estimate
 
     r = run_estimate(a.input, a.sensors, a.out, a.params, a.tuning, a.observer, a.particles,
-                     a.seed, a.backend)
+                     a.seed, a.backend, progress=not a.json)
     print(json.dumps(r) if a.json else format_report(str(a.input), r))
     return 0
 

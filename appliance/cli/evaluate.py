@@ -13,6 +13,7 @@ from appliance.core.errors import BoomstateError
 
 
 def cmd_evaluate(a: argparse.Namespace) -> int:
+    from appliance.core.progress import Progress
     from appliance.evaluate.runner import evaluate_suite, format_table, summarise
     from appliance.evaluate.suite import OBSERVERS, SEEDS, SENSOR_SETS, suite
 
@@ -26,7 +27,8 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     seeds = SEEDS[:a.seeds] if a.seeds <= len(SEEDS) else tuple(range(101, 101 + a.seeds))
     runs = suite(seeds, a.duration)
     t0 = time.perf_counter()
-    rows = evaluate_suite(runs, observers, sets, a.particles, a.workers)
+    with Progress("evaluate", len(runs), "runs", delay_s=0.0) as bar:
+        rows = evaluate_suite(runs, observers, sets, a.particles, a.workers, bar.update)
     wall = time.perf_counter() - t0
     summary = summarise(rows)
     plural = "s" if len(seeds) > 1 else ""

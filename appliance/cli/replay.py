@@ -14,6 +14,7 @@ from appliance.core.errors import BoomstateError
 def cmd_replay(a: argparse.Namespace) -> int:
     import dataclasses
 
+    from appliance.core.progress import Progress
     from appliance.replay.report import format_replay
     from appliance.replay.session import ReplayOptions, replay
 
@@ -32,7 +33,9 @@ def cmd_replay(a: argparse.Namespace) -> int:
 
         return replay_with_tui(a.recording, dataclasses.replace(
             opts, speed=1.0 if a.speed == "max" else speed))
-    r = replay(a.recording, opts)
+    with Progress("replay", 0, "frames", enabled=None if math.isinf(speed) and not a.json
+                  else False) as bar:
+        r = replay(a.recording, opts, bar.update if bar.enabled else None)
     if a.out is not None:
         from appliance.replay.report import write_estimates
 

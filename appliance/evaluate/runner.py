@@ -6,8 +6,8 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
-import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
@@ -43,28 +43,20 @@ def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[s
     return rows
 
 
-def _progress(done: int, total: int, t0: float) -> None:
-    if sys.stderr.isatty():
-        bar = "#" * (30 * done // total)
-        sys.stderr.write(f"\revaluate [{bar:<30}] {done}/{total} runs, "
-                         f"{time.monotonic() - t0:.0f} s ")
-        sys.stderr.flush()
-        if done == total:
-            sys.stderr.write("\n")
-
-
 def evaluate_suite(runs: list[SuiteRun], observers: tuple[str, ...],
                    sensor_sets: tuple[str, ...], particles: int = 1024,
-                   workers: int | None = None, progress=_progress) -> list[dict]:
+                   workers: int | None = None,
+                   progress: Callable[[int], None] | None = None) -> list[dict]:
     """Every run of the suite through every observer and sensor set, on ``workers``
-    processes (default: one per core); rows in the suite's order."""
+    processes (default: one per core); rows in the suite's order. progress(runs done) after
+    each run."""
     workers = workers or os.cpu_count() or 1
-    t0 = time.monotonic()
+    progress = progress or (lambda done: None)
     results: dict[int, list[dict]] = {}
     if workers == 1:
         for i, r in enumerate(runs):
             results[i] = evaluate_run(r, observers, sensor_sets, particles)
-            progress(i + 1, len(runs), t0)
+            progress(i + 1)
     else:
         # spawned, not forked: numba's thread pools do not survive a fork
         ctx = multiprocessing.get_context("spawn")
@@ -73,7 +65,7 @@ def evaluate_suite(runs: list[SuiteRun], observers: tuple[str, ...],
                        for i, r in enumerate(runs)}
             for f in as_completed(futures):
                 results[futures[f]] = f.result()
-                progress(len(results), len(runs), t0)
+                progress(len(results))
     return [row for i in range(len(runs)) for row in results[i]]
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -129,9 +130,10 @@ def _schedule(rec: LiveRecording, opts: ReplayOptions, build
     return sorted(out, key=lambda x: x[0])
 
 
-def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
+def replay(path: str | Path, opts: ReplayOptions = ReplayOptions(),
+           progress: Callable[[int, int], None] | None = None) -> dict:
     """Replay ``path``; returns a report with timing, counts and, for a replay as recorded,
-    whether (and where first) the estimates differ."""
+    whether (and where first) the estimates differ. progress(frames fed, frames) as it goes."""
     path = Path(path)
     t_start = time.perf_counter()
     warm_up_files()  # kernel start-up (as for estimate): not in the read or replay times
@@ -171,7 +173,7 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
     loop = EstimationLoop(ring, counters, obs, parse_sensor_set(sensors), settings, sink=sink)
     loop.schedule = _schedule(rec, opts, build)
     t_calc = time.perf_counter()
-    late_ns = _feed(kind, frames, opts.speed, loop, dec)
+    late_ns = _feed(kind, frames, opts.speed, loop, dec, progress)
     loop.finish()
     loop.flush()
     calc_s = time.perf_counter() - t_calc
@@ -192,7 +194,8 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions()) -> dict:
     return report
 
 
-def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> float:
+def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src,
+          progress: Callable[[int, int], None] | None = None) -> float:
     """Every frame through the source and the loop; returns the mean lateness of a paced
     replay against the recorded receive times (ns; 0 for max speed). As fast as possible the
     loop is polled after a chunk of frames, or when the ring is half full (a datagram may
@@ -212,6 +215,8 @@ def _feed(kind: str, frames: list, speed: float, loop: EstimationLoop, src) -> f
         deliver(kind, src, recv, f)
         if paced or n % MAX_CHUNK == 0 or 2 * len(ring) >= ring.capacity or n == len(frames):
             loop.poll(now_ns=recv)
+            if progress is not None and (n % MAX_CHUNK == 0 or n == len(frames)):
+                progress(n, len(frames))
     if kind == "can":
         src.close()
         loop.poll(now_ns=frames[-1][0] if frames else 0)
