@@ -1,5 +1,9 @@
 """Reading the appliance's recordings (appliance.recording.recorder) back: every topic into arrays.
 
+Both formats: 2, one protobuf message per sample, step and frame (appliance.recording.rows),
+and 1, the msgpack column blocks of earlier versions (appliance.recording.blocks); a file says
+which by its channels' message encodings.
+
 A file cut off while being written (power loss, ``kill -9``) is read up to its last complete
 record and marked ``truncated``; a damaged one (bad CRC, broken record) is an error.
 """
@@ -22,7 +26,9 @@ from appliance.core.errors import RecordingError
 from appliance.recording.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, decode_block, decode_raw
 from appliance.recording.json_mcap import Recording
 from appliance.recording.mcap_records import check_chunk_size
+from appliance.recording.proto import CLASSES
 from appliance.recording.recorder import PROFILE
+from appliance.recording.rows import decode_estimates, decode_samples
 
 
 @dataclass
@@ -32,7 +38,8 @@ class LiveRecording:
 
     samples: dict[str, np.ndarray]
     estimates: dict[str, np.ndarray]
-    estimate_crcs: list[tuple[int, int, int]]  # per block: first seq, rows, CRC of x and P
+    # per block (format 1) or step (format 2): first seq, rows, CRC of x and P
+    estimate_crcs: list[tuple[int, int, int]]
     raw_udp: list[tuple[int, bytes, str]]  # (receive ns, datagram, sender)
     raw_can: list[tuple[int, int, bytes]]
     events: list[dict]
@@ -40,6 +47,7 @@ class LiveRecording:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: bool = False
     messages: int = 0
+    format: int = 2
 
 
 def _concat(blocks: list[dict], columns: dict) -> dict[str, np.ndarray]:
@@ -58,18 +66,26 @@ def read_live_recording(path: str | Path) -> LiveRecording:
         fh = Path(path).open("rb")
     except OSError as e:
         raise RecordingError(f"{origin}: cannot read: {e.strerror}") from e
-    topics: dict[int, str] = {}
+    topics: dict[int, tuple[str, str]] = {}  # channel id: (topic, message encoding)
     blocks: dict[str, list] = {"/samples": [], "/estimates": []}
+    rows: dict[str, list[bytes]] = {"/samples": [], "/estimates": []}
     rec = LiveRecording({}, {}, [], [], [], [], [])
     with fh:
         try:
             for r in _records(fh):
                 if isinstance(r, Channel):
-                    topics[r.id] = r.topic
+                    topics[r.id] = (r.topic, r.message_encoding)
+                    if r.message_encoding == "msgpack":
+                        rec.format = 1
                 elif isinstance(r, Metadata):
                     rec.metadata[r.name] = dict(r.metadata)
                 elif isinstance(r, Message):
-                    _message(rec, blocks, topics.get(r.channel_id), r.data)
+                    topic, enc = topics.get(r.channel_id, (None, ""))
+                    rec.messages += 1
+                    if enc == "protobuf":
+                        _row(rec, rows, topic, r.data)
+                    else:
+                        _message(rec, blocks, topic, r.data)
         except EndOfFile:
             rec.truncated = True
         except RecordingError as e:
@@ -81,11 +97,37 @@ def read_live_recording(path: str | Path) -> LiveRecording:
                 rec.truncated = True
             else:
                 raise RecordingError(f"{origin}: not a readable recording: {e}") from e
-    rec.samples = _concat(blocks["/samples"], SAMPLE_COLUMNS)
-    rec.estimates = _concat(blocks["/estimates"], ESTIMATE_COLUMNS)
-    rec.estimate_crcs = [(int(b["seq"][0]), len(b["seq"]), b["crc"])
-                         for b in blocks["/estimates"] if len(b["seq"])]
+    if rec.format == 1:
+        rec.samples = _concat(blocks["/samples"], SAMPLE_COLUMNS)
+        rec.estimates = _concat(blocks["/estimates"], ESTIMATE_COLUMNS)
+        rec.estimate_crcs = [(int(b["seq"][0]), len(b["seq"]), b["crc"])
+                             for b in blocks["/estimates"] if len(b["seq"])]
+        return rec
+    try:
+        rec.samples = decode_samples(rows["/samples"])
+        rec.estimates, crcs = decode_estimates(rows["/estimates"])
+    except ValueError as e:
+        raise RecordingError(f"{origin}: {e}") from None
+    rec.estimate_crcs = [(int(s), 1, int(c))
+                         for s, c in zip(rec.estimates["seq"], crcs, strict=True)]
     return rec
+
+
+def _row(rec: LiveRecording, rows: dict, topic: str | None, data: bytes) -> None:
+    """A format-2 message: samples and steps kept for one decode of all of them at the end,
+    raw frames decoded as they come."""
+    if topic in rows:
+        rows[topic].append(data)
+    elif topic in ("/raw/udp", "/raw/can"):
+        m = CLASSES["RawDatagram" if topic == "/raw/udp" else "RawCanFrame"]()
+        try:
+            m.ParseFromString(data)
+        except Exception as e:  # protobuf's DecodeError, and what upb raises on garbage
+            raise RecordingError(f"a {topic} message does not decode: {e}") from None
+        if topic == "/raw/udp":
+            rec.raw_udp.append((m.recv_ns, m.data, m.sender))
+        else:
+            rec.raw_can.append((m.recv_ns, m.id, m.data))
 
 
 def _records(fh):
@@ -105,7 +147,7 @@ def _cut_off(e: Exception) -> bool:
 
 
 def _message(rec: LiveRecording, blocks: dict, topic: str | None, data: bytes) -> None:
-    rec.messages += 1
+    """A format-1 message (msgpack blocks), or a JSON one of either format."""
     if topic == "/samples":
         blocks[topic].append(decode_block(data, SAMPLE_COLUMNS))
     elif topic == "/estimates":

@@ -88,7 +88,7 @@ def state_crc(x: np.ndarray, P: np.ndarray) -> int:  # noqa: N803
         np.ascontiguousarray(x).tobytes()))
 
 
-def _round_mantissa(a: np.ndarray, bits: int) -> np.ndarray:
+def round_mantissa(a: np.ndarray, bits: int) -> np.ndarray:
     """float32 rounded to nearest with ``bits`` mantissa bits (non-finite values unchanged)."""
     u = a.view(np.uint32).copy()
     drop = 23 - bits
@@ -120,7 +120,7 @@ def encode_block(cols: dict[str, np.ndarray], columns: dict) -> bytes:
         elif stored == np.uint16:
             a = np.clip(a, 0, 65535)
         elif name in MANTISSA_BITS:
-            a = _round_mantissa(a.astype(np.float32), MANTISSA_BITS[name])
+            a = round_mantissa(a.astype(np.float32), MANTISSA_BITS[name])
         m[name] = _shuffle(a.T.astype(stored))  # column-major: .T before flattening
     if "P" in columns:
         m["crc"] = state_crc(cols["x"], cols["P"])

@@ -1,15 +1,21 @@
 """The recorder: everything the appliance sees and does, into MCAP files, on its own thread.
 
-Topics (message encoding ``msgpack`` for the 1 kHz data, ``json`` for the rare ones):
+Every topic has its schema in the file (format 2: Foxglove and mcap's readers decode it as
+it is), one message per sample, step or frame:
 
 - ``/raw/udp``, ``/raw/can``: datagrams and CAN frames as received, with their receive
-  times, batched (appliance.recording.blocks.encode_raw);
-- ``/samples``: the decoded samples, as column blocks (appliance.recording.blocks.SAMPLE_COLUMNS);
-- ``/estimates``: the estimation steps, as column blocks (ESTIMATE_COLUMNS);
-- ``/events``: every command, configuration change and loop event (JSON);
+  times (protobuf ``boomstate.RawDatagram``, ``boomstate.RawCanFrame``);
+- ``/samples``: the decoded samples (``boomstate.Sample``: appliance.recording.proto);
+- ``/estimates``: the estimation steps (``boomstate.Estimate``: state, sigma, NIS, flags,
+  timing, the CRC of the full-precision state and covariance);
+- ``/events``: every command, configuration change and loop event (JSON, with a JSON Schema);
+- ``/log``: the same events as ``foxglove.Log``, for Foxglove's log panel;
 - ``/diagnostics``: once a second, rates, latency percentiles and counters (JSON).
 
-log_time is the monotonic receive time (ns); the ``clock`` metadata maps it to wall time.
+log_time is sensor time (ns): a sample's and a step's own ``t_ns``; a frame, an event or a
+diagnostic is placed by its receive time less the receive-to-sensor offset of the latest
+sample (before any, its monotonic receive time). Every message holds its monotonic receive
+time too; the ``clock`` metadata maps that to wall time.
 Chunks are zstd-compressed and closed every ``flush_s`` (1 s), written and fsync'ed: a crash
 loses at most the last flush interval. A new file starts every ``rotate_s`` or
 ``rotate_bytes``. Writing happens on the recorder's thread: the loop only appends to a deque,
@@ -37,18 +43,24 @@ from mcap.writer import CompressionType, Writer
 from appliance import __version__
 from appliance.core.channels import CHANNELS
 from appliance.core.errors import RecordingError
-from appliance.recording.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, encode_block, encode_raw
+from appliance.recording.foxglove import LOG_SCHEMA, log_message
+from appliance.recording.proto import CLASSES, schema_data
+from appliance.recording.rows import FORMAT, encode_estimates, encode_samples
 
 log = logging.getLogger("boomstate.recorder")
 
 PROFILE = "boomstate-appliance"
-COLUMNS = {"samples": SAMPLE_COLUMNS, "estimates": ESTIMATE_COLUMNS}
+ENCODE = {"samples": encode_samples, "estimates": encode_estimates}
+#: how long frames and events wait for the first samples to place them in sensor time; after
+#: that (a source that sends nothing decodable) they are written at their receive time
+HOLD_S = 5.0
 TOPICS = {  # topic: (message encoding, schema name, description)
-    "/raw/udp": ("msgpack", "boomstate.RawUdp", "datagrams as received"),
-    "/raw/can": ("msgpack", "boomstate.RawCan", "CAN frames as received"),
-    "/samples": ("msgpack", "boomstate.Samples", "decoded samples, columns"),
-    "/estimates": ("msgpack", "boomstate.Estimates", "estimation steps, columns"),
+    "/raw/udp": ("protobuf", "boomstate.RawDatagram", "datagrams as received"),
+    "/raw/can": ("protobuf", "boomstate.RawCanFrame", "CAN frames as received"),
+    "/samples": ("protobuf", "boomstate.Sample", "decoded samples"),
+    "/estimates": ("protobuf", "boomstate.Estimate", "estimation steps"),
     "/events": ("json", "boomstate.Event", "commands, configuration changes, loop events"),
+    "/log": ("protobuf", "foxglove.Log", "the events, for a log panel"),
     "/diagnostics": ("json", "boomstate.Diagnostics", "rates, latency, counters"),
 }
 
@@ -87,6 +99,8 @@ class Recorder:
         self._fh = None
         self._w: Writer | None = None
         self._ids: dict[str, int] = {}
+        self._offset: int | None = None  # receive less sensor time of the latest sample (ns)
+        self._opened = 0.0
         self._control: collections.deque = collections.deque()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
@@ -156,7 +170,7 @@ class Recorder:
                 while self._control:
                     self._do(self._control.popleft())
                 self._retry()
-                self._write_pending()
+                self._write_pending(final=stopping)
                 if self._w is not None and (stopping or time.monotonic() - last_flush
                                             >= self.flush_s):
                     self._flush()
@@ -215,7 +229,7 @@ class Recorder:
         self._fh = os.fdopen(fd, "wb")
         w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=4 << 20)
         w.start(profile=PROFILE, library=f"boomstate {__version__}")
-        meta = {"boomstate": {"version": __version__},
+        meta = {"boomstate": {"version": __version__, "format": str(FORMAT)},
                 "clock": {"monotonic_ns": str(time.monotonic_ns()),
                           "wall_ns": str(time.time_ns())},
                 "channels": {"values": ",".join(CHANNELS)}, **self.metadata}
@@ -223,14 +237,19 @@ class Recorder:
             w.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(v)
                                   for k, v in meta[name].items()})
         self._ids = {}
+        schemas: dict[str, int] = {}
         for topic, (enc, schema, desc) in TOPICS.items():
-            sid = w.register_schema(schema, "jsonschema" if enc == "json" else "",
-                                    json.dumps({"title": schema, "description": desc}).encode()
-                                    if enc == "json" else desc.encode())
-            self._ids[topic] = w.register_channel(topic, enc, sid)
+            if schema not in schemas:
+                data = (json.dumps({"title": schema, "description": desc, "type": "object"})
+                        .encode() if enc == "json"
+                        else LOG_SCHEMA if schema == "foxglove.Log" else schema_data())
+                schemas[schema] = w.register_schema(schema, "jsonschema" if enc == "json"
+                                                    else "protobuf", data)
+            self._ids[topic] = w.register_channel(topic, enc, schemas[schema])
         self._w, self.path = w, path
         self.files.append(path)
         self.started_ns = time.monotonic_ns()
+        self._opened = time.monotonic()
         self.bytes = 0
         self._sync_directory()
         log.info("recording to %s", path)
@@ -245,7 +264,7 @@ class Recorder:
         finally:
             os.close(fd)
 
-    def _write_pending(self) -> None:
+    def _write_pending(self, final: bool = True) -> None:
         w = self._w
         if w is None:  # stopped, or failed until the next try: what came meanwhile is lost
             if self.failed is not None:
@@ -254,23 +273,38 @@ class Recorder:
             for d in self.raw.values():
                 d.clear()
             return
-        for kind, dq in self.raw.items():
-            n = len(dq)
-            if n:
-                rows = [dq.popleft() for _ in range(n)]
-                side = [r[1] for r in rows]  # CAN ids, datagram senders
-                self._add(f"/raw/{kind}", rows[0][0],
-                          encode_raw([r[0] for r in rows], [r[-1] for r in rows],
-                                     side if kind == "can" else None,
-                                     side if kind == "udp" else None))
+        if self._offset is None:  # the receive-to-sensor offset, from the first samples
+            first = next((p for k, _, p in self.q if k == "samples" and len(p["t_ns"])), None)
+            if first is not None:
+                self._offset = int(first["recv_ns"][0] - first["t_ns"][0])
+            elif not final and time.monotonic() - self._opened < HOLD_S:
+                return  # kept until the first samples place them in sensor time
         for _ in range(len(self.q)):
             kind, now, payload = self.q.popleft()
-            if kind in ("samples", "estimates"):
-                self._add(f"/{kind}", now, encode_block(payload, COLUMNS[kind]))
+            if kind in ENCODE:
+                t = payload["t_ns"]
+                for k, data in enumerate(ENCODE[kind](payload)):
+                    self._add(f"/{kind}", int(t[k]), data)
+                if kind == "samples" and len(t):
+                    self._offset = int(payload["recv_ns"][-1] - t[-1])
             else:
+                body = {**payload, "recv_ns": now}
                 topic = "/events" if kind == "event" else "/diagnostics"
-                self._add(topic, now, json.dumps({**payload, "recv_ns": now},
-                                                 default=repr).encode())
+                self._add(topic, self._sensor_ns(now), json.dumps(body, default=repr).encode())
+                if kind == "event":
+                    t = self._sensor_ns(now)
+                    self._add("/log", t, log_message(body, t))
+        udp, can = self.raw["udp"], self.raw["can"]
+        for recv, peer, data in [udp.popleft() for _ in range(len(udp))]:
+            self._add("/raw/udp", self._sensor_ns(recv), CLASSES["RawDatagram"](
+                recv_ns=recv, data=data, sender=peer).SerializeToString())
+        for recv, can_id, data in [can.popleft() for _ in range(len(can))]:
+            self._add("/raw/can", self._sensor_ns(recv), CLASSES["RawCanFrame"](
+                recv_ns=recv, id=can_id, data=data).SerializeToString())
+
+    def _sensor_ns(self, recv_ns: int) -> int:
+        """Sensor time of a receive time, by the latest sample's offset."""
+        return max(recv_ns - self._offset, 0) if self._offset is not None else recv_ns
 
     def _add(self, topic: str, log_ns: int, data: bytes) -> None:
         self._w.add_message(self._ids[topic], log_time=log_ns, publish_time=log_ns, data=data)

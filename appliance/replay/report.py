@@ -10,6 +10,7 @@ import numpy as np
 from appliance.core.errors import RecordingError
 from appliance.recording.block_mcap import LiveRecording
 from appliance.recording.blocks import ESTIMATE_COLUMNS, decode_block, encode_block
+from appliance.recording.rows import as_stored
 from observers.factory import describe_text
 
 #: columns that a replay must reproduce (latency and compute time are the machine's, not
@@ -18,10 +19,19 @@ COMPARED = ("seq", "t_ns", "x", "sigma", "nis", "flags", "mask")
 
 
 def compare(rec: LiveRecording, blocks: list[dict], partial: bool = False) -> dict:
-    """The replayed blocks, encoded as the recorder would, against the recorded ones: the
-    same rows and bytes of every compared column, and the same CRC of x and P per block.
-    ``partial`` (a file cut off): only the steps both hold are compared."""
-    mine = [decode_block(encode_block(b, ESTIMATE_COLUMNS), ESTIMATE_COLUMNS) for b in blocks]
+    """The replayed blocks, encoded as the recorder of the recording's format would, against
+    the recorded ones: the same rows and bytes of every compared column, and the same CRC of
+    x and P per block (format 1) or step (format 2). ``partial`` (a file cut off): only the
+    steps both hold are compared."""
+    if rec.format == 1:
+        mine = [decode_block(encode_block(b, ESTIMATE_COLUMNS), ESTIMATE_COLUMNS)
+                for b in blocks]
+        crcs_mine = [(int(b["seq"][0]), len(b["seq"]), b["crc"]) for b in mine if len(b["seq"])]
+    else:
+        stored = [as_stored(b) for b in blocks]
+        mine = [cols for cols, _ in stored]
+        crcs_mine = [(int(s), 1, int(c)) for cols, crc in stored
+                     for s, c in zip(cols["seq"], crc, strict=True)]
     got = {k: np.concatenate([b[k] for b in mine]) if mine else np.zeros(0) for k in COMPARED}
     want = {k: rec.estimates[k] for k in COMPARED}
     n = min(len(got["seq"]), len(want["seq"]))
@@ -38,13 +48,12 @@ def compare(rec: LiveRecording, blocks: list[dict], partial: bool = False) -> di
                 out["first_difference"] = {"step": i, "seq": int(want["seq"][i]), "column": k,
                                            "recorded": np.asarray(b[i]).tolist(),
                                            "replayed": np.asarray(a[i]).tolist()}
-    crcs_mine = [(int(b["seq"][0]), len(b["seq"]), b["crc"]) for b in mine if len(b["seq"])]
     for i, (x, y) in enumerate(zip(crcs_mine, rec.estimate_crcs, strict=False)):
         if x[:2] != y[:2]:  # a block cut short (a truncated file): nothing more to compare
             break
         if x[2] != y[2] and out["identical"]:
             out["identical"] = False
-            out["first_difference"] = {"block": i, "seq": x[0],
+            out["first_difference"] = {"block" if rec.format == 1 else "step": i, "seq": x[0],
                                        "column": "full-precision x or P (CRC)"}
             break
     out["compared_steps"] = n

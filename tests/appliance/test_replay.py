@@ -5,6 +5,7 @@ located; cut-off files replay; a paced replay keeps the recorded time."""
 import json
 import shutil
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,8 +85,14 @@ def test_a_difference_is_located(live_ukf):
     assert c["first_difference"]["column"] == "sigma"
     blocks[3]["sigma"][17, 1] /= 1.01
     blocks[5]["P"][40, 2, 2] = np.nextafter(blocks[5]["P"][40, 2, 2], 1.0)  # one ulp
+    c = compare(rec, blocks)  # each step carries its CRC: the very step is named
+    assert not c["identical"] and c["first_difference"]["step"] == 540
+    assert c["first_difference"]["column"] == "full-precision x or P (CRC)"
+    blocks[5]["P"][40, 2, 2] = np.nextafter(blocks[5]["P"][40, 2, 2], 0.0)
+    blocks[2]["x"][5, 0] = np.nextafter(blocks[2]["x"][5, 0], 1.0)  # x is stored in float64
     c = compare(rec, blocks)
-    assert not c["identical"] and c["first_difference"]["block"] == 5
+    assert not c["identical"] and c["first_difference"]["step"] == 205
+    assert c["first_difference"]["column"] == "x"
 
 
 def test_re_estimation_with_other_options_writes_a_file(live_ukf, tmp_path, capsys):
@@ -171,3 +178,54 @@ def test_re_estimation_on_the_cuda_backend_gives_the_numba_filter_s_bits(live_uk
 def test_particle_filter_options_need_the_particle_filter(live_ukf, capsys):
     assert main(["replay", str(live_ukf.recording()), "--backend", "cuda"]) == 2
     assert "give --observer pf" in capsys.readouterr().err
+
+
+FORMAT1 = Path(__file__).parent / "data" / "format1-udp-ukf.mcap"
+
+
+def test_a_recording_of_the_earlier_format_still_reads_and_replays_bit_for_bit():
+    """tests/appliance/data/format1-udp-ukf.mcap: 3 s of `boomstate run --sensors gyro1,s2`
+    fed by `sim --udp --seed 12`, switched to all four sensors after 1.5 s, recorded as msgpack
+    column blocks by the version before the protobuf recordings."""
+    rec = read_live_recording(FORMAT1)
+    assert rec.format == 1 and len(rec.samples["seq"]) == len(rec.estimates["seq"]) == 3000
+    assert [e["event"] for e in rec.events] == ["start", "command", "sensors", "stop"]
+    r = replay(FORMAT1)
+    assert r["compare"]["identical"], r["compare"]
+    assert r["compare"]["compared_steps"] == 3000 and r["sensors"] == "s1,s2,gyro1,gyro2"
+
+
+def test_every_message_of_a_live_recording_decodes_with_mcaps_reader(live_ukf):
+    """As Foxglove would read it: every channel has a schema in the file (protobuf with its
+    descriptors, or JSON Schema), and mcap's reader with the protobuf decoder (and a JSON
+    one) decodes every message; samples and steps are logged at sensor time."""
+    from mcap.decoder import DecoderFactory as McapDecoderFactory
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    class JsonDecoder(McapDecoderFactory):
+        def decoder_for(self, message_encoding, schema):
+            return json.loads if message_encoding == "json" else None
+
+    topics: dict[str, list] = {}
+    with live_ukf.recording().open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory(), JsonDecoder()])
+        for schema, channel, message, body in reader.iter_decoded_messages(
+                log_time_order=False):
+            assert schema is not None and schema.encoding in ("protobuf", "jsonschema")
+            topics.setdefault(channel.topic, []).append((message.log_time, body))
+    assert set(topics) >= {"/samples", "/estimates", "/raw/udp", "/events", "/log",
+                           "/diagnostics"}
+    rec = read_live_recording(live_ukf.recording())
+    assert sum(map(len, topics.values())) == rec.messages
+    est = topics["/estimates"][-1][1]
+    assert est.DESCRIPTOR.full_name == "boomstate.Estimate" and est.sigma_theta1 > 0
+    assert est.seq == rec.estimates["seq"][-1] and est.theta1 == rec.estimates["x"][-1, 0]
+    assert topics["/log"][0][1].DESCRIPTOR.full_name == "foxglove.Log"
+    assert [b["event"] for _, b in topics["/events"]] == [e["event"] for e in rec.events]
+    # log time = sensor time
+    assert [t for t, _ in topics["/estimates"]] == rec.estimates["t_ns"].tolist()
+    assert [t for t, _ in topics["/samples"]] == rec.samples["t_ns"].tolist()
+    span = (rec.samples["t_ns"][0], rec.samples["t_ns"][-1])
+    for topic in ("/raw/udp", "/events", "/log", "/diagnostics"):  # by the receive offset
+        assert all(span[0] - 2e9 <= t <= span[1] + 2e9 for t, _ in topics[topic]), topic
