@@ -44,7 +44,7 @@ def _settle(client: ControlClient, expect: int, timeout: float = 10.0) -> dict:
 
 
 def _report(path: str, observer: str, duration_s: float, sent: int, snap: dict, cpu_s: float,
-            rec_dir: Path) -> dict:
+            rec_dir: Path, recorder_cpu0: float) -> dict:
     files = sorted(rec_dir.glob("*.mcap"))
     rec = read_live_recording(files[-1])
     lat = rec.estimates["latency_us"].astype(np.float64)
@@ -65,6 +65,9 @@ def _report(path: str, observer: str, duration_s: float, sent: int, snap: dict, 
         "compute_p50_us": snap["timing"]["compute_p50_us"],
         "compute_p99_us": snap["timing"]["compute_p99_us"],
         "cpu_percent_of_one_core": 100.0 * cpu_s / duration_s,
+        # the recorder thread's own CPU time over the run (its time.thread_time)
+        "recorder_cpu_percent_of_one_core":
+            100.0 * (snap["recording"]["cpu_s"] - recorder_cpu0) / duration_s,
         "recording_mb_per_min": size / 1e6 / (duration_s / 60.0),
         "counters": c,
     }
@@ -85,6 +88,7 @@ def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: i
             client = ControlClient.when_up(sock, proc)
             send, close, _ = udp_sender(f"127.0.0.1:{port}", single_float=True)
             player = Player(TwinSettings(), send, batch)
+            rec0 = client.request("snapshot")["snapshot"]["recording"]["cpu_s"]
             cpu0 = _cpu_s(f"/proc/{proc.pid}/stat")
             player.play(duration_s)
             close()
@@ -94,7 +98,8 @@ def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: i
         finally:
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
-        return _report("udp", observer, duration_s, player.sent * batch, snap, cpu, rec_dir)
+        return _report("udp", observer, duration_s, player.sent * batch, snap, cpu, rec_dir,
+                       rec0)
 
 
 def bench_live_can(duration_s: float = 60.0, observer: str = "ukf", particles: int = 1024,
@@ -138,6 +143,7 @@ def bench_live_can(duration_s: float = 60.0, observer: str = "ukf", particles: i
         try:
             client = ControlClient.when_up(sock)
             t = threading.Thread(target=play, name="twin")
+            rec0 = client.request("snapshot")["snapshot"]["recording"]["cpu_s"]
             cpu0 = _cpu_s("/proc/self/stat")
             t.start()
             t.join()
@@ -147,7 +153,7 @@ def bench_live_can(duration_s: float = 60.0, observer: str = "ukf", particles: i
         finally:
             app.stop()
             close()
-        return _report(f"can/{bus}", observer, duration_s, player.sent, snap, cpu, rec_dir)
+        return _report(f"can/{bus}", observer, duration_s, player.sent, snap, cpu, rec_dir, rec0)
 
 
 def slcan_adapter(fds: tuple[int, int]):
@@ -187,4 +193,5 @@ def format_live(r: dict) -> str:
             f"{r['latency_p50_us']:.0f} us, p99 {r['latency_p99_us']:.0f} us, max "
             f"{r['latency_max_us']:.0f} us, {r['deadline_misses']} over 1 ms; compute p50 "
             f"{r['compute_p50_us']:.1f} us; CPU {r['cpu_percent_of_one_core']:.1f}% of a core; "
-            f"recording {r['recording_mb_per_min']:.2f} MB/min")
+            f"recording {r['recording_mb_per_min']:.2f} MB/min, recorder "
+            f"{r['recorder_cpu_percent_of_one_core']:.1f}% of a core")

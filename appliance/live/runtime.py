@@ -46,6 +46,7 @@ from appliance.live.sdnotify import Notifier
 from appliance.live.service import BadInputLog, Watchdog, status_line
 from appliance.live.sources import make_source
 from appliance.recording.recorder import Recorder
+from appliance.recording.scene import CraneScene
 from drivers.udp.source import parse_address
 from observers.factory import make_observer, warm_up
 from observers.model.geometry import lift_angle, tilt_angle
@@ -75,7 +76,8 @@ class Appliance:
             self.recorder = Recorder(cfg.record.dir, {"config": cfg.as_metadata()},
                                      rotate_s=cfg.record.rotate_minutes * 60,
                                      rotate_bytes=cfg.record.rotate_mb * 1e6,
-                                     flush_s=cfg.record.flush_s, fsync=cfg.record.fsync)
+                                     flush_s=cfg.record.flush_s, fsync=cfg.record.fsync,
+                                     scene=CraneScene(load_params(self.params_path)))
         self.observer = self.build_observer(cfg.observer.kind, cfg.observer.particles,
                                             cfg.observer.seed, cfg.observer.backend)
         self.source = (source_factory(self.ring) if source_factory

@@ -119,15 +119,20 @@ def _row(rec: LiveRecording, rows: dict, topic: str | None, data: bytes) -> None
     if topic in rows:
         rows[topic].append(data)
     elif topic in ("/raw/udp", "/raw/can"):
-        m = CLASSES["RawDatagram" if topic == "/raw/udp" else "RawCanFrame"]()
+        udp = topic == "/raw/udp"
+        m = CLASSES["RawDatagrams" if udp else "RawCanFrames"]()
         try:
             m.ParseFromString(data)
         except Exception as e:  # protobuf's DecodeError, and what upb raises on garbage
             raise RecordingError(f"a {topic} message does not decode: {e}") from None
-        if topic == "/raw/udp":
-            rec.raw_udp.append((m.recv_ns, m.data, m.sender))
+        side = m.sender if udp else m.id
+        if not len(m.recv_ns) == len(m.data) == len(side):
+            raise RecordingError(f"a {topic} message has {len(m.recv_ns)} receive times for "
+                                 f"{len(m.data)} frames")
+        if udp:
+            rec.raw_udp += list(zip(m.recv_ns, m.data, m.sender, strict=True))
         else:
-            rec.raw_can.append((m.recv_ns, m.id, m.data))
+            rec.raw_can += list(zip(m.recv_ns, m.id, m.data, strict=True))
 
 
 def _records(fh):

@@ -3,8 +3,9 @@ codec for the 1 kHz ones.
 
 Every topic of a format-2 recording has a schema in the file, so Foxglove (or any MCAP tool
 with protobuf) decodes it as it is: ``boomstate.Sample`` per decoded sample,
-``boomstate.Estimate`` per estimation step, ``boomstate.RawDatagram`` / ``boomstate.RawCanFrame``
-per frame as received.
+``boomstate.Estimate`` per estimation step, ``boomstate.RawDatagrams`` / ``boomstate.RawCanFrames``
+per batch of frames as received (a tenth of a second: a message of its own per frame cost 16
+bytes of MCAP message index each, a sixth of the recording).
 
 A Sample and an Estimate hold fixed-size fields only (sfixed64, double, float, fixed32), all
 always written, so every such message has the same bytes layout: a numpy structured dtype of
@@ -27,6 +28,7 @@ F = descriptor_pb2.FieldDescriptorProto
 KINDS = {"sfixed64": (F.TYPE_SFIXED64, 1, "<i8"), "double": (F.TYPE_DOUBLE, 1, "<f8"),
          "float": (F.TYPE_FLOAT, 5, "<f4"), "fixed32": (F.TYPE_FIXED32, 5, "<u4"),
          "bytes": (F.TYPE_BYTES, 2, None), "string": (F.TYPE_STRING, 2, None)}
+REPEATED = "repeated "
 
 #: message name: [(field, kind, description)], field numbers in order from 1
 MESSAGES = {
@@ -36,20 +38,21 @@ MESSAGES = {
                *[(c, "double", "NaN: absent") for c in CHANNELS]],
     "Estimate": [("t_ns", "sfixed64", "sensor time of the step (ns)"),
                  ("seq", "sfixed64", "the step's sample"),
-                 *[(s, "double", "estimate") for s in STATE_NAMES],
+                 *[(s, "float", "estimate (float32: the CRC proves the float64)")
+                   for s in STATE_NAMES],
                  *[(f"sigma_{s}", "float", "standard deviation") for s in STATE_NAMES],
                  ("nis", "float", "normalised innovation squared (NaN: nothing measured)"),
                  ("flags", "fixed32", "observer flags (observers.protocol FLAG_*)"),
                  ("mask", "fixed32", "bit i: measurement channel i used"),
                  ("latency_us", "fixed32", "receipt to estimate"),
-                 ("compute_us", "float", "the step's own time (0.1 us steps)"),
+                 ("compute_ns", "fixed32", "the step's own time (to 100 ns)"),
                  ("crc", "fixed32", "CRC-32 of the float64 state and covariance")],
-    "RawDatagram": [("recv_ns", "sfixed64", "receive time (ns, monotonic)"),
-                    ("data", "bytes", "the datagram as received"),
-                    ("sender", "string", "host:port")],
-    "RawCanFrame": [("recv_ns", "sfixed64", "receive time (ns, monotonic)"),
-                    ("id", "fixed32", "arbitration id"),
-                    ("data", "bytes", "payload")],
+    "RawDatagrams": [("recv_ns", "repeated sfixed64", "receive times (ns, monotonic)"),
+                     ("data", "repeated bytes", "the datagrams as received"),
+                     ("sender", "repeated string", "host:port of each")],
+    "RawCanFrames": [("recv_ns", "repeated sfixed64", "receive times (ns, monotonic)"),
+                     ("id", "repeated fixed32", "arbitration ids"),
+                     ("data", "repeated bytes", "payloads")],
 }
 
 
@@ -58,7 +61,9 @@ def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
     for name, fields in MESSAGES.items():
         m = fd.message_type.add(name=name)
         for number, (field, kind, _) in enumerate(fields, start=1):
-            m.field.add(name=field, number=number, type=KINDS[kind][0], label=F.LABEL_OPTIONAL)
+            many = kind.startswith(REPEATED)
+            m.field.add(name=field, number=number, type=KINDS[kind.removeprefix(REPEATED)][0],
+                        label=F.LABEL_REPEATED if many else F.LABEL_OPTIONAL)
     return fd
 
 

@@ -4,13 +4,16 @@ Every topic has its schema in the file (format 2: Foxglove and mcap's readers de
 it is), one message per sample, step or frame:
 
 - ``/raw/udp``, ``/raw/can``: datagrams and CAN frames as received, with their receive
-  times (protobuf ``boomstate.RawDatagram``, ``boomstate.RawCanFrame``);
+  times, a batch per write (protobuf ``boomstate.RawDatagrams``, ``boomstate.RawCanFrames``);
 - ``/samples``: the decoded samples (``boomstate.Sample``: appliance.recording.proto);
 - ``/estimates``: the estimation steps (``boomstate.Estimate``: state, sigma, NIS, flags,
   timing, the CRC of the full-precision state and covariance);
 - ``/events``: every command, configuration change and loop event (JSON, with a JSON Schema);
 - ``/log``: the same events as ``foxglove.Log``, for Foxglove's log panel;
-- ``/diagnostics``: once a second, rates, latency percentiles and counters (JSON).
+- ``/diagnostics``: once a second, rates, latency percentiles and counters (JSON);
+- ``/crane``: the crane drawn at 30 Hz in the estimated pose and in the one the position
+  sensors give (``foxglove.SceneUpdate``: appliance.recording.scene), where the recorder is
+  given the crane's parameters.
 
 log_time is sensor time (ns): a sample's and a step's own ``t_ns``; a frame, an event or a
 diagnostic is placed by its receive time less the receive-to-sensor offset of the latest
@@ -38,14 +41,17 @@ import threading
 import time
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from appliance import __version__
 from appliance.core.channels import CHANNELS
 from appliance.core.errors import RecordingError
 from appliance.recording.foxglove import LOG_SCHEMA, log_message
+from appliance.recording.mcap_batch import BatchWriter
 from appliance.recording.proto import CLASSES, schema_data
 from appliance.recording.rows import FORMAT, encode_estimates, encode_samples
+from appliance.recording.scene import SCHEMA as SCENE_SCHEMA
+from appliance.recording.scene import CraneScene
 
 log = logging.getLogger("boomstate.recorder")
 
@@ -55,14 +61,17 @@ ENCODE = {"samples": encode_samples, "estimates": encode_estimates}
 #: that (a source that sends nothing decodable) they are written at their receive time
 HOLD_S = 5.0
 TOPICS = {  # topic: (message encoding, schema name, description)
-    "/raw/udp": ("protobuf", "boomstate.RawDatagram", "datagrams as received"),
-    "/raw/can": ("protobuf", "boomstate.RawCanFrame", "CAN frames as received"),
+    "/raw/udp": ("protobuf", "boomstate.RawDatagrams", "datagrams as received"),
+    "/raw/can": ("protobuf", "boomstate.RawCanFrames", "CAN frames as received"),
     "/samples": ("protobuf", "boomstate.Sample", "decoded samples"),
     "/estimates": ("protobuf", "boomstate.Estimate", "estimation steps"),
     "/events": ("json", "boomstate.Event", "commands, configuration changes, loop events"),
     "/log": ("protobuf", "foxglove.Log", "the events, for a log panel"),
     "/diagnostics": ("json", "boomstate.Diagnostics", "rates, latency, counters"),
+    "/crane": ("protobuf", "foxglove.SceneUpdate", "the crane, estimated and measured pose"),
 }
+#: Foxglove's schemas in the file: name, the FileDescriptorSet
+FOXGLOVE_SCHEMAS = {"foxglove.Log": LOG_SCHEMA, "foxglove.SceneUpdate": SCENE_SCHEMA}
 
 
 class Recorder:
@@ -70,7 +79,8 @@ class Recorder:
 
     def __init__(self, directory: str | Path, metadata: dict[str, dict] | None = None,
                  rotate_s: float = 600.0, rotate_bytes: float = 256e6, flush_s: float = 1.0,
-                 fsync: bool = True, retry_s: float = 5.0, max_queued: int = 200_000):
+                 fsync: bool = True, retry_s: float = 5.0, max_queued: int = 200_000,
+                 scene: CraneScene | None = None):
         self.directory = Path(directory)
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
@@ -79,6 +89,7 @@ class Recorder:
         if not os.access(self.directory, os.W_OK):
             raise RecordingError(f"{self.directory}: not writable")
         self.metadata = metadata or {}
+        self.scene = scene
         self.rotate_s, self.rotate_bytes = rotate_s, rotate_bytes
         self.flush_s, self.fsync = flush_s, fsync
         self.retry_s, self.max_queued = retry_s, max_queued
@@ -95,9 +106,10 @@ class Recorder:
         self.bytes = 0
         self.messages = 0
         self.errors = 0
+        self.cpu_s = 0.0
         self.last_error = ""
         self._fh = None
-        self._w: Writer | None = None
+        self._w: BatchWriter | None = None
         self._ids: dict[str, int] = {}
         self._offset: int | None = None  # receive less sensor time of the latest sample (ns)
         self._opened = 0.0
@@ -143,7 +155,8 @@ class Recorder:
                 "bytes": self.bytes, "messages": self.messages,
                 "duration_s": (time.monotonic_ns() - self.started_ns) / 1e9
                 if self.path else 0.0, "errors": self.errors, "files": len(self.files),
-                "failed": self.failed, "dropped": sum(self.dropped.values())}
+                "failed": self.failed, "dropped": sum(self.dropped.values()),
+                "cpu_s": self.cpu_s}
 
     # ---- the thread -------------------------------------------------------------------
 
@@ -178,6 +191,7 @@ class Recorder:
                     self._maybe_rotate()
             except Exception as e:  # noqa: BLE001 (no fault may end the thread: see above)
                 self._fail(e)
+            self.cpu_s = time.thread_time()  # this thread's own CPU time: the recorder's cost
             if stopping:
                 try:
                     self._close()
@@ -227,7 +241,7 @@ class Recorder:
             except FileExistsError:
                 k += 1
         self._fh = os.fdopen(fd, "wb")
-        w = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=4 << 20)
+        w = BatchWriter(self._fh, compression=CompressionType.ZSTD, chunk_size=4 << 20)
         w.start(profile=PROFILE, library=f"boomstate {__version__}")
         meta = {"boomstate": {"version": __version__, "format": str(FORMAT)},
                 "clock": {"monotonic_ns": str(time.monotonic_ns()),
@@ -242,7 +256,7 @@ class Recorder:
             if schema not in schemas:
                 data = (json.dumps({"title": schema, "description": desc, "type": "object"})
                         .encode() if enc == "json"
-                        else LOG_SCHEMA if schema == "foxglove.Log" else schema_data())
+                        else FOXGLOVE_SCHEMAS.get(schema) or schema_data())
                 schemas[schema] = w.register_schema(schema, "jsonschema" if enc == "json"
                                                     else "protobuf", data)
             self._ids[topic] = w.register_channel(topic, enc, schemas[schema])
@@ -283,10 +297,17 @@ class Recorder:
             kind, now, payload = self.q.popleft()
             if kind in ENCODE:
                 t = payload["t_ns"]
-                for k, data in enumerate(ENCODE[kind](payload)):
-                    self._add(f"/{kind}", int(t[k]), data)
+                messages = ENCODE[kind](payload)
+                self._w.add_messages(self._ids[f"/{kind}"], t, messages)
+                self.messages += len(messages)
                 if kind == "samples" and len(t):
                     self._offset = int(payload["recv_ns"][-1] - t[-1])
+                if self.scene is not None:
+                    if kind == "samples":
+                        self.scene.samples(payload)
+                    else:
+                        for ts, data in self.scene.estimates(payload):
+                            self._add("/crane", ts, data)
             else:
                 body = {**payload, "recv_ns": now}
                 topic = "/events" if kind == "event" else "/diagnostics"
@@ -294,13 +315,13 @@ class Recorder:
                 if kind == "event":
                     t = self._sensor_ns(now)
                     self._add("/log", t, log_message(body, t))
-        udp, can = self.raw["udp"], self.raw["can"]
-        for recv, peer, data in [udp.popleft() for _ in range(len(udp))]:
-            self._add("/raw/udp", self._sensor_ns(recv), CLASSES["RawDatagram"](
-                recv_ns=recv, data=data, sender=peer).SerializeToString())
-        for recv, can_id, data in [can.popleft() for _ in range(len(can))]:
-            self._add("/raw/can", self._sensor_ns(recv), CLASSES["RawCanFrame"](
-                recv_ns=recv, id=can_id, data=data).SerializeToString())
+        for kind, name, side in (("udp", "RawDatagrams", "sender"), ("can", "RawCanFrames", "id")):
+            dq = self.raw[kind]
+            rows = [dq.popleft() for _ in range(len(dq))]
+            if rows:
+                recv, other, data = zip(*rows, strict=True)
+                self._add(f"/raw/{kind}", self._sensor_ns(recv[0]), CLASSES[name](
+                    recv_ns=recv, data=data, **{side: other}).SerializeToString())
 
     def _sensor_ns(self, recv_ns: int) -> int:
         """Sensor time of a receive time, by the latest sample's offset."""

@@ -1,10 +1,12 @@
 """Format 2 of the appliance's recordings: the loop's column blocks as one protobuf message
 per row (appliance.recording.proto), and back.
 
-An Estimate holds the state in float64 (exact), sigma and NIS in float32 kept to 12 mantissa
-bits (the dropped bits are noise that zstd cannot compress), and the CRC-32 of that step's
-full-precision state and covariance, so a replay proves it reproduced the live filter bit for
-bit (appliance.replay.report.compare).
+An Estimate holds the state in float32 (1e-7 relative, far below any sigma), sigma and NIS in
+float32 kept to MANTISSA_BITS_2 bits (the dropped bits are noise that zstd cannot compress),
+the step's compute time as an integer of ns (a float's noise cost 2 bytes a step), and
+the CRC-32 of that step's full-precision state and covariance, so a replay proves it
+reproduced the live filter bit for bit (appliance.replay.report.compare). float64 states
+took 16 bytes a step more after compression (11.7 against 10 MB a minute in all).
 """
 
 from __future__ import annotations
@@ -14,10 +16,13 @@ import zlib
 import numpy as np
 
 from appliance.core.channels import CHANNELS, STATE_NAMES
-from appliance.recording.blocks import MANTISSA_BITS, round_mantissa
+from appliance.recording.blocks import round_mantissa
 from appliance.recording.proto import decode_rows, encode_rows
 
 FORMAT = 2
+#: sigma and NIS kept to 10 mantissa bits (1/1024 relative; format 1 kept 12): 2 bytes a
+#: step less after compression
+MANTISSA_BITS_2 = 10
 UINT32_MAX = (1 << 32) - 1
 
 
@@ -47,15 +52,15 @@ def step_crcs(x: np.ndarray, P: np.ndarray) -> np.ndarray:  # noqa: N803
 def encode_estimates(block: dict[str, np.ndarray]) -> list[bytes]:
     """A block of ESTIMATE_COLUMNS as Estimate messages."""
     x, sig = block["x"], block["sigma"].astype(np.float32)
-    sig = round_mantissa(sig, MANTISSA_BITS["sigma"])
-    nis = round_mantissa(block["nis"].astype(np.float32), MANTISSA_BITS["nis"])
+    sig = round_mantissa(sig, MANTISSA_BITS_2)
+    nis = round_mantissa(block["nis"].astype(np.float32), MANTISSA_BITS_2)
     return encode_rows("Estimate", {
         "t_ns": block["t_ns"], "seq": block["seq"],
         **{s: x[:, i] for i, s in enumerate(STATE_NAMES)},
         **{f"sigma_{s}": sig[:, i] for i, s in enumerate(STATE_NAMES)},
         "nis": nis, "flags": block["flags"], "mask": block["mask"],
         "latency_us": np.clip(block["latency_us"], 0, UINT32_MAX),
-        "compute_us": block["compute_us10"] / 10.0,
+        "compute_ns": np.clip(block["compute_us10"] * 100, 0, UINT32_MAX),
         "crc": step_crcs(x, block["P"])})
 
 
@@ -71,7 +76,7 @@ def decode_estimates(messages: list[bytes]) -> tuple[dict[str, np.ndarray], np.n
 
     cols = {"t_ns": r["t_ns"], "seq": r["seq"],
             "latency_us": r["latency_us"].astype(np.int64),
-            "compute_us10": np.rint(r["compute_us"].astype(np.float64) * 10).astype(np.int64),
+            "compute_us10": r["compute_ns"].astype(np.int64) // 100,
             "x": stack(STATE_NAMES, np.float64),
             "sigma": stack([f"sigma_{s}" for s in STATE_NAMES], np.float64),
             "nis": r["nis"].astype(np.float64), "flags": r["flags"].astype(np.int64),

@@ -72,7 +72,8 @@ def test_run_estimates_every_sample_obeys_commands_and_finishes_its_file(tmp_pat
                        parse_sensor_set("gyro1,s2"))
     before = int(np.argmax(masks != 0b0110))
     assert 1500 <= before < 3000
-    np.testing.assert_array_equal(offline.x[:before], rec.estimates["x"][:before])  # float64
+    np.testing.assert_array_equal(offline.x[:before].astype(np.float32),
+                                  rec.estimates["x"][:before])
 
 
 def test_kill_9_loses_at_most_the_last_second(tmp_path, capsys):

@@ -212,3 +212,37 @@ def test_an_event_that_is_not_json_is_written_anyway(tmp_path):
     rec = read_live_recording(r.path)
     ev = next(e for e in rec.events if e["event"] == "odd")
     assert ev["raw"] == repr(b"\x00\xff") and ev["recv_ns"] != 5
+
+
+def test_the_batch_writer_writes_what_add_message_writes():
+    """appliance.recording.mcap_batch: the same file, byte for byte, as one add_message per
+    message (chunks, message indexes, statistics, summary), with chunks closed by flushes
+    as the recorder closes them (every second)."""
+    import io
+
+    from mcap.writer import CompressionType, Writer
+
+    from appliance.recording.mcap_batch import BatchWriter
+
+    rng = np.random.default_rng(2)
+    batches = [(1 + k % 2, np.sort(rng.integers(0, 10**9, 50)), [rng.bytes(40) for _ in range(50)])
+               for k in range(30)]
+    files = []
+    for batch in (False, True):
+        out = io.BytesIO()
+        w = (BatchWriter if batch else Writer)(out, compression=CompressionType.ZSTD,
+                                               chunk_size=1 << 30)
+        w.start(profile="x", library="y")
+        sid = w.register_schema("s", "protobuf", b"d")
+        ids = [w.register_channel(f"/c{i}", "protobuf", sid) for i in range(2)]
+        for k, (ch, t, data) in enumerate(batches):
+            if k % 7 == 6:
+                w.flush()
+            if batch:
+                w.add_messages(ids[ch - 1], t, data)
+            else:
+                for ti, d in zip(t.tolist(), data, strict=True):
+                    w.add_message(ids[ch - 1], log_time=ti, publish_time=ti, data=d)
+        w.finish()
+        files.append(out.getvalue())
+    assert len(files[0]) > 50_000 and files[0] == files[1]

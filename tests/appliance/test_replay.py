@@ -89,10 +89,10 @@ def test_a_difference_is_located(live_ukf):
     assert not c["identical"] and c["first_difference"]["step"] == 540
     assert c["first_difference"]["column"] == "full-precision x or P (CRC)"
     blocks[5]["P"][40, 2, 2] = np.nextafter(blocks[5]["P"][40, 2, 2], 0.0)
-    blocks[2]["x"][5, 0] = np.nextafter(blocks[2]["x"][5, 0], 1.0)  # x is stored in float64
+    blocks[2]["x"][5, 0] = np.nextafter(blocks[2]["x"][5, 0], 1.0)  # below float32's grain
     c = compare(rec, blocks)
     assert not c["identical"] and c["first_difference"]["step"] == 205
-    assert c["first_difference"]["column"] == "x"
+    assert c["first_difference"]["column"] == "full-precision x or P (CRC)"
 
 
 def test_re_estimation_with_other_options_writes_a_file(live_ukf, tmp_path, capsys):
@@ -215,13 +215,18 @@ def test_every_message_of_a_live_recording_decodes_with_mcaps_reader(live_ukf):
             assert schema is not None and schema.encoding in ("protobuf", "jsonschema")
             topics.setdefault(channel.topic, []).append((message.log_time, body))
     assert set(topics) >= {"/samples", "/estimates", "/raw/udp", "/events", "/log",
-                           "/diagnostics"}
+                           "/diagnostics", "/crane"}
     rec = read_live_recording(live_ukf.recording())
     assert sum(map(len, topics.values())) == rec.messages
     est = topics["/estimates"][-1][1]
     assert est.DESCRIPTOR.full_name == "boomstate.Estimate" and est.sigma_theta1 > 0
     assert est.seq == rec.estimates["seq"][-1] and est.theta1 == rec.estimates["x"][-1, 0]
     assert topics["/log"][0][1].DESCRIPTOR.full_name == "foxglove.Log"
+    crane = topics["/crane"]  # the 3D crane at 30 Hz of sensor time
+    assert crane[0][1].DESCRIPTOR.full_name == "foxglove.SceneUpdate"
+    span_s = (rec.estimates["t_ns"][-1] - rec.estimates["t_ns"][0]) / 1e9
+    assert len(crane) >= 30 * span_s - 2
+    assert {e.id for _, m in crane for e in m.entities} == {"estimated", "measured"}
     assert [b["event"] for _, b in topics["/events"]] == [e["event"] for e in rec.events]
     # log time = sensor time
     assert [t for t, _ in topics["/estimates"]] == rec.estimates["t_ns"].tolist()
