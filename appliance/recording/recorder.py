@@ -69,6 +69,7 @@ TOPICS = {  # topic: (message encoding, schema name, description)
     "/log": ("protobuf", "foxglove.Log", "the events, for a log panel"),
     "/diagnostics": ("json", "boomstate.Diagnostics", "rates, latency, counters"),
     "/crane": ("protobuf", "foxglove.SceneUpdate", "the crane, estimated and measured pose"),
+    "/crane/measured": ("protobuf", "boomstate.PoseReading", "the position sensors' angles"),
 }
 #: Foxglove's schemas in the file: name, the FileDescriptorSet
 FOXGLOVE_SCHEMAS = {"foxglove.Log": LOG_SCHEMA, "foxglove.SceneUpdate": SCENE_SCHEMA}
@@ -306,8 +307,9 @@ class Recorder:
                     if kind == "samples":
                         self.scene.samples(payload)
                     else:
-                        for ts, data in self.scene.estimates(payload):
-                            self._add("/crane", ts, data)
+                        for ts, scene, reading in self.scene.estimates(payload):
+                            self._add("/crane", ts, scene)
+                            self._add("/crane/measured", ts, reading)
             else:
                 body = {**payload, "recv_ns": now}
                 topic = "/events" if kind == "event" else "/diagnostics"

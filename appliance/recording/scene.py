@@ -4,7 +4,9 @@ Two entities, to scale, in the boom plane (the crane's x horizontal, y up, drawn
 ``estimated``, the pose the filter estimates, solid; and ``measured``, the pose the cylinder
 position sensors give (crane-model.md 3.1: s1, s2 through the inverse kinematics), grey and
 translucent, where both are read. Each has the pillar, the main boom, the jib, the lift and
-tilt cylinders with the four-bar's links, and the payload at the tip.
+tilt cylinders with the four-bar's links, and the payload at the tip. Beside each scene, the
+measured pose's angles as numbers (``boomstate.PoseReading`` on ``/crane/measured``), for the
+plots of the angles against their estimates.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from appliance.recording.foxglove import descriptor_set
+from appliance.recording.proto import CLASSES
 from observers.model import layout as L
 from observers.model.geometry import fourbar_cs, lift_angle, tilt_angle
 from observers.model.params import CraneParams
@@ -138,8 +141,9 @@ class CraneScene:
                                  zip(v[:, L.S1].tolist(), v[:, L.S2].tolist(), strict=True),
                                  strict=True))
 
-    def estimates(self, block: dict[str, np.ndarray]) -> list[tuple[int, bytes]]:
-        """(sensor time, SceneUpdate) for the block's steps that fall due."""
+    def estimates(self, block: dict[str, np.ndarray]) -> list[tuple[int, bytes, bytes]]:
+        """(sensor time, SceneUpdate, PoseReading: the angles the position sensors give) for
+        the block's steps that fall due."""
         out = []
         for k, t in enumerate(block["t_ns"].tolist()):
             if self.next_ns is not None and t < self.next_ns:
@@ -147,6 +151,8 @@ class CraneScene:
             self.next_ns = t - t % self.period_ns + self.period_ns
             x = block["x"][k]
             s1, s2 = self.readings.get(int(block["seq"][k]), (math.nan, math.nan))
-            out.append((t, scene_update(t, (float(x[0]), float(x[2])),
-                                        measured_angles(s1, s2, self.g.p), self.g)))
+            measured = measured_angles(s1, s2, self.g.p)
+            out.append((t, scene_update(t, (float(x[0]), float(x[2])), measured, self.g),
+                        CLASSES["PoseReading"](t_ns=t, theta1=measured[0],
+                                               theta2=measured[1]).SerializeToString()))
         return out

@@ -227,6 +227,11 @@ def test_every_message_of_a_live_recording_decodes_with_mcaps_reader(live_ukf):
     span_s = (rec.estimates["t_ns"][-1] - rec.estimates["t_ns"][0]) / 1e9
     assert len(crane) >= 30 * span_s - 2
     assert {e.id for _, m in crane for e in m.entities} == {"estimated", "measured"}
+    by_t = dict(zip(rec.estimates["t_ns"].tolist(), rec.estimates["x"][:, 2], strict=True))
+    readings = [(t, m.theta2) for t, m in topics["/crane/measured"]]
+    assert len(readings) == len(crane)
+    before = rec.estimates["t_ns"][1400]  # the UKF with s2 measured: its angle, estimated
+    assert max(abs(th - by_t[t]) for t, th in readings if t < before) < 1e-3
     assert [b["event"] for _, b in topics["/events"]] == [e["event"] for e in rec.events]
     # log time = sensor time
     assert [t for t, _ in topics["/estimates"]] == rec.estimates["t_ns"].tolist()

@@ -62,4 +62,38 @@ def test_scenes_fall_due_at_their_rate_in_sensor_time(params):
     x = np.tile([0.26, 0.0, -1.75, 0.0], (n, 1))
     out = scene.estimates({"t_ns": t, "seq": np.arange(n), "x": x})
     assert len(out) == int(RATE_HZ)
-    assert [ts for ts, _ in out][:3] == [0, 34_000_000, 67_000_000]
+    assert [ts for ts, _, _ in out][:3] == [0, 34_000_000, 67_000_000]
+
+
+def test_the_foxglove_layout_plots_only_what_the_recordings_hold():
+    """appliance/recording/foxglove-layout.json: every plotted path is a field of a recorded
+    topic's schema, or of what the layout's own scripts output from fields that exist."""
+    import json
+    import re
+    from pathlib import Path
+
+    import appliance.recording as R
+    from appliance.recording.proto import MESSAGES
+    from appliance.recording.recorder import TOPICS
+
+    layout = json.loads((Path(R.__file__).parent / "foxglove-layout.json").read_text())
+    fields = {topic: {f for f, _, _ in MESSAGES[schema.split(".")[1]]}
+              for topic, (enc, schema, _) in TOPICS.items() if schema.startswith("boomstate.")
+              and schema.split(".")[1] in MESSAGES}
+    for node in layout["userNodes"].values():
+        src = node["sourceCode"]
+        (topic,) = re.findall(r'inputs = \["([^"]+)"\]', src)
+        (output,) = re.findall(r'output = "([^"]+)"', src)
+        assert set(re.findall(r"\bm\.(\w+)", src)) <= fields[topic], node["name"]
+        body = src.split("return", 1)[1]
+        fields[output] = set(re.findall(r"(\w+):", body))
+    paths = [p["value"] for c in layout["configById"].values() for p in c.get("paths", [])]
+    assert len(paths) >= 18
+    for path in paths:
+        topic, field = path.rsplit(".", 1)
+        assert field in fields[topic], path
+    panels = set(layout["configById"])
+    placed = set(re.findall(r'"([A-Za-z0-9]+![a-z0-9]+)"', json.dumps(layout["layout"])))
+    assert placed == panels  # every panel configured is placed, and only those
+    assert layout["configById"]["3D!crane"]["topics"] == {"/crane": {"visible": True}}
+    assert layout["configById"]["RosOut!events"]["topicToRender"] == "/log"
