@@ -83,7 +83,7 @@ def test_the_command_prints_a_row_pair_per_set_and_needs_a_truth(tmp_path, capsy
     assert main(["observability", "--sensors", "all;gyro1,s2", "--every", "15"]) == 0
     out = capsys.readouterr().out
     assert "gyro1,s2" in out and "force_1 yes" in out and "bias_gyro2 no" in out
-    from appliance.bench.ukf import REFERENCE
+    from appliance.recording.reference import SOURCE_TREE as REFERENCE
 
     bare = tmp_path / "no-truth.mcap"
     save(bare, Recording(sensors=load(REFERENCE).sensors[:3000]))
