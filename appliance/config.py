@@ -109,6 +109,12 @@ OPTIONS = (
      "no systemd watchdog ping while more than this much input waits"),
     ("output", "udp", str, "", _address, "send estimates to HOST:PORT ('': off)"),
     ("output", "rate_hz", float, 40.0, _range(0.1, 1000), "estimate output rate (Hz)"),
+    ("output", "foxglove", str, "", _address,
+     "serve the live channels to Foxglove (WebSocket) on HOST:PORT, e.g. 127.0.0.1:8765 "
+     "('': off)"),
+    ("output", "foxglove_rate_hz", float, 100.0, _range(0, 10_000),
+     "the live view's samples and estimates at most this often (Hz; 0: every one; the "
+     "recording keeps every one)"),
     ("control", "socket", str, "", _any, "control socket path (default: per user runtime dir)"),
     ("control", "max_snapshot_hz", float, 40.0, _range(0.1, 40), "snapshot rate limit (Hz)"),
     ("record", "dir", str, "", _any, "record into this folder ('': no recording)"),
@@ -164,6 +170,8 @@ class WatchdogConfig:
 class OutputConfig:
     udp: str
     rate_hz: float
+    foxglove: str
+    foxglove_rate_hz: float
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ come from the recording, which holds every step's latency.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -74,7 +75,9 @@ def _report(path: str, observer: str, duration_s: float, sent: int, snap: dict, 
 
 
 def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: int = 1024,
-                   batch: int = 1) -> dict:
+                   batch: int = 1, foxglove: bool = False) -> dict:
+    """The UDP path; foxglove: with `run --foxglove` and a client subscribed to every
+    channel (appliance.bench.foxglove_client)."""
     with tempfile.TemporaryDirectory(prefix="boomstate-bench-") as tmp:
         port = free_udp_port()
         sock, rec_dir = f"{tmp}/control.sock", Path(tmp) / "rec"
@@ -83,9 +86,18 @@ def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: i
                "--sensors", "gyro1,s2"]
         if observer == "pf":
             cmd += ["--particles", str(particles)]
+        view_port = free_tcp_port() if foxglove else None
+        if foxglove:
+            cmd += ["--foxglove", str(view_port)]
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        viewer = None
         try:
             client = ControlClient.when_up(sock, proc)
+            if foxglove:  # a process of its own, as a Foxglove window would be
+                viewer = subprocess.Popen([sys.executable, "-m", "appliance.bench.foxglove_client",
+                                           str(view_port)], stdout=subprocess.PIPE, text=True)
+                viewer.stdout.readline()  # connected
+                time.sleep(1.0)  # subscribed to what the server advertised
             send, close, _ = udp_sender(f"127.0.0.1:{port}", single_float=True)
             player = Player(TwinSettings(), send, batch)
             rec0 = client.request("snapshot")["snapshot"]["recording"]["cpu_s"]
@@ -96,10 +108,26 @@ def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: i
             cpu = _cpu_s(f"/proc/{proc.pid}/stat") - cpu0
             client.close()
         finally:
+            got = {}
+            if viewer is not None:
+                viewer.send_signal(signal.SIGTERM)
+                got = json.loads(viewer.communicate(timeout=30)[0] or "{}")
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
-        return _report("udp", observer, duration_s, player.sent * batch, snap, cpu, rec_dir,
-                       rec0)
+        r = _report("udp" + ("+foxglove" if foxglove else ""), observer, duration_s,
+                    player.sent * batch, snap, cpu, rec_dir, rec0)
+        if viewer is not None:
+            r["foxglove_messages"], r["foxglove_bytes"] = got.get("messages", 0), \
+                got.get("bytes", 0)
+        return r
+
+
+def free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def bench_live_can(duration_s: float = 60.0, observer: str = "ukf", particles: int = 1024,
@@ -194,4 +222,6 @@ def format_live(r: dict) -> str:
             f"{r['latency_max_us']:.0f} us, {r['deadline_misses']} over 1 ms; compute p50 "
             f"{r['compute_p50_us']:.1f} us; CPU {r['cpu_percent_of_one_core']:.1f}% of a core; "
             f"recording {r['recording_mb_per_min']:.2f} MB/min, recorder "
-            f"{r['recorder_cpu_percent_of_one_core']:.1f}% of a core")
+            f"{r['recorder_cpu_percent_of_one_core']:.1f}% of a core"
+            + (f"; Foxglove client got {r['foxglove_messages']:,} messages "
+               f"({r['foxglove_bytes'] / 1e6:.1f} MB)" if "foxglove_messages" in r else ""))

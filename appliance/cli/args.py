@@ -129,9 +129,11 @@ def config_overrides(a: argparse.Namespace) -> dict:
             out[f"{section}.{key}"] = parse_flag_value(text, section, key)
     named = {"udp": "input.udp", "can": "input.can", "observer": "observer.kind",
              "particles": "observer.particles", "sensors": "observer.sensors",
-             "record": "record.dir", "socket": "control.socket"}
+             "record": "record.dir", "socket": "control.socket",
+             "foxglove": "output.foxglove"}
     for flag, name in named.items():
         v = getattr(a, flag, None)
         if v is not None:
-            out[name] = v
+            # a bare port serves on loopback (ssh -L to reach it from elsewhere)
+            out[name] = f"127.0.0.1:{v}" if flag == "foxglove" and v.isdigit() else v
     return out

@@ -33,11 +33,14 @@ def _bench_live(a: argparse.Namespace) -> int:
 
     runs = [("udp", "ukf"), ("can", "ukf"), ("slcan", "ukf"), ("udp", "pf")] \
         if a.path == "all" else [(a.path, a.observer)]
+    if a.foxglove:  # the UDP path without and with a Foxglove client, one after the other
+        runs = [("udp", a.observer), ("udp+foxglove", a.observer)]
     results = []
     print(f"boomstate bench --live: the twin at 1 kHz into the appliance, {a.duration:g} s each, "
           "recording on", file=sys.stderr)
     for path, observer in runs:
-        r = (bench_live_udp(a.duration, observer, a.particles, a.batch) if path == "udp"
+        r = (bench_live_udp(a.duration, observer, a.particles, a.batch,
+                            foxglove=path == "udp+foxglove") if path.startswith("udp")
              else bench_live_can(a.duration, observer, a.particles,
                                  "virtual" if path == "can" else "slcan"))
         results.append(r)
@@ -67,6 +70,9 @@ def register(sub) -> None:
     sp.add_argument("--path", choices=["all", "udp", "can", "slcan"], default="all",
                     help="--live: which runs (default all: UDP, CAN on the virtual bus and on "
                          "slcan over a pseudo-terminal with the UKF, UDP with the PF)")
+    sp.add_argument("--foxglove", action="store_true",
+                    help="--live: the UDP path twice, without and with `run --foxglove` and a "
+                         "client subscribed to every channel (needs websockets)")
     sp.add_argument("--observer", choices=["ukf", "pf"], default="ukf",
                     help="--live with --path udp|can: the observer")
     sp.add_argument("--particles", type=count, default=1024, help="--live: PF particles")

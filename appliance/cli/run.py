@@ -121,6 +121,9 @@ def register(sub) -> None:
     sp.add_argument("--sensors", help="measured channels, e.g. all, gyro1,s2")
     sp.add_argument("--record", metavar="DIR", help="record into this folder")
     sp.add_argument("--socket", metavar="PATH", help="control socket path")
+    sp.add_argument("--foxglove", metavar="[HOST:]PORT",
+                    help="serve the live channels to Foxglove over WebSocket (a bare port: on "
+                         "127.0.0.1)")
     config_flags(sp)
     sp.set_defaults(func=cmd_run)
 

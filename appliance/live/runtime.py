@@ -83,6 +83,12 @@ class Appliance:
         self.source = (source_factory(self.ring) if source_factory
                        else make_source(cfg, self.ring, self.recorder))
         settings = LoopSettings.from_config(cfg)
+        self.view = None
+        if cfg.output.foxglove:
+            from appliance.live.foxglove_view import FoxgloveView
+
+            host, port = parse_address(cfg.output.foxglove)
+            self.view = FoxgloveView(host, port, self.params_path, cfg.output.foxglove_rate_hz)
         self.sender = None
         if cfg.output.udp:
             host, port = parse_address(cfg.output.udp)
@@ -91,7 +97,7 @@ class Appliance:
                                  cfg.watchdog.require_input_s, cfg.watchdog.max_backlog_ms)
         self.loop = EstimationLoop(self.ring, self.source.counters, self.observer,
                                    parse_sensor_set(cfg.observer.sensors), settings,
-                                   sink=self.recorder.put if self.recorder else None,
+                                   sink=self._sink(),
                                    on_estimate=self.sender,
                                    pump=self.source if self.source.pumped else None,
                                    watchdog=self.watchdog)
@@ -102,6 +108,17 @@ class Appliance:
         self.rates = {"input_rate_hz": 0.0, "estimate_rate_hz": 0.0, "realtime_factor": 0.0}
         self._last = (time.monotonic_ns(), 0, 0, 0)
         self.stopping = threading.Event()
+
+    def _sink(self):
+        """Where the loop's blocks and events go: the recorder, the Foxglove view, both."""
+        sinks = [s.put for s in (self.recorder, self.view) if s is not None]
+        if len(sinks) < 2:
+            return sinks[0] if sinks else None
+
+        def both(kind, payload):
+            for put in sinks:
+                put(kind, payload)
+        return both
 
     def build_observer(self, kind: str, particles=None, seed=None, backend=None):
         if kind == "ukf":
@@ -123,6 +140,8 @@ class Appliance:
             self.recorder.start(recording=self.cfg.record.enabled)
             self.event({"event": "start", "observer": self.observer.describe(),
                         "sensors": self.cfg.observer.sensors})
+        if self.view:
+            self.view.start()
         self.loop.start()
         self.control.start()
         if self.loop.pump is None:
@@ -160,6 +179,8 @@ class Appliance:
         if self.recorder:
             self.event({"event": "stop"})
             self.recorder.stop()
+        if self.view:
+            self.view.stop()
         log.info("stopped after %d samples", self.loop.stats["processed"])
 
     def run(self, stop: threading.Event) -> None:
@@ -180,6 +201,8 @@ class Appliance:
         d = self.diagnostics()
         if self.recorder:
             self.recorder.diagnostics(d)
+        if self.view:
+            self.view.diagnostics(d)
         self.bad_input.update(now / 1e9)
         self.notifier.notify(f"STATUS={status_line(self)}")
         if not self.watchdog.healthy:
@@ -189,6 +212,8 @@ class Appliance:
     def event(self, e: dict) -> None:
         if self.recorder:
             self.recorder.put("event", e)
+        if self.view:
+            self.view.put("event", e)
 
     # ---- what clients see -------------------------------------------------------------
 
