@@ -11,7 +11,6 @@ import pytest
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from websockets.sync.client import connect
 
-from appliance.recording.block_mcap import read_live_recording
 from appliance.recording.proto import CLASSES
 from tests.appliance.live import RunningAppliance, send_paced, twin_samples
 
