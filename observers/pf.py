@@ -207,6 +207,14 @@ class ParticleFilter:
             if n not in self.names:
                 aug[:, :, i] = np.nan
 
+    def payload_into(self, out: np.ndarray) -> None:
+        """(estimate kg, variance kg^2) of the payload after the last step into out (2,),
+        NaN where it is not carried: what run() gives for that step."""
+        if "payload_kg" in self.names:
+            out[:] = self._aug[0, :, AUG.NAMES.index("payload_kg")]
+        else:
+            out[:] = np.nan
+
     def augmented(self) -> dict[str, tuple[float, float]]:
         """Each carried unknown's (estimate, sigma), by name (observers.augment.NAMES)."""
         out = {}

@@ -92,6 +92,10 @@ class Observer(Protocol):
     def augmented(self) -> dict[str, tuple[float, float]]:
         """Each augmented unknown's (estimate, sigma) by name; empty where there are none."""
 
+    def payload_into(self, out: np.ndarray) -> None:
+        """The payload's (estimate kg, variance kg^2) after the last step into out (2,), as
+        ``run`` gives it in Run.augmented; NaN where it is not estimated."""
+
     def describe(self) -> dict[str, str | int]:
         """What a report, a recording, an event and a snapshot say about the observer:
         'observer', 'backend' and, for the particle filter, particles, seed, threads,

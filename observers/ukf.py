@@ -88,6 +88,16 @@ class Ukf:
         self.mon[:] = (1.0, 0.0)
         self._augment(self.names)
 
+    def payload_into(self, out: np.ndarray) -> None:
+        """(estimate kg, variance kg^2) of the payload now into out (2,), NaN where it is not
+        estimated: the numbers ukf_run writes for a step (its out_aug), bit for bit."""
+        j = self.aug[A.NAMES.index("payload_kg")]
+        unit = W.AUG_UNIT[A.NAMES.index("payload_kg")]
+        if j >= 0:
+            out[0], out[1] = self.xa[j] * unit, self.Pa[j, j] * unit ** 2
+        else:
+            out[:] = np.nan
+
     def augmented(self) -> dict[str, tuple[float, float]]:
         """Each augmented unknown's (estimate, sigma), by name (observers.augment.NAMES)."""
         return {n: (float(self.xa[W.N + i] * self.unit[i]),

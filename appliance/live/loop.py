@@ -306,6 +306,7 @@ class EstimationLoop:
         self.last_seq, self.last_t = seq, t
         c, j = self.estimates_block.cols, self.estimates_block.n
         store_estimate(obs.x, obs.P, self.x, self.sigma, c["x"][j], c["sigma"][j], c["P"][j])
+        obs.payload_into(c["payload"][j])
         if (flags ^ self.flags) & FLAG_MISMATCH:
             self.sink("event", {"event": "model_mismatch", "raised": bool(flags & FLAG_MISMATCH),
                                 "seq": seq})

@@ -14,6 +14,7 @@ import numpy as np
 
 from appliance.core.channels import CHANNELS
 from appliance.live.loop_kernels import NM, take_run
+from observers.augment import NAMES as AUG_NAMES
 from observers.protocol import FLAG_MISMATCH
 
 if TYPE_CHECKING:
@@ -22,6 +23,8 @@ if TYPE_CHECKING:
 #: runs of at least BATCH_MIN samples, at most BATCH_MAX at a time
 BATCH_MIN, BATCH_MAX = 4, 512
 
+#: the payload's column in a run's augmented unknowns
+A_PAYLOAD = AUG_NAMES.index("payload_kg")
 STALE_CHECK_NS = 10_000_000  # sensor timeouts are checked every 10 ms of sensor time
 #: a time step may differ from what the sequence step says by a factor of 4, give or take this
 TIME_SLACK_NS = 10_000_000
@@ -113,7 +116,8 @@ def _step_batch(loop: EstimationLoop, k: int, m: int) -> int:
     loop.estimates_block.extend(
         {"t_ns": t, "seq": seq, "latency_us": (done - recv) // 1000,
          "compute_us10": compute // 100, "x": run.x, "sigma": sigma, "P": run.P,
-         "nis": run.nis, "flags": run.flags, "mask": present @ (1 << np.arange(NM))}, m,
+         "nis": run.nis, "flags": run.flags, "mask": present @ (1 << np.arange(NM)),
+         "payload": run.augmented[:, :, A_PAYLOAD]}, m,
         lambda blk: loop.sink("estimates", blk))
     loop.x[:], loop.sigma[:] = run.x[-1], sigma[-1]
     loop.t_ns, loop.seq = loop.last_t, loop.last_seq

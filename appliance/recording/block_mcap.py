@@ -92,7 +92,7 @@ def read_live_recording(path: str | Path) -> LiveRecording:
             raise RecordingError(f"{origin}: {e}") from None
         except (ZstdError, MemoryError) as e:
             raise RecordingError(f"{origin}: a chunk does not decompress ({e!r})") from None
-        except (McapError, ValueError, KeyError, TypeError) as e:
+        except (McapError, ValueError, KeyError, TypeError, struct.error) as e:
             if _cut_off(e):
                 rec.truncated = True
             else:
@@ -148,7 +148,8 @@ def _records(fh):
 def _cut_off(e: Exception) -> bool:
     """mcap's stream reader reports a record cut short by the end of the file in several ways
     (an incomplete read surfaces as a struct or length error)."""
-    return "end of file" in str(e).lower() or isinstance(e.__cause__, EndOfFile)
+    return ("end of file" in str(e).lower() or isinstance(e.__cause__, EndOfFile)
+            or isinstance(e, struct.error))  # a field read short: the file ends inside it
 
 
 def _message(rec: LiveRecording, blocks: dict, topic: str | None, data: bytes) -> None:

@@ -40,7 +40,9 @@ ESTIMATE_COLUMNS = {"t_ns": ((), np.int64, np.int64, True),
                     "nis": ((), np.float64, np.float32, False),
                     "flags": ((), np.int64, np.uint8, False),
                     "mask": ((), np.int64, np.uint8, False),
-                    "P": ((4, 4), np.float64, None, False)}
+                    "P": ((4, 4), np.float64, None, False),
+                    # payload (estimate kg, variance kg^2): format 2 stores it, format 1 not
+                    "payload": ((2,), np.float64, None, False)}
 FORMAT = 1
 PAD_WIDTH = 16  # raw frames up to this long are stored as a padded table (CAN: 8)
 #: float32 columns kept to this many mantissa bits (1/4096 relative: ample for a standard

@@ -23,6 +23,9 @@ FORMAT = 2
 #: sigma and NIS kept to 10 mantissa bits (1/1024 relative; format 1 kept 12): 2 bytes a
 #: step less after compression
 MANTISSA_BITS_2 = 10
+#: the payload's estimate and sigma to 12 and 8 bits (0.06 kg and 0.4 % at 250 kg): both at
+#: float32's 23 the recording grew by 0.5 MB a minute, past its 10
+PAYLOAD_BITS = (12, 8)
 UINT32_MAX = (1 << 32) - 1
 
 
@@ -61,12 +64,16 @@ def encode_estimates(block: dict[str, np.ndarray]) -> list[bytes]:
         "nis": nis, "flags": block["flags"], "mask": block["mask"],
         "latency_us": np.clip(block["latency_us"], 0, UINT32_MAX),
         "compute_ns": np.clip(block["compute_us10"] * 100, 0, UINT32_MAX),
-        "crc": step_crcs(x, block["P"])})
+        "crc": step_crcs(x, block["P"]),
+        "payload_kg": round_mantissa(block["payload"][:, 0].astype(np.float32),
+                                     PAYLOAD_BITS[0]),
+        "sigma_payload_kg": round_mantissa(np.sqrt(block["payload"][:, 1]).astype(np.float32),
+                                           PAYLOAD_BITS[1])})
 
 
 def decode_estimates(messages: list[bytes]) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """Estimate messages as ESTIMATE_COLUMNS (P left out: only its CRC is stored), and the
-    per-step CRCs."""
+    """Estimate messages as ESTIMATE_COLUMNS (P left out: only its CRC is stored; the payload
+    as payload_kg and sigma_payload_kg), and the per-step CRCs."""
     r = decode_rows("Estimate", messages)
     n = len(messages)
 
@@ -80,7 +87,9 @@ def decode_estimates(messages: list[bytes]) -> tuple[dict[str, np.ndarray], np.n
             "x": stack(STATE_NAMES, np.float64),
             "sigma": stack([f"sigma_{s}" for s in STATE_NAMES], np.float64),
             "nis": r["nis"].astype(np.float64), "flags": r["flags"].astype(np.int64),
-            "mask": r["mask"].astype(np.int64)}
+            "mask": r["mask"].astype(np.int64),
+            "payload_kg": r["payload_kg"].astype(np.float64),
+            "sigma_payload_kg": r["sigma_payload_kg"].astype(np.float64)}
     return cols, r["crc"]
 
 

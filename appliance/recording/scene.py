@@ -37,6 +37,14 @@ PARTS = {"pillar": (0.12, (0.35, 0.35, 0.40, 1.0)), "boom": (0.10, (0.95, 0.65, 
 MEASURED = (0.7, 0.7, 0.7, 0.45)
 #: the payload's sphere: this diameter (m) at no payload, growing with the cube root of mass
 PAYLOAD_D0, PAYLOAD_REF_KG = 0.08, 250.0
+#: the drawing's coordinates on a grid of 2^-12 m (0.24 mm)
+GRID_M = 2.0 ** -12
+
+
+def _grid(v: float) -> float:
+    """v (m) on a grid of GRID_M: a double with its low mantissa bits zero, which zstd
+    compresses (the scene took half a megabyte a minute with full doubles)."""
+    return round(v / GRID_M) * GRID_M
 
 
 def _world(theta: float, origin: tuple[float, float], x: float, y: float):
@@ -96,13 +104,13 @@ def _entity(update: SceneUpdate, eid: str, t_ns: int, lines: dict, colour, paylo
         ln = ent.lines.add(type=LinePrimitive.LINE_STRIP, thickness=width,
                            scale_invariant=False,
                            color=Color(**dict(zip("rgba", colour or rgba, strict=True))))
-        ln.points.extend(Point3(x=x, y=0.0, z=y) for x, y in lines[part])
+        ln.points.extend(Point3(x=_grid(x), y=0.0, z=_grid(y)) for x, y in lines[part])
     d = PAYLOAD_D0 * max(1.0, (max(payload_kg, 0.0) / PAYLOAD_REF_KG * 8) ** (1 / 3)) \
         if math.isfinite(payload_kg) else PAYLOAD_D0
     (x, y), = lines["tip"]
     sp = ent.spheres.add(color=Color(**dict(zip("rgba", colour or (0.55, 0.35, 0.20, 1.0),
                                                 strict=True))))
-    sp.pose.position.x, sp.pose.position.z = x, y - d / 2
+    sp.pose.position.x, sp.pose.position.z = _grid(x), _grid(y - d / 2)
     sp.pose.orientation.w = 1.0
     sp.size.x = sp.size.y = sp.size.z = d
 

@@ -32,12 +32,13 @@ def compare(rec: LiveRecording, blocks: list[dict], partial: bool = False) -> di
         mine = [cols for cols, _ in stored]
         crcs_mine = [(int(s), 1, int(c)) for cols, crc in stored
                      for s, c in zip(cols["seq"], crc, strict=True)]
-    got = {k: np.concatenate([b[k] for b in mine]) if mine else np.zeros(0) for k in COMPARED}
-    want = {k: rec.estimates[k] for k in COMPARED}
+    compared = COMPARED if rec.format == 1 else COMPARED + ("payload_kg", "sigma_payload_kg")
+    got = {k: np.concatenate([b[k] for b in mine]) if mine else np.zeros(0) for k in compared}
+    want = {k: rec.estimates[k] for k in compared}
     n = min(len(got["seq"]), len(want["seq"]))
     out = {"recorded_steps": int(len(want["seq"])), "replayed_steps": int(len(got["seq"])),
            "identical": True, "first_difference": None}
-    for k in COMPARED:
+    for k in compared:
         a, b = np.ascontiguousarray(got[k][:n]), np.ascontiguousarray(want[k][:n])
         same = (a.view(np.uint8).reshape(n, -1) == b.view(np.uint8).reshape(n, -1)).all(axis=1)
         if not same.all():

@@ -3,6 +3,7 @@ estimates bit for bit (UKF and PF, with toggles, switches and a faulty link); di
 located; cut-off files replay; a paced replay keeps the recorded time."""
 
 import json
+import math
 import shutil
 import time
 from pathlib import Path
@@ -93,6 +94,11 @@ def test_a_difference_is_located(live_ukf):
     c = compare(rec, blocks)
     assert not c["identical"] and c["first_difference"]["step"] == 205
     assert c["first_difference"]["column"] == "full-precision x or P (CRC)"
+    blocks[2]["x"][5, 0] = np.nextafter(blocks[2]["x"][5, 0], 0.0)
+    blocks[1]["payload"][3, 1] *= 1.5  # the payload's variance
+    c = compare(rec, blocks)
+    assert not c["identical"] and c["first_difference"]["step"] == 103
+    assert c["first_difference"]["column"] == "sigma_payload_kg"
 
 
 def test_re_estimation_with_other_options_writes_a_file(live_ukf, tmp_path, capsys):
@@ -220,6 +226,11 @@ def test_every_message_of_a_live_recording_decodes_with_mcaps_reader(live_ukf):
     assert sum(map(len, topics.values())) == rec.messages
     est = topics["/estimates"][-1][1]
     assert est.DESCRIPTOR.full_name == "boomstate.Estimate" and est.sigma_theta1 > 0
+    # the payload as a virtual sensor: estimated by both observers with gyro1,s2 and gyro1
+    assert all(math.isfinite(m.payload_kg) and m.sigma_payload_kg > 0
+               for _, m in topics["/estimates"])
+    assert np.array_equal(rec.estimates["payload_kg"],
+                          [np.float32(m.payload_kg) for _, m in topics["/estimates"]])
     assert est.seq == rec.estimates["seq"][-1] and est.theta1 == rec.estimates["x"][-1, 0]
     assert topics["/log"][0][1].DESCRIPTOR.full_name == "foxglove.Log"
     crane = topics["/crane"]  # the 3D crane at 30 Hz of sensor time
