@@ -17,8 +17,10 @@ it is), one message per sample, step or frame:
 
 log_time is sensor time (ns): a sample's and a step's own ``t_ns``; a frame, an event or a
 diagnostic is placed by its receive time less the receive-to-sensor offset of the latest
-sample (before any, its monotonic receive time). Every message holds its monotonic receive
-time too; the ``clock`` metadata maps that to wall time.
+sample (they wait up to HOLD_S for the first samples; after that, or when the file closes
+before any, their monotonic receive time is used). Samples, frames, events and diagnostics
+hold their monotonic receive time too, a step its latency; the ``clock`` metadata maps
+receive times to wall time.
 Chunks are zstd-compressed and closed every ``flush_s`` (1 s), written and fsync'ed: a crash
 loses at most the last flush interval. A new file starts every ``rotate_s`` or
 ``rotate_bytes``. Writing happens on the recorder's thread: the loop only appends to a deque,
