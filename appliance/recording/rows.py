@@ -67,8 +67,12 @@ def encode_estimates(block: dict[str, np.ndarray]) -> list[bytes]:
         "crc": step_crcs(x, block["P"]),
         "payload_kg": round_mantissa(block["payload"][:, 0].astype(np.float32),
                                      PAYLOAD_BITS[0]),
-        "sigma_payload_kg": round_mantissa(np.sqrt(block["payload"][:, 1]).astype(np.float32),
-                                           PAYLOAD_BITS[1])})
+        "sigma_payload_kg": round_mantissa(_sigma(block["payload"][:, 1]), PAYLOAD_BITS[1])})
+
+
+def _sigma(var: np.ndarray) -> np.ndarray:
+    """float32 standard deviations; NaN where a variance is negative or NaN."""
+    return np.sqrt(np.where(var >= 0.0, var, np.nan)).astype(np.float32)
 
 
 def decode_estimates(messages: list[bytes]) -> tuple[dict[str, np.ndarray], np.ndarray]:
