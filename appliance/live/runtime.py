@@ -176,8 +176,8 @@ class Appliance:
         self.control.close()
         if self.sender:
             self.sender.close()
+        self.event({"event": "stop"})
         if self.recorder:
-            self.event({"event": "stop"})
             self.recorder.stop()
         if self.view:
             self.view.stop()

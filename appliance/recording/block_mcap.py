@@ -48,6 +48,7 @@ class LiveRecording:
     truncated: bool = False
     messages: int = 0
     format: int = 2
+    counts: dict[str, int] = field(default_factory=dict)  # messages per topic
 
 
 def _concat(blocks: list[dict], columns: dict) -> dict[str, np.ndarray]:
@@ -82,6 +83,7 @@ def read_live_recording(path: str | Path) -> LiveRecording:
                 elif isinstance(r, Message):
                     topic, enc = topics.get(r.channel_id, (None, ""))
                     rec.messages += 1
+                    rec.counts[topic] = rec.counts.get(topic, 0) + 1
                     if enc == "protobuf":
                         _row(rec, rows, topic, r.data)
                     else:
@@ -195,6 +197,8 @@ def as_recording(rec: LiveRecording) -> Recording:
         rows[c] = s["values"][first, i]
     topics = {"/samples": len(s["seq"]), "/estimates": len(rec.estimates["seq"]),
               "/raw/udp": len(rec.raw_udp), "/raw/can": len(rec.raw_can),
-              "/events": len(rec.events), "/diagnostics": len(rec.diagnostics)}
+              "/events": len(rec.events), "/diagnostics": len(rec.diagnostics),
+              **{t: n for t, n in rec.counts.items()
+                 if t in ("/log", "/crane", "/crane/measured")}}
     return Recording(sensors=rows, metadata=rec.metadata, truncated=rec.truncated,
                      topics={k: v for k, v in topics.items() if v})

@@ -224,6 +224,11 @@ def test_every_message_of_a_live_recording_decodes_with_mcaps_reader(live_ukf):
                            "/diagnostics", "/crane"}
     rec = read_live_recording(live_ukf.recording())
     assert sum(map(len, topics.values())) == rec.messages
+    from appliance.recording.block_mcap import as_recording
+
+    listed = as_recording(rec).topics  # what `boomstate info` lists
+    assert {t: listed[t] for t in ("/log", "/crane", "/crane/measured")} == \
+        {t: len(topics[t]) for t in ("/log", "/crane", "/crane/measured")}
     est = topics["/estimates"][-1][1]
     assert est.DESCRIPTOR.full_name == "boomstate.Estimate" and est.sigma_theta1 > 0
     # the payload as a virtual sensor: estimated by both observers with gyro1,s2 and gyro1
