@@ -13,6 +13,7 @@ from appliance.cli import (
     demo,
     estimate,
     evaluate,
+    fleet,
     observability,
     recordings,
     replay,
@@ -23,7 +24,8 @@ from appliance.cli import (
 from appliance.core.errors import BoomstateError
 
 #: the commands, in the order ``boomstate --help`` lists them
-COMMANDS = (sim, run, recordings, estimate, evaluate, observability, bench, demo, replay, warm)
+COMMANDS = (sim, run, recordings, estimate, evaluate, fleet, observability, bench, demo, replay,
+            warm)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,1 @@
+"""Fleet scale: many recordings re-estimated on a dask.distributed cluster (``estimate``)."""

@@ -1,0 +1,193 @@
+"""``boomstate fleet estimate``: ``estimate`` over many recordings on dask.distributed.
+
+One task per recording (a whole recording is seconds of work: the scheduler's few ms a task
+are far below 5% of it). Each task writes the recording's estimate CSV and its summary row
+(JSON) into the output folder, both under a name made of the file's stem and a digest of its
+absolute path, each to a temporary name first and then renamed: a finished recording is
+found again by its row, whose ``source`` (path, size, mtime) must still match, and skipped on
+the next run. A recording that fails is a row with its error, never the end of the fleet; it
+is tried again on the next run. Workers build the observer once before their first task
+(``warm_worker``), so that no task compiles or loads kernels.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+#: the fleet table's columns, in order (the RMSE columns where a truth or a held-out sensor
+#: exists)
+TABLE = "fleet.csv"
+
+
+def output_stem(path: Path) -> str:
+    digest = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:10]
+    return f"{path.stem}-{digest}"
+
+
+def source_of(path: Path) -> dict:
+    st = path.stat()
+    return {"path": str(path.resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def wear_figures(sensors: np.ndarray, p: np.ndarray) -> dict:
+    """Cylinder travel (m, the sum of |ds|) and load cycles (half the sign changes of the
+    net force about its mean) per cylinder: what wears seals and pins."""
+    from observers.model import layout as L
+
+    out = {}
+    for i, (s, a, b) in enumerate((("s1", "p1a", "p1b"), ("s2", "p2a", "p2b")), start=1):
+        x = sensors[s][np.isfinite(sensors[s])]
+        out[f"travel_{i}_m"] = float(np.abs(np.diff(x)).sum()) if x.size > 1 else 0.0
+        f = sensors[a] * p[L.AREA_A] - sensors[b] * p[L.AREA_B]
+        f = f[np.isfinite(f)]
+        if f.size > 1:
+            sign = np.sign(f - f.mean())
+            sign = sign[sign != 0]
+            out[f"load_cycles_{i}"] = int(np.count_nonzero(np.diff(sign))) // 2
+        else:
+            out[f"load_cycles_{i}"] = 0
+    return out
+
+
+def estimate_one(path: str, out_dir: str, sensors: str = "gyro1,s2", observer: str = "ukf",
+                 particles: int | None = None) -> dict:
+    """One recording: its estimate CSV and summary row in ``out_dir``; the row (with
+    ``skipped`` where an earlier run finished it, ``error`` where it failed)."""
+    src, out = Path(path), Path(out_dir)
+    stem = output_stem(src)
+    row_file = out / f"{stem}.json"
+    try:
+        source = source_of(src)
+        if row_file.exists():
+            done = json.loads(row_file.read_text())
+            if done.get("source") == source:
+                return {**done, "skipped": True}
+        from appliance.offline import run_estimate
+        from appliance.recording.files import load
+        from appliance.recording.summary import summarise
+        from observers.model.params import load_params
+
+        rec = load(src)
+        info = summarise(rec)
+        csv = out / f"{stem}.csv"
+        tmp = out / f".{stem}.{os.getpid()}.csv"
+        r = run_estimate(src, sensors, tmp, observer=observer,
+                         particles=particles if observer == "pf" else None)
+        os.replace(tmp, csv)
+        row = {"recording": str(src), "source": source, "estimate": csv.name,
+               "observer": observer, "sensors": r["sensors"], "samples": info["samples"],
+               "duration_s": info["duration_s"], "gaps": len(info["gaps"]),
+               "missing_samples": sum(g["missing_samples"] for g in info["gaps"]),
+               "truncated": info["truncated"], "calc_s": r["calc_s"],
+               "rmse": r["rmse"], "rmse_vs_measured": r["rmse_vs_measured"],
+               "mismatch_share": r["mismatch_share"], "divergences": r["divergences"],
+               "payload_kg": r.get("augmented", {}).get("payload_kg", {}).get("final"),
+               **wear_figures(rec.sensors, load_params().vector())}
+        tmp_row = out / f".{stem}.{os.getpid()}.json"
+        tmp_row.write_text(json.dumps(row, default=_json_default))
+        os.replace(tmp_row, row_file)
+        return {**row, "skipped": False}
+    except Exception as e:  # noqa: BLE001 (one broken recording is a row, not the fleet's end)
+        return {"recording": str(src), "error": f"{type(e).__name__}: {e}", "skipped": False}
+
+
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    return repr(v)
+
+
+def warm_worker(observer: str = "ukf", particles: int | None = None) -> str:
+    """Build the observer once on a worker (its kernels loaded, compiled where the cache is
+    cold), before any task."""
+    from appliance.recording.files import warm_up as warm_up_files
+    from observers.factory import make_observer, warm_up
+
+    warm_up(make_observer(observer, particles=particles if observer == "pf" else None))
+    warm_up_files()
+    return f"{observer} ready"
+
+
+def flat_row(row: dict) -> dict:
+    """A row as flat columns for the fleet table."""
+    out = {k: v for k, v in row.items() if not isinstance(v, dict) and k != "source"}
+    for key in ("rmse", "rmse_vs_measured"):
+        for s, v in (row.get(key) or {}).items():
+            out[f"{key}_{s}"] = v
+    return out
+
+
+def write_table(rows: list[dict], out_dir: Path) -> Path:
+    """The fleet table as CSV (and Parquet where pyarrow is installed)."""
+    import csv
+
+    flat = [flat_row(r) for r in rows]
+    cols = list(dict.fromkeys(k for r in flat for k in r))
+    path = out_dir / TABLE
+    tmp = out_dir / f".{TABLE}.{os.getpid()}"
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, cols, extrasaction="ignore")
+        w.writeheader()
+        for r in flat:
+            w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v))
+                            else v) for k, v in r.items()})
+    os.replace(tmp, path)
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return path
+    pq.write_table(pa.Table.from_pylist(flat), out_dir / "fleet.parquet")
+    return path
+
+
+def fleet_estimate(paths: list[Path], out_dir: Path, scheduler: str | None = None,
+                   workers: int | None = None, sensors: str = "gyro1,s2",
+                   observer: str = "ukf", particles: int | None = None,
+                   progress=None) -> dict:
+    """Every recording through ``estimate_one`` on a cluster (``scheduler``'s, else a
+    LocalCluster of ``workers`` processes, one per core by default); the rows in the order
+    of ``paths`` and the run's figures."""
+    import time
+
+    from distributed import Client, LocalCluster, as_completed
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        client.run(warm_worker, observer, particles)
+        t_warm = time.perf_counter()
+        futures = client.map(estimate_one, [str(p) for p in paths], out_dir=str(out_dir),
+                             sensors=sensors, observer=observer, particles=particles,
+                             pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        rows: list[dict | None] = [None] * len(paths)
+        for n, f in enumerate(as_completed(futures), start=1):
+            rows[index[f.key]] = f.result()
+            if progress is not None:
+                progress(n, len(paths))
+        nworkers = len(client.scheduler_info()["workers"])
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    wall = time.perf_counter() - t0
+    table = write_table([r for r in rows if r], out_dir)
+    return {"rows": rows, "table": str(table), "workers": nworkers, "wall_s": wall,
+            "warm_s": t_warm - t0,
+            "done": sum(1 for r in rows if "error" not in r and not r["skipped"]),
+            "skipped": sum(1 for r in rows if r.get("skipped")),
+            "failed": sum(1 for r in rows if "error" in r)}

@@ -1,0 +1,71 @@
+"""`boomstate fleet estimate` on a dask LocalCluster of worker processes: every recording's
+estimate file is the one serial `estimate` writes, byte for byte; a broken recording is a row
+with its error; a second run skips what is done and redoes what changed."""
+
+import csv
+import os
+
+import pytest
+
+from appliance.cli.main import main
+from appliance.fleet.estimate import fleet_estimate, output_stem
+from appliance.offline import run_estimate
+from appliance.recording.json_mcap import write_recording
+from appliance.recording.simulation import simulated_recording
+from drivers.twin.source import TwinSettings
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory, params):
+    d = tmp_path_factory.mktemp("fleet")
+    paths = []
+    for seed, payload in ((21, 0.0), (22, 120.0), (23, 300.0)):
+        f = d / f"crane-{seed}.mcap"
+        write_recording(f, simulated_recording(
+            TwinSettings(duration_s=2.0, seed=seed, payload_kg=payload), params))
+        paths.append(f)
+    broken = d / "broken.mcap"
+    broken.write_bytes(b"\x89MCAP0\r\n not a recording")
+    return d, [*paths, broken]
+
+
+def test_a_fleet_gives_what_serial_estimate_gives_and_names_the_broken(fleet, tmp_path):
+    d, paths = fleet
+    out = tmp_path / "out"
+    r = fleet_estimate(paths, out, workers=2)
+    assert r["workers"] == 2 and (r["done"], r["skipped"], r["failed"]) == (3, 0, 1)
+    rows = r["rows"]
+    assert [x["recording"] for x in rows] == [str(p) for p in paths]  # in the given order
+    assert "broken.mcap" in rows[3]["error"]
+    for p, row in zip(paths[:3], rows[:3], strict=True):
+        serial = tmp_path / f"{p.stem}.csv"
+        run_estimate(p, "gyro1,s2", serial)
+        assert (out / row["estimate"]).read_bytes() == serial.read_bytes()
+        assert row["samples"] == 2001 and row["gaps"] == 0 and row["rmse"]["theta2"] < 1e-3
+        assert row["travel_1_m"] > 0 and row["load_cycles_1"] >= 0
+    with (out / "fleet.csv").open() as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == 4 and table[3]["error"] and float(table[0]["rmse_theta2"]) < 1e-3
+
+
+def test_a_second_run_skips_what_is_done_and_redoes_what_changed(fleet, tmp_path):
+    d, paths = fleet
+    out = tmp_path / "out"
+    fleet_estimate(paths[:3], out, workers=1)
+    first = (out / f"{output_stem(paths[1])}.csv").stat().st_mtime_ns
+    st = paths[1].stat()
+    os.utime(paths[1], ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # the file changed
+    r = fleet_estimate(paths[:3], out, workers=1)
+    assert (r["done"], r["skipped"], r["failed"]) == (1, 2, 0)
+    assert [x["skipped"] for x in r["rows"]] == [True, False, True]
+    assert (out / f"{output_stem(paths[1])}.csv").stat().st_mtime_ns > first
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries left
+
+
+def test_the_command_reports_the_fleet_and_fails_on_a_broken_recording(fleet, tmp_path, capsys):
+    d, _ = fleet
+    rc = main(["fleet", "estimate", str(d / "*.mcap"), "--out", str(tmp_path / "o"),
+               "--workers", "2"])
+    text = capsys.readouterr().out
+    assert rc == 1 and "3 estimated, 0 already done, 1 failed" in text
+    assert "FAILED" in text and "broken.mcap" in text and "fleet.csv" in text
