@@ -114,6 +114,17 @@ def warm_worker(observer: str = "ukf", particles: int | None = None) -> str:
     return f"{observer} ready"
 
 
+def _warm_plugin(observer: str, particles: int | None):
+    """A dask worker plugin that runs ``warm_worker`` when a worker starts (or joins)."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class WarmWorker(WorkerPlugin):
+        def setup(self, worker) -> None:
+            warm_worker(observer, particles)
+
+    return WarmWorker()
+
+
 def flat_row(row: dict) -> dict:
     """A row as flat columns for the fleet table."""
     out = {k: v for k, v in row.items() if not isinstance(v, dict) and k != "source"}
@@ -168,7 +179,9 @@ def fleet_estimate(paths: list[Path], out_dir: Path, scheduler: str | None = Non
                                processes=True, dashboard_address=None)
         client = Client(cluster)
     try:
-        client.run(warm_worker, observer, particles)
+        # every worker, and one that joins later (a restarted one), builds the observer
+        # before its first task
+        client.register_plugin(_warm_plugin(observer, particles), name="boomstate-warm")
         t_warm = time.perf_counter()
         futures = client.map(estimate_one, [str(p) for p in paths], out_dir=str(out_dir),
                              sensors=sensors, observer=observer, particles=particles,
@@ -185,6 +198,9 @@ def fleet_estimate(paths: list[Path], out_dir: Path, scheduler: str | None = Non
         if cluster is not None:
             cluster.close()
     wall = time.perf_counter() - t0
+    for tmp in out_dir.glob(".*"):  # a worker killed mid-task leaves its temporary behind
+        if tmp.suffix in (".csv", ".json") and tmp.is_file():
+            tmp.unlink(missing_ok=True)
     table = write_table([r for r in rows if r], out_dir)
     return {"rows": rows, "table": str(table), "workers": nworkers, "wall_s": wall,
             "warm_s": t_warm - t0,
