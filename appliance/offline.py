@@ -31,9 +31,11 @@ from observers.protocol import FLAG_MISMATCH
 def run_estimate(input_path: Path, sensors: str, out: Path | None,
                  params_path: Path | None = None, tuning_path: Path | None = None,
                  observer: str = "ukf", particles: int | None = None, seed: int | None = None,
-                 backend: str | None = None, progress: bool = False) -> dict:
+                 backend: str | None = None, progress: bool = False,
+                 rec: Recording | None = None) -> dict:
     """Estimate over a recording; returns the report (times in s, RMSE per state).
-    progress: a bar on stderr where it is a terminal."""
+    progress: a bar on stderr where it is a terminal; rec: the recording at input_path,
+    already read (the fleet's task reads it once for its summary too)."""
     mask = parse_sensor_set(sensors)
     if out is not None and out.suffix.lower() not in (".csv", ".mcap"):
         raise RecordingError(f"{out}: unknown output type '{out.suffix}' (use .csv or .mcap)")
@@ -42,7 +44,7 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
     warm_up(obs)
     warm_up_files()
     t1 = time.perf_counter()
-    rec = load(input_path)
+    rec = load(input_path) if rec is None else rec
     t2 = time.perf_counter()
     with Progress("estimate", rec.sensors.shape[0], "steps",
                   enabled=None if progress else False) as bar:

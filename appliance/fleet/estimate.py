@@ -78,7 +78,7 @@ def estimate_one(path: str, out_dir: str, sensors: str = "gyro1,s2", observer: s
         csv = out / f"{stem}.csv"
         tmp = out / f".{stem}.{os.getpid()}.csv"
         r = run_estimate(src, sensors, tmp, observer=observer,
-                         particles=particles if observer == "pf" else None)
+                         particles=particles if observer == "pf" else None, rec=rec)
         os.replace(tmp, csv)
         row = {"recording": str(src), "source": source, "estimate": csv.name,
                "observer": observer, "sensors": r["sensors"], "samples": info["samples"],
