@@ -57,6 +57,10 @@ def choose_backend(tuning: PfTuning, n: int, backend: str | None = None) -> str:
     return b
 
 
+#: the payload's place among the unknowns (observers.augment.NAMES)
+A_PAYLOAD = AUG.NAMES.index("payload_kg")
+
+
 class ParticleFilter:
     """SIR particle filter on the crane model and the unknowns its sensors can observe (see
     observers.kernels.pf)."""
@@ -211,7 +215,7 @@ class ParticleFilter:
         """(estimate kg, variance kg^2) of the payload after the last step into out (2,),
         NaN where it is not carried: what run() gives for that step."""
         if "payload_kg" in self.names:
-            out[:] = self._aug[0, :, AUG.NAMES.index("payload_kg")]
+            out[:] = self._aug[0, :, A_PAYLOAD]
         else:
             out[:] = np.nan
 

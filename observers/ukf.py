@@ -20,6 +20,10 @@ from observers.protocol import Run
 from observers.start import initial_estimate, joint_bounds
 from observers.tuning import UkfTuning
 
+#: the payload's place among the unknowns, and its unit in the kernel (ukf_work.AUG_UNIT)
+A_PAYLOAD = A.NAMES.index("payload_kg")
+PAYLOAD_UNIT = W.AUG_UNIT[A_PAYLOAD]
+
 
 class Ukf:
     """The UKF on the crane model, augmented per sensor set. ``step`` is the live per-sample
@@ -91,10 +95,9 @@ class Ukf:
     def payload_into(self, out: np.ndarray) -> None:
         """(estimate kg, variance kg^2) of the payload now into out (2,), NaN where it is not
         estimated: the numbers ukf_run writes for a step (its out_aug), bit for bit."""
-        j = self.aug[A.NAMES.index("payload_kg")]
-        unit = W.AUG_UNIT[A.NAMES.index("payload_kg")]
+        j = self.aug[A_PAYLOAD]
         if j >= 0:
-            out[0], out[1] = self.xa[j] * unit, self.Pa[j, j] * unit ** 2
+            out[0], out[1] = self.xa[j] * PAYLOAD_UNIT, self.Pa[j, j] * PAYLOAD_UNIT ** 2
         else:
             out[:] = np.nan
 

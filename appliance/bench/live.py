@@ -24,7 +24,7 @@ import numpy as np
 
 from appliance.core.framing import ControlClient
 from appliance.recording.block_mcap import read_live_recording
-from appliance.replay.player import Player, free_udp_port, udp_sender
+from appliance.replay.player import Player, free_tcp_port, free_udp_port, udp_sender
 from drivers.twin.source import TwinSettings
 
 TICK = os.sysconf("SC_CLK_TCK")
@@ -121,13 +121,6 @@ def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: i
                 got.get("bytes", 0)
         return r
 
-
-def free_tcp_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def bench_live_can(duration_s: float = 60.0, observer: str = "ukf", particles: int = 1024,

@@ -145,8 +145,7 @@ class Publisher:
     def __init__(self, host: str, port: int, params_path: str | None, rate_hz: float = 0.0):
         import foxglove
 
-        from appliance.recording.proto import schema_data
-        from appliance.recording.recorder import FOXGLOVE_SCHEMAS, TOPICS
+        from appliance.recording.recorder import TOPICS, schema_record
         from appliance.recording.scene import CraneScene
         from observers.model.params import load_params
 
@@ -157,25 +156,25 @@ class Publisher:
         self.channels = {}
         for topic in LIVE_TOPICS:
             enc, schema, _ = TOPICS[topic]
-            data = (json.dumps({"title": schema, "type": "object"}).encode() if enc == "json"
-                    else FOXGLOVE_SCHEMAS.get(schema) or schema_data())
+            schema_enc, data = schema_record(topic)
             self.channels[topic] = foxglove.Channel(
-                topic, schema=foxglove.Schema(name=schema, encoding="jsonschema"
-                                              if enc == "json" else "protobuf", data=data),
+                topic, schema=foxglove.Schema(name=schema, encoding=schema_enc, data=data),
                 message_encoding=enc, context=self.ctx)
         self.scene = CraneScene(load_params(params_path))
         self.last_t_ns = 0
         self.period_ns = int(1e9 / rate_hz) if rate_hz > 0 else 0
-
-    def publish(self, kind: str, payload) -> None:
         from appliance.recording.foxglove import log_message
         from appliance.recording.rows import encode_estimates, encode_samples
 
+        self.encode = {"samples": encode_samples, "estimates": encode_estimates}
+        self.log_message = log_message
+
+    def publish(self, kind: str, payload) -> None:
         if kind in ("samples", "estimates"):
             t = payload["t_ns"].tolist()
             ch = self.channels[f"/{kind}"]
             if ch.has_sinks():  # nobody subscribed: no encoding either
-                encode = encode_samples if kind == "samples" else encode_estimates
+                encode = self.encode[kind]
                 rows = payload
                 if self.period_ns:  # the first row of each period of sensor time
                     tick = payload["t_ns"] // self.period_ns
@@ -196,5 +195,5 @@ class Publisher:
             self.channels[topic].log(json.dumps(payload, default=repr).encode(),
                                      log_time=self.last_t_ns)
             if kind == "event":
-                self.channels["/log"].log(log_message(payload, self.last_t_ns),
+                self.channels["/log"].log(self.log_message(payload, self.last_t_ns),
                                           log_time=self.last_t_ns)

@@ -69,7 +69,8 @@ class Appliance:
         self.notifier = notifier or Notifier({})
         self.params_path = _path(cfg.observer.params)
         self.tuning_path = _path(cfg.observer.tuning)
-        self.p = load_params(self.params_path).vector()
+        params = load_params(self.params_path)
+        self.p = params.vector()
         self.ring = SampleRing(cfg.input.ring)
         self.recorder = None
         if cfg.record.dir:
@@ -77,7 +78,7 @@ class Appliance:
                                      rotate_s=cfg.record.rotate_minutes * 60,
                                      rotate_bytes=cfg.record.rotate_mb * 1e6,
                                      flush_s=cfg.record.flush_s, fsync=cfg.record.fsync,
-                                     scene=CraneScene(load_params(self.params_path)))
+                                     scene=CraneScene(params))
         self.observer = self.build_observer(cfg.observer.kind, cfg.observer.particles,
                                             cfg.observer.seed, cfg.observer.backend)
         self.source = (source_factory(self.ring) if source_factory

@@ -77,6 +77,16 @@ TOPICS = {  # topic: (message encoding, schema name, description)
 FOXGLOVE_SCHEMAS = {"foxglove.Log": LOG_SCHEMA, "foxglove.SceneUpdate": SCENE_SCHEMA}
 
 
+def schema_record(topic: str) -> tuple[str, bytes]:
+    """A topic's schema as a recording (and the live view) carries it: (schema encoding,
+    data): a JSON Schema for the JSON topics, a FileDescriptorSet for the protobuf ones."""
+    enc, schema, desc = TOPICS[topic]
+    if enc == "json":
+        return "jsonschema", json.dumps({"title": schema, "description": desc,
+                                         "type": "object"}).encode()
+    return "protobuf", FOXGLOVE_SCHEMAS.get(schema) or schema_data()
+
+
 class Recorder:
     """Writes recordings into ``directory`` while ``recording`` is on."""
 
@@ -255,13 +265,9 @@ class Recorder:
                                   for k, v in meta[name].items()})
         self._ids = {}
         schemas: dict[str, int] = {}
-        for topic, (enc, schema, desc) in TOPICS.items():
+        for topic, (enc, schema, _) in TOPICS.items():
             if schema not in schemas:
-                data = (json.dumps({"title": schema, "description": desc, "type": "object"})
-                        .encode() if enc == "json"
-                        else FOXGLOVE_SCHEMAS.get(schema) or schema_data())
-                schemas[schema] = w.register_schema(schema, "jsonschema" if enc == "json"
-                                                    else "protobuf", data)
+                schemas[schema] = w.register_schema(schema, *schema_record(topic))
             self._ids[topic] = w.register_channel(topic, enc, schemas[schema])
         self._w, self.path = w, path
         self.files.append(path)

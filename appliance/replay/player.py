@@ -118,10 +118,14 @@ def udp_sender(target: str, single_float: bool = False, key: bytes | None = None
     return send, sock.close, f"udp {host}:{port}"
 
 
-def free_udp_port() -> int:
-    """A UDP port on the loopback that nothing uses right now."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+def free_udp_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A UDP port (or with SOCK_STREAM a TCP one) on the loopback that nothing uses now."""
+    s = socket.socket(socket.AF_INET, kind)
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
     return port
+
+
+def free_tcp_port() -> int:
+    return free_udp_port(socket.SOCK_STREAM)

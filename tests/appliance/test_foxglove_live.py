@@ -3,7 +3,6 @@ channels with their schemas, subscribes, and decodes what the appliance estimate
 crane included; the bytes are those the recording holds."""
 
 import json
-import socket
 import struct
 import time
 
@@ -11,17 +10,12 @@ import pytest
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from websockets.sync.client import connect
 
+from appliance.bench.foxglove_client import SUBPROTOCOL
 from appliance.recording.proto import CLASSES
+from appliance.replay.player import free_tcp_port
 from tests.appliance.live import RunningAppliance, send_paced, twin_samples
 
-SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def receive_json(ws, op: str) -> dict:
