@@ -11,10 +11,11 @@ import asyncio
 
 from rich.text import Text
 from textual import work
-from textual.app import App, ComposeResult
+from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding
-from textual.containers import Horizontal
+from textual.containers import Horizontal, Vertical
 from textual.css.query import NoMatches
+from textual.screen import Screen
 from textual.widget import Widget
 from textual.widgets import Footer, Static
 
@@ -29,36 +30,36 @@ from appliance.core.messages import (
     Snapshot,
     encode_command,
 )
+from tui import doubt
 from tui import format as fmt
-from tui.history import History
+from tui.crane import draw_crane, legend
+from tui.help import KEYS, HelpScreen
+from tui.history import STATES, WINDOWS_S, History
+from tui.plots import StatePlot, title
+from tui.plots import legend as plot_legend
 
 PARTICLES = (256, 1024, 4096, 16384)
 SNAPSHOT_HZ = 20.0
 REDRAW_HZ = 15.0
-
-
-class Plot(Widget):
-    """One state over the last half minute."""
-
-    def __init__(self, state: str, **kw):
-        super().__init__(**kw)
-        self.state = state
-        self.hist: History | None = None
-
-    def render(self) -> Text:
-        if self.hist is None:
-            return Text("")
-        w, h = self.content_size.width, self.content_size.height
-        return fmt.plot(self.hist, self.state, w, h)
+#: below this the layout cannot hold the panels: a message instead
+MIN_SIZE = (80, 24)
+#: from this height a second plot shows the other joint's same state
+TWO_PLOTS_HEIGHT = 34
+#: the second plot's state beside the first's
+PARTNER = {"theta1": "theta2", "theta2": "theta1", "omega1": "omega2", "omega2": "omega1"}
 
 
 class Crane(Widget):
+    """The crane picture, redrawn from the latest snapshot."""
+
     def __init__(self, **kw):
         super().__init__(**kw)
         self.snap: Snapshot | None = None
 
     def render(self) -> Text:
-        return fmt.crane(self.snap, self.content_size.width, self.content_size.height)
+        s = self.snap
+        return draw_crane(s.pose if s else None, (s.unknowns or {}).get("payload_kg") if s
+                          else None, self.content_size.width, self.content_size.height)
 
 
 class BoomstateTui(App):
@@ -79,6 +80,9 @@ class BoomstateTui(App):
         Binding("r", "record", "rec"),
         Binding("n", "rotate", "new file"),
         Binding("z", "reset", "reset"),
+        Binding("s", "next_state", "state"),
+        Binding("w", "next_window", "window"),
+        Binding("question_mark", "help", "help", key_display="?"),
         Binding("q", "quit", "quit"),
         # replay mode: the appliance runs on a recording
         Binding("space", "replay('toggle')", "pause", show=False),
@@ -99,27 +103,56 @@ class BoomstateTui(App):
         self.message = ""
         self.writer: asyncio.StreamWriter | None = None
         self.particles = 1024
+        self.state = STATES[0]  # the plotted state
+        self.window_s = WINDOWS_S[0]
         self._id = 0
 
     def compose(self) -> ComposeResult:
         yield Static(id="top")
-        with Horizontal(id="upper"):
-            yield Static(id="states")
-            yield Crane(id="crane")
-        with Horizontal(id="plots"):
-            yield Plot("theta1", id="plot1")
-            yield Plot("theta2", id="plot2")
-        yield Static(id="timing")
-        yield Static(id="controls")
+        with Vertical(id="main"):
+            with Horizontal(id="body"):
+                with Vertical(id="left"):
+                    yield Static(id="states")
+                    yield StatePlot(id="plot1")
+                    yield StatePlot(id="plot2")
+                with Vertical(id="right"):
+                    yield Crane(id="crane")
+                    yield Static(id="doubt")
+            yield Static(id="timing")
+            yield Static(id="controls")
+        yield Static(id="small")
         yield Footer()
 
     def on_mount(self) -> None:
-        for p in self.query(Plot):
-            p.hist = self.hist
+        self.query_one("#states").border_title = "states"
+        self.query_one("#doubt").border_title = "doubt"
         self.set_interval(1 / REDRAW_HZ, self.redraw)
         if self.socket_path:
             self.connect()
+        self.fit(self.size.width, self.size.height)
         self.redraw()
+
+    def on_resize(self, event) -> None:
+        self.fit(event.size.width, event.size.height)
+
+    def fit(self, width: int, height: int) -> None:
+        """The layout for the terminal's size: a second plot when tall enough, a message
+        instead of a broken layout below MIN_SIZE."""
+        small = width < MIN_SIZE[0] or height < MIN_SIZE[1]
+        self.screen.set_class(small, "small")
+        self.screen.set_class(height >= TWO_PLOTS_HEIGHT, "tall")
+        self.query_one("#small", Static).update(
+            f"boomstate needs a terminal of at least {MIN_SIZE[0]}x{MIN_SIZE[1]} "
+            f"(this one is {width}x{height}); q quits" if small else "")
+
+    def get_system_commands(self, screen: Screen):
+        """The command palette: every action of the keys, by name, beside Textual's own."""
+        yield from super().get_system_commands(screen)
+        for b in self.BINDINGS:
+            key = b.key_display or b.key.split(",")[0]
+            what = next((w for k, w in KEYS if key in k.split() or k == key), b.description)
+            yield SystemCommand(f"{b.description} [{key}]", what,
+                                lambda a=b.action: self.run_action(a))
 
     # ---- the connection -------------------------------------------------------------
 
@@ -186,26 +219,26 @@ class BoomstateTui(App):
 
     def _redraw(self) -> None:
         s = self.snap
-        state = ("● live" if self.connected else "○ offline") if self.socket_path else "—"
-        top = Text.assemble(("boomstate ", "bold"), f"{state}  ")
-        if s and s.replay is not None:
-            top.append(fmt.replay_line(s.replay) + f"  seq {s.seq}  ", "bold magenta")
-        elif s:
-            top.append(f"{s.source}  t {s.t_ns / 1e9:8.1f} s  seq {s.seq}  ")
-            if not s.health["healthy"]:
-                top.append(f"unhealthy: {s.health['reason']}  ", "bold red")
-        top.append(self.message, "italic")
-        self.query_one("#top", Static).update(top)
+        self.query_one("#top", Static).update(fmt.header(s, self.socket_path, self.connected,
+                                                         self.message))
         if not s:
             return
         self.query_one("#states", Static).update(fmt.state_table(s, self.hist))
         crane = self.query_one("#crane", Crane)
         crane.snap = s
+        crane.border_title = "crane"
+        crane.border_subtitle = legend(s.pose)
         crane.refresh()
-        for pid, state in (("#plot1", "theta1"), ("#plot2", "theta2")):
-            p = self.query_one(pid, Plot)
-            p.border_title = fmt.plot_title(self.hist, state)
-            p.refresh()
+        tall = self.screen.has_class("tall")
+        for pid, state in (("#plot1", self.state), ("#plot2", PARTNER[self.state])):
+            p = self.query_one(pid, StatePlot)
+            if pid == "#plot2" and not tall:
+                continue
+            p.border_title = title(self.hist, state, self.window_s)
+            p.border_subtitle = plot_legend(s.sensors, state)
+            p.show(self.hist, state, self.window_s, s.sensors)
+        d = self.query_one("#doubt", Static)
+        d.update(doubt.doubt_panel(s, self.hist, max(d.content_size.width, 20)))
         self.query_one("#timing", Static).update(fmt.timing(s))
         self.query_one("#controls", Static).update(fmt.controls(s, self.particles))
 
@@ -244,6 +277,18 @@ class BoomstateTui(App):
 
     def action_replay(self, action: str) -> None:
         self.send(ReplayControl(action))
+
+    def action_next_state(self) -> None:
+        self.state = STATES[(STATES.index(self.state) + 1) % len(STATES)]
+        self.redraw()
+
+    def action_next_window(self) -> None:
+        self.window_s = WINDOWS_S[(WINDOWS_S.index(self.window_s) + 1) % len(WINDOWS_S)]
+        self.redraw()
+
+    def action_help(self) -> None:
+        if not isinstance(self.screen, HelpScreen):
+            self.push_screen(HelpScreen())
 
     def action_seek(self, seconds: int) -> None:
         self.send(ReplayControl("seek_by", float(seconds)))

@@ -1,5 +1,6 @@
 """What the screen shows, as pure functions of a snapshot and the history (testable without a
-terminal): the state table, the plots, the crane drawing, the timing and the status lines."""
+terminal): the header, the state table, the timing and the status lines (the plots: tui.plots;
+the crane: tui.crane; the doubt panel: tui.doubt)."""
 
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ def state_table(snap: Snapshot, hist: History) -> Table:
     """Per state: measured (dim when that sensor is off: the hidden truth beside the virtual
     sensor), estimate, ±sigma, residual, RMSE against the measurement over the last 10 s."""
     t = Table(expand=True, box=None, pad_edge=False, header_style="bold")
-    for name, just in (("state", "left"), ("meas", "right"), ("estimate", "right"),
+    for name, just in (("state", "left"), ("meas", "right"), ("est", "right"),
                        ("±σ", "right"), ("resid", "right"), ("rmse10s", "right")):
         t.add_column(name, justify=just, no_wrap=True, overflow="crop")
     on = snap.sensors
@@ -55,98 +56,27 @@ def state_table(snap: Snapshot, hist: History) -> Table:
     return t
 
 
-def plot(hist: History, state: str, width: int, height: int) -> Text:
-    """A character plot of the estimate (●), its ±sigma band (░) and the measurement (·)."""
-    width, height = max(width, 10), max(height, 3)
-    t, est, sig, meas = hist.series(state)
-    canvas = [[" "] * width for _ in range(height)]
-    styles = [[""] * width for _ in range(height)]
-    vals = [v for v in est + meas if math.isfinite(v)]
-    if not t or not vals:
-        return Text("\n".join("".join(r) for r in canvas))
-    lo, hi = min(vals), max(vals)
-    if hi - lo < 1e-3:
-        lo, hi = lo - 5e-4, hi + 5e-4
-    pad = 0.05 * (hi - lo)
-    lo, hi = lo - pad, hi + pad
-    t0, t1 = t[0], max(t[-1], t[0] + 1e-9)
-
-    def col(x: float) -> int:
-        return min(width - 1, int((x - t0) / (t1 - t0) * (width - 1)))
-
-    def row(v: float) -> int:
-        return min(height - 1, max(0, int(round((hi - v) / (hi - lo) * (height - 1)))))
-
-    for k in range(len(t)):
-        c = col(t[k])
-        if math.isfinite(est[k]) and math.isfinite(sig[k]):
-            for r in range(row(est[k] + sig[k]), row(est[k] - sig[k]) + 1):
-                canvas[r][c], styles[r][c] = "░", "blue"
-    for k in range(len(t)):
-        c = col(t[k])
-        if math.isfinite(meas[k]):
-            canvas[row(meas[k])][c], styles[row(meas[k])][c] = "·", "yellow"
-    for k in range(len(t)):
-        c = col(t[k])
-        if math.isfinite(est[k]):
-            canvas[row(est[k])][c], styles[row(est[k])][c] = "●", "bold cyan"
-    return _to_text(canvas, styles)
-
-
-def _to_text(canvas: list[list[str]], styles: list[list[str]]) -> Text:
-    out = Text()
-    for r, (chars, st) in enumerate(zip(canvas, styles, strict=True)):
-        for ch, style in zip(chars, st, strict=True):
-            out.append(ch, style or None)
-        if r < len(canvas) - 1:
-            out.append("\n")
-    return out
-
-
-def plot_title(hist: History, state: str) -> str:
-    t, est, _, _ = hist.series(state)
-    span = t[-1] - t[0] if len(t) > 1 else 0.0
-    last = est[-1] if est else math.nan
-    return f"{LABEL[state]} {_f(last)}  {span:.0f} s: ● est ░ ±σ · meas"
-
-
-def _line(canvas, styles, p, q, ch, style, scale):
-    (x0, y0), (x1, y1) = scale(p), scale(q)
-    n = max(abs(x1 - x0), abs(y1 - y0), 1)
-    for i in range(n + 1):
-        x = round(x0 + (x1 - x0) * i / n)
-        y = round(y0 + (y1 - y0) * i / n)
-        if 0 <= y < len(canvas) and 0 <= x < len(canvas[0]):
-            canvas[y][x], styles[y][x] = ch, style
-
-
-def crane(snap: Snapshot | None, width: int, height: int) -> Text:
-    """The crane in the boom plane: the estimated pose (█), the pose the cylinder sensors give
-    (·, where both are measured), the ground."""
-    width, height = max(width, 12), max(height, 4)
-    canvas = [[" "] * width for _ in range(height)]
-    styles = [[""] * width for _ in range(height)]
-    # the boom plane from -1 to 6 m across and -2.5 to 3.5 m up; a cell is twice as high as
-    # wide, so the drawing keeps its proportions when the box allows it
-    x_lo, x_hi, y_lo, y_hi = -1.0, 6.0, -2.5, 3.5
-    sx = (width - 1) / (x_hi - x_lo)
-    sy = (height - 1) / (y_hi - y_lo)
-
-    def scale(pt):
-        return round((pt[0] - x_lo) * sx), round((y_hi - pt[1]) * sy)
-
-    gy = scale((0.0, 0.0))[1]
-    if 0 <= gy < height:
-        for x in range(width):
-            canvas[gy][x], styles[gy][x] = "▁", "green"
-    pose = (snap.pose if snap is not None else None) or {}
-    for key, ch, style in (("measured", "·", "yellow"), ("estimate", "█", "bold cyan")):
-        pts = pose.get(key)
-        if not pts:
-            continue
-        for a, b in zip(pts, pts[1:], strict=False):
-            _line(canvas, styles, a, b, ch, style, scale)
-    return _to_text(canvas, styles)
+def header(snap: Snapshot | None, socket_path: str | None, connected: bool,
+           message: str) -> Text:
+    """The top line: live, replay (playing or paused, place, speed) or offline; the source,
+    sensor time and sequence; the health; the last message."""
+    if not socket_path:
+        mode = ("—", "dim")
+    elif not connected:
+        mode = ("○ offline", "bold red")
+    elif snap is not None and snap.replay is not None:
+        mode = ("⏸ replay" if snap.replay["paused"] else "▶ replay", "bold magenta")
+    else:
+        mode = ("● live", "bold green")
+    top = Text.assemble(("boomstate ", "bold"), mode, "  ")
+    if snap and snap.replay is not None:
+        top.append(replay_line(snap.replay) + f"  seq {snap.seq}  ", "bold magenta")
+    elif snap:
+        top.append(f"{snap.source}  t {snap.t_ns / 1e9:8.1f} s  seq {snap.seq}  ")
+    if snap and not snap.health["healthy"]:
+        top.append(f"unhealthy: {snap.health['reason']}  ", "bold red")
+    top.append(message, "italic")
+    return top
 
 
 def timing(snap: Snapshot) -> Text:

@@ -108,6 +108,7 @@ class EstimationLoop:
         self.u_prev = np.full(4, np.nan)
         self.z = np.full(NM, np.nan)
         self.last_seen = np.full(len(CHANNELS), -(2**62), np.int64)
+        self.seen = np.zeros(len(CHANNELS), np.int64)  # samples with each channel's value
         self.stale = np.zeros(len(CHANNELS), np.bool_)
         self._stale_due = -(2**62)
         self.present = np.zeros(NM, np.bool_)
@@ -286,7 +287,7 @@ class EstimationLoop:
     def _estimate(self, seq: int, recv: int, t: int, vals: np.ndarray, c0: int) -> None:
         """The sample into the inputs and measurements, one filter step, the estimate out."""
         take_sample(vals, self.mask, t, self.u, self.u_prev, self.z, self.present,
-                    self.last_seen)
+                    self.last_seen, self.seen)
         if t >= self._stale_due:  # timeouts are checked every 10 ms of sensor time
             self._stale_due = t + STALE_CHECK_NS
             self._update_stale(t)

@@ -83,7 +83,7 @@ def _step_batch(loop: EstimationLoop, k: int, m: int) -> int:
     changes, change_at = np.empty((m, len(CHANNELS)), np.bool_), np.empty(m, np.int64)
     before = loop.stale.copy()
     due = np.array([loop._stale_due], np.int64)
-    nc = take_run(vals, t, loop.mask, loop.u, loop.last_seen, loop.stale, due,
+    nc = take_run(vals, t, loop.mask, loop.u, loop.last_seen, loop.seen, loop.stale, due,
                   loop.timeout_ns, STALE_CHECK_NS, u_hold, u_now, z, present, changes,
                   change_at)
     loop._stale_due = int(due[0])

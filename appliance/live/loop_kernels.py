@@ -22,20 +22,23 @@ NM = 4  # measured channels first in a sample row, the four pressures after
 
 
 @kernel
-def take_sample(v, mask, t, u, u_prev, z, present, last_seen):
+def take_sample(v, mask, t, u, u_prev, z, present, last_seen, seen):
     """Fill z, present (channel there and switched on), hold u (u_prev keeps the previous),
-    and note the sensor time t (ns) of every channel present in last_seen (8,)."""
+    and note the sensor time t (ns) of every channel present in last_seen (8,), and count it
+    in seen (8,)."""
     for i in range(4):
         u_prev[i] = u[i]
         p = v[4 + i]
         if p == p:
             u[i] = p
             last_seen[4 + i] = t
+            seen[4 + i] += 1
         zi = v[i]
         z[i] = zi
         ok = zi == zi
         if ok:
             last_seen[i] = t
+            seen[i] += 1
         present[i] = ok and mask[i]
 
 
@@ -53,14 +56,15 @@ def store_estimate(x_obs, P, x, sigma, row_x, row_sigma, row_P):
 
 
 @standalone_kernel
-def take_run(vals, t, mask, u, last_seen, stale, stale_due, timeout_ns, check_ns,
+def take_run(vals, t, mask, u, last_seen, seen, stale, stale_due, timeout_ns, check_ns,
              u_hold, u_now, z, present, changes, change_at):
     """Rows j of vals (m, 8) at sensor times t (m,): u_hold[j] = the pressures held before the
     sample, u (4,) updated with the present ones and u_now[j] = u after, z[j] the measured
     channels, present[j] = finite and switched on in mask, last_seen (8,) = t where a channel
-    is there. Then, when t[j] >= stale_due[0], the timeout check: stale_due[0] = t[j] +
-    check_ns and, if the stale set (t[j] - last_seen > timeout_ns) changed, the new set in
-    changes[c] and j in change_at[c] (stale updated). Returns the number of changes."""
+    is there (counted in seen (8,)). Then, when t[j] >= stale_due[0], the timeout check:
+    stale_due[0] = t[j] + check_ns and, if the stale set (t[j] - last_seen > timeout_ns)
+    changed, the new set in changes[c] and j in change_at[c] (stale updated). Returns the
+    number of changes."""
     nc = 0
     nch = last_seen.shape[0]
     for j in range(vals.shape[0]):
@@ -71,12 +75,14 @@ def take_run(vals, t, mask, u, last_seen, stale, stale_due, timeout_ns, check_ns
             if p == p:
                 u[i] = p
                 last_seen[NM + i] = tj
+                seen[NM + i] += 1
             u_now[j, i] = u[i]
             zi = vals[j, i]
             z[j, i] = zi
             ok = zi == zi
             if ok:
                 last_seen[i] = tj
+                seen[i] += 1
             present[j, i] = ok and mask[i]
         if tj >= stale_due[0]:
             stale_due[0] = tj + check_ns
@@ -106,6 +112,7 @@ def warm() -> None:
     _warm = True
     m = 1
     take_run(np.zeros((m, 8)), np.zeros(m, np.int64), np.ones(4, np.bool_), np.zeros(4),
-             np.zeros(8, np.int64), np.zeros(8, np.bool_), np.zeros(1, np.int64), 1, 1,
+             np.zeros(8, np.int64), np.zeros(8, np.int64), np.zeros(8, np.bool_),
+             np.zeros(1, np.int64), 1, 1,
              np.zeros((m, 4)), np.zeros((m, 4)), np.zeros((m, 4)), np.zeros((m, 4), np.bool_),
              np.zeros((m, 8), np.bool_), np.zeros(m, np.int64))

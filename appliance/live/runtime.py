@@ -46,7 +46,7 @@ from appliance.live.sdnotify import Notifier
 from appliance.live.service import BadInputLog, Watchdog, status_line
 from appliance.live.sources import make_source
 from appliance.recording.recorder import Recorder
-from appliance.recording.scene import CraneScene
+from appliance.recording.scene import CraneScene, Geometry, crane_lines
 from drivers.udp.source import parse_address
 from observers.factory import make_observer, warm_up
 from observers.model.geometry import lift_angle, tilt_angle
@@ -71,6 +71,7 @@ class Appliance:
         self.tuning_path = _path(cfg.observer.tuning)
         params = load_params(self.params_path)
         self.p = params.vector()
+        self.geometry = Geometry.of(params)
         self.ring = SampleRing(cfg.input.ring)
         self.recorder = None
         if cfg.record.dir:
@@ -248,7 +249,9 @@ class Appliance:
             pressures=_by_name(PRESSURE_CHANNELS, u),
             derived={k: _float(v) for k, v in derived_outputs(x, u, self.p).items()},
             pose={"estimate": pose_points(float(x[0]), float(x[2]), self.p),
-                  "measured": pose_points(th1, th2, self.p)},
+                  "measured": pose_points(th1, th2, self.p),
+                  "estimate_parts": crane_lines(float(x[0]), float(x[2]), self.geometry),
+                  "measured_parts": crane_lines(th1, th2, self.geometry)},
             sensors={c: bool(b) for c, b in zip(MEASUREMENT_CHANNELS, lp.mask, strict=True)},
             stale=[c for c, s in zip(CHANNELS, lp.stale, strict=True) if s],
             observer=lp.observer.describe(), observer_health=lp.observer.counters(),
@@ -259,7 +262,8 @@ class Appliance:
                     "watchdog_pings": self.watchdog.pings},
             replay=self.source.state(),
             unknowns={k: [v, sg] for k, (v, sg) in lp.observer.augmented().items()},
-            mismatch=bool(lp.flags & FLAG_MISMATCH))
+            mismatch=bool(lp.flags & FLAG_MISMATCH),
+            channels=channel_health(lp))
 
     def command(self, m: dict) -> dict:
         """A control-socket command map (appliance.core.messages; README, "Control socket"):
@@ -314,3 +318,13 @@ def _float(v) -> float | None:
 
 def _by_name(names: tuple[str, ...], a) -> dict[str, float | None]:
     return {n: _float(v) for n, v in zip(names, a, strict=True)}
+
+
+def channel_health(lp) -> dict[str, dict]:
+    """Per channel: the samples that carried its value, and the sensor time (ms) since its last
+    one, at the view's estimate (None before the first): for the operator's sensor health."""
+    out = {}
+    for c, n, last in zip(CHANNELS, lp.seen, lp.last_seen, strict=True):
+        age = (lp.t_ns - int(last)) / 1e6 if n > 0 else None
+        out[c] = {"seen": int(n), "age_ms": age}
+    return out

@@ -9,7 +9,8 @@ import pytest
 from scipy import stats
 
 from appliance.cli.main import main
-from appliance.evaluate.metrics import chi2_ppf, coverage, gamma_p, nees, settle_times, tails
+from appliance.core.chi2 import chi2_ppf, gamma_p
+from appliance.evaluate.metrics import coverage, nees, settle_times, tails
 from appliance.evaluate.suite import SENSOR_SETS, suite
 
 

@@ -147,6 +147,8 @@ def test_a_silent_channel_goes_stale_and_comes_back(sensors):
     assert ev[0]["channel"] == "gyro1" and 200 <= ev[0]["seq"] <= 212  # checked every 10 ms
     assert 400 <= ev[1]["seq"] <= 412
     assert loop.stats["stale_events"] == 1
+    # each channel's count of samples with its value, for the screen's sensor health
+    assert loop.seen[2] == 300 and loop.seen[0] == loop.seen[7] == 600
 
 
 def test_commands_change_the_mask_and_the_observer_from_the_current_estimate(sensors):
@@ -218,16 +220,16 @@ def test_runs_of_samples_step_as_one_sample_at_a_time(sensors, observer, monkeyp
                          (1100, UseSensors(parse_sensor_set("gyro1,s2")))]
         feed(loop, ring, s, per_poll)
         results.append((estimates(events), [p for k, p in events if k == "event"],
-                        dict(loop.stats), loop.calls))
+                        dict(loop.stats), loop.calls, loop.seen.tolist()))
     assert not [m for p, m in runs if p == 1]  # one at a time: never a run
     assert sum(m for p, m in runs if p == 600) > 2000  # most of the 2,398 stepped in runs
     one = results[0]
     assert one[2]["restarts"] == 2 and one[2]["bad_time"] == 51 and one[2]["stale_events"] >= 1
     assert any(e["event"] == "sensor_back" for e in one[1])
-    for est, ev, stats, calls in results[1:]:
+    for est, ev, stats, calls, seen in results[1:]:
         for name in ("t_ns", "seq", "x", "P", "sigma", "nis", "flags", "mask"):
             assert np.array_equal(est[name], one[0][name], equal_nan=True), name
-        assert ev == one[1] and stats == one[2] and calls == one[3]
+        assert ev == one[1] and stats == one[2] and calls == one[3] and seen == one[4]
 
 
 def _one_at_a_time(loop, ring, s):
@@ -292,7 +294,9 @@ def test_a_view_from_another_thread_is_never_half_of_one_step():
     try:
         lp = SimpleNamespace(version=0, t_ns=0, seq=0, started=True, x=np.zeros(4),
                              sigma=np.zeros(4), nis=0.0, flags=0, z=np.zeros(4), u=np.zeros(4),
-                             mask=np.ones(4, bool), stale=np.zeros(8, bool), observer=None)
+                             mask=np.ones(4, bool), stale=np.zeros(8, bool),
+                             seen=np.zeros(8, np.int64), last_seen=np.zeros(8, np.int64),
+                             observer=None)
         stop = threading.Event()
 
         def writer():

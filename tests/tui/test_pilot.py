@@ -32,7 +32,7 @@ async def wait_until(pilot, cond, timeout=15.0):
     t0 = time.monotonic()
     while not cond():
         if time.monotonic() - t0 > timeout:
-            raise TimeoutError
+            raise TimeoutError(getattr(pilot.app, "message", ""))
         await pilot.pause(0.05)
 
 

@@ -1,0 +1,131 @@
+"""A state over time, drawn by textual-plot at braille resolution: axes with ticks, the time
+axis in seconds before the latest estimate, the unit on the value axis, the estimate with its
+±sigma band, the measurement (dimmed where the filter does not use that sensor), a legend.
+
+textual-plot rather than textual-plotext: it is a native Textual widget (it draws through
+Textual's compositor and themes, not by parsing a plotext ANSI string per frame), it has
+braille, axis formatters and a legend, and it is kept up (a 2026 release, against 2024 for the
+plotext wrapper).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import textual.filter
+from rich.style import Style
+from rich.text import Text
+from textual_plot import HiResMode, NumericAxisFormatter, PlotWidget
+
+from tui.history import History
+
+#: per state: axis label, and which sensors measure it (omega2 needs both gyros)
+UNIT = {"theta1": "θ1 rad", "omega1": "ω1 rad/s", "theta2": "θ2 rad", "omega2": "ω2 rad/s"}
+CHANNEL = {"theta1": ("s1",), "omega1": ("gyro1",), "theta2": ("s2",),
+           "omega2": ("gyro1", "gyro2")}
+EST, BAND, MEAS, MEAS_OFF = "bold cyan", "blue", "yellow", "bright_black"
+
+
+_monochrome_style = textual.filter.monochrome_style
+
+
+def _monochrome_or_null(style: Style | None) -> Style:
+    """Textual's NO_COLOR filter, for the unstyled empty segments the plot's canvas returns
+    for rows beyond its size (it would raise on them)."""
+    return _monochrome_style(style if style is not None else Style.null())
+
+
+textual.filter.monochrome_style = _monochrome_or_null
+
+
+def plot_data(hist: History, state: str, window_s: float):
+    """(t before the latest, estimate, lower and upper edge of the ±sigma band, measurement)
+    as arrays over the window; None with no rows."""
+    t, est, sig, meas = hist.series(state, window_s)
+    if not t:
+        return None
+    ta = np.asarray(t) - t[-1]
+    e, s = np.asarray(est), np.asarray(sig)
+    return ta, e, e - s, e + s, np.asarray(meas, dtype=float)
+
+
+def y_limits(e, lo, hi, m) -> tuple[float, float]:
+    """The value axis: the estimate and measurement in view, and the band up to twice their
+    spread beyond them (a diverged sigma would flatten every line)."""
+    core = np.concatenate([e[np.isfinite(e)], m[np.isfinite(m)]])
+    if not core.size:
+        return -1.0, 1.0
+    a, b = float(core.min()), float(core.max())
+    span = max(b - a, 1e-4)
+    band = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]])
+    if band.size:
+        a = max(min(a, float(band.min())), a - 2 * span)
+        b = min(max(b, float(band.max())), b + 2 * span)
+    pad = 0.08 * max(b - a, 1e-4)
+    return a - pad, b + pad
+
+
+class SecondsFormatter(NumericAxisFormatter):
+    """The time axis' ticks, the last (now) with its unit: "-30 -20 -10 0 s"."""
+
+    def get_labels_for_ticks(self, ticks):
+        labels = super().get_labels_for_ticks(ticks)
+        if labels:
+            labels[-1] = f"{labels[-1]} s"
+        return labels
+
+
+class StatePlot(PlotWidget):
+    """One state's plot; ``show`` redraws it from the history. It takes no focus: its own
+    keys (pan, zoom, r) would shadow the screen's."""
+
+    can_focus = False
+
+    def __init__(self, **kw):
+        super().__init__(allow_pan_and_zoom=False, **kw)
+        self.state = "theta1"
+
+    def on_mount(self) -> None:
+        super().on_mount()
+        # the value axis' label (the unit) in the one top row; the time axis' unit in its
+        # last tick, so that its label row is not needed
+        self.margin_top, self.margin_bottom, self.margin_left = 1, 1, 8
+        self.set_x_formatter(SecondsFormatter())
+
+    def show(self, hist: History, state: str, window_s: float, sensors: dict) -> None:
+        self.state = state
+        self.clear()
+        self.set_ylabel(UNIT[state])
+        data = plot_data(hist, state, window_s)
+        self.set_xlimits(-window_s, 0.0)
+        if data is None:
+            return
+        t, e, lo, hi, m = data
+        used = all(sensors.get(c, False) for c in CHANNEL[state])
+        self.plot(t, hi, line_style=BAND, hires_mode=HiResMode.BRAILLE, label="±σ")
+        self.plot(t, lo, line_style=BAND, hires_mode=HiResMode.BRAILLE)
+        if np.isfinite(m).any():
+            self.plot(t, m, line_style=MEAS if used else MEAS_OFF,
+                      hires_mode=HiResMode.BRAILLE,
+                      label="measured" if used else "meas. (off)")
+        self.plot(t, e, line_style=EST, hires_mode=HiResMode.BRAILLE, label="estimate")
+        self.set_ylimits(*y_limits(e, lo, hi, m))
+        self.show_legend(is_visible=False)  # in the border (legend()): it would hide data
+
+
+def title(hist: History, state: str, window_s: float) -> str:
+    """The plot's border title: the state, its latest estimate and sigma, the window."""
+    t, est, sig, _ = hist.series(state, window_s)
+    e = est[-1] if est else math.nan
+    s = sig[-1] if sig else math.nan
+    val = f"{e:+.4f} ± {s:.4f}" if math.isfinite(e) and math.isfinite(s) else "—"
+    return f"{UNIT[state]} {val}   last {window_s:.0f} s"
+
+
+def legend(sensors: dict, state: str) -> Text:
+    """The plot's legend, for its border."""
+    used = all(sensors.get(c, False) for c in CHANNEL[state])
+    return Text.assemble(("━", EST), " estimate ", ("━", BAND), " ±σ ",
+                         ("━", MEAS if used else MEAS_OFF),
+                         " measured" if used else " measured (off)")
