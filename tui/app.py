@@ -8,14 +8,15 @@ reconnects by itself.
 from __future__ import annotations
 
 import asyncio
+import os
 
-from rich.text import Text
 from textual import work
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.css.query import NoMatches
 from textual.screen import Screen
+from textual.strip import Strip
 from textual.widget import Widget
 from textual.widgets import Footer, Static
 
@@ -32,7 +33,7 @@ from appliance.core.messages import (
 )
 from tui import doubt
 from tui import format as fmt
-from tui.crane import draw_crane, legend
+from tui.crane import crane_canvas, legend
 from tui.help import KEYS, HelpScreen
 from tui.history import STATES, WINDOWS_S, History
 from tui.plots import StatePlot, title
@@ -40,7 +41,11 @@ from tui.plots import legend as plot_legend
 
 PARTICLES = (256, 1024, 4096, 16384)
 SNAPSHOT_HZ = 20.0
-REDRAW_HZ = 15.0
+REDRAW_HZ = 10.0
+#: the screen's niceness: on a small edge computer it shares the cores with the estimator, and
+#: a late frame costs nothing where a late estimate does (Linux: the calling thread's, so an
+#: appliance started in this process before, as replay --tui does, keeps its own)
+NICE = 10
 #: below this the layout cannot hold the panels: a message instead
 MIN_SIZE = (80, 24)
 #: from this height a second plot shows the other joint's same state
@@ -50,16 +55,25 @@ PARTNER = {"theta1": "theta2", "theta2": "theta1", "omega1": "omega2", "omega2":
 
 
 class Crane(Widget):
-    """The crane picture, redrawn from the latest snapshot."""
+    """The crane picture, drawn once per snapshot shown (``show``) and handed to Textual as
+    strips, line by line."""
 
     def __init__(self, **kw):
         super().__init__(**kw)
-        self.snap: Snapshot | None = None
+        self._strips: list[Strip] = []
 
-    def render(self) -> Text:
-        s = self.snap
-        return draw_crane(s.pose if s else None, (s.unknowns or {}).get("payload_kg") if s
-                          else None, self.content_size.width, self.content_size.height)
+    def show(self, snap: Snapshot) -> None:
+        w, h = self.content_size.width, self.content_size.height
+        if w <= 0 or h <= 0:
+            return
+        self._strips = crane_canvas(snap.pose, (snap.unknowns or {}).get("payload_kg"),
+                                    w, h).strips()
+        self.refresh()
+
+    def render_line(self, y: int) -> Strip:
+        if 0 <= y < len(self._strips):
+            return self._strips[y]
+        return Strip.blank(self.content_size.width, self.rich_style)
 
 
 class BoomstateTui(App):
@@ -105,7 +119,16 @@ class BoomstateTui(App):
         self.particles = 1024
         self.state = STATES[0]  # the plotted state
         self.window_s = WINDOWS_S[0]
+        self.redraws = 0  # screens drawn from a snapshot (the bench's redraw rate)
         self._id = 0
+
+    def run(self, *args, **kw):
+        """Run the screen at a lower priority than the estimator (NICE)."""
+        try:
+            os.nice(NICE)
+        except OSError:  # not allowed here: the screen runs as it is
+            pass
+        return super().run(*args, **kw)
 
     def compose(self) -> ComposeResult:
         yield Static(id="top")
@@ -219,16 +242,22 @@ class BoomstateTui(App):
 
     def _redraw(self) -> None:
         s = self.snap
+        # every panel has a fixed size: no layout pass per redraw (it re-renders the screen)
         self.query_one("#top", Static).update(fmt.header(s, self.socket_path, self.connected,
-                                                         self.message))
+                                                         self.message), layout=False)
         if not s:
             return
-        self.query_one("#states", Static).update(fmt.state_table(s, self.hist))
+        self.redraws += 1
+        # the numbers every other frame (5 Hz, faster than they can be read); the plots and
+        # the crane, which move, every frame
+        numbers = self.redraws % 2 == 1
+        if numbers:
+            st = self.query_one("#states", Static)
+            st.update(fmt.state_table(s, self.hist, st.content_size.width), layout=False)
         crane = self.query_one("#crane", Crane)
-        crane.snap = s
         crane.border_title = "crane"
         crane.border_subtitle = legend(s.pose)
-        crane.refresh()
+        crane.show(s)
         tall = self.screen.has_class("tall")
         for pid, state in (("#plot1", self.state), ("#plot2", PARTNER[self.state])):
             p = self.query_one(pid, StatePlot)
@@ -237,10 +266,13 @@ class BoomstateTui(App):
             p.border_title = title(self.hist, state, self.window_s)
             p.border_subtitle = plot_legend(s.sensors, state)
             p.show(self.hist, state, self.window_s, s.sensors)
-        d = self.query_one("#doubt", Static)
-        d.update(doubt.doubt_panel(s, self.hist, max(d.content_size.width, 20)))
-        self.query_one("#timing", Static).update(fmt.timing(s))
-        self.query_one("#controls", Static).update(fmt.controls(s, self.particles))
+        if numbers:
+            d = self.query_one("#doubt", Static)
+            d.update(doubt.doubt_panel(s, self.hist, max(d.content_size.width, 20)),
+                     layout=False)
+            self.query_one("#timing", Static).update(fmt.timing(s), layout=False)
+        self.query_one("#controls", Static).update(fmt.controls(s, self.particles),
+                                                   layout=False)
 
     # ---- actions ----------------------------------------------------------------------
 

@@ -2,16 +2,24 @@
 grid of dots (U+2800..U+28FF), so lines are drawn at twice the columns and four times the
 rows of the screen. Each cell takes the style of the last layer that set a dot in it (a cell
 has one colour), so what is drawn last stands in front.
+
+Lines are rasterised with numpy, and the text is built in runs of one style: the screen
+redraws this ten times a second, and a dot at a time in Python took 15 ms a frame.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
+import numpy as np
+from rich.segment import Segment
+from rich.style import Style
 from rich.text import Text
+from textual.strip import Strip
 
 #: the dot bit of (column 0..1, row 0..3) in a braille cell
-DOT = ((0x01, 0x02, 0x04, 0x40), (0x08, 0x10, 0x20, 0x80))
+DOT = np.array([[0x01, 0x02, 0x04, 0x40], [0x08, 0x10, 0x20, 0x80]], dtype=np.int32)
 BLANK = 0x2800
 
 
@@ -20,48 +28,56 @@ class BrailleCanvas:
 
     def __init__(self, width: int, height: int):
         self.width, self.height = width, height
-        self.bits = [[0] * width for _ in range(height)]
-        self.styles: list[list[str | None]] = [[None] * width for _ in range(height)]
+        self.bits = np.zeros((height, width), dtype=np.int32)
+        self.style_of = np.full((height, width), -1, dtype=np.int32)  # index into styles
+        self.styles: list[str | None] = []
         self.text: dict[tuple[int, int], tuple[str, str | None]] = {}
 
     @property
     def dots(self) -> tuple[int, int]:
         return 2 * self.width, 4 * self.height
 
+    def _style(self, style: str | None) -> int:
+        if style not in self.styles:
+            self.styles.append(style)
+        return self.styles.index(style)
+
+    def dots_at(self, x: np.ndarray, y: np.ndarray, style: str | None = None) -> None:
+        """Set the dots nearest the points (x, y) in dot units; those outside, nothing."""
+        ok = np.isfinite(x) & np.isfinite(y)
+        i, j = np.rint(x[ok]).astype(np.int64), np.rint(y[ok]).astype(np.int64)
+        inside = (i >= 0) & (i < 2 * self.width) & (j >= 0) & (j < 4 * self.height)
+        i, j = i[inside], j[inside]
+        if not i.size:
+            return
+        r, c = j // 4, i // 2
+        np.bitwise_or.at(self.bits, (r, c), DOT[i % 2, j % 4])
+        self.style_of[r, c] = self._style(style)
+
     def dot(self, x: float, y: float, style: str | None = None) -> None:
-        """Set the dot nearest (x, y) in dot units; outside the canvas nothing."""
-        if not (math.isfinite(x) and math.isfinite(y)):
-            return
-        i, j = round(x), round(y)
-        if not (0 <= i < 2 * self.width and 0 <= j < 4 * self.height):
-            return
-        c, r = i // 2, j // 4
-        self.bits[r][c] |= DOT[i % 2][j % 4]
-        self.styles[r][c] = style
+        self.dots_at(np.array([x], float), np.array([y], float), style)
 
     def line(self, x0: float, y0: float, x1: float, y1: float, style: str | None = None,
              thick: bool = False) -> None:
-        """A straight line between two points in dot units (thick: three dots wide)."""
+        """A straight line between two points in dot units (thick: two dots wide)."""
+        if not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
+            return
         n = int(max(abs(x1 - x0), abs(y1 - y0), 1.0)) * 2
         if n > 100_000:  # a point far off the canvas: nothing sensible to draw
             return
-        for k in range(n + 1):
-            x = x0 + (x1 - x0) * k / n
-            y = y0 + (y1 - y0) * k / n
-            self.dot(x, y, style)
-            if thick:
-                self.dot(x + 1, y, style)
-                self.dot(x, y + 1, style)
+        s = np.linspace(0.0, 1.0, n + 1)
+        x, y = x0 + (x1 - x0) * s, y0 + (y1 - y0) * s
+        if thick:
+            x, y = np.concatenate([x, x + 1, x]), np.concatenate([y, y, y + 1])
+        self.dots_at(x, y, style)
 
-    def circle(self, x: float, y: float, r: float, style: str | None = None,
-               filled: bool = True) -> None:
-        """A disc (or ring) of radius r dots centred on (x, y)."""
+    def circle(self, x: float, y: float, r: float, style: str | None = None) -> None:
+        """A disc of radius r dots centred on (x, y)."""
         rr = max(r, 0.5)
-        for j in range(int(-rr) - 1, int(rr) + 2):
-            for i in range(int(-rr) - 1, int(rr) + 2):
-                d = math.hypot(i, j)
-                if d <= rr and (filled or d > rr - 1.0):
-                    self.dot(x + i, y + j, style)
+        k = np.arange(int(-rr) - 1, int(rr) + 2)
+        i, j = np.meshgrid(k, k)
+        inside = np.hypot(i, j) <= rr
+        self.dots_at(x + i[inside].astype(float), y + j[inside].astype(float), style)
 
     def label(self, col: int, row: int, s: str, style: str | None = None) -> None:
         """Text written over the dots, one character per cell from (col, row)."""
@@ -69,15 +85,42 @@ class BrailleCanvas:
             if 0 <= col + k < self.width and 0 <= row < self.height:
                 self.text[(col + k, row)] = (ch, style)
 
+    def rows(self):
+        """Per row, its runs of one style: [(text, style)]."""
+        chars = (self.bits + BLANK).tolist()
+        styles = self.style_of.tolist()
+        for r in range(self.height):
+            row = [chr(v) for v in chars[r]]
+            st = [self.styles[k] if k >= 0 else None for k in styles[r]]
+            for (c, rr), (ch, s) in self.text.items():
+                if rr == r:
+                    row[c], st[c] = ch, s
+            runs, start = [], 0
+            for c in range(1, self.width + 1):
+                if c == self.width or st[c] != st[start]:
+                    runs.append(("".join(row[start:c]), st[start]))
+                    start = c
+            yield runs
+
     def render(self) -> Text:
         out = Text()
-        for r in range(self.height):
-            for c in range(self.width):
-                if (c, r) in self.text:
-                    ch, st = self.text[(c, r)]
-                    out.append(ch, st)
-                else:
-                    out.append(chr(BLANK + self.bits[r][c]), self.styles[r][c])
+        for r, runs in enumerate(self.rows()):
+            for chunk, style in runs:
+                out.append(chunk, style)
             if r < self.height - 1:
                 out.append("\n")
         return out
+
+    def strips(self) -> list[Strip]:
+        """The rows as Textual strips (a widget's render_line), one segment a run: the
+        picture without Textual's conversion of rich text, a third of its cost."""
+        out = []
+        for runs in self.rows():
+            segs = [Segment(chunk, _rich_style(style)) for chunk, style in runs]
+            out.append(Strip(segs, self.width))
+        return out
+
+
+@functools.lru_cache(maxsize=64)
+def _rich_style(style: str | None) -> Style:
+    return Style.parse(style) if style else Style.null()

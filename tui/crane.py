@@ -77,6 +77,12 @@ def _points(*poses) -> list:
 
 
 def draw_crane(pose: dict | None, payload: list | None, width: int, height: int) -> Text:
+    """The crane picture (crane_canvas) as rich text."""
+    return crane_canvas(pose, payload, width, height).render()
+
+
+def crane_canvas(pose: dict | None, payload: list | None, width: int,
+                 height: int) -> BrailleCanvas:
     """The crane picture in width x height cells, fitted to the crane (a bar of one metre
     at the top left gives the scale). pose: the snapshot's; payload: its [kg, sigma]
     estimate or None."""
@@ -85,7 +91,7 @@ def draw_crane(pose: dict | None, payload: list | None, width: int, height: int)
     pts = _points(measured, estimated)
     if not estimated or not pts:
         cv.label(1, 0, "no estimate yet", "dim")
-        return cv.render()
+        return cv
     kg = payload[0] if payload else None
     r_m = payload_radius_m(kg)
     tip = estimated["tip"][0] if estimated.get("tip") else None
@@ -111,7 +117,7 @@ def draw_crane(pose: dict | None, payload: list | None, width: int, height: int)
     if f.k >= 4:  # a metre is at least two cells wide: the scale bar, top left
         cv.line(0, 0, f.k, 0, "white")
         cv.label(int(f.k / 2) + 1, 0, "1 m", "dim")
-    return cv.render()
+    return cv
 
 
 def legend(pose: dict | None) -> Text:

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 
-from rich.table import Table
 from rich.text import Text
 
 from appliance.core.messages import Snapshot
@@ -30,30 +29,50 @@ def _f(v, fmt: str = "+.4f") -> str:
         format(v, fmt)
 
 
-def state_table(snap: Snapshot, hist: History) -> Table:
+#: the state table's columns: (heading, width); the first left-aligned, the rest right
+COLUMNS = (("state", 10), ("meas", 8), ("est", 9), ("±σ", 8), ("resid", 8), ("rmse10s", 8))
+#: narrower than this the residual (meas - est, there to read off) is left out
+FULL_WIDTH = sum(w for _, w in COLUMNS)
+NARROW = tuple(c for c in COLUMNS if c[0] != "resid")
+
+
+def _row(cells, columns, styles=None) -> Text:
+    out = Text(no_wrap=True, overflow="crop")
+    keep = [c[0] for c in columns]
+    named = dict(zip([c[0] for c in COLUMNS], cells, strict=True))
+    for k, name in enumerate(keep):
+        w = columns[k][1]
+        text = named[name].ljust(w) if k == 0 else named[name].rjust(w)
+        out.append(text[:w] if k == 0 else text[-w:], (styles or {}).get(name))
+    return out
+
+
+def state_table(snap: Snapshot, hist: History, width: int = FULL_WIDTH) -> Text:
     """Per state: measured (dim when that sensor is off: the hidden truth beside the virtual
-    sensor), estimate, ±sigma, residual, RMSE against the measurement over the last 10 s."""
-    t = Table(expand=True, box=None, pad_edge=False, header_style="bold")
-    for name, just in (("state", "left"), ("meas", "right"), ("est", "right"),
-                       ("±σ", "right"), ("resid", "right"), ("rmse10s", "right")):
-        t.add_column(name, justify=just, no_wrap=True, overflow="crop")
+    sensor), estimate, ±sigma, residual, RMSE against the measurement over the last 10 s;
+    then the augmented unknowns. Plain text in fixed columns (a rich Table costs ten times
+    as much to draw, ten times a second), for a box ``width`` cells wide."""
+    cols = COLUMNS if width >= FULL_WIDTH else NARROW
+    lines = [_row([h for h, _ in COLUMNS], cols, {h: "bold" for h, _ in COLUMNS})]
     on = snap.sensors
     for s in STATES:
         used = all(on.get(c, False) for c in CHANNEL[s])
         m, e = snap.measured_state.get(s), snap.state.get(s)
         res = m - e if m is not None and e is not None else None
-        meas = Text(_f(m), style="" if used else "dim")
-        t.add_row(LABEL[s] + ("" if used else "*"), meas, _f(e), _f(snap.sigma.get(s),
-                  ".4f"), _f(res), _f(hist.rmse(s), ".4f"))
+        lines.append(_row([LABEL[s] + ("" if used else "*"), _f(m), _f(e),
+                           _f(snap.sigma.get(s), ".4f"), _f(res), _f(hist.rmse(s), ".4f")],
+                          cols, None if used else {"meas": "dim"}))
     for name, (v, sg) in (snap.unknowns or {}).items():  # payload, forces, gyro biases
         label, fmt = UNKNOWN_LABEL.get(name, (name, ".4g"))
-        t.add_row(label, "—", _f(v, "+" + fmt), _f(sg, fmt), "—", "—")
-    t.caption = "* sensor off: the filter does not see it"
+        lines.append(_row([label, "—", _f(v, "+" + fmt), _f(sg, fmt), "—", "—"], cols))
     if snap.mismatch:
-        t.caption = Text("MODEL MISMATCH: the model no longer explains the data; sigmas "
-                         "widened", style="bold red")
-    t.caption_justify = "left"
-    return t
+        lines.append(Text("MODEL MISMATCH: the model no longer explains the data; sigmas "
+                          "widened", style="bold red"))
+    else:
+        lines.append(Text("* sensor off: the filter does not see it", style="dim"))
+    out = Text("\n", no_wrap=True, overflow="crop").join(lines)
+    out.no_wrap, out.overflow = True, "crop"
+    return out
 
 
 def header(snap: Snapshot | None, socket_path: str | None, connected: bool,

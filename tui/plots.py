@@ -11,11 +11,13 @@ plotext wrapper).
 from __future__ import annotations
 
 import math
+from contextlib import ExitStack
 
 import numpy as np
 import textual.filter
 from rich.style import Style
 from rich.text import Text
+from textual_hires_canvas import Canvas
 from textual_plot import HiResMode, NumericAxisFormatter, PlotWidget
 
 from tui.history import History
@@ -39,15 +41,18 @@ def _monochrome_or_null(style: Style | None) -> Style:
 textual.filter.monochrome_style = _monochrome_or_null
 
 
-def plot_data(hist: History, state: str, window_s: float):
+def plot_data(hist: History, state: str, window_s: float, points: int | None = None):
     """(t before the latest, estimate, lower and upper edge of the ±sigma band, measurement)
-    as arrays over the window; None with no rows."""
+    as arrays over the window, at most ``points`` of them (every k-th snapshot: more than
+    two a braille dot column only costs drawing time); None with no rows."""
     t, est, sig, meas = hist.series(state, window_s)
     if not t:
         return None
-    ta = np.asarray(t) - t[-1]
-    e, s = np.asarray(est), np.asarray(sig)
-    return ta, e, e - s, e + s, np.asarray(meas, dtype=float)
+    step = max(1, len(t) // points) if points else 1
+    keep = slice(len(t) - 1 - (len(t) - 1) // step * step, None, step)  # the latest kept
+    ta = (np.asarray(t) - t[-1])[keep]
+    e, s = np.asarray(est)[keep], np.asarray(sig)[keep]
+    return ta, e, e - s, e + s, np.asarray(meas, dtype=float)[keep]
 
 
 def y_limits(e, lo, hi, m) -> tuple[float, float]:
@@ -93,11 +98,19 @@ class StatePlot(PlotWidget):
         self.margin_top, self.margin_bottom, self.margin_left = 1, 1, 8
         self.set_x_formatter(SecondsFormatter())
 
+    def _render_plot(self) -> None:
+        """textual-plot's drawing, with each canvas refreshed once at the end instead of at
+        every pixel and label it writes (a thousand refreshes a second at 10 Hz)."""
+        with ExitStack() as stack:
+            for c in self.query(Canvas):
+                stack.enter_context(c.batch_refresh())
+            super()._render_plot()
+
     def show(self, hist: History, state: str, window_s: float, sensors: dict) -> None:
         self.state = state
         self.clear()
         self.set_ylabel(UNIT[state])
-        data = plot_data(hist, state, window_s)
+        data = plot_data(hist, state, window_s, points=4 * max(self.size.width, 10))
         self.set_xlimits(-window_s, 0.0)
         if data is None:
             return
@@ -112,6 +125,11 @@ class StatePlot(PlotWidget):
         self.plot(t, e, line_style=EST, hires_mode=HiResMode.BRAILLE, label="estimate")
         self.set_ylimits(*y_limits(e, lo, hi, m))
         self.show_legend(is_visible=False)  # in the border (legend()): it would hide data
+        if not self._needs_canvas_resize:
+            # drawn now, not in the next screen update: drawing there dirties the canvases
+            # and costs a second update of the whole screen every frame
+            self._render_plot()
+            self._needs_rerender = False
 
 
 def title(hist: History, state: str, window_s: float) -> str:

@@ -75,9 +75,10 @@ def _report(path: str, observer: str, duration_s: float, sent: int, snap: dict, 
 
 
 def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: int = 1024,
-                   batch: int = 1, foxglove: bool = False) -> dict:
+                   batch: int = 1, foxglove: bool = False, tui: bool = False) -> dict:
     """The UDP path; foxglove: with `run --foxglove` and a client subscribed to every
-    channel (appliance.bench.foxglove_client)."""
+    channel (appliance.bench.foxglove_client); tui: with the terminal UI attached at 120x40
+    (appliance.bench.tui_client), its CPU share and redraw rate."""
     with tempfile.TemporaryDirectory(prefix="boomstate-bench-") as tmp:
         port = free_udp_port()
         sock, rec_dir = f"{tmp}/control.sock", Path(tmp) / "rec"
@@ -98,11 +99,18 @@ def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: i
                                            str(view_port)], stdout=subprocess.PIPE, text=True)
                 viewer.stdout.readline()  # connected
                 time.sleep(1.0)  # subscribed to what the server advertised
+            if tui:  # its own process, as `boomstate tui` over ssh is
+                viewer = subprocess.Popen([sys.executable, "-m", "appliance.bench.tui_client",
+                                           sock], stdout=subprocess.PIPE, text=True)
+                viewer.stdout.readline()  # started
+                time.sleep(2.0)  # connected and drawing
             send, close, _ = udp_sender(f"127.0.0.1:{port}", single_float=True)
             player = Player(TwinSettings(), send, batch)
             rec0 = client.request("snapshot")["snapshot"]["recording"]["cpu_s"]
             cpu0 = _cpu_s(f"/proc/{proc.pid}/stat")
+            ui0 = _cpu_s(f"/proc/{viewer.pid}/stat") if tui else 0.0
             player.play(duration_s)
+            ui_cpu = _cpu_s(f"/proc/{viewer.pid}/stat") - ui0 if tui else 0.0
             close()
             snap = _settle(client, player.sent * batch)
             cpu = _cpu_s(f"/proc/{proc.pid}/stat") - cpu0
@@ -114,9 +122,12 @@ def bench_live_udp(duration_s: float = 60.0, observer: str = "ukf", particles: i
                 got = json.loads(viewer.communicate(timeout=30)[0] or "{}")
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
-        r = _report("udp" + ("+foxglove" if foxglove else ""), observer, duration_s,
-                    player.sent * batch, snap, cpu, rec_dir, rec0)
-        if viewer is not None:
+        r = _report("udp" + ("+foxglove" if foxglove else "") + ("+tui" if tui else ""),
+                    observer, duration_s, player.sent * batch, snap, cpu, rec_dir, rec0)
+        if tui:
+            r["tui_cpu_percent_of_one_core"] = 100.0 * ui_cpu / duration_s
+            r["tui_redraw_hz"] = got.get("redraws", 0) / max(got.get("seconds", 1.0), 1e-9)
+        elif viewer is not None:
             r["foxglove_messages"], r["foxglove_bytes"] = got.get("messages", 0), \
                 got.get("bytes", 0)
         return r
@@ -217,4 +228,7 @@ def format_live(r: dict) -> str:
             f"recording {r['recording_mb_per_min']:.2f} MB/min, recorder "
             f"{r['recorder_cpu_percent_of_one_core']:.1f}% of a core"
             + (f"; Foxglove client got {r['foxglove_messages']:,} messages "
-               f"({r['foxglove_bytes'] / 1e6:.1f} MB)" if "foxglove_messages" in r else ""))
+               f"({r['foxglove_bytes'] / 1e6:.1f} MB)" if "foxglove_messages" in r else "")
+            + (f"; the screen (120x40) redrew at {r['tui_redraw_hz']:.1f} Hz using "
+               f"{r['tui_cpu_percent_of_one_core']:.1f}% of a core"
+               if "tui_redraw_hz" in r else ""))

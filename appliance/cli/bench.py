@@ -35,12 +35,15 @@ def _bench_live(a: argparse.Namespace) -> int:
         if a.path == "all" else [(a.path, a.observer)]
     if a.foxglove:  # the UDP path without and with a Foxglove client, one after the other
         runs = [("udp", a.observer), ("udp+foxglove", a.observer)]
+    if a.tui:  # the UDP path without and with the terminal UI attached
+        runs = [("udp", a.observer), ("udp+tui", a.observer)]
     results = []
     print(f"boomstate bench --live: the twin at 1 kHz into the appliance, {a.duration:g} s each, "
           "recording on", file=sys.stderr)
     for path, observer in runs:
         r = (bench_live_udp(a.duration, observer, a.particles, a.batch,
-                            foxglove=path == "udp+foxglove") if path.startswith("udp")
+                            foxglove=path == "udp+foxglove", tui=path == "udp+tui")
+             if path.startswith("udp")
              else bench_live_can(a.duration, observer, a.particles,
                                  "virtual" if path == "can" else "slcan"))
         results.append(r)
@@ -73,6 +76,9 @@ def register(sub) -> None:
     sp.add_argument("--foxglove", action="store_true",
                     help="--live: the UDP path twice, without and with `run --foxglove` and a "
                          "client subscribed to every channel (needs websockets)")
+    sp.add_argument("--tui", action="store_true",
+                    help="--live: the UDP path twice, without and with the terminal UI "
+                         "attached (headless at 120x40): its CPU share and redraw rate")
     sp.add_argument("--observer", choices=["ukf", "pf"], default="ukf",
                     help="--live with --path udp|can: the observer")
     sp.add_argument("--particles", type=count, default=1024, help="--live: PF particles")

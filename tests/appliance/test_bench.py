@@ -55,3 +55,14 @@ def test_the_bench_runs_without_filterpy_and_says_so(two_seconds, monkeypatch):
     assert r["machine"]["filterpy"] is None and r["ukf_us_per_step"] > 0
     text = format_bench(r)
     assert "filterpy UKF" in text and "not installed" in text and "speed-up" not in text
+
+
+def test_the_live_bench_measures_the_screen_attached():
+    """`bench --live --tui`: the appliance fed at 1 kHz with the real screen attached in its
+    own process; every sample estimated, and the screen's CPU and redraws reported."""
+    from appliance.bench.live import bench_live_udp, format_live
+
+    r = bench_live_udp(3.0, tui=True)
+    assert r["path"] == "udp+tui" and r["estimated"] == r["arrived"] > 2500
+    assert r["tui_redraw_hz"] > 1.0 and r["tui_cpu_percent_of_one_core"] > 0.0
+    assert "the screen (120x40) redrew at" in format_live(r)

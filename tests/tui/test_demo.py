@@ -41,8 +41,8 @@ def test_demo_runs_live_takes_keys_and_quits_cleanly(tmp_path):
         later = wait_screen(lambda s: seq_on(s) > seq_on(first) + 500, timeout=20)
         assert "[1]s1 □" in later and "[2]s2 ■" in later  # the demo starts on gyro1,s2
         tmux("send-keys", "-t", "demo", "1")
-        on = wait_screen(lambda s: "[1]s1 ■" in s, timeout=5)
-        assert "θ1 rad*" not in on  # theta1 is measured now
+        # theta1 is measured now (the table follows the toggles within a fifth of a second)
+        wait_screen(lambda s: "[1]s1 ■" in s and "θ1 rad*" not in s, timeout=5)
         tmux("send-keys", "-t", "demo", "q")
         t0 = time.monotonic()
         while tmux("has-session", "-t", "demo", check=False).returncode == 0:

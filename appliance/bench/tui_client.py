@@ -1,0 +1,31 @@
+"""The terminal UI for `boomstate bench --live --tui`: the real screen (tui.app) on a running
+appliance, headless at 120x40 (Textual's headless driver lays out and renders every frame as
+a terminal would, and writes nothing). On SIGTERM it prints one JSON line: the redraws it
+made and the seconds it ran, for the redraw rate; the bench takes its CPU time from /proc."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+
+SIZE = (120, 40)
+
+
+def main(sock: str) -> None:
+    from tui.app import BoomstateTui
+
+    app = BoomstateTui(sock)
+    t0 = time.monotonic()
+    signal.signal(signal.SIGTERM, lambda *_: app.exit())
+    sys.stdout.write("started\n")
+    sys.stdout.flush()
+    app.run(headless=True, size=SIZE)
+    sys.stdout.write(json.dumps({"redraws": app.redraws, "seconds": time.monotonic() - t0})
+                     + "\n")
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
