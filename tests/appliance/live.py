@@ -22,13 +22,15 @@ from drivers.udp.wire import encode
 class RunningAppliance:
     """`boomstate run` on a free UDP port, recording into ``tmp/rec``."""
 
-    def __init__(self, tmp: Path, *args: str):
+    def __init__(self, tmp: Path, *args: str, prefix: tuple[str, ...] = ()):
+        """prefix: a command to run it under (strace ...)."""
         self.port = free_udp_port()
         self.sock_path = str(tmp / "control.sock")
         self.rec_dir = tmp / "rec"
         self.log = (tmp / "run.log").open("w+")
-        cmd = [sys.executable, "-m", "appliance.cli", "run", "--udp", f"127.0.0.1:{self.port}",
-               "--socket", self.sock_path, "--record", str(self.rec_dir), *args]
+        cmd = [*prefix, sys.executable, "-m", "appliance.cli", "run", "--udp",
+               f"127.0.0.1:{self.port}", "--socket", self.sock_path, "--record",
+               str(self.rec_dir), *args]
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
                                      env={**os.environ, "PYTHONUNBUFFERED": "1"})
         self.client = self._connect()

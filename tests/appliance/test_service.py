@@ -22,7 +22,7 @@ from appliance.live.logs import JournalFormatter, RateLimitedCounterLog, under_j
 from appliance.live.runtime import Appliance
 from appliance.live.sdnotify import Notifier
 from appliance.recording.block_mcap import read_live_recording
-from tests.appliance.live import free_udp_port, send_paced, twin_samples
+from tests.appliance.live import RunningAppliance, free_udp_port, send_paced, twin_samples
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -193,7 +193,7 @@ def test_the_unit_file_verifies():
     exe = shutil.which("boomstate") or str(Path(sys.executable).parent / "boomstate")
     text = (ROOT / "systemd" / "boomstate.service").read_text()
     assert "/opt/boomstate/venv/bin/boomstate" in text
-    for key in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "User=boomstate",
+    for key in ("Type=notify", "WatchdogSec=", "Restart=always", "User=boomstate",
                 "ProtectSystem=strict", "ProtectHome=yes", "NoNewPrivileges=yes",
                 "PrivateTmp=yes", "StateDirectory=boomstate", "RuntimeDirectory=boomstate"):
         assert key in text
@@ -204,6 +204,82 @@ def test_the_unit_file_verifies():
     r = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True,
                        text=True)
     assert r.returncode == 0 and not r.stderr.strip(), r.stderr
+
+
+def unit_directives(name: str) -> list[str]:
+    text = (ROOT / "systemd" / "boomstate.service").read_text()
+    return [ln.split("=", 1)[1] for ln in text.splitlines() if ln.startswith(name + "=")]
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="needs systemd-analyze")
+def test_the_unit_is_locked_down_and_restarts_for_ever():
+    r = subprocess.run(["systemd-analyze", "security", "--offline=yes", "--no-pager",
+                        str(ROOT / "systemd" / "boomstate.service")], capture_output=True,
+                       text=True)
+    line = next(x for x in r.stdout.splitlines() if "Overall exposure level" in x)
+    exposure = float(line.split(":")[1].split()[0])
+    assert exposure <= 2.0, r.stdout
+    assert unit_directives("StartLimitIntervalSec") == ["0"]  # never ends in "failed"
+    assert unit_directives("Restart") == ["always"]
+    for name in ("MemoryMax", "TasksMax", "LimitNOFILE", "LimitCORE", "UMask",
+                 "IPAddressDeny", "DevicePolicy", "ProtectProc"):
+        assert unit_directives(name), name
+
+
+def allowed_system_calls() -> set[str]:
+    """What the unit's SystemCallFilter= lines let through, as systemd expands its groups."""
+    out = subprocess.run(["systemd-analyze", "syscall-filter", "--no-pager"],
+                         capture_output=True, text=True, check=True).stdout
+    groups: dict[str, list[str]] = {}
+    cur = None
+    for ln in out.splitlines():
+        if ln.startswith("@"):
+            cur = ln.split()[0]
+            groups[cur] = []
+        elif cur and ln.strip() and not ln.strip().startswith("#"):
+            groups[cur].append(ln.strip())
+
+    def expand(names) -> set[str]:
+        got = set()
+        for n in names:
+            got |= expand(groups.get(n, [])) if n.startswith("@") else {n}
+        return got
+
+    allowed: set[str] = set()
+    for line in unit_directives("SystemCallFilter"):
+        if line.startswith("~"):
+            allowed -= expand(line[1:].split())
+        else:
+            allowed |= expand(line.split())
+    return allowed
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None or shutil.which("strace") is None,
+                    reason="needs systemd-analyze and strace")
+def test_the_units_system_call_filter_lets_through_every_call_the_appliance_makes(tmp_path):
+    """The appliance under strace, as the unit runs it (start, samples, the particle filter on
+    all cores, a new recording file, a snapshot, stop): every system call it made is one the
+    unit's filter allows, so the filter cannot kill the service in the field."""
+    trace = tmp_path / "calls.txt"
+    app = RunningAppliance(tmp_path, "--observer", "pf", "--particles", "1024",
+                           prefix=("strace", "-f", "-qq", "-c", "-o", str(trace)))
+    s, vals = twin_samples(1500)
+    send_paced(app, s, vals, 0, 1500, batch=5)
+    app.wait_processed(1400)
+    assert app.client.request("record", action="rotate")["ok"]
+    app.snapshot()
+    child = subprocess.run(["pgrep", "-P", str(app.proc.pid)], capture_output=True, text=True)
+    pid = int(child.stdout.split()[0])  # the appliance under strace
+    app.client.close()
+    os.kill(pid, signal.SIGTERM)
+    assert app.proc.wait(30) == 0
+    app.tx.close()
+    app.log.close()
+    lines = trace.read_text().splitlines()
+    calls = {ln.split()[-1] for ln in lines[2:] if ln.strip() and not ln.startswith("-")
+             and ln.split()[-1] != "total"}
+    assert len(calls) > 30, lines  # strace counted them
+    assert calls <= allowed_system_calls(), calls - allowed_system_calls()
 
 
 def test_the_shipped_config_is_valid_and_names_every_option(capsys):
