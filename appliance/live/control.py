@@ -5,7 +5,10 @@ Clients send commands, maps with ``cmd`` and an optional ``id``; every command g
 ``{"type": "reply", "id": ..., "cmd": ..., "ok": bool, "error": str?, ...}``. ``subscribe``
 starts a stream of ``{"type": "snapshot", ...}`` maps at the asked rate (at most
 ``max_hz``). The handler (the runtime) builds snapshots and carries out commands; the server
-only moves frames, on its own thread, so a slow or broken client never reaches the loop.
+only moves frames, on its own thread, so a slow or broken client never reaches the loop. A
+command whose work takes long (set_observer: a build that may compile for minutes) comes back
+from the handler as a Future; its reply is sent when it is done, and the socket serves every
+client meanwhile.
 
 Limits, so that no client can take the socket from the others: at most MAX_CLIENTS at once
 (one more is told so and closed); near the process's file limit the listening socket rests
@@ -26,6 +29,7 @@ import struct
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from pathlib import Path
 
 from appliance.core.errors import DriverError
@@ -86,6 +90,8 @@ class ControlServer:
         self.min_period_ns = int(1e9 / max_hz)
         self.clients: dict[int, _Client] = {}
         self.dropped_snapshots = 0
+        #: (client, reply so far, Future of its fields): commands answered when done
+        self.pending: list[tuple[_Client, dict, Future]] = []
         self.refused = {"clients": 0, "rate": 0, "unread": 0}
         self._rest_until = 0.0  # the listening socket rests until then (file limit reached)
         self.sock = self._bind()
@@ -145,6 +151,8 @@ class ControlServer:
             now = time.monotonic_ns()
             due = [c.due_ns for c in self.clients.values() if c.period_ns]
             timeout = min(max((min(due) - now) / 1e9, 0.0), 0.1) if due else 0.1
+            if self.pending:
+                timeout = min(timeout, 0.02)
             for key, mask in self.sel.select(timeout):
                 if key.fileobj is self.sock:
                     self._accept()
@@ -156,6 +164,7 @@ class ControlServer:
                     self._read(c)
                 if mask & selectors.EVENT_WRITE and c.sock.fileno() in self.clients:
                     self._write(c)
+            self._finish()
             self._publish()
 
     def _accept(self) -> None:
@@ -221,9 +230,30 @@ class ControlServer:
         for m in msgs:
             if c.sock.fileno() not in self.clients:
                 return  # dropped while answering (it does not read its replies)
-            self._queue(c, self._answer(c, m))
+            answer = self._answer(c, m)
+            if answer is not None:  # else it comes when its work is done (_finish)
+                self._queue(c, answer)
 
-    def _answer(self, c: _Client, m: dict) -> dict:
+    def _finish(self) -> None:
+        """The replies of commands whose work went on elsewhere (command() gave a Future),
+        to their clients if these are still there."""
+        done = [p for p in self.pending if p[2].done()]
+        if not done:
+            return
+        self.pending = [p for p in self.pending if not p[2].done()]
+        for c, reply, fut in done:
+            if self.clients.get(c.sock.fileno()) is not c:
+                continue  # it went away meanwhile
+            try:
+                msg = {**reply, "ok": True, **fut.result()}
+            except (ValueError, TypeError, KeyError) as e:
+                msg = {**reply, "ok": False, "error": str(e)}
+            except Exception as e:  # noqa: BLE001
+                log.error("control: %r failed: %s", reply["cmd"], e)
+                msg = {**reply, "ok": False, "error": f"internal error: {type(e).__name__}: {e}"}
+            self._queue(c, msg)
+
+    def _answer(self, c: _Client, m: dict) -> dict | None:
         cmd = m.get("cmd")
         reply = {"type": "reply", "id": m.get("id"), "cmd": cmd}
         if not c.allow_command():
@@ -245,7 +275,11 @@ class ControlServer:
                 return {**reply, "ok": True}
             if cmd == "snapshot":
                 return {**reply, "ok": True, "snapshot": self.snapshot().to_wire()}
-            return {**reply, "ok": True, **self.command(m)}
+            result = self.command(m)
+            if isinstance(result, Future):
+                self.pending.append((c, reply, result))
+                return None
+            return {**reply, "ok": True, **result}
         except (ValueError, TypeError, KeyError) as e:
             return {**reply, "ok": False, "error": str(e)}
         except Exception as e:  # noqa: BLE001 (a fault in a handler must not end the server)

@@ -14,6 +14,7 @@ import math
 import sys
 import threading
 import time
+from concurrent.futures import Future
 
 from appliance.config import Config
 from appliance.core.channels import (
@@ -72,6 +73,8 @@ class Appliance:
         params = load_params(self.params_path)
         self.p = params.vector()
         self.geometry = Geometry.of(params)
+        self._building: Future | None = None  # set_observer's build, while it runs
+        self._building_lock = threading.Lock()
         self.ring = SampleRing(cfg.input.ring)
         self.recorder = None
         if cfg.record.dir:
@@ -265,19 +268,59 @@ class Appliance:
             mismatch=bool(lp.flags & FLAG_MISMATCH),
             channels=channel_health(lp))
 
-    def command(self, m: dict) -> dict:
+    def command(self, m: dict) -> dict | Future:
         """A control-socket command map (appliance.core.messages; README, "Control socket"):
         decoded, carried out, and recorded as an event with its outcome; returns the reply's
-        fields. Raises ValueError for a bad command: one that does not decode is neither
-        recorded nor carried out."""
+        fields, or a Future of them for set_observer (built and compiled on a thread of its
+        own: with a cold kernel cache that takes minutes, and the control socket serves on).
+        Raises ValueError for a bad command: one that does not decode is neither recorded nor
+        carried out."""
         c = decode_command(m)
         try:
+            if isinstance(c, SetObserver):
+                return self._set_observer(c)  # its event when the build is done
             reply = self._carry_out(c)
         except ValueError as e:
-            self.event({"event": "command", **encode_command(c), "ok": False, "error": str(e)})
+            self._command_event(c, e)
             raise
-        self.event({"event": "command", **encode_command(c), "ok": True})
+        self._command_event(c, None)
         return reply
+
+    def _command_event(self, c: Command, error: Exception | None) -> None:
+        self.event({"event": "command", **encode_command(c), "ok": error is None,
+                    **({"error": str(error)} if error is not None else {})})
+
+    def _set_observer(self, c: SetObserver) -> Future:
+        """The new observer built on the builder thread, then handed to the loop; one at a
+        time (another asked for meanwhile is refused)."""
+        with self._building_lock:
+            if self._building is not None and not self._building.done():
+                raise ValueError("an observer is being built; ask again when it is done")
+            fut: Future = Future()
+            self._building = fut
+
+        def build() -> None:
+            fut.set_running_or_notify_cancel()
+            try:
+                fut.set_result(self._build_and_use(c))
+            except Exception as e:  # noqa: BLE001 (the client gets it in its reply)
+                fut.set_exception(e)
+
+        # a daemon: a build still compiling when the service stops must not hold it up
+        threading.Thread(target=build, name="observer-builder", daemon=True).start()
+        return fut
+
+    def _build_and_use(self, c: SetObserver) -> dict:
+        try:
+            obs = self.build_observer(c.observer, c.particles, c.seed, c.backend)
+        except BoomstateError as e:  # a bad particle count, seed or backend
+            err = ValueError(str(e))
+            self._command_event(c, err)
+            raise err from None
+        desc = obs.describe()
+        self.loop.command(UseObserver(obs, desc))
+        self._command_event(c, None)
+        return desc
 
     def _carry_out(self, c: Command) -> dict:
         match c:
@@ -288,14 +331,6 @@ class Appliance:
                     raise ValueError(str(e)) from None
                 self.loop.command(UseSensors(mask))
                 return {"sensors": format_sensor_set(mask)}
-            case SetObserver():
-                try:
-                    obs = self.build_observer(c.observer, c.particles, c.seed, c.backend)
-                except BoomstateError as e:  # a bad particle count, seed or backend
-                    raise ValueError(str(e)) from None
-                desc = obs.describe()
-                self.loop.command(UseObserver(obs, desc))
-                return desc
             case Reset():
                 self.loop.command(RestartFilter())
                 return {}

@@ -115,3 +115,42 @@ def test_the_listening_socket_rests_when_no_file_is_left(server, monkeypatch):
         assert time.monotonic() - t0 >= control.ACCEPT_REST_S * 0.8 and fails["n"] == 1
     finally:
         c.close()
+
+
+def test_a_command_answered_later_leaves_the_socket_serving_the_others(tmp_path):
+    """A handler that gives a Future (set_observer's build): its client gets the reply when
+    the work is done, and every other client is served meanwhile."""
+    import threading
+    from concurrent.futures import Future
+
+    work: Future = Future()
+
+    def command(m):
+        if m["cmd"] == "set_observer":
+            return work
+        return {"done": True}
+
+    srv = ControlServer(tmp_path / "c.sock", snapshot=lambda: None, command=command)
+    srv.start()
+    slow, other = ControlClient(srv.path), ControlClient(srv.path)
+    try:
+        got = {}
+        t = threading.Thread(target=lambda: got.update(slow.request("set_observer",
+                                                                     observer="pf")))
+        t.start()
+        time.sleep(0.2)
+        assert not got  # still building
+        t0 = time.monotonic()
+        assert other.request("status")["ok"] and time.monotonic() - t0 < 0.5
+        work.set_result({"observer": "pf", "particles": 256})
+        t.join(5)
+        assert got["ok"] and got["cmd"] == "set_observer" and got["particles"] == 256
+        failing: Future = Future()
+        srv.command = lambda m: failing
+        failing.set_exception(ValueError("particle count must be in [16, 2048]"))
+        r = other.request("set_observer", observer="pf")
+        assert not r["ok"] and "particle count" in r["error"]
+    finally:
+        slow.close()
+        other.close()
+        srv.close()

@@ -364,3 +364,38 @@ def test_a_running_appliance_supervises_its_threads(tmp_path):
         assert all(alive() for _, alive in app.watchdog.threads)
     finally:
         app.stop()
+
+
+def test_set_observer_is_built_off_the_control_thread(tmp_path, monkeypatch):
+    """A build that takes long (a cold kernel cache compiles for minutes) holds up neither the
+    control socket nor the appliance: snapshots are served meanwhile, a second set_observer is
+    refused, and the reply comes when the observer is in."""
+    sock = str(tmp_path / "c.sock")
+    app = Appliance(load_config(None, {"control.socket": sock, "input.udp": "127.0.0.1:0"}))
+    real, gate = app.build_observer, threading.Event()
+
+    def slow_build(*a, **kw):
+        gate.wait(30)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(app, "build_observer", slow_build)
+    app.start()
+    a, b = ControlClient(sock), ControlClient(sock)
+    try:
+        got = {}
+        t = threading.Thread(target=lambda: got.update(
+            a.request("set_observer", observer="pf", particles=256)))
+        t.start()
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        assert b.request("snapshot")["ok"] and time.monotonic() - t0 < 1.0
+        second = b.request("set_observer", observer="ukf")
+        assert not second["ok"] and "being built" in second["error"]
+        assert not got
+        gate.set()
+        t.join(60)
+        assert got["ok"] and got["observer"] == "pf" and got["particles"] == 256
+    finally:
+        a.close()
+        b.close()
+        app.stop()
