@@ -41,7 +41,7 @@ class LiveRecording:
     # per block (format 1) or step (format 2): first seq, rows, CRC of x and P
     estimate_crcs: list[tuple[int, int, int]]
     raw_udp: list[tuple[int, bytes, str]]  # (receive ns, datagram, sender)
-    raw_can: list[tuple[int, int, bytes]]
+    raw_can: list[tuple[int, int, bytes, int]]  # recv_ns, id, data, arrival_ns (0: none)
     events: list[dict]
     diagnostics: list[dict]
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
@@ -134,7 +134,8 @@ def _row(rec: LiveRecording, rows: dict, topic: str | None, data: bytes) -> None
         if udp:
             rec.raw_udp += list(zip(m.recv_ns, m.data, m.sender, strict=True))
         else:
-            rec.raw_can += list(zip(m.recv_ns, m.id, m.data, strict=True))
+            arrival = m.arrival_ns if len(m.arrival_ns) == len(m.data) else [0] * len(m.data)
+            rec.raw_can += list(zip(m.recv_ns, m.id, m.data, arrival, strict=True))
 
 
 def _records(fh):
@@ -166,7 +167,8 @@ def _message(rec: LiveRecording, blocks: dict, topic: str | None, data: bytes) -
         rec.raw_udp += list(zip(b.recv_ns.tolist(), b.frames, peers, strict=True))
     elif topic == "/raw/can":
         b = decode_raw(data)
-        rec.raw_can += list(zip(b.recv_ns.tolist(), b.ids.tolist(), b.frames, strict=True))
+        rec.raw_can += list(zip(b.recv_ns.tolist(), b.ids.tolist(), b.frames,
+                                [0] * len(b.frames), strict=True))
     elif topic == "/events":
         rec.events.append(json.loads(data))
     elif topic == "/diagnostics":

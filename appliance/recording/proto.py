@@ -57,7 +57,9 @@ MESSAGES = {
                      ("sender", "repeated string", "host:port of each")],
     "RawCanFrames": [("recv_ns", "repeated sfixed64", "receive times (ns, monotonic)"),
                      ("id", "repeated fixed32", "arbitration ids"),
-                     ("data", "repeated bytes", "payloads")],
+                     ("data", "repeated bytes", "payloads"),
+                     ("arrival_ns", "repeated sfixed64",
+                      "the interface's timestamp of each (ns, its own clock; 0: none)")],
 }
 
 

@@ -145,9 +145,11 @@ class Recorder:
         if self.recording:
             self._push(self.raw["udp"], "udp", (recv_ns, peer, data))
 
-    def raw_can(self, recv_ns: int, can_id: int, data: bytes) -> None:
+    def raw_can(self, recv_ns: int, can_id: int, data: bytes, arrival_ns: int = 0) -> None:
+        """A CAN frame read at recv_ns; arrival_ns its interface's timestamp (0: none), from
+        which the source unwraps the cycle counter (so replay does too)."""
         if self.recording:
-            self._push(self.raw["can"], "can", (recv_ns, can_id, data))
+            self._push(self.raw["can"], "can", (recv_ns, can_id, data, arrival_ns))
 
     def _push(self, dq: collections.deque, name: str, item) -> None:
         if len(dq) < self.max_queued:
@@ -329,9 +331,10 @@ class Recorder:
             dq = self.raw[kind]
             rows = [dq.popleft() for _ in range(len(dq))]
             if rows:
-                recv, other, data = zip(*rows, strict=True)
+                recv, other, data, *more = zip(*rows, strict=True)
+                extra = {"arrival_ns": more[0]} if more else {}
                 self._add(f"/raw/{kind}", self._sensor_ns(recv[0]), CLASSES[name](
-                    recv_ns=recv, data=data, **{side: other}).SerializeToString())
+                    recv_ns=recv, data=data, **{side: other}, **extra).SerializeToString())
 
     def _sensor_ns(self, recv_ns: int) -> int:
         """Sensor time of a receive time, by the latest sample's offset."""

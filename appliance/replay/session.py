@@ -249,7 +249,7 @@ def deliver(kind: str, dec, recv_ns: int, f: tuple) -> None:
         return
     if dec.have and recv_ns - dec.recv_ns > 2 * dec.timeout_ns:
         dec.idle(recv_ns)  # the source's receive timeout would have closed it
-    dec.frame(recv_ns, f[1], f[2])
+    dec.frame(recv_ns, f[1], f[2], f[3] or None)  # unwrapped by arrival, as live
 
 
 def _concat(blocks: list[dict]) -> dict[str, np.ndarray]:

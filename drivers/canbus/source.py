@@ -4,9 +4,12 @@ A cycle's frames (drivers/canbus/crane.dbc: positions, gyros, pressures) carry t
 counter. A sample leaves as soon as its cycle is complete; a frame of a newer cycle, or
 silence for the cycle timeout (two periods by default), closes an incomplete one, whose
 missing channels are absent (counted as ``incomplete``): a lost frame never stalls the
-stream. The counter is unwrapped into a sequence number with the receive time's help (the
-nearest number with that residue to where the clock says the sender should be), and the
-sensor time is sequence x period.
+stream. The counter is unwrapped into a sequence number with the frames' arrival times'
+help (the nearest number with that residue to where the clock says the sender should be),
+and the sensor time is sequence x period. The arrival time is the frame's own timestamp
+(the kernel's, for SocketCAN), not when this process read it: frames queued while the reader
+stalled come out in a burst, and a 300 ms stall read as 300 periods would have shifted every
+later sample by 256.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from drivers.canbus.layout import CanLayout, load_layout
 
 log = logging.getLogger("boomstate.can")
 
-RawCanSink = Callable[[int, int, bytes], None]
+RawCanSink = Callable[[int, int, bytes, int], None]  # recv_ns, id, data, arrival_ns (0: none)
 
 
 def open_bus(interface: str, channel: str, bitrate: int | None = None, **kw) -> can.BusABC:
@@ -51,10 +54,15 @@ class CycleAssembler:
         self.values = np.full(NCH, np.nan)
         self.have: set[int] = set()
         self.counter = self.closed = -1
-        self.recv_ns = 0
-        self.last_seq, self.last_recv = -1, 0
+        self.recv_ns = self.arrival_ns = 0
+        self.last_seq, self.last_arrival = -1, 0
 
-    def frame(self, recv_ns: int, frame_id: int, data: bytes) -> None:
+    def frame(self, recv_ns: int, frame_id: int, data: bytes,
+              arrival_ns: int | None = None) -> None:
+        """One frame read at recv_ns (this process's monotonic clock: the sample's receipt);
+        arrival_ns is when it reached the bus interface (any clock; None: recv_ns), from
+        which the counter is unwrapped."""
+        arrival_ns = recv_ns if arrival_ns is None else arrival_ns
         c = self.counters
         c["received"] += 1
         try:
@@ -72,6 +80,7 @@ class CycleAssembler:
                 return
             self.close()
             self.counter, self.recv_ns = counter, recv_ns
+            self.arrival_ns = arrival_ns
         elif frame_id in self.have:
             c["duplicates"] += 1  # the same frame twice in one cycle: the first one counts
             return
@@ -80,6 +89,7 @@ class CycleAssembler:
                 self.values[ch] = v
         self.have.add(frame_id)
         self.recv_ns = recv_ns  # the sample is available when its last frame arrived
+        self.arrival_ns = arrival_ns
         if self.have >= self.want:
             self.close()
 
@@ -95,7 +105,7 @@ class CycleAssembler:
         c = self.counters
         if not self.have >= self.want:
             c["incomplete"] += 1
-        seq = self._unwrap(self.counter, self.recv_ns)
+        seq = self._unwrap(self.counter, self.arrival_ns)
         c["samples"] += 1
         if self.tracker.check(seq, c) and not self.ring.push(
                 self.recv_ns, seq * self.period_ns, seq, self.values):
@@ -104,15 +114,15 @@ class CycleAssembler:
         self.have.clear()
         self.closed, self.counter = self.counter, -1
 
-    def _unwrap(self, counter: int, recv_ns: int) -> int:
+    def _unwrap(self, counter: int, arrival_ns: int) -> int:
         if self.last_seq < 0:
             seq = counter
         else:
-            ahead = round((recv_ns - self.last_recv) / self.period_ns)
+            ahead = round((arrival_ns - self.last_arrival) / self.period_ns)
             guess = self.last_seq + ahead
             seq = guess + ((counter - guess + 128) % 256) - 128
         if seq > self.last_seq:
-            self.last_seq, self.last_recv = seq, recv_ns
+            self.last_seq, self.last_arrival = seq, arrival_ns
         return max(seq, 0)
 
 
@@ -182,9 +192,11 @@ class CanSource(Source):
                     self._reopen("the controller went bus-off")
                 continue
             data = bytes(msg.data)
+            # the interface's timestamp of the frame (0 where an interface gives none)
+            arrival = int(msg.timestamp * 1e9) if msg.timestamp else 0
             if self.raw_sink is not None:
-                self.raw_sink(now, msg.arbitration_id, data)
-            self.assembler.frame(now, msg.arbitration_id, data)
+                self.raw_sink(now, msg.arbitration_id, data, arrival)
+            self.assembler.frame(now, msg.arbitration_id, data, arrival or None)
 
     def _reopen(self, why: str) -> None:
         """Close the handle and open a new one, waiting the back-off first (the stop event

@@ -41,6 +41,8 @@ def test_the_appliance_estimates_can_cycles_and_records_the_frames(tmp_path):
     assert abs(snap["state"]["theta2"] - snap["measured_state"]["theta2"]) < 0.01
     rec = read_live_recording(next(tmp_path.glob("*.mcap")))
     assert len(rec.raw_can) == 3000 and {r[1] for r in rec.raw_can} == {0x100, 0x101, 0x102}
+    # each frame's own timestamp is recorded beside the read time: replay unwraps by it
+    assert all(r[3] > 0 for r in rec.raw_can)
     np.testing.assert_array_equal(rec.estimates["seq"], np.arange(1000))
     # the DBC's resolution: 0.01 mm, 12 bit pressures, 131 LSB per deg/s
     err = np.abs(rec.samples["values"][:, :2] - vals[:, :2])

@@ -128,6 +128,21 @@ def test_a_long_gap_unwraps_by_the_receive_clock():
     assert c["gaps"] == 999
 
 
+def test_frames_read_late_in_a_burst_unwrap_by_their_own_arrival_time():
+    """The reader stalled for 300 ms (the kernel queued the frames): read times jump by
+    300 ms and then crowd together, the frames' own timestamps go on at 1 ms. Unwrapped by
+    the read time, every sample after the stall was 256 periods off."""
+    a, ring, c = assembler(1024)
+    for k in range(600):
+        arrival = 5_000_000_000 + 1_000_000 * k  # the interface's clock, its own epoch
+        read = 1_000_000 * k if k < 200 else 1_000_000 * 200 + 300_000_000 + 10_000 * k
+        for fid, data in cycle_frames(k & 0xFF, VALS):
+            a.frame(read, fid, data, arrival)
+    seqs = [int(ring.seq[ring.slot(i)]) for i in range(600)]
+    assert seqs == list(range(600)) and c["gaps"] == 0
+    assert ring.recv_ns[ring.slot(599)] == 1_000_000 * 200 + 300_000_000 + 10_000 * 599
+
+
 def test_the_source_reads_the_virtual_bus_and_the_sender_writes_it():
     ring = SampleRing(256)
     raw = []
