@@ -32,6 +32,13 @@ log = logging.getLogger("boomstate.can")
 RawCanSink = Callable[[int, int, bytes, int], None]  # recv_ns, id, data, arrival_ns (0: none)
 
 
+def frame_filters(layout: CanLayout) -> list[dict]:
+    """python-can filters that pass the layout's frames alone (standard 11-bit ids, as the
+    DBC and the sender use). On SocketCAN they are set in the kernel (CAN_RAW_FILTER): the
+    rest of a shared bus's traffic never wakes the reader."""
+    return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(layout.frames)]
+
+
 def open_bus(interface: str, channel: str, bitrate: int | None = None, **kw) -> can.BusABC:
     try:
         if interface == "virtual":
@@ -153,9 +160,11 @@ class CanSource(Source):
         self.layout = load_layout(dbc)
         self.ring, self.raw_sink = ring, raw_sink
         self.interface, self.channel = interface, channel
-        self.bus = bus or open_bus(interface, channel, bitrate)
+        filters = frame_filters(self.layout)
+        self.bus = bus or open_bus(interface, channel, bitrate, can_filters=filters)
         #: how a new handle is made (None: a bus handed in cannot be reopened)
-        self.opener = (lambda: open_bus(interface, channel, bitrate)) if bus is None else None
+        self.opener = (lambda: open_bus(interface, channel, bitrate, can_filters=filters)) \
+            if bus is None else None
         self.reopens = 0
         self._errors_in_row = 0
         self._backoff = REOPEN_FIRST_S

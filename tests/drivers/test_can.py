@@ -15,7 +15,7 @@ from appliance.core.errors import ConfigError
 from appliance.core.ring import SampleRing
 from drivers.base import new_counters
 from drivers.canbus.layout import load_layout
-from drivers.canbus.source import CanSource, CycleAssembler, can_sender
+from drivers.canbus.source import CanSource, CycleAssembler, can_sender, frame_filters
 from tests.files import edited_copy
 
 DBC = __import__("pathlib").Path(__file__).resolve().parents[2] / "drivers" / "canbus" / "crane.dbc"
@@ -164,6 +164,32 @@ def test_the_source_reads_the_virtual_bus_and_the_sender_writes_it():
     assert len(ring) == 50 and len(raw) == 150, (src.counters, len(raw), src.last_error)
     assert src.counters["incomplete"] == 0
     assert [int(ring.seq[ring.slot(i)]) for i in range(50)] == list(range(50))
+
+
+def test_frames_of_other_ids_are_filtered_out_before_the_reader():
+    """A shared bus: another device's frames (ids not in the DBC) are filtered by the bus
+    (in the kernel, on SocketCAN), so the source never reads them; the crane's still come."""
+    import can
+
+    ring = SampleRing(64)
+    src = CanSource(ring, "virtual", "test-can-filter", cycle_timeout_ns=500_000_000)
+    assert {f["can_id"] for f in frame_filters(LAYOUT)} == set(LAYOUT.frames)
+    other = can.Bus(interface="virtual", channel="test-can-filter")
+    src.start()
+    try:
+        for k in range(200):
+            other.send(can.Message(arbitration_id=0x300 + k % 7, data=b"\x00" * 8,
+                                   is_extended_id=False))
+        for fid, data in cycle_frames(0, VALS):
+            other.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        t0 = time.monotonic()
+        while len(ring) < 1 and time.monotonic() - t0 < 10.0:
+            time.sleep(0.01)
+    finally:
+        other.shutdown()
+        src.close()
+    assert len(ring) == 1
+    assert src.counters["unknown"] == 0 and src.counters["received"] == 3
 
 
 def test_a_bus_that_cannot_open_is_a_driver_error():
