@@ -1,5 +1,5 @@
-"""``boomstate fleet estimate``: estimate over many recordings on dask.distributed
-(appliance.fleet.estimate)."""
+"""``boomstate fleet estimate`` and ``fleet study``: many recordings on dask.distributed
+(appliance.fleet.estimate, appliance.fleet.study)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def _paths(patterns: list[str]) -> list[Path]:
             p = Path(h)
             out += sorted(p.glob("*.mcap")) + sorted(p.glob("*.csv")) if p.is_dir() else [p]
     if not out:
-        raise BoomstateError(f"fleet estimate: no recordings match {' '.join(patterns)}")
+        raise BoomstateError(f"fleet: no recordings match {' '.join(patterns)}")
     return list(dict.fromkeys(out))
 
 
@@ -56,6 +56,35 @@ def cmd_fleet_estimate(a: argparse.Namespace) -> int:
     return 0 if not r["failed"] else 1
 
 
+def cmd_fleet_study(a: argparse.Namespace) -> int:
+    from appliance.core.progress import Progress
+    from appliance.fleet.study import fleet_study
+
+    paths = _paths(a.paths)
+    observers = tuple(o.strip() for o in a.observers.split(",") if o.strip())
+    bad = [o for o in observers if o not in ("ukf", "pf")]
+    if bad or not observers:
+        raise BoomstateError(f"fleet study: --observers takes ukf and/or pf, got {a.observers!r}")
+    sets = tuple(x.strip() for x in a.sets.split(";") if x.strip()) if a.sets else None
+    if sets:
+        from appliance.core.channels import parse_sensor_set
+
+        for x in sets:
+            parse_sensor_set(x)  # an unknown channel is named before any work starts
+    with Progress("study", len(paths), "recordings", enabled=None if not a.json else False,
+                  delay_s=0.0) as bar:
+        r = fleet_study(paths, a.out, observers, sets, a.scheduler, a.workers, a.particles,
+                        lambda done, total: bar.update(done))
+    if a.json:
+        print(json.dumps({k: v for k, v in r.items() if k != "rows"}, default=str))
+        return 0 if not r["failed"] else 1
+    print(r["report"])
+    for x in r["failed"]:
+        print(f"  FAILED {x['recording']}: {x['error']}")
+    print(f"  table: {r['table']}; plot: {r['plot']}; {r['wall_s']:.1f} s")
+    return 0 if not r["failed"] else 1
+
+
 def register(sub) -> None:
     sp = sub.add_parser("fleet", help="many recordings on a dask.distributed cluster")
     fsub = sp.add_subparsers(dest="fleet_command", required=True, metavar="ACTION")
@@ -71,3 +100,17 @@ def register(sub) -> None:
     e.add_argument("--particles", type=count)
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=cmd_fleet_estimate)
+    st = fsub.add_parser("study", help="which sensors can the observer replace: every "
+                                       "recording with each sensor set, the removed "
+                                       "channels' error, a report and a plot")
+    st.add_argument("paths", nargs="+", help="recordings, folders or glob patterns")
+    st.add_argument("--out", type=Path, required=True, help="output folder")
+    st.add_argument("--sets", help="sensor sets separated by ';' (default: every set with "
+                                   "one channel removed)")
+    st.add_argument("--observers", default="ukf", help="ukf, pf or ukf,pf (default ukf)")
+    st.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                    help="a running dask scheduler (default: a LocalCluster)")
+    st.add_argument("--workers", type=count, help="LocalCluster processes (default: one a core)")
+    st.add_argument("--particles", type=count)
+    st.add_argument("--json", action="store_true", help="print one JSON object")
+    st.set_defaults(func=cmd_fleet_study)

@@ -12,6 +12,7 @@ is tried again on the next run. Workers build the observer once before their fir
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -134,14 +135,14 @@ def flat_row(row: dict) -> dict:
     return out
 
 
-def write_table(rows: list[dict], out_dir: Path) -> Path:
-    """The fleet table as CSV (and Parquet where pyarrow is installed)."""
+def write_table(rows: list[dict], out_dir: Path, name: str = TABLE) -> Path:
+    """A table of rows as CSV (and Parquet beside it where pyarrow is installed)."""
     import csv
 
     flat = [flat_row(r) for r in rows]
     cols = list(dict.fromkeys(k for r in flat for k in r))
-    path = out_dir / TABLE
-    tmp = out_dir / f".{TABLE}.{os.getpid()}"
+    path = out_dir / name
+    tmp = out_dir / f".{name}.{os.getpid()}"
     with tmp.open("w", newline="") as fh:
         w = csv.DictWriter(fh, cols, extrasaction="ignore")
         w.writeheader()
@@ -154,8 +155,32 @@ def write_table(rows: list[dict], out_dir: Path) -> Path:
         import pyarrow.parquet as pq
     except ImportError:
         return path
-    pq.write_table(pa.Table.from_pylist(flat), out_dir / "fleet.parquet")
+    pq.write_table(pa.Table.from_pylist(flat), path.with_suffix(".parquet"))
     return path
+
+
+@contextlib.contextmanager
+def cluster_client(scheduler: str | None, workers: int | None, observer: str,
+                   particles: int | None):
+    """A dask Client: of the running cluster at ``scheduler``, else of a LocalCluster of
+    ``workers`` processes (one per core by default) that closes with it. Every worker, and
+    one that joins later (a restarted one), builds the observer before its first task."""
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        client.register_plugin(_warm_plugin(observer, particles), name="boomstate-warm")
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def fleet_estimate(paths: list[Path], out_dir: Path, scheduler: str | None = None,
@@ -167,21 +192,11 @@ def fleet_estimate(paths: list[Path], out_dir: Path, scheduler: str | None = Non
     of ``paths`` and the run's figures."""
     import time
 
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import as_completed
 
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                               processes=True, dashboard_address=None)
-        client = Client(cluster)
-    try:
-        # every worker, and one that joins later (a restarted one), builds the observer
-        # before its first task
-        client.register_plugin(_warm_plugin(observer, particles), name="boomstate-warm")
+    with cluster_client(scheduler, workers, observer, particles) as client:
         t_warm = time.perf_counter()
         futures = client.map(estimate_one, [str(p) for p in paths], out_dir=str(out_dir),
                              sensors=sensors, observer=observer, particles=particles,
@@ -193,10 +208,6 @@ def fleet_estimate(paths: list[Path], out_dir: Path, scheduler: str | None = Non
             if progress is not None:
                 progress(n, len(paths))
         nworkers = len(client.scheduler_info()["workers"])
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
     wall = time.perf_counter() - t0
     for tmp in out_dir.glob(".*"):  # a worker killed mid-task leaves its temporary behind
         if tmp.suffix in (".csv", ".json") and tmp.is_file():

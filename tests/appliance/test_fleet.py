@@ -3,6 +3,7 @@ estimate file is the one serial `estimate` writes, byte for byte; a broken recor
 with its error; a second run skips what is done and redoes what changed."""
 
 import csv
+import math
 import os
 
 import pytest
@@ -69,3 +70,46 @@ def test_the_command_reports_the_fleet_and_fails_on_a_broken_recording(fleet, tm
     text = capsys.readouterr().out
     assert rc == 1 and "3 estimated, 0 already done, 1 failed" in text
     assert "FAILED" in text and "broken.mcap" in text and "fleet.csv" in text
+
+
+def test_the_study_says_how_well_each_removed_sensor_is_replaced(fleet, tmp_path, capsys):
+    """`fleet study`: every recording with every set of one channel removed; each virtual
+    sensor's error against the truth as a direct estimate of that set gives it; the report,
+    the table and the plot; the broken recording named."""
+    import numpy as np
+
+    from appliance.core.channels import STATE_NAMES, parse_sensor_set
+    from appliance.fleet.study import default_sets, fleet_study, virtual_states
+    from appliance.recording.files import load
+    from observers.estimate import estimate
+    from observers.factory import make_observer
+
+    d, paths = fleet
+    out = tmp_path / "study"
+    r = fleet_study(paths, out, workers=2)
+    assert default_sets() == ("s2,gyro1,gyro2", "s1,gyro1,gyro2", "s1,s2,gyro2", "s1,s2,gyro1")
+    good = [x for x in r["rows"] if "error" not in x]
+    assert len(good) == 3 * 4 and len(r["failed"]) == 1
+    assert "broken.mcap" in r["failed"][0]["recording"]
+    row = next(x for x in good if x["crane"] == "crane-22" and x["removed"] == "s1")
+    rec = load(paths[1])
+    run = estimate(make_observer("ukf"), rec.sensors, parse_sensor_set("s2,gyro1,gyro2"))
+    e = run.x[:, 0] - rec.truth["theta1"]
+    assert row["rmse_theta1"] == float(np.sqrt(np.mean(e ** 2)))
+    assert row["against"] == "truth" and 0.0 <= row["nees_coverage"] <= 1.0
+    assert abs(row["payload_kg"] - 120.0) < 30.0  # the full-sensor estimate's payload
+    assert virtual_states("s1,s2,gyro2") == ("omega1", "omega2")
+    s = {x["removed"]: x for x in r["summary"]}
+    assert s["gyro1"]["recordings"] == 3 and math.isfinite(s["gyro1"]["median_omega2"])
+    assert s["s2"]["median_theta2"] <= s["s2"]["p95_theta2"]
+    text = (out / "study.txt").read_text()
+    for gone, st in (("s1", "theta1"), ("s2", "theta2"), ("gyro1", "omega1"), ("gyro2", "omega2")):
+        assert any(line.split()[1:3] == [gone, st] for line in text.splitlines()[2:]), text
+    assert (out / "study.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with (out / "study.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == 13
+    assert STATE_NAMES[0] == "theta1"
+    assert main(["fleet", "study", str(d / "crane-2*.mcap"), "--out", str(tmp_path / "cli"),
+                 "--sets", "s2,gyro1,gyro2", "--workers", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "boomstate fleet study: 3 recordings" in printed and "theta1" in printed

@@ -1,0 +1,124 @@
+"""Control fuzz: 20,000 random frames (any msgpack types, bytes, ext, deep nesting, huge and
+non-finite numbers, unknown and known commands with wrong fields) at a running appliance fed
+at 1 kHz. It keeps answering, its threads live, and every sample is estimated and recorded."""
+
+import math
+import random
+import threading
+import time
+
+import msgpack
+
+from appliance.config import load_config
+from appliance.core.framing import ControlClient
+from appliance.core.messages import COMMANDS
+from appliance.live.runtime import Appliance
+from appliance.live.sdnotify import Notifier
+from appliance.recording.block_mcap import read_live_recording
+from tests.appliance.live import free_udp_port, send_paced, twin_samples
+
+FRAMES = 20_000
+KEYS = ("cmd", "id", "sensors", "observer", "particles", "seed", "backend", "action", "value",
+        "rate_hz", "x", "event", "recv_ns", "")
+
+
+def scalar(r: random.Random):
+    return r.choice([
+        None, True, False, 0, -1, 2**63 - 1, -(2**63), 2**64 - 1, r.randint(-10**6, 10**6),
+        math.inf, -math.inf, math.nan, 1e308, -0.0, r.random(), "", "pf", "ukf", "all",
+        "s1,s2", "none", "start", "rotate", "seek_by", "x" * r.randint(0, 300),
+        bytes(r.randrange(256) for _ in range(r.randint(0, 40))),
+        msgpack.ExtType(r.randint(0, 127), b"\x01\x02"), "ünïcødé"])
+
+
+def value(r: random.Random, depth: int = 0):
+    roll = r.random()
+    if depth > 12 or roll < 0.6:
+        return scalar(r)
+    if roll < 0.8:
+        return [value(r, depth + 1) for _ in range(r.randint(0, 4))]
+    return {value(r, depth + 1) if r.random() < 0.2 else r.choice(KEYS): value(r, depth + 1)
+            for _ in range(r.randint(0, 4))}
+
+
+def frame(r: random.Random):
+    """A command map with a known or unknown cmd and random fields, or any value at all."""
+    if r.random() < 0.15:
+        return value(r)
+    m = {"cmd": r.choice([*COMMANDS, "snapshot", "subscribe", "nope", 7, None, b"status"])}
+    for _ in range(r.randint(0, 3)):
+        m[r.choice(KEYS[1:])] = value(r)
+    if m["cmd"] == "record" and m.get("action") == "stop":
+        m["action"] = "rotate"  # a valid stop is obeyed, not a fault: the test counts samples
+    return m
+
+
+def deep(n: int):
+    v = 0
+    for _ in range(n):
+        v = [v]
+    return v
+
+
+def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path):
+    port = free_udp_port()
+    cfg = load_config(None, {"input.udp": f"127.0.0.1:{port}", "record.dir": str(tmp_path / "r"),
+                             "control.socket": str(tmp_path / "c.sock")})
+    app = Appliance(cfg, Notifier({}))
+    app.start()
+    s, vals = twin_samples(4000)
+    feeder = threading.Thread(target=send_paced, args=(_Sender(port), s, vals, 0, 4000),
+                              kwargs={"batch": 4})
+    r = random.Random(20261217)
+    probe = ControlClient(cfg.control.socket)
+    worst = 0.0
+    try:
+        feeder.start()
+        fuzzers = [ControlClient(cfg.control.socket) for _ in range(8)]
+        sent = 0
+        while sent < FRAMES:
+            for c in fuzzers:  # through the socket: decode, rate limits, replies
+                c.send(frame(r) if sent % 97 else deep(5000 if sent % 2 else 64))
+                sent += 1
+            for _ in range(8):  # and straight into the handler, past the rate limit
+                m = frame(r)
+                try:
+                    app.command(m) if isinstance(m, dict) else None
+                except (ValueError, TypeError):
+                    pass
+                sent += 1
+            if sent % 400 < 16:
+                t0 = time.monotonic()
+                assert probe.request("snapshot")["ok"]
+                worst = max(worst, time.monotonic() - t0)
+        feeder.join(30)
+        for c in fuzzers:
+            c.sock.sendall(b"\xff\xff\xff\xff garbage")  # a broken frame: that client goes
+            c.close()
+        t0 = time.monotonic()
+        snap = probe.request("snapshot")["snapshot"]
+        worst = max(worst, time.monotonic() - t0)
+        alive = {n: a() for n, a in app.watchdog.threads}
+    finally:
+        probe.close()
+        app.stop()
+    assert all(alive.values()), alive
+    assert worst < 0.5, worst  # measured with the bench machine: see the issue's note
+    assert snap["loop"]["processed"] == 4000 - snap["loop"]["waiting"]
+    files = sorted((tmp_path / "r").glob("*.mcap"))
+    samples = sum(len(read_live_recording(f).samples["seq"]) for f in files)
+    assert samples == 4000  # every sample recorded, whatever the commands did
+
+
+class _Sender:
+    """What send_paced needs of a RunningAppliance: send(bytes) to the UDP port."""
+
+    def __init__(self, port: int):
+        import socket
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.port = port
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendto(data, ("127.0.0.1", self.port))
+
