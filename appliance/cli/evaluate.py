@@ -28,7 +28,8 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     runs = suite(seeds, a.duration)
     t0 = time.perf_counter()
     with Progress("evaluate", len(runs), "runs", delay_s=0.0) as bar:
-        rows = evaluate_suite(runs, observers, sets, a.particles, a.workers, bar.update)
+        rows = evaluate_suite(runs, observers, sets, a.particles, a.workers, bar.update,
+                              a.scheduler)
     wall = time.perf_counter() - t0
     summary = summarise(rows)
     plural = "s" if len(seeds) > 1 else ""
@@ -58,6 +59,9 @@ def register(sub) -> None:
     sp.add_argument("--duration", type=positive, default=40.0,
                     help="seconds per run (default 40: the work cycle)")
     sp.add_argument("--particles", type=count, default=1024, help="particle filter: N")
+    sp.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                    help="run on this dask cluster (default: a LocalCluster of --workers "
+                         "processes; --workers 1: in this process)")
     sp.add_argument("--workers", type=count, help="processes (default: one per core)")
     sp.add_argument("--json", type=Path, metavar="FILE", help="write every run's figures")
     sp.set_defaults(func=cmd_evaluate)

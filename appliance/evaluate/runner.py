@@ -4,11 +4,8 @@ observer with every sensor set on it), a progress line, and the summary table.""
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
@@ -46,26 +43,31 @@ def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[s
 def evaluate_suite(runs: list[SuiteRun], observers: tuple[str, ...],
                    sensor_sets: tuple[str, ...], particles: int = 1024,
                    workers: int | None = None,
-                   progress: Callable[[int], None] | None = None) -> list[dict]:
-    """Every run of the suite through every observer and sensor set, on ``workers``
-    processes (default: one per core); rows in the suite's order. progress(runs done) after
-    each run."""
-    workers = workers or os.cpu_count() or 1
+                   progress: Callable[[int], None] | None = None,
+                   scheduler: str | None = None) -> list[dict]:
+    """Every run of the suite through every observer and sensor set; rows in the suite's
+    order, progress(runs done) after each run. On the fleet's engine (dask.distributed:
+    the running cluster at ``scheduler``, else a LocalCluster of ``workers`` processes, one
+    per core by default, its workers warmed before their first task); in this process with
+    workers=1 and no scheduler."""
     progress = progress or (lambda done: None)
     results: dict[int, list[dict]] = {}
-    if workers == 1:
+    if workers == 1 and scheduler is None:
         for i, r in enumerate(runs):
             results[i] = evaluate_run(r, observers, sensor_sets, particles)
             progress(i + 1)
-    else:
-        # spawned, not forked: numba's thread pools do not survive a fork
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-            futures = {pool.submit(evaluate_run, r, observers, sensor_sets, particles): i
-                       for i, r in enumerate(runs)}
-            for f in as_completed(futures):
-                results[futures[f]] = f.result()
-                progress(len(results))
+        return [row for i in range(len(runs)) for row in results[i]]
+    from distributed import as_completed
+
+    from appliance.fleet.estimate import cluster_client
+
+    with cluster_client(scheduler, workers, ",".join(observers), particles) as client:
+        futures = client.map(evaluate_run, runs, observers=observers, sensor_sets=sensor_sets,
+                             particles=particles, pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        for f in as_completed(futures):
+            results[index[f.key]] = f.result()
+            progress(len(results))
     return [row for i in range(len(runs)) for row in results[i]]
 
 

@@ -105,12 +105,13 @@ def _json_default(v):
 
 
 def warm_worker(observer: str = "ukf", particles: int | None = None) -> str:
-    """Build the observer once on a worker (its kernels loaded, compiled where the cache is
-    cold), before any task."""
+    """Build the observer (or each of "ukf,pf") once on a worker (its kernels loaded,
+    compiled where the cache is cold), before any task."""
     from appliance.recording.files import warm_up as warm_up_files
     from observers.factory import make_observer, warm_up
 
-    warm_up(make_observer(observer, particles=particles if observer == "pf" else None))
+    for kind in observer.split(","):
+        warm_up(make_observer(kind, particles=particles if kind == "pf" else None))
     warm_up_files()
     return f"{observer} ready"
 
@@ -171,8 +172,10 @@ def cluster_client(scheduler: str | None, workers: int | None, observer: str,
     if scheduler:
         client = Client(scheduler)
     else:
+        # the scheduler's HTTP server (the dashboard, where bokeh is installed) on a free
+        # port: a fixed one collides with another cluster on the machine
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                               processes=True, dashboard_address=None)
+                               processes=True, dashboard_address="127.0.0.1:0")
         client = Client(cluster)
     try:
         client.register_plugin(_warm_plugin(observer, particles), name="boomstate-warm")

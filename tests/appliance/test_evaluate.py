@@ -90,3 +90,20 @@ def test_evaluate_prints_the_table_and_writes_every_run(tmp_path, capsys):
     assert all_set["rmse"]["theta1"] < 0.01  # with s1, theta1 is measured
     assert main(["evaluate", "--observers", "kalman"]) == 2
     assert main(["evaluate", "--sensors", "gyro9"]) == 2
+
+
+def test_the_suite_on_the_fleet_engine_gives_what_one_process_gives():
+    """`evaluate --workers 2` runs on a dask LocalCluster (the fleet's engine): the same rows,
+    in the suite's order, as in this process, to the bit."""
+    from appliance.evaluate.runner import evaluate_suite
+    from appliance.evaluate.suite import suite
+
+    runs = suite((101,), 2.0)[:4]
+    here = evaluate_suite(runs, ("ukf",), ("all", "gyro1,s2"), workers=1)
+    dask = evaluate_suite(runs, ("ukf",), ("all", "gyro1,s2"), workers=2)
+
+    def figures(rows):
+        return [{k: v for k, v in r.items() if k != "calc_s"} for r in rows]
+
+    assert json.dumps(figures(dask)) == json.dumps(figures(here))
+    assert [r["run"] for r in dask][::2] == [r.name for r in runs]
