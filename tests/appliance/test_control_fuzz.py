@@ -10,7 +10,7 @@ import time
 import msgpack
 
 from appliance.config import load_config
-from appliance.core.framing import ControlClient
+from appliance.core.framing import HEADER, ControlClient
 from appliance.core.messages import COMMANDS
 from appliance.live.runtime import Appliance
 from appliance.live.sdnotify import Notifier
@@ -37,7 +37,7 @@ def value(r: random.Random, depth: int = 0):
         return scalar(r)
     if roll < 0.8:
         return [value(r, depth + 1) for _ in range(r.randint(0, 4))]
-    return {value(r, depth + 1) if r.random() < 0.2 else r.choice(KEYS): value(r, depth + 1)
+    return {scalar(r) if r.random() < 0.2 else r.choice(KEYS): value(r, depth + 1)
             for _ in range(r.randint(0, 4))}
 
 
@@ -53,11 +53,11 @@ def frame(r: random.Random):
     return m
 
 
-def deep(n: int):
-    v = 0
-    for _ in range(n):
-        v = [v]
-    return v
+def deep(n: int) -> bytes:
+    """A frame of a map nesting n arrays deep (written by hand: msgpack's own packer stops
+    at 512 levels, a hostile client's need not)."""
+    body = b"\x81\xa3cmd" + b"\x91" * n + b"\x00"
+    return HEADER.pack(len(body)) + body
 
 
 def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path):
@@ -67,7 +67,8 @@ def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path
     app = Appliance(cfg, Notifier({}))
     app.start()
     s, vals = twin_samples(4000)
-    feeder = threading.Thread(target=send_paced, args=(_Sender(port), s, vals, 0, 4000),
+    sender = _Sender(port)
+    feeder = threading.Thread(target=send_paced, args=(sender, s, vals, 0, 4000),
                               kwargs={"batch": 4})
     r = random.Random(20261217)
     probe = ControlClient(cfg.control.socket)
@@ -75,10 +76,18 @@ def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path
     try:
         feeder.start()
         fuzzers = [ControlClient(cfg.control.socket) for _ in range(8)]
-        sent = 0
+        sent = dropped = 0
         while sent < FRAMES:
-            for c in fuzzers:  # through the socket: decode, rate limits, replies
-                c.send(frame(r) if sent % 97 else deep(5000 if sent % 2 else 64))
+            for k, c in enumerate(fuzzers):  # through the socket: decode, limits, replies
+                try:
+                    if sent % 97:
+                        c.send(frame(r))
+                    else:
+                        c.sock.sendall(deep(5000 if sent % 2 else 64))
+                except OSError:  # the server closed it (a frame that is not a map): again
+                    c.close()
+                    fuzzers[k] = ControlClient(cfg.control.socket)
+                    dropped += 1
                 sent += 1
             for _ in range(8):  # and straight into the handler, past the rate limit
                 m = frame(r)
@@ -93,7 +102,10 @@ def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path
                 worst = max(worst, time.monotonic() - t0)
         feeder.join(30)
         for c in fuzzers:
-            c.sock.sendall(b"\xff\xff\xff\xff garbage")  # a broken frame: that client goes
+            try:
+                c.sock.sendall(b"\xff\xff\xff\xff garbage")  # a broken frame: it is dropped
+            except OSError:
+                pass
             c.close()
         t0 = time.monotonic()
         snap = probe.request("snapshot")["snapshot"]
@@ -102,8 +114,10 @@ def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path
     finally:
         probe.close()
         app.stop()
+        sender.sock.close()
     assert all(alive.values()), alive
-    assert worst < 0.5, worst  # measured with the bench machine: see the issue's note
+    assert dropped > 0  # non-map frames end their connection, and the others go on
+    assert worst < 0.5, worst  # a generous bound: all of it shares one process and its GIL
     assert snap["loop"]["processed"] == 4000 - snap["loop"]["waiting"]
     files = sorted((tmp_path / "r").glob("*.mcap"))
     samples = sum(len(read_live_recording(f).samples["seq"]) for f in files)
