@@ -74,6 +74,19 @@ async def steer(fed_appliance):
         await wait_until(pilot, lambda: not tui.snap.recording["recording"])
         await pilot.press("r")
         await wait_until(pilot, lambda: tui.snap.recording["recording"])
+        files = tui.snap.recording["files"]
+        await pilot.press("n")  # go on in a new file
+        await wait_until(pilot, lambda: tui.snap.recording["files"] == files + 1)
+        await pilot.press("z")  # the filter restarts from the next sample
+        await wait_until(pilot, lambda: tui.message == "reset: ok")
+        await pilot.press("plus")  # back to 1024 particles for the next [p], said on the header
+        assert tui.particles == 1024 and "1024 particles on [p]" in tui.message
+        await pilot.press("s", "w")  # the plot: the next state, the next window
+        assert (tui.state, tui.window_s) == ("omega1", 120.0)
+        await pilot.press("question_mark")
+        await wait_until(pilot, lambda: type(tui.screen).__name__ == "HelpScreen")
+        await pilot.press("escape")
+        await wait_until(pilot, lambda: type(tui.screen).__name__ != "HelpScreen")
         await pilot.press("q")
     assert not tui.is_running
 
