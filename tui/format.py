@@ -84,7 +84,9 @@ def header(snap: Snapshot | None, socket_path: str | None, connected: bool,
     elif not connected:
         mode = ("○ offline", "bold red")
     elif snap is not None and snap.replay is not None:
-        mode = ("⏸ replay" if snap.replay["paused"] else "▶ replay", "bold magenta")
+        r = snap.replay
+        mode = ("■ replay ended" if r["ended"] else "⏸ replay" if r["paused"] else "▶ replay",
+                "bold magenta")
     else:
         mode = ("● live", "bold green")
     top = Text.assemble(("boomstate ", "bold"), mode, "  ")
@@ -154,7 +156,6 @@ def _clock(s: float) -> str:
 
 
 def replay_line(r: dict) -> str:
-    """The replay's place and pace: "REPLAY ⏸ 12.3/40.0 s x1" (space ⏯ . step [ ] speed ←→)."""
-    mark = "end" if r["ended"] else ("⏸" if r["paused"] else "▶")
-    return (f"REPLAY {mark} {r['position_s']:.1f}/{r['length_s']:.1f} s x{r['speed']:g} "
-            "(space . [ ] ← →)")
+    """The replay's place and pace, after the header's mark: "12.3/40.0 s x1 (space . [ ] ← →)"
+    (space pause/play, . step, [ ] speed, ← → seek)."""
+    return f"{r['position_s']:.1f}/{r['length_s']:.1f} s x{r['speed']:g} (space . [ ] ← →)"

@@ -160,7 +160,7 @@ async def replay_mode(tmp_path):
         async with tui.run_test(size=(100, 30)) as pilot:
             await wait_until(pilot, lambda: tui.snap is not None and tui.snap.started)
             # the header is redrawn on the UI's own tick, after the snapshot that says replay
-            await wait_until(pilot, lambda: "REPLAY ▶" in str(tui.query_one("#top").render()))
+            await wait_until(pilot, lambda: "▶ replay" in str(tui.query_one("#top").render()))
             await pilot.press("space")
             await wait_until(pilot, lambda: tui.snap.replay["paused"])
             await pilot.pause(0.3)

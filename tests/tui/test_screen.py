@@ -184,6 +184,8 @@ def test_the_header_says_live_replay_or_offline():
     assert "⏸ replay" in head and "12.3/40.0 s x2" in head and "live" not in head
     playing = dataclasses.replace(r, replay={**r.replay, "paused": False})
     assert "▶ replay" in fmt.header(playing, "/run/x.sock", True, "").plain
+    ended = dataclasses.replace(r, replay={**r.replay, "ended": True})
+    assert "■ replay ended" in fmt.header(ended, "/run/x.sock", True, "").plain
 
 
 def test_controls_and_timing_say_what_is_on():
