@@ -162,8 +162,9 @@ class BoomstateTui(App):
         """The layout for the terminal's size: a second plot when tall enough, a message
         instead of a broken layout below MIN_SIZE."""
         small = width < MIN_SIZE[0] or height < MIN_SIZE[1]
-        self.screen.set_class(small, "small")
-        self.screen.set_class(height >= TWO_PLOTS_HEIGHT, "tall")
+        main = self.screen_stack[0]  # the panels' screen, also while help is open over it
+        main.set_class(small, "small")
+        main.set_class(height >= TWO_PLOTS_HEIGHT, "tall")
         self.query_one("#small", Static).update(
             f"boomstate needs a terminal of at least {MIN_SIZE[0]}x{MIN_SIZE[1]} "
             f"(this one is {width}x{height}); q quits" if small else "")
@@ -258,7 +259,7 @@ class BoomstateTui(App):
         crane.border_title = "crane"
         crane.border_subtitle = legend(s.pose)
         crane.show(s)
-        tall = self.screen.has_class("tall")
+        tall = self.screen_stack[0].has_class("tall")
         for pid, state in (("#plot1", self.state), ("#plot2", PARTNER[self.state])):
             p = self.query_one(pid, StatePlot)
             if pid == "#plot2" and not tall:

@@ -39,6 +39,18 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
     d = directory or Path(tempfile.mkdtemp(prefix="boomstate-demo-"))
     d.mkdir(parents=True, exist_ok=True)
     port, sock = free_udp_port(), str(d / "control.sock")
+    app = BoomstateTui(sock)
+
+    def hang_up(signum, frame):
+        """The terminal went away (an ssh connection dropped: SIGHUP) or a stop was asked
+        (SIGTERM): end the UI, so that the finally below stops the appliance and the twin
+        (their own sessions: the signal does not reach them, and they would run on)."""
+        if app.is_running:
+            app.exit()
+        else:
+            raise SystemExit(128 + signum)
+
+    before = {s: signal.signal(s, hang_up) for s in (signal.SIGHUP, signal.SIGTERM)}
     log = (d / "appliance.log").open("w")
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     py = [sys.executable, "-m", "appliance.cli"]
@@ -57,11 +69,13 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
         twin = subprocess.Popen(py + ["sim", "--udp", f"127.0.0.1:{port}", "--duration", "1e6"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                 start_new_session=True)
-        BoomstateTui(sock).run()
+        app.run()
     finally:
         _stop(twin)
         _stop(appliance)
         log.close()
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
     print(f"boomstate demo: stopped; the recording is in {d / 'recordings'}")
     return 0
 

@@ -51,9 +51,31 @@ def test_demo_runs_live_takes_keys_and_quits_cleanly(tmp_path):
     finally:
         tmux("kill-server", check=False)
     left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
+    subprocess.run(["pkill", "-f", str(tmp_path)], check=False)  # none left for later tests
     assert left.stdout.strip() == ""  # the appliance and the twin are gone
     files = list((tmp_path / "recordings").glob("*.mcap"))
     assert len(files) == 1
     rec = read_live_recording(files[0])
     assert not rec.truncated and len(rec.estimates["seq"]) > 500
     assert any(e["event"] == "sensors" for e in rec.events)
+
+
+def test_a_dropped_terminal_stops_the_demo_and_leaves_nothing_running(tmp_path):
+    """The operator's ssh connection drops (tmux goes, the demo gets SIGHUP): the appliance
+    and the twin, in sessions of their own, stop too, and the recording is whole."""
+    cmd = f"{sys.executable} -m appliance.cli demo --dir {tmp_path}"
+    tmux("new-session", "-d", "-s", "demo", "-x", "100", "-y", "30", cmd)
+    try:
+        first = wait_screen(lambda s: "● live" in s and seq_on(s) > 0)
+        wait_screen(lambda s: seq_on(s) > seq_on(first) + 500, timeout=20)
+    finally:
+        tmux("kill-server", check=False)  # the terminal goes: SIGHUP to the demo
+    t0 = time.monotonic()
+    try:
+        while subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True).returncode == 0:
+            assert time.monotonic() - t0 < 30, "the appliance or the twin still runs"
+            time.sleep(0.2)
+    finally:  # whatever the outcome, nothing of it may load the tests after
+        subprocess.run(["pkill", "-f", str(tmp_path)], check=False)
+    files = list((tmp_path / "recordings").glob("*.mcap"))
+    assert len(files) == 1 and not read_live_recording(files[0]).truncated
