@@ -254,8 +254,16 @@ def allowed_system_calls() -> set[str]:
     return allowed
 
 
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None or shutil.which("strace") is None,
-                    reason="needs systemd-analyze and strace")
+def can_trace() -> bool:
+    """strace is there and may trace here (a container may refuse ptrace)."""
+    if shutil.which("strace") is None:
+        return False
+    return subprocess.run(["strace", "-f", "-qq", "-c", "-o", os.devnull, "true"],
+                          capture_output=True).returncode == 0
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None or not can_trace(),
+                    reason="needs systemd-analyze, and strace allowed to trace")
 def test_the_units_system_call_filter_lets_through_every_call_the_appliance_makes(tmp_path):
     """The appliance under strace, as the unit runs it (start, samples, the particle filter on
     all cores, a new recording file, a snapshot, stop): every system call it made is one the
