@@ -91,10 +91,9 @@ def sensor_rows(snap: Snapshot, hist: History) -> list[Text]:
     for c in MEASURED:
         used = bool(snap.sensors.get(c))
         hz = hist.rate_hz(c)
-        h = (snap.channels or {}).get(c, {})
         if c in stale:
             state, style = "STALE", "bold red"
-        elif h and h.get("seen", 0) == 0:
+        elif snap.seen.get(c) == 0:
             state, style = "none", "red"
         elif math.isfinite(hz) and math.isfinite(rate_in) and rate_in > 0 \
                 and hz < RATE_OK * rate_in:

@@ -47,8 +47,8 @@ class History:
                           tuple(_num(meas[s]) for s in STATES)))
         m = sum(1 for c, on in snap.sensors.items() if on and c not in snap.stale)
         self.doubt.append((t, _num(snap.nis), m))
-        if snap.channels:
-            self.seen.append((t, {c: h["seen"] for c, h in snap.channels.items()}))
+        if snap.seen:
+            self.seen.append((t, dict(snap.seen)))
         for q in (self.rows, self.doubt):
             while q and q[-1][0] - q[0][0] > self.window_s:
                 q.popleft()

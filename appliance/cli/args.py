@@ -9,6 +9,30 @@ from pathlib import Path
 
 from appliance.core.errors import BoomstateError
 
+OBSERVER_KINDS = ("ukf", "pf")
+
+
+def observer_kinds(text: str) -> tuple[str, ...]:
+    """"ukf", "pf" or "ukf,pf" (an --observers option) as a tuple; BoomstateError otherwise."""
+    kinds = tuple(o.strip() for o in text.split(",") if o.strip())
+    if not kinds or set(kinds) - set(OBSERVER_KINDS):
+        raise BoomstateError(f"--observers: choose from {', '.join(OBSERVER_KINDS)}, got "
+                             f"{text!r}")
+    return kinds
+
+
+def sensor_sets(text: str | None, default: tuple[str, ...] | None) -> tuple[str, ...] | None:
+    """Sensor sets separated by ';' (a --sensors / --sets option), each checked here, so that
+    an unknown channel is named before any work starts; ``default`` where none is given."""
+    from appliance.core.channels import parse_sensor_set
+
+    if not text:
+        return default
+    sets = tuple(s.strip() for s in text.split(";") if s.strip())
+    for s in sets:
+        parse_sensor_set(s)
+    return sets
+
 
 def positive(text: str) -> float:
     try:

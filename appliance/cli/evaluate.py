@@ -7,23 +7,16 @@ import json
 import time
 from pathlib import Path
 
-from appliance.cli.args import count, positive
-from appliance.core.channels import parse_sensor_set
-from appliance.core.errors import BoomstateError
+from appliance.cli.args import count, observer_kinds, positive, sensor_sets
 
 
 def cmd_evaluate(a: argparse.Namespace) -> int:
     from appliance.core.progress import Progress
     from appliance.evaluate.runner import evaluate_suite, format_table, summarise
-    from appliance.evaluate.suite import OBSERVERS, SEEDS, SENSOR_SETS, suite
+    from appliance.evaluate.suite import SEEDS, SENSOR_SETS, suite
 
-    observers = tuple(o.strip() for o in a.observers.split(",") if o.strip())
-    if not observers or set(observers) - set(OBSERVERS):
-        raise BoomstateError(f"--observers: choose from {', '.join(OBSERVERS)}")
-    sets = tuple(s.strip() for s in a.sensors.split(";") if s.strip()) if a.sensors \
-        else SENSOR_SETS
-    for s in sets:
-        parse_sensor_set(s)  # a bad name fails here, not in a worker
+    observers = observer_kinds(a.observers)
+    sets = sensor_sets(a.sensors, SENSOR_SETS)  # a bad name fails here, not in a worker
     seeds = SEEDS[:a.seeds] if a.seeds <= len(SEEDS) else tuple(range(101, 101 + a.seeds))
     runs = suite(seeds, a.duration)
     t0 = time.perf_counter()

@@ -9,7 +9,7 @@ import json
 import math
 from pathlib import Path
 
-from appliance.cli.args import count
+from appliance.cli.args import count, observer_kinds, sensor_sets
 from appliance.core.errors import BoomstateError
 
 
@@ -61,16 +61,8 @@ def cmd_fleet_study(a: argparse.Namespace) -> int:
     from appliance.fleet.study import fleet_study
 
     paths = _paths(a.paths)
-    observers = tuple(o.strip() for o in a.observers.split(",") if o.strip())
-    bad = [o for o in observers if o not in ("ukf", "pf")]
-    if bad or not observers:
-        raise BoomstateError(f"fleet study: --observers takes ukf and/or pf, got {a.observers!r}")
-    sets = tuple(x.strip() for x in a.sets.split(";") if x.strip()) if a.sets else None
-    if sets:
-        from appliance.core.channels import parse_sensor_set
-
-        for x in sets:
-            parse_sensor_set(x)  # an unknown channel is named before any work starts
+    observers = observer_kinds(a.observers)
+    sets = sensor_sets(a.sets, None)
     with Progress("study", len(paths), "recordings", enabled=None if not a.json else False,
                   delay_s=0.0) as bar:
         r = fleet_study(paths, a.out, observers, sets, a.scheduler, a.workers, a.particles,

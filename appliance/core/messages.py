@@ -57,9 +57,8 @@ class Snapshot:
     #: the augmented unknowns the observer estimates (payload_kg, force_1, ...): [value, sigma]
     unknowns: dict[str, list] = field(default_factory=dict)
     mismatch: bool = False  # the consistency monitor says the model no longer explains the data
-    #: per channel (CHANNELS): samples with its value ("seen") and the sensor time since its
-    #: last one ("age_ms"; None before the first)
-    channels: dict[str, dict] = field(default_factory=dict)
+    #: per channel (CHANNELS): the samples that carried its value since the start
+    seen: dict[str, int] = field(default_factory=dict)
 
     def to_wire(self) -> dict:
         out = {"type": "snapshot", **asdict(self)}
@@ -70,7 +69,7 @@ class Snapshot:
     @classmethod
     def from_wire(cls, m: dict) -> Snapshot:
         """A snapshot map from the socket; ValueError names a missing field."""
-        optional = ("replay", "unknowns", "mismatch", "channels")
+        optional = ("replay", "unknowns", "mismatch", "seen")
         missing = [f.name for f in fields(cls) if f.name not in m and f.name not in optional]
         if missing:
             raise ValueError(f"a snapshot lacks {', '.join(missing)}")

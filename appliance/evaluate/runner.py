@@ -17,6 +17,19 @@ from observers.estimate import estimate
 from observers.factory import make_observer
 
 
+def run_observer(kind: str, sensors: np.ndarray, sensor_set: str, particles: int | None,
+                 seed: int):
+    """One observer over sensor rows with one sensor set: (its Run, the observer, seconds
+    of calculation). The particle filter on one core (a task's share of the machine), from
+    ``seed``."""
+    pf = kind == "pf"
+    obs = make_observer(kind, particles=particles if pf else None, seed=seed if pf else None,
+                        backend="serial" if pf else None)
+    t0 = time.perf_counter()
+    result = estimate(obs, sensors, parse_sensor_set(sensor_set))
+    return result, obs, time.perf_counter() - t0
+
+
 def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[str, ...],
                  particles: int) -> list[dict]:
     """Every observer with every sensor set on one crane of the suite: a row each."""
@@ -24,14 +37,9 @@ def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[s
     rows = []
     for kind in observers:
         for sensor_set in sensor_sets:
-            pf = kind == "pf"
-            obs = make_observer(kind, particles=particles if pf else None,
-                                seed=run.settings.seed if pf else None,
-                                backend="serial" if pf else None)  # one core per task
+            result, obs, calc = run_observer(kind, sensors, sensor_set, particles,
+                                             run.settings.seed)
             mask = parse_sensor_set(sensor_set)
-            t0 = time.perf_counter()
-            result = estimate(obs, sensors, mask)
-            calc = time.perf_counter() - t0
             m = run_metrics(result, truth, int(mask.sum()), run.payload_steps,
                             obs.counters()["divergences"])
             rows.append({"run": run.name, "seed": run.settings.seed, "observer": kind,

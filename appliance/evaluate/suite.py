@@ -26,7 +26,6 @@ WEAR = {"new": (1.0, 1.0), "lift x3": (3.0, 1.0)}
 PLANTS = {"nominal": 0.0, "perturbed": 1.0}
 #: the sensor sets every observer is judged with
 SENSOR_SETS = ("all", "gyro1,s2", "s1,s2", "gyro1,gyro2", "s2,gyro1,gyro2")
-OBSERVERS = ("ukf", "pf")
 #: the paper's RMSE with gyro1,s2 (theta1, theta2, omega2), shown beside ours
 PAPER = {"ukf": {"theta1": 0.2174, "theta2": 0.0203, "omega2": 0.1401},
          "pf": {"theta1": 0.2684, "theta2": 0.0212, "omega2": 0.1448}}

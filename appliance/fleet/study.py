@@ -44,18 +44,6 @@ def virtual_states(sensor_set: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(s for c in removed(sensor_set) for s in STATES_OF[c]))
 
 
-def _run(kind: str, rec, sensor_set: str, particles: int | None, seed: int):
-    from appliance.core.channels import parse_sensor_set
-    from observers.estimate import estimate
-    from observers.factory import make_observer
-
-    pf = kind == "pf"
-    obs = make_observer(kind, particles=particles if pf else None, seed=seed if pf else None,
-                        backend="serial" if pf else None)  # one core per task
-    run = estimate(obs, rec.sensors, parse_sensor_set(sensor_set))
-    return run, obs
-
-
 def _payload_lifted(run) -> float:
     """The heaviest load the crane held (kg): the 95th percentile of the estimate's payload
     (NaN where the sensor set does not estimate it)."""
@@ -72,12 +60,13 @@ def study_one(path: str, observers: tuple[str, ...], sets: tuple[str, ...],
     """One recording through every observer and set: a row each (or one row with the
     error, where the recording cannot be read)."""
     from appliance.evaluate.metrics import nees, tails
+    from appliance.evaluate.runner import run_observer
     from appliance.recording.files import load
 
     src = Path(path)
     try:
         rec = load(src)
-        full, _ = _run("ukf", rec, "all", None, 0)
+        full, _, _ = run_observer("ukf", rec.sensors, "all", None, 0)
         if rec.truth is not None:
             ref = np.column_stack([rec.truth[s] for s in STATE_NAMES])
             against = "truth"
@@ -87,7 +76,7 @@ def study_one(path: str, observers: tuple[str, ...], sets: tuple[str, ...],
         rows = []
         for kind in observers:
             for k, sensor_set in enumerate(sets):
-                run, obs = _run(kind, rec, sensor_set, particles, 1000 + k)
+                run, obs, _ = run_observer(kind, rec.sensors, sensor_set, particles, 1000 + k)
                 row = {"recording": str(src), "crane": src.stem, "observer": kind,
                        "sensors": sensor_set, "removed": ",".join(removed(sensor_set)),
                        "against": against, "payload_kg": payload,

@@ -237,21 +237,17 @@ class ControlServer:
     def _finish(self) -> None:
         """The replies of commands whose work went on elsewhere (command() gave a Future),
         to their clients if these are still there."""
-        done = [p for p in self.pending if p[2].done()]
-        if not done:
+        if not self.pending:
             return
-        self.pending = [p for p in self.pending if not p[2].done()]
-        for c, reply, fut in done:
-            if self.clients.get(c.sock.fileno()) is not c:
-                continue  # it went away meanwhile
-            try:
-                msg = {**reply, "ok": True, **fut.result()}
-            except (ValueError, TypeError, KeyError) as e:
-                msg = {**reply, "ok": False, "error": str(e)}
-            except Exception as e:  # noqa: BLE001
-                log.error("control: %r failed: %s", reply["cmd"], e)
-                msg = {**reply, "ok": False, "error": f"internal error: {type(e).__name__}: {e}"}
-            self._queue(c, msg)
+        waiting = []
+        for c, reply, fut in self.pending:  # one look at each: one done meanwhile waits a turn
+            if not fut.done():
+                waiting.append((c, reply, fut))
+            elif self.clients.get(c.sock.fileno()) is c:  # else it went away meanwhile
+                e = fut.exception()
+                self._queue(c, {**reply, "ok": True, **fut.result()} if e is None
+                            else _failed(reply, e))
+        self.pending = waiting
 
     def _answer(self, c: _Client, m: dict) -> dict | None:
         cmd = m.get("cmd")
@@ -280,11 +276,8 @@ class ControlServer:
                 self.pending.append((c, reply, result))
                 return None
             return {**reply, "ok": True, **result}
-        except (ValueError, TypeError, KeyError) as e:
-            return {**reply, "ok": False, "error": str(e)}
         except Exception as e:  # noqa: BLE001 (a fault in a handler must not end the server)
-            log.exception("control: %r failed", str(cmd)[:40])
-            return {**reply, "ok": False, "error": f"internal error: {type(e).__name__}: {e}"}
+            return _failed(reply, e)
 
     def _publish(self) -> None:
         now = time.monotonic_ns()
@@ -324,3 +317,12 @@ class ControlServer:
                                                               else 0))
         except (KeyError, ValueError):
             pass
+
+
+def _failed(reply: dict, e: BaseException) -> dict:
+    """The reply to a command that failed: its message for a bad command (ValueError,
+    TypeError, KeyError), else an internal error, logged with its traceback."""
+    if isinstance(e, ValueError | TypeError | KeyError):
+        return {**reply, "ok": False, "error": str(e)}
+    log.error("control: %r failed", str(reply["cmd"])[:40], exc_info=e)
+    return {**reply, "ok": False, "error": f"internal error: {type(e).__name__}: {e}"}

@@ -38,7 +38,6 @@ class LoopView:
     mask: np.ndarray
     stale: np.ndarray
     seen: np.ndarray  # samples with each channel's value (CHANNELS order)
-    last_seen: np.ndarray  # each channel's last sensor time (ns)
     observer: object
 
 
@@ -56,4 +55,4 @@ def consistent_view(loop: EstimationLoop) -> LoopView:
 def _copy(loop: EstimationLoop) -> LoopView:
     return LoopView(loop.t_ns, loop.seq, loop.started, loop.x.copy(), loop.sigma.copy(),
                     loop.nis, loop.flags, loop.z.copy(), loop.u.copy(), loop.mask.copy(),
-                    loop.stale.copy(), loop.seen.copy(), loop.last_seen.copy(), loop.observer)
+                    loop.stale.copy(), loop.seen.copy(), loop.observer)

@@ -266,7 +266,7 @@ class Appliance:
             replay=self.source.state(),
             unknowns={k: [v, sg] for k, (v, sg) in lp.observer.augmented().items()},
             mismatch=bool(lp.flags & FLAG_MISMATCH),
-            channels=channel_health(lp))
+            seen={c: int(n) for c, n in zip(CHANNELS, lp.seen, strict=True)})
 
     def command(self, m: dict) -> dict | Future:
         """A control-socket command map (appliance.core.messages; README, "Control socket"):
@@ -354,12 +354,3 @@ def _float(v) -> float | None:
 def _by_name(names: tuple[str, ...], a) -> dict[str, float | None]:
     return {n: _float(v) for n, v in zip(names, a, strict=True)}
 
-
-def channel_health(lp) -> dict[str, dict]:
-    """Per channel: the samples that carried its value, and the sensor time (ms) since its last
-    one, at the view's estimate (None before the first): for the operator's sensor health."""
-    out = {}
-    for c, n, last in zip(CHANNELS, lp.seen, lp.last_seen, strict=True):
-        age = (lp.t_ns - int(last)) / 1e6 if n > 0 else None
-        out[c] = {"seen": int(n), "age_ms": age}
-    return out

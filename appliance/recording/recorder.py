@@ -62,6 +62,9 @@ ENCODE = {"samples": encode_samples, "estimates": encode_estimates}
 #: how long frames and events wait for the first samples to place them in sensor time; after
 #: that (a source that sends nothing decodable) they are written at their receive time
 HOLD_S = 5.0
+#: the raw frames' queues: (kind, message, its fields in the order raw_udp / raw_can queue them)
+RAW_COLUMNS = (("udp", "RawDatagrams", ("recv_ns", "sender", "data")),
+               ("can", "RawCanFrames", ("recv_ns", "id", "data", "arrival_ns")))
 TOPICS = {  # topic: (message encoding, schema name, description)
     "/raw/udp": ("protobuf", "boomstate.RawDatagrams", "datagrams as received"),
     "/raw/can": ("protobuf", "boomstate.RawCanFrames", "CAN frames as received"),
@@ -327,14 +330,13 @@ class Recorder:
                 if kind == "event":
                     t = self._sensor_ns(now)
                     self._add("/log", t, log_message(body, t))
-        for kind, name, side in (("udp", "RawDatagrams", "sender"), ("can", "RawCanFrames", "id")):
+        for kind, name, cols in RAW_COLUMNS:
             dq = self.raw[kind]
             rows = [dq.popleft() for _ in range(len(dq))]
             if rows:
-                recv, other, data, *more = zip(*rows, strict=True)
-                extra = {"arrival_ns": more[0]} if more else {}
-                self._add(f"/raw/{kind}", self._sensor_ns(recv[0]), CLASSES[name](
-                    recv_ns=recv, data=data, **{side: other}, **extra).SerializeToString())
+                batch = dict(zip(cols, zip(*rows, strict=True), strict=True))
+                self._add(f"/raw/{kind}", self._sensor_ns(batch["recv_ns"][0]),
+                          CLASSES[name](**batch).SerializeToString())
 
     def _sensor_ns(self, recv_ns: int) -> int:
         """Sensor time of a receive time, by the latest sample's offset."""

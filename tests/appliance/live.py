@@ -79,6 +79,35 @@ class RunningAppliance:
         return files[0]
 
 
+def appliance_here(tmp: Path):
+    """An appliance in this process (its threads started) on a free UDP port, recording into
+    ``tmp/r``, its control socket ``tmp/c.sock``; (the appliance, its port)."""
+    from appliance.config import load_config
+    from appliance.live.runtime import Appliance
+    from appliance.live.sdnotify import Notifier
+
+    port = free_udp_port()
+    cfg = load_config(None, {"input.udp": f"127.0.0.1:{port}", "record.dir": str(tmp / "r"),
+                             "control.socket": str(tmp / "c.sock")})
+    app = Appliance(cfg, Notifier({}))
+    app.start()
+    return app, port
+
+
+class UdpTo:
+    """What send_paced needs of an appliance: send(bytes) to its UDP port on this machine."""
+
+    def __init__(self, port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.port = port
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendto(data, ("127.0.0.1", self.port))
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 def twin_samples(n: int, seed: int = 1):
     s, _ = TwinSource(TwinSettings(seed=seed)).read(n)
     return s, np.column_stack([s[c] for c in CHANNELS])

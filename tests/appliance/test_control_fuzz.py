@@ -9,13 +9,10 @@ import time
 
 import msgpack
 
-from appliance.config import load_config
 from appliance.core.framing import HEADER, ControlClient
 from appliance.core.messages import COMMANDS
-from appliance.live.runtime import Appliance
-from appliance.live.sdnotify import Notifier
 from appliance.recording.block_mcap import read_live_recording
-from tests.appliance.live import free_udp_port, send_paced, twin_samples
+from tests.appliance.live import UdpTo, appliance_here, send_paced, twin_samples
 
 FRAMES = 20_000
 KEYS = ("cmd", "id", "sensors", "observer", "particles", "seed", "backend", "action", "value",
@@ -61,21 +58,18 @@ def deep(n: int) -> bytes:
 
 
 def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path):
-    port = free_udp_port()
-    cfg = load_config(None, {"input.udp": f"127.0.0.1:{port}", "record.dir": str(tmp_path / "r"),
-                             "control.socket": str(tmp_path / "c.sock")})
-    app = Appliance(cfg, Notifier({}))
-    app.start()
+    app, port = appliance_here(tmp_path)
+    sock = str(tmp_path / "c.sock")
     s, vals = twin_samples(4000)
-    sender = _Sender(port)
+    sender = UdpTo(port)
     feeder = threading.Thread(target=send_paced, args=(sender, s, vals, 0, 4000),
                               kwargs={"batch": 4})
     r = random.Random(20261217)
-    probe = ControlClient(cfg.control.socket)
+    probe = ControlClient(sock)
     worst = 0.0
     try:
         feeder.start()
-        fuzzers = [ControlClient(cfg.control.socket) for _ in range(8)]
+        fuzzers = [ControlClient(sock) for _ in range(8)]
         sent = dropped = 0
         while sent < FRAMES:
             for k, c in enumerate(fuzzers):  # through the socket: decode, limits, replies
@@ -86,7 +80,7 @@ def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path
                         c.sock.sendall(deep(5000 if sent % 2 else 64))
                 except OSError:  # the server closed it (a frame that is not a map): again
                     c.close()
-                    fuzzers[k] = ControlClient(cfg.control.socket)
+                    fuzzers[k] = ControlClient(sock)
                     dropped += 1
                 sent += 1
             for _ in range(8):  # and straight into the handler, past the rate limit
@@ -114,7 +108,7 @@ def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path
     finally:
         probe.close()
         app.stop()
-        sender.sock.close()
+        sender.close()
     assert all(alive.values()), alive
     assert dropped > 0  # non-map frames end their connection, and the others go on
     assert worst < 2.0, worst  # answering, not a latency figure: all of it shares one GIL
@@ -123,16 +117,4 @@ def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path
     samples = sum(len(read_live_recording(f).samples["seq"]) for f in files)
     assert samples == 4000  # every sample recorded, whatever the commands did
 
-
-class _Sender:
-    """What send_paced needs of a RunningAppliance: send(bytes) to the UDP port."""
-
-    def __init__(self, port: int):
-        import socket
-
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.port = port
-
-    def send(self, data: bytes) -> None:
-        self.sock.sendto(data, ("127.0.0.1", self.port))
 

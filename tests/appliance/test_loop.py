@@ -295,8 +295,7 @@ def test_a_view_from_another_thread_is_never_half_of_one_step():
         lp = SimpleNamespace(version=0, t_ns=0, seq=0, started=True, x=np.zeros(4),
                              sigma=np.zeros(4), nis=0.0, flags=0, z=np.zeros(4), u=np.zeros(4),
                              mask=np.ones(4, bool), stale=np.zeros(8, bool),
-                             seen=np.zeros(8, np.int64), last_seen=np.zeros(8, np.int64),
-                             observer=None)
+                             seen=np.zeros(8, np.int64), observer=None)
         stop = threading.Event()
 
         def writer():

@@ -22,7 +22,13 @@ from appliance.live.logs import JournalFormatter, RateLimitedCounterLog, under_j
 from appliance.live.runtime import Appliance
 from appliance.live.sdnotify import Notifier
 from appliance.recording.block_mcap import read_live_recording
-from tests.appliance.live import RunningAppliance, free_udp_port, send_paced, twin_samples
+from tests.appliance.live import (
+    RunningAppliance,
+    appliance_here,
+    free_udp_port,
+    send_paced,
+    twin_samples,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -211,7 +217,8 @@ def unit_directives(name: str) -> list[str]:
     return [ln.split("=", 1)[1] for ln in text.splitlines() if ln.startswith(name + "=")]
 
 
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="needs systemd-analyze")
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None,
+                    reason="this machine has no systemd-analyze (the systemd package)")
 def test_the_unit_is_locked_down_and_restarts_for_ever():
     r = subprocess.run(["systemd-analyze", "security", "--offline=yes", "--no-pager",
                         str(ROOT / "systemd" / "boomstate.service")], capture_output=True,
@@ -263,7 +270,8 @@ def can_trace() -> bool:
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None or not can_trace(),
-                    reason="needs systemd-analyze, and strace allowed to trace")
+                    reason="this machine has no systemd-analyze, or no strace, or forbids "
+                           "ptrace (a container without CAP_SYS_PTRACE)")
 def test_the_units_system_call_filter_lets_through_every_call_the_appliance_makes(tmp_path):
     """The appliance under strace, as the unit runs it (start, samples, the particle filter on
     all cores, a new recording file, a snapshot, stop): every system call it made is one the
@@ -362,11 +370,7 @@ def test_a_dead_thread_makes_the_appliance_unhealthy():
 
 
 def test_a_running_appliance_supervises_its_threads(tmp_path):
-    port = free_udp_port()
-    cfg = load_config(None, {"input.udp": f"127.0.0.1:{port}", "record.dir": str(tmp_path / "r"),
-                             "control.socket": str(tmp_path / "c.sock")})
-    app = Appliance(cfg, Notifier({}))
-    app.start()
+    app, _ = appliance_here(tmp_path)
     try:
         assert [n for n, _ in app.watchdog.threads] == ["control", "recorder"]
         assert all(alive() for _, alive in app.watchdog.threads)

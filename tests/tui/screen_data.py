@@ -34,8 +34,8 @@ def snapshots(n: int = 300, dt_s: float = 0.05) -> list[Snapshot]:
         s.sigma.update(theta1=0.02, theta2=0.0005, omega1=0.001, omega2=0.005)
         s.nis = 0.5 + (k % 7) * 0.4 + (12.0 if 200 <= k < 215 else 0.0)  # a burst above
         # every channel at 1 kHz but gyro2, which loses one sample in ten; s1 stale at the end
-        s.channels = {c: {"seen": int(k * 50 * (0.9 if c == "gyro2" else 1.0)), "age_ms": 1.0}
-                      for c in ("s1", "s2", "gyro1", "gyro2", "p1a", "p1b", "p2a", "p2b")}
+        s.seen = {c: int(k * 50 * (0.9 if c == "gyro2" else 1.0))
+                  for c in ("s1", "s2", "gyro1", "gyro2", "p1a", "p1b", "p2a", "p2b")}
         s.stale = ["s1"] if k >= n - 5 else []
         s.unknowns = {"payload_kg": [243.6, 4.2], "bias_gyro1": [-0.00278, 3e-5]}
         s.pose = {**s.pose, "estimate_parts": crane_lines(th1 + 0.05, th2 + 0.001, g),
