@@ -149,6 +149,7 @@ class BoomstateTui(App):
     def on_mount(self) -> None:
         self.query_one("#states").border_title = "states"
         self.query_one("#doubt").border_title = "doubt"
+        self.query_one("#crane").border_title = "crane"
         self.set_interval(1 / REDRAW_HZ, self.redraw)
         if self.socket_path:
             self.connect()
@@ -256,7 +257,6 @@ class BoomstateTui(App):
             st = self.query_one("#states", Static)
             st.update(fmt.state_table(s, self.hist, st.content_size.width), layout=False)
         crane = self.query_one("#crane", Crane)
-        crane.border_title = "crane"
         crane.border_subtitle = legend(s.pose)
         crane.show(s)
         tall = self.screen_stack[0].has_class("tall")

@@ -40,11 +40,16 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
     d.mkdir(parents=True, exist_ok=True)
     port, sock = free_udp_port(), str(d / "control.sock")
     app = BoomstateTui(sock)
+    children: list[subprocess.Popen] = []  # the twin, the appliance: in the order to stop
 
     def hang_up(signum, frame):
         """The terminal went away (an ssh connection dropped: SIGHUP) or a stop was asked
-        (SIGTERM): end the UI, so that the finally below stops the appliance and the twin
-        (their own sessions: the signal does not reach them, and they would run on)."""
+        (SIGTERM). The appliance and the twin run in sessions of their own, where the signal
+        does not reach them: they are told to stop now (a UI on a terminal that is gone may
+        not get as far as the finally below, which waits for them), then the UI ends."""
+        for p in children:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
         if app.is_running:
             app.exit()
         else:
@@ -62,6 +67,7 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
             py + ["run", "--udp", f"127.0.0.1:{port}", "--socket", sock, "--record",
                   str(d / "recordings"), "--sensors", sensors, "--observer", observer],
             stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        children.append(appliance)
         try:
             ControlClient.when_up(sock, appliance, timeout=600).close()
         except (ConnectionError, TimeoutError) as e:
@@ -69,6 +75,7 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
         twin = subprocess.Popen(py + ["sim", "--udp", f"127.0.0.1:{port}", "--duration", "1e6"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                 start_new_session=True)
+        children.insert(0, twin)
         app.run()
     finally:
         _stop(twin)

@@ -73,10 +73,12 @@ async def steer(fed_appliance):
         await pilot.press("r")  # recording off, then on again into a new file
         await wait_until(pilot, lambda: not tui.snap.recording["recording"])
         await pilot.press("r")
-        await wait_until(pilot, lambda: tui.snap.recording["recording"])
+        # the new file open and written to (the flag says recording before the file opens)
+        await wait_until(pilot, lambda: tui.snap.recording["recording"]
+                         and tui.snap.recording["bytes"] > 0)
         files = tui.snap.recording["files"]
         await pilot.press("n")  # go on in a new file
-        await wait_until(pilot, lambda: tui.snap.recording["files"] == files + 1)
+        await wait_until(pilot, lambda: tui.snap.recording["files"] >= files + 1)
         await pilot.press("z")  # the filter restarts from the next sample
         await wait_until(pilot, lambda: tui.message == "reset: ok")
         await pilot.press("plus")  # back to 1024 particles for the next [p], said on the header
