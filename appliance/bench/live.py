@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from appliance.core.framing import ControlClient
-from appliance.recording.block_mcap import read_live_recording
+from appliance.recording.files import open_recording
 from appliance.replay.player import Player, free_tcp_port, free_udp_port, udp_sender
 from drivers.twin.source import TwinSettings
 
@@ -47,7 +47,7 @@ def _settle(client: ControlClient, expect: int, timeout: float = 10.0) -> dict:
 def _report(path: str, observer: str, duration_s: float, sent: int, snap: dict, cpu_s: float,
             rec_dir: Path, recorder_cpu0: float) -> dict:
     files = sorted(rec_dir.glob("*.mcap"))
-    rec = read_live_recording(files[-1])
+    rec = open_recording(files[-1]).as_received()
     lat = rec.estimates["latency_us"].astype(np.float64)
     size = sum(f.stat().st_size for f in files)
     c = snap["counters"]

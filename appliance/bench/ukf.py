@@ -19,7 +19,7 @@ from appliance.bench.pf import bench_pf, format_pf
 from appliance.bench.stats import stats, time_live
 from appliance.core.channels import parse_sensor_set
 from appliance.offline import run_estimate
-from appliance.recording.json_mcap import read_recording
+from appliance.recording.files import load, open_recording
 from appliance.recording.reference import reference_recording
 from observers.estimate import prepare
 from observers.model.dynamics import measure, step_scalar
@@ -74,7 +74,7 @@ def bench_ukf(recording: Path | None = None, sensors: str = "gyro1,s2", repeats:
     (and the particle filter) on ``recording`` (default: the reference cycle); returns the
     report."""
     recording = recording or reference_recording()
-    rec = read_recording(recording)
+    rec = load(recording)
     params, tuning = load_params(), load_tuning()
     mask = parse_sensor_set(sensors)
     u_hold, u_now, z, present, dt = arrays = prepare(rec.sensors, mask)
@@ -91,6 +91,7 @@ def bench_ukf(recording: Path | None = None, sensors: str = "gyro1,s2", repeats:
                   for _ in range(max(3, repeats // 2))]
     whole_s, live_s = stats(whole, n), stats(live, n)
     fp_s = stats(fp_times, n) if fp_times else None
+    readers = _time_decoders(recording, max(3, repeats // 2))
     pf_rows = bench_pf(arrays, rec.truth, max(3, repeats // 2 + 1)) if pf else {}
     return {
         "recording": str(recording), "steps": n, "sensors": sensors,
@@ -102,6 +103,7 @@ def bench_ukf(recording: Path | None = None, sensors: str = "gyro1,s2", repeats:
         "estimate_total_s": float(np.median([t["total_s"] for t in totals])),
         "estimate_split_s": {k: float(np.median([t[k] for t in totals]))
                              for k in ("read_s", "calc_s", "write_s")},
+        "read_s_by_decoder": readers,
         "machine": {"cpu": _cpu_model(), "cores": os.cpu_count(),
                     "python": platform.python_version(), "numpy": np.__version__,
                     "numba": __import__("numba").__version__,
@@ -110,6 +112,20 @@ def bench_ukf(recording: Path | None = None, sensors: str = "gyro1,s2", repeats:
         "augmented_ukf": augmented,
         **pf_rows,
     }
+
+
+def _time_decoders(recording: Path, repeats: int) -> dict[str, float]:
+    """Median seconds to open the recording with each of the reader's decoders: the fast one
+    exists only while mcap's own reader is too slow for the ``estimate`` budget."""
+    out = {}
+    for decoder in ("fast", "mcap"):
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            open_recording(recording, decoder).samples()
+            times.append(time.perf_counter() - t)
+        out[decoder] = float(np.median(times))
+    return out
 
 
 def _filterpy_version() -> str | None:
@@ -189,5 +205,8 @@ def format_bench(r: dict) -> str:
         f"  estimate -> CSV, total            {r['estimate_total_s']:10.3f} s   (read "
         f"{split['read_s']:.3f}, calc {split['calc_s']:.3f}, write {split['write_s']:.3f})",
         "  the paper: 2.2 us per step (86 ms for 39,992 steps), estimate total 0.654 s",
+        *([f"  reading it: fast decoder {r['read_s_by_decoder']['fast']:.3f} s, mcap's reader "
+           f"{r['read_s_by_decoder']['mcap']:.3f} s (the budget for the whole estimate: 0.3 s)"]
+          if "read_s_by_decoder" in r else []),
         *(format_pf(r) if "pf_scaling" in r else []),
     ])

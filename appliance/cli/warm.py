@@ -40,7 +40,7 @@ def _warm_rest() -> None:
 
     from appliance.live import loop_kernels
     from appliance.recording import csv_splice, mcap_scan
-    from appliance.recording.json_mcap import read_recording
+    from appliance.recording.files import load
     from appliance.recording.reference import reference_recording
     from drivers.twin.source import TwinSettings, simulate
     from observers.model.params import load_params
@@ -49,7 +49,7 @@ def _warm_rest() -> None:
     loop_kernels.warm()
     csv_splice.warm()
     mcap_scan.warm()
-    read_recording(reference_recording())
+    load(reference_recording())
     sensors, truth = simulate(TwinSettings(seed=1, duration_s=0.3))
     analyse(truth, sensors, load_params(), np.ones(4, np.bool_), window_s=0.1, every_s=0.2)
 

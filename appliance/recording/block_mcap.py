@@ -1,8 +1,11 @@
-"""Reading the appliance's recordings (appliance.recording.recorder) back: every topic into arrays.
+"""Any recording read with mcap's own reader, a decoder per message encoding: every topic into
+arrays. Used through ``appliance.recording.reader.open_recording``.
 
-Both formats: 2, one protobuf message per sample, step and frame (appliance.recording.rows),
-and 1, the msgpack column blocks of earlier versions (appliance.recording.blocks); a file says
-which by its channels' message encodings.
+The appliance's recordings (appliance.recording.recorder) in both formats: 2, one protobuf
+message per sample, step and frame (appliance.recording.rows), and 1, the msgpack column blocks
+of earlier versions (appliance.recording.blocks); a file says which by its channels' message
+encodings. Simulated recordings: the JSON ``/sensors`` and ``/truth`` messages
+(appliance.recording.json_decode).
 
 A file cut off while being written (power loss, ``kill -9``) is read up to its last complete
 record and marked ``truncated``; a damaged one (bad CRC, broken record) is an error.
@@ -17,14 +20,15 @@ from pathlib import Path
 
 import numpy as np
 from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Channel, Chunk, Message, Metadata
+from mcap.records import Channel, Chunk, Header, Message, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
 from zstandard import ZstdError
 
-from appliance.core.channels import CHANNELS, SENSOR_DTYPE
+from appliance.core.channels import CHANNELS, SENSOR_DTYPE, TRUTH_DTYPE
 from appliance.core.errors import RecordingError
 from appliance.recording.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, decode_block, decode_raw
-from appliance.recording.json_mcap import Recording
+from appliance.recording.json_decode import decode_json_rows
+from appliance.recording.json_mcap import SENSORS_TOPIC, TRUTH_TOPIC, Recording, paired
 from appliance.recording.mcap_records import check_chunk_size
 from appliance.recording.proto import CLASSES
 from appliance.recording.recorder import PROFILE
@@ -49,6 +53,10 @@ class LiveRecording:
     messages: int = 0
     format: int = 2
     counts: dict[str, int] = field(default_factory=dict)  # messages per topic
+    profile: str = ""  # the MCAP header's: PROFILE for the appliance's files
+    # a simulated recording's JSON samples and true states (SENSOR_DTYPE, TRUTH_DTYPE rows)
+    sensor_rows: np.ndarray | None = None
+    truth: np.ndarray | None = None
 
 
 def _concat(blocks: list[dict], columns: dict) -> dict[str, np.ndarray]:
@@ -62,6 +70,8 @@ def _concat(blocks: list[dict], columns: dict) -> dict[str, np.ndarray]:
 
 
 def read_live_recording(path: str | Path) -> LiveRecording:
+    """Every topic of an MCAP file, decoded by the messages' encodings (protobuf, msgpack,
+    JSON)."""
     origin = str(path)
     try:
         fh = Path(path).open("rb")
@@ -70,11 +80,14 @@ def read_live_recording(path: str | Path) -> LiveRecording:
     topics: dict[int, tuple[str, str]] = {}  # channel id: (topic, message encoding)
     blocks: dict[str, list] = {"/samples": [], "/estimates": []}
     rows: dict[str, list[bytes]] = {"/samples": [], "/estimates": []}
+    json_rows: dict[str, list[bytes]] = {SENSORS_TOPIC: [], TRUTH_TOPIC: []}
     rec = LiveRecording({}, {}, [], [], [], [], [])
     with fh:
         try:
             for r in _records(fh):
-                if isinstance(r, Channel):
+                if isinstance(r, Header):
+                    rec.profile = r.profile
+                elif isinstance(r, Channel):
                     topics[r.id] = (r.topic, r.message_encoding)
                     if r.message_encoding == "msgpack":
                         rec.format = 1
@@ -86,7 +99,9 @@ def read_live_recording(path: str | Path) -> LiveRecording:
                     rec.counts[topic] = rec.counts.get(topic, 0) + 1
                     if enc == "protobuf":
                         _row(rec, rows, topic, r.data)
-                    else:
+                    elif enc == "json" and topic in json_rows:
+                        json_rows[topic].append(r.data)
+                    elif enc == "msgpack" or topic in ("/events", "/diagnostics"):
                         _message(rec, blocks, topic, r.data)
         except EndOfFile:
             rec.truncated = True
@@ -99,6 +114,8 @@ def read_live_recording(path: str | Path) -> LiveRecording:
                 rec.truncated = True
             else:
                 raise RecordingError(f"{origin}: not a readable recording: {e}") from e
+    if json_rows[SENSORS_TOPIC]:
+        _json_samples(rec, json_rows, origin)
     if rec.format == 1:
         rec.samples = _concat(blocks["/samples"], SAMPLE_COLUMNS)
         rec.estimates = _concat(blocks["/estimates"], ESTIMATE_COLUMNS)
@@ -113,6 +130,13 @@ def read_live_recording(path: str | Path) -> LiveRecording:
     rec.estimate_crcs = [(int(s), 1, int(c))
                          for s, c in zip(rec.estimates["seq"], crcs, strict=True)]
     return rec
+
+
+def _json_samples(rec: LiveRecording, messages: dict[str, list[bytes]], origin: str) -> None:
+    sensors = decode_json_rows(messages[SENSORS_TOPIC], SENSOR_DTYPE, SENSORS_TOPIC, origin)
+    truth = (decode_json_rows(messages[TRUTH_TOPIC], TRUTH_DTYPE, TRUTH_TOPIC, origin)
+             if messages[TRUTH_TOPIC] else None)
+    rec.sensor_rows, rec.truth = paired(sensors, truth, rec.truncated, origin)
 
 
 def _row(rec: LiveRecording, rows: dict, topic: str | None, data: bytes) -> None:

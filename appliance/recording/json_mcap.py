@@ -9,7 +9,6 @@ for a simulated run that is the sensor time.
 from __future__ import annotations
 
 import json
-import operator
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +29,7 @@ from appliance.core.channels import (
     TRUTH_DTYPE,
 )
 from appliance.core.errors import RecordingError
-from appliance.recording.json_rows import PARSE_THREADS, RowReader, parallel, read_rows
+from appliance.recording.json_rows import PARSE_THREADS, RowReader, parallel
 from appliance.recording.mcap_records import (
     Truncated,
     chunk_messages,
@@ -129,52 +128,6 @@ def write_recording(path: str | Path, rec: Recording, log_time_ns: np.ndarray | 
         w.finish()
 
 
-def _decode(runs: list[tuple[int, bytes]], dtype: np.dtype, topic: str,
-            origin: str) -> np.ndarray:
-    """Runs of comma-separated JSON messages -> structured array: our own writer's form in one
-    numba pass (appliance.recording.json_rows), anything else in one JSON parse that names the
-    message and field of an error."""
-    fast = read_rows(runs, dtype)
-    if fast is not None:
-        return fast
-    try:
-        rows = orjson.loads(b"[" + b",".join(r for _, r in runs) + b"]")
-    except orjson.JSONDecodeError as e:
-        raise RecordingError(f"{origin}: {topic} holds a message that is not JSON") from e
-    if len(rows) != sum(m for m, _ in runs):
-        raise RecordingError(f"{origin}: {topic} holds a message that is not one JSON object")
-    out = np.zeros(len(rows), dtype=dtype)
-    ints = [n for n in dtype.names if dtype[n].kind == "i"]
-    floats = [n for n in dtype.names if dtype[n].kind == "f"]
-    try:
-        for names in (ints, floats):
-            table = np.array(list(map(operator.itemgetter(*names), rows)),
-                             dtype=dtype[names[0]]).reshape(len(rows), len(names))
-            for j, n in enumerate(names):
-                out[n] = table[:, j]
-    except (KeyError, TypeError, ValueError, OverflowError, IndexError):
-        _explain(rows, dtype, topic, origin)
-        raise RecordingError(f"{origin}: {topic} holds messages of the wrong shape") from None
-    return out
-
-
-def _explain(rows: list, dtype: np.dtype, topic: str, origin: str) -> None:
-    """Find the first bad message and field (the slow path, only after a failure)."""
-    for i, r in enumerate(rows):
-        if not isinstance(r, dict):
-            raise RecordingError(f"{origin}: {topic} message {i} is not an object")
-        for name in dtype.names:
-            if name not in r:
-                raise RecordingError(f"{origin}: {topic} message {i} has no field '{name}'")
-            x = r[name]
-            ok = (isinstance(x, int) and not isinstance(x, bool)
-                  and (dtype[name].kind == "f" or -(2**63) <= x < 2**63)
-                  or dtype[name].kind == "f" and (x is None or isinstance(x, float)))
-            if not ok:
-                raise RecordingError(f"{origin}: {topic} message {i} field '{name}' is not a "
-                                     f"number: {x!r}")
-
-
 def _fast_chunks(records: list[tuple[int, bytes]], topics: dict[int, str],
                  wanted: dict[str, np.dtype]) -> dict[str, np.ndarray] | None:
     """The wanted topics of a file whose channels are all known before its second chunk
@@ -239,8 +192,12 @@ def _fast_chunks(records: list[tuple[int, bytes]], topics: dict[int, str],
             for topic in wanted if any(topic in p for p in pieces)}
 
 
-def read_recording(path: str | Path) -> Recording:
-    """Read a recording into arrays in one pass over the file.
+def read_fast(path: str | Path) -> Recording | None:
+    """The fast decoder of a simulated recording (the twin's and ``convert``'s files, in this
+    writer's exact form): MCAP records split by hand, chunks on the reader's threads, JSON
+    parsed by a numba kernel. None where the file is in any other form (another writer's
+    JSON, messages outside chunks, no ``/sensors``): appliance.recording.reader then reads it
+    with mcap's own reader. Used only through ``open_recording``.
 
     A file cut off mid-write (no footer) is read up to its last complete chunk and marked
     ``truncated``; a damaged file (a failed CRC, a broken record) is an error.
@@ -252,7 +209,6 @@ def read_recording(path: str | Path) -> Recording:
         size = path.stat().st_size
     except OSError as e:
         raise RecordingError(f"{origin}: cannot read: {e.strerror}") from e
-    datas: dict[str, list[tuple[int, bytes]]] = {SENSORS_TOPIC: [], TRUTH_TOPIC: []}
     metadata: dict[str, dict[str, str]] = {}
     topics: dict[int, str] = {}
     truncated = False
@@ -276,37 +232,25 @@ def read_recording(path: str | Path) -> Recording:
                 topics[cid], _ = record_string(content, 4)
         fast = _fast_chunks(records, dict(topics), {SENSORS_TOPIC: SENSOR_DTYPE,
                                                     TRUTH_TOPIC: TRUTH_DTYPE})
-        topics = {}
-        for op, content in [] if fast is not None else records:
-            if op == Opcode.CHUNK:
-                chunk_messages(open_chunk(content), topics, datas)
-            elif op == Opcode.CHANNEL:
-                (cid,) = struct.unpack_from("<H", content, 0)
-                topics[cid], _ = record_string(content, 4)
-            elif op == Opcode.MESSAGE:
-                (cid,) = struct.unpack_from("<H", content, 0)
-                if topics.get(cid) in datas:
-                    datas[topics[cid]].append((1, content[22:]))
     except (struct.error, UnicodeDecodeError, zstandard.ZstdError, IndexError,
             MemoryError) as e:
         raise RecordingError(f"{origin}: not a readable MCAP file: {e!r}") from e
     except RecordingError as e:
         raise RecordingError(f"{origin}: {e}") from e
-    if fast is not None:
-        sensors, truth = fast.get(SENSORS_TOPIC), fast.get(TRUTH_TOPIC)
-    else:
-        sensors = (_decode(datas[SENSORS_TOPIC], SENSOR_DTYPE, SENSORS_TOPIC, origin)
-                   if datas[SENSORS_TOPIC] else None)
-        truth = (_decode(datas[TRUTH_TOPIC], TRUTH_DTYPE, TRUTH_TOPIC, origin)
-                 if datas[TRUTH_TOPIC] else None)
-    if sensors is None:
-        raise RecordingError(f"{origin}: no {SENSORS_TOPIC} messages"
-                             + (" (the file is cut off before its first chunk)"
-                                if truncated else ""))
+    if fast is None or fast.get(SENSORS_TOPIC) is None:
+        return None
+    sensors, truth = paired(fast[SENSORS_TOPIC], fast.get(TRUTH_TOPIC), truncated, origin)
+    return Recording(sensors=sensors, truth=truth, metadata=metadata, truncated=truncated)
+
+
+def paired(sensors: np.ndarray, truth: np.ndarray | None, truncated: bool,
+           origin: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """A sample's sensors and its truth, row for row; a file cut off between the two messages
+    of a sample loses that sample."""
     if truth is not None and truth.shape[0] != sensors.shape[0] and truncated:
-        n = min(truth.shape[0], sensors.shape[0])  # the cut fell between the pair of a sample
+        n = min(truth.shape[0], sensors.shape[0])
         sensors, truth = sensors[:n], truth[:n]
     if truth is not None and truth.shape[0] != sensors.shape[0]:
         raise RecordingError(f"{origin}: {truth.shape[0]} {TRUTH_TOPIC} messages for "
                              f"{sensors.shape[0]} {SENSORS_TOPIC} messages")
-    return Recording(sensors=sensors, truth=truth, metadata=metadata, truncated=truncated)
+    return sensors, truth

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from appliance.config import Config, config_from_metadata, load_config
-from appliance.core.channels import CHANNELS, format_sensor_set, parse_sensor_set
+from appliance.core.channels import format_sensor_set, parse_sensor_set
 from appliance.core.errors import ConfigError, RecordingError
 from appliance.core.ring import SampleRing
 from appliance.live.loop import EstimationLoop, LoopSettings
@@ -32,7 +32,8 @@ from appliance.live.loop_commands import (
     UseObserver,
     UseSensors,
 )
-from appliance.recording.block_mcap import LiveRecording, is_live_recording, read_live_recording
+from appliance.recording.block_mcap import LiveRecording
+from appliance.recording.files import open_recording
 from appliance.recording.files import warm_up as warm_up_files
 from appliance.replay.player import sleep_until
 from appliance.replay.report import compare
@@ -96,19 +97,6 @@ def recorded_frames(rec: LiveRecording, opts: ReplayOptions):
     return kind, [f for f in frames if lo <= f[0] <= hi]
 
 
-def simulated_as_live(path: Path) -> LiveRecording:
-    """A simulated recording's samples as the appliance would have received them, one per
-    sample period (a recording of samples: there are no frames to decode)."""
-    from appliance.recording.files import load
-
-    r = load(path)
-    s = r.sensors
-    samples = {"recv_ns": s["t_ns"] + 1_000_000_000, "t_ns": s["t_ns"], "seq": s["seq"],
-               "values": np.column_stack([s[c] for c in CHANNELS])}
-    return LiveRecording(samples, {}, [], [], [], [], [], metadata=r.metadata,
-                         truncated=r.truncated)
-
-
 def _schedule(rec: LiveRecording, opts: ReplayOptions, build
               ) -> list[tuple[int, LoopCommand]]:
     """The recorded sensor, observer and reset changes as loop commands at their steps (those
@@ -138,7 +126,7 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions(),
     t_start = time.perf_counter()
     warm_up_files()  # kernel start-up (as for estimate): not in the read or replay times
     t_read = time.perf_counter()
-    rec = read_live_recording(path) if is_live_recording(path) else simulated_as_live(path)
+    rec = open_recording(path).as_received()
     cfg = recorded_config(rec, str(path))
     kind, frames = recorded_frames(rec, opts)
     read_s = time.perf_counter() - t_read

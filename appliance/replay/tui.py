@@ -10,14 +10,13 @@ from pathlib import Path
 from appliance.config import load_config
 from appliance.core.ring import SampleRing
 from appliance.live.loop_commands import ReplaySeek
-from appliance.recording.block_mcap import is_live_recording, read_live_recording
+from appliance.recording.files import open_recording
 from appliance.replay.session import (
     ReplayOptions,
     decoder,
     deliver,
     recorded_config,
     recorded_frames,
-    simulated_as_live,
 )
 
 #: a replay watched by a person starts at the recorded pace
@@ -33,7 +32,7 @@ def replay_with_tui(path: str | Path, opts: ReplayOptions = AT_RECORDED_PACE) ->
     from tui.app import BoomstateTui
 
     path = Path(path)
-    rec = read_live_recording(path) if is_live_recording(path) else simulated_as_live(path)
+    rec = open_recording(path).as_received()
     cfg = recorded_config(rec, str(path))
     kind, frames = recorded_frames(rec, opts)
     sock = str(Path(tempfile.mkdtemp(prefix="boomstate-replay-")) / "control.sock")

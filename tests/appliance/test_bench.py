@@ -9,7 +9,8 @@ import pytest
 from appliance.bench.pf import bench_pf, format_pf
 from appliance.bench.ukf import bench_ukf, format_bench
 from appliance.core.channels import parse_sensor_set
-from appliance.recording.json_mcap import read_recording, write_recording
+from appliance.recording.files import load
+from appliance.recording.json_mcap import write_recording
 from appliance.recording.simulation import simulated_recording
 from drivers.twin.source import TwinSettings
 from observers.estimate import prepare
@@ -18,7 +19,7 @@ REFERENCE = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap
 
 
 def test_pf_rows_report_both_backends_and_the_scaling_table():
-    rec = read_recording(REFERENCE)
+    rec = load(REFERENCE)
     arrays = tuple(a[:400] for a in prepare(rec.sensors, parse_sensor_set("gyro1,s2")))
     r = bench_pf(arrays, rec.truth[:400], repeats=1, scaling=((200, 100), (3000, 20)))
     assert r["pf_backend"] in ("serial", "parallel")
@@ -44,6 +45,10 @@ def test_the_ukf_rows_compare_with_filterpy_where_it_is_installed(two_seconds):
     assert r["steps"] >= 1990 and r["filterpy_steps_timed"] == 200
     assert r["speedup_vs_filterpy"] == r["filterpy_us_per_step"] / r["ukf_us_per_step"] > 1
     assert r["machine"]["filterpy"] and "speed-up over filterpy" in format_bench(r)
+    # both of the reader's decoders timed on the same file
+    assert set(r["read_s_by_decoder"]) == {"fast", "mcap"}
+    assert all(t > 0 for t in r["read_s_by_decoder"].values())
+    assert "fast decoder" in format_bench(r) and "mcap's reader" in format_bench(r)
 
 
 def test_the_bench_runs_without_filterpy_and_says_so(two_seconds, monkeypatch):

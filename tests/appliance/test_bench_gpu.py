@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from appliance.bench import gpu as bench_gpu
-from appliance.recording.json_mcap import read_recording, write_recording
+from appliance.recording.files import load
+from appliance.recording.json_mcap import write_recording
 from observers.cuda import binding
 from tests.cuda_host import host_library
 
@@ -15,7 +16,7 @@ from tests.cuda_host import host_library
 @pytest.fixture
 def short_recording(tmp_path):
     ref = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
-    rec = read_recording(ref)
+    rec = load(ref)
     rec.sensors, rec.truth = rec.sensors[:300], rec.truth[:300]
     f = tmp_path / "short.mcap"
     write_recording(f, rec)

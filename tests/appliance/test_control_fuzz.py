@@ -11,7 +11,7 @@ import msgpack
 
 from appliance.core.framing import HEADER, ControlClient
 from appliance.core.messages import COMMANDS
-from appliance.recording.block_mcap import read_live_recording
+from appliance.recording.files import open_recording
 from tests.appliance.live import UdpTo, appliance_here, send_paced, twin_samples
 
 FRAMES = 20_000
@@ -114,7 +114,7 @@ def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path
     assert worst < 2.0, worst  # answering, not a latency figure: all of it shares one GIL
     assert snap["loop"]["processed"] == 4000 - snap["loop"]["waiting"]
     files = sorted((tmp_path / "r").glob("*.mcap"))
-    samples = sum(len(read_live_recording(f).samples["seq"]) for f in files)
+    samples = sum(len(open_recording(f).as_received().samples["seq"]) for f in files)
     assert samples == 4000  # every sample recorded, whatever the commands did
 
 

@@ -12,8 +12,10 @@ from hypothesis import strategies as st
 
 import appliance.recording.json_rows as jr
 from appliance.core.channels import SENSOR_DTYPE
+from appliance.core.errors import RecordingError
 from appliance.recording import json_mcap as recording
-from appliance.recording.json_mcap import Recording, read_recording, write_recording
+from appliance.recording.files import load, open_recording
+from appliance.recording.json_mcap import Recording, write_recording
 from appliance.recording.simulation import simulated_recording
 from drivers.twin.source import TwinSettings
 
@@ -125,19 +127,18 @@ def test_other_forms_are_left_to_the_general_parser(text):
     assert jr.read_rows([(1, text)], SENSOR_DTYPE) is None
 
 
-def test_reader_fast_and_general_paths_agree(tmp_path, params, monkeypatch):
+def test_the_fast_decoder_and_mcaps_reader_agree(tmp_path, params):
+    """The same file through the fast decoder and through mcap's own reader with the JSON
+    decoder: the same arrays, bit for bit, and the same metadata."""
     rec = simulated_recording(TwinSettings(duration_s=5.0, seed=8, dropout=0.05), params)
     f = tmp_path / "r.mcap"
     write_recording(f, rec)
-    fast = read_recording(f)
-    monkeypatch.setattr(recording, "_fast_chunks", lambda *a: None)
-    general = read_recording(f)
-    monkeypatch.setattr(recording, "read_rows", lambda *a: None)
-    orjson_only = read_recording(f)
-    for r in (fast, general, orjson_only):
+    fast, general = open_recording(f, "fast"), open_recording(f, "mcap")
+    assert (fast.decoder, general.decoder, open_recording(f).decoder) == ("fast", "mcap", "fast")
+    for r in (fast.samples(), general.samples()):
         assert r.sensors.tobytes() == rec.sensors.tobytes()
         assert r.truth.tobytes() == rec.truth.tobytes()
-        assert r.metadata == fast.metadata
+        assert r.metadata == fast.samples().metadata
 
 
 def test_a_file_in_another_form_is_read_the_general_way(tmp_path, params):
@@ -152,7 +153,11 @@ def test_a_file_in_another_form_is_read_the_general_way(tmp_path, params):
         write_recording(f, rec)
     finally:
         recording._encode = original
-    back = read_recording(f)
+    opened = open_recording(f)
+    assert opened.decoder == "mcap"
+    with pytest.raises(RecordingError, match="not in the form of the fast decoder"):
+        open_recording(f, "fast")
+    back = opened.samples()
     assert back.sensors.tobytes() == rec.sensors.tobytes()
     assert back.truth.tobytes() == rec.truth.tobytes()
 
@@ -161,10 +166,10 @@ def test_one_thread_gives_the_same(tmp_path, params, monkeypatch):
     rec = simulated_recording(TwinSettings(duration_s=2.0, seed=3), params)
     f = tmp_path / "r.mcap"
     write_recording(f, Recording(rec.sensors, None, {}))
-    many = read_recording(f)
+    many = load(f)
     monkeypatch.setattr(recording, "PARSE_THREADS", 1)
     monkeypatch.setattr(jr, "PARSE_THREADS", 1)
-    one = read_recording(f)
+    one = load(f)
     assert one.sensors.tobytes() == many.sensors.tobytes() == rec.sensors.tobytes()
     assert one.truth is None
 

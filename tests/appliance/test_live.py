@@ -15,8 +15,7 @@ import pytest
 from appliance.cli.main import main
 from appliance.core.channels import CHANNELS, parse_sensor_set
 from appliance.core.messages import Snapshot
-from appliance.recording.block_mcap import read_live_recording
-from appliance.recording.files import load
+from appliance.recording.files import load, open_recording
 from drivers.udp.wire import encode
 from observers.estimate import estimate
 from observers.model.params import load_params
@@ -56,7 +55,7 @@ def test_run_estimates_every_sample_obeys_commands_and_finishes_its_file(tmp_pat
         rc = app.stop()
         out.close()
     assert rc == 0, app.output()
-    rec = read_live_recording(app.recording())
+    rec = open_recording(app.recording()).as_received()
     assert not rec.truncated
     assert len(rec.raw_udp) == 300 + 1500 and len(rec.samples["seq"]) == 3000
     np.testing.assert_array_equal(rec.estimates["seq"], np.arange(3000))
@@ -84,7 +83,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path, capsys):
         app.wait_processed(4000)
     finally:
         app.stop(signal.SIGKILL)
-    rec = read_live_recording(app.recording())
+    rec = open_recording(app.recording()).as_received()
     assert rec.truncated
     n = len(rec.samples["seq"])
     assert 4000 - 1300 <= n <= 4000  # flushed every second (and 0.1 s of queueing)
@@ -148,7 +147,7 @@ def test_bad_input_is_counted_and_recorded_and_every_good_sample_estimated(tmp_p
     finally:
         rc = app.stop()
     assert rc == 0
-    rec = read_live_recording(app.recording())
+    rec = open_recording(app.recording()).as_received()
     assert len(rec.raw_udp) >= sent_raw
     good = set(range(1000))
     assert good <= set(rec.estimates["seq"].tolist())
@@ -182,7 +181,7 @@ def test_the_control_socket_answers_bad_commands_and_survives_bad_frames(tmp_pat
         assert app.client.next_snapshot()["type"] == "snapshot"
     finally:
         assert app.stop() == 0
-    rec = read_live_recording(app.recording())
+    rec = open_recording(app.recording()).as_received()
     assert not rec.truncated  # the recorder lived to finish its file
     # what decoded is recorded with its outcome; what did not decode never reaches the file
     commands = [e for e in rec.events if e["event"] == "command"]
@@ -226,7 +225,7 @@ def test_switching_to_the_particle_filter_at_run_time(tmp_path):
         assert abs(snap["state"]["theta2"] - snap["measured_state"]["theta2"]) < 0.01
     finally:
         assert app.stop() == 0
-    rec = read_live_recording(app.recording())
+    rec = open_recording(app.recording()).as_received()
     ev = [e for e in rec.events if e["event"] == "observer"]
     assert ev and ev[0]["particles"] == 512 and ev[0]["seed"] == 3
     assert len(rec.estimates["seq"]) == 2000
@@ -257,5 +256,5 @@ def test_with_a_udp_key_the_appliance_takes_signed_datagrams_only(tmp_path):
         assert snap["counters"]["rejected"] == 1 and snap["counters"]["duplicates"] == 0
     finally:
         assert app.stop() == 0
-    rec = read_live_recording(app.recording())
+    rec = open_recording(app.recording()).as_received()
     assert len(rec.raw_udp) == 300 and sorted(rec.samples["seq"].tolist()) == list(range(300))

@@ -7,7 +7,7 @@ import numpy as np
 from appliance.config import load_config
 from appliance.core.framing import ControlClient
 from appliance.live.runtime import Appliance
-from appliance.recording.block_mcap import read_live_recording
+from appliance.recording.files import open_recording
 from drivers.canbus.source import can_sender
 from tests.appliance.live import twin_samples
 
@@ -39,7 +39,7 @@ def test_the_appliance_estimates_can_cycles_and_records_the_frames(tmp_path):
     assert snap["source"] == "can:virtual:test-live-can"
     assert snap["loop"]["processed"] == 1000 and snap["counters"]["incomplete"] == 0
     assert abs(snap["state"]["theta2"] - snap["measured_state"]["theta2"]) < 0.01
-    rec = read_live_recording(next(tmp_path.glob("*.mcap")))
+    rec = open_recording(next(tmp_path.glob("*.mcap"))).as_received()
     assert len(rec.raw_can) == 3000 and {r[1] for r in rec.raw_can} == {0x100, 0x101, 0x102}
     # each frame's own timestamp is recorded beside the read time: replay unwraps by it
     assert all(r[3] > 0 for r in rec.raw_can)

@@ -12,7 +12,7 @@ from appliance.live import loop as loop_module
 from appliance.live.loop import BAD_TIME_RESTART, EstimationLoop, LoopSettings
 from appliance.live.loop_batch import step_batch
 from appliance.live.loop_commands import UseObserver, UseSensors
-from appliance.recording.json_mcap import read_recording
+from appliance.recording.files import load
 from drivers.base import new_counters
 from observers.estimate import estimate
 from observers.model.params import load_params
@@ -25,7 +25,7 @@ REF = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
 
 @pytest.fixture(scope="module")
 def sensors():
-    return read_recording(REF).sensors[:3000]
+    return load(REF).sensors[:3000]
 
 
 def rows(sensors):

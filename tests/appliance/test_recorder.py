@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from appliance.core.errors import RecordingError
-from appliance.recording.block_mcap import as_recording, read_live_recording
+from appliance.recording.block_mcap import as_recording
 from appliance.recording.blocks import SAMPLE_COLUMNS, Block
-from appliance.recording.json_mcap import read_recording, write_recording
+from appliance.recording.files import open_recording
+from appliance.recording.json_mcap import write_recording
 from appliance.recording.recorder import Recorder
 from appliance.recording.simulation import simulated_recording
 from drivers.twin.source import TwinSettings
@@ -54,7 +55,7 @@ def test_files_rotate_by_time_and_on_command_and_each_one_is_complete(tmp_path):
     assert len(files) >= 3
     seqs = []
     for f in files:
-        rec = read_live_recording(f)
+        rec = open_recording(f).as_received()
         assert not rec.truncated and rec.metadata["config"] == {"a": "1"}
         seqs += rec.samples["seq"].tolist()
     assert seqs == list(range(k + 100))  # nothing lost at a rotation, nothing after stop
@@ -70,7 +71,7 @@ def test_a_file_past_its_size_limit_rotates(tmp_path):
     r.stop()
     files = sorted(tmp_path.glob("*.mcap"))
     assert len(files) >= 2
-    assert sum(len(read_live_recording(f).samples["seq"]) for f in files) == 3000
+    assert sum(len(open_recording(f).as_received().samples["seq"]) for f in files) == 3000
 
 
 def test_an_appliance_recording_reads_as_an_ordinary_one(tmp_path):
@@ -80,7 +81,7 @@ def test_an_appliance_recording_reads_as_an_ordinary_one(tmp_path):
     r.put("samples", sample_block(0))  # out of order blocks: rows come back sorted
     time.sleep(0.2)
     r.stop()
-    rec = as_recording(read_live_recording(next(tmp_path.glob("*.mcap"))))
+    rec = as_recording(open_recording(next(tmp_path.glob("*.mcap"))).as_received())
     assert rec.sensors["seq"].tolist() == list(range(200))
     assert rec.topics["/samples"] == 200
 
@@ -96,17 +97,18 @@ def test_a_chunk_that_claims_a_terabyte_is_refused_not_allocated(tmp_path):
     live = next(tmp_path.glob("*.mcap"))
     assert claim_huge_chunks(live) >= 1
     with pytest.raises(RecordingError, match=r"claims 1,099,511,627,776 bytes .* 64 MiB"):
-        read_live_recording(live)
+        open_recording(live).as_received()
     sim = tmp_path / "sim.mcap"
     write_recording(sim, simulated_recording(TwinSettings(duration_s=0.2), load_params()))
     assert claim_huge_chunks(sim) >= 1
-    with pytest.raises(RecordingError, match=rf"{sim.name}: a chunk claims 1,099,511,627,776"):
-        read_recording(sim)
+    for decoder in ("fast", "mcap"):
+        with pytest.raises(RecordingError, match=rf"{sim.name}: a chunk claims 1,099,511,6"):
+            open_recording(sim, decoder)
 
 
 def _samples_in(directory):
     return sorted(int(s) for f in sorted(directory.glob("*.mcap"))
-                  for s in read_live_recording(f).samples["seq"])
+                  for s in open_recording(f).as_received().samples["seq"])
 
 
 def test_a_full_disk_abandons_the_file_says_so_and_recording_resumes_once_freed(
@@ -187,7 +189,7 @@ def test_a_link_planted_at_the_next_name_is_not_written_through(tmp_path):
 
 
 def _samples_in_files(files):
-    return sorted(int(s) for f in files for s in read_live_recording(f).samples["seq"])
+    return sorted(int(s) for f in files for s in open_recording(f).as_received().samples["seq"])
 
 
 def test_queues_are_bounded_and_count_what_they_drop(tmp_path):
@@ -209,7 +211,7 @@ def test_an_event_that_is_not_json_is_written_anyway(tmp_path):
     time.sleep(0.2)
     r.stop()
     assert r.state()["failed"] is None and r.errors == 0
-    rec = read_live_recording(r.path)
+    rec = open_recording(r.path).as_received()
     ev = next(e for e in rec.events if e["event"] == "odd")
     assert ev["raw"] == repr(b"\x00\xff") and ev["recv_ns"] != 5
 

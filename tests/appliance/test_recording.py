@@ -8,8 +8,8 @@ from mcap.reader import make_reader
 
 from appliance.core.errors import RecordingError
 from appliance.recording import reference
-from appliance.recording.files import load, save
-from appliance.recording.json_mcap import Recording, read_recording, write_recording
+from appliance.recording.files import load, open_recording, save
+from appliance.recording.json_mcap import Recording, write_recording
 from appliance.recording.simulation import simulated_recording
 from appliance.recording.summary import summarise
 from drivers.twin.source import TwinSettings
@@ -26,7 +26,7 @@ def short(params):
 def test_sim_to_mcap_to_arrays_is_exact(tmp_path, short):
     f = tmp_path / "r.mcap"
     write_recording(f, short)
-    back = read_recording(f)
+    back = load(f)
     assert back.sensors.dtype == short.sensors.dtype
     assert back.sensors.tobytes() == short.sensors.tobytes()  # NaN (absent) included
     assert back.truth.tobytes() == short.truth.tobytes()
@@ -158,14 +158,16 @@ def test_mcap_decoder_fuzz(tmp_path, small_mcap_bytes, data):
         raw[i] = b
     f = tmp_path / "fuzz.mcap"
     f.write_bytes(bytes(raw[:cut]))
+    decoder = data.draw(st.sampled_from(["auto", "mcap"]))
     try:
-        rec = read_recording(f)
+        rec = open_recording(f, decoder).samples()
     except RecordingError:
         return
     assert rec.sensors.shape[0] > 0
 
 
-def test_truncated_file_reads_up_to_its_last_complete_chunk(tmp_path, params):
+@pytest.mark.parametrize("decoder", ["fast", "mcap"])
+def test_truncated_file_reads_up_to_its_last_complete_chunk(tmp_path, params, decoder):
     rec = simulated_recording(TwinSettings(duration_s=20.0), params)
     f = tmp_path / "full.mcap"
     write_recording(f, rec)
@@ -173,18 +175,18 @@ def test_truncated_file_reads_up_to_its_last_complete_chunk(tmp_path, params):
     for frac in (0.3, 0.55, 0.8):
         cut = tmp_path / "cut.mcap"
         cut.write_bytes(raw[: int(len(raw) * frac)])
-        back = read_recording(cut)
+        back = open_recording(cut, decoder).samples()
         n = back.sensors.shape[0]
         assert back.truncated and 0 < n < rec.sensors.shape[0]
         assert back.sensors.tobytes() == rec.sensors[:n].tobytes()
         assert back.truth.tobytes() == rec.truth[:n].tobytes()
         assert summarise(back)["truncated"] is True
-    assert not read_recording(f).truncated
+    assert not open_recording(f, decoder).truncated
 
 
 def test_reference_recording_info():
     assert reference.reference_recording() == reference.SOURCE_TREE == REFERENCE
-    info = summarise(read_recording(REFERENCE))
+    info = summarise(load(REFERENCE))
     assert info["samples"] >= 39_993
     assert info["rate_hz"] == pytest.approx(1000.0)
     assert info["gaps"] == []

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from appliance.cli.main import main
-from appliance.recording.block_mcap import read_live_recording
+from appliance.recording.files import open_recording
 from appliance.replay.report import compare
 from appliance.replay.session import ReplayOptions, replay
 from drivers.udp.wire import encode
@@ -60,7 +60,7 @@ def test_replay_of_a_live_run_gives_its_estimates_bit_for_bit(live_ukf):
     c = r["compare"]
     assert c["identical"], c
     assert c["replayed_steps"] == c["recorded_steps"] > 2400
-    rec = read_live_recording(live_ukf.recording())
+    rec = open_recording(live_ukf.recording()).as_received()
     assert [e["event"] for e in rec.events if e["event"] in ("sensors", "observer")] == \
         ["sensors", "observer", "sensors"]
     assert r["observer"] == "pf" and r["sensors"] == "gyro1"
@@ -74,7 +74,7 @@ def test_replay_of_a_particle_filter_run_is_exact_too(tmp_path):
 
 
 def test_a_difference_is_located(live_ukf):
-    rec = read_live_recording(live_ukf.recording())
+    rec = open_recording(live_ukf.recording()).as_received()
     blocks = []
     replay_report = replay(live_ukf.recording())
     e = replay_report["estimates"]
@@ -193,7 +193,7 @@ def test_a_recording_of_the_earlier_format_still_reads_and_replays_bit_for_bit()
     """tests/appliance/data/format1-udp-ukf.mcap: 3 s of `boomstate run --sensors gyro1,s2`
     fed by `sim --udp --seed 12`, switched to all four sensors after 1.5 s, recorded as msgpack
     column blocks by the version before the protobuf recordings."""
-    rec = read_live_recording(FORMAT1)
+    rec = open_recording(FORMAT1).as_received()
     assert rec.format == 1 and len(rec.samples["seq"]) == len(rec.estimates["seq"]) == 3000
     assert [e["event"] for e in rec.events] == ["start", "command", "sensors", "stop"]
     r = replay(FORMAT1)
@@ -222,7 +222,7 @@ def test_every_message_of_a_live_recording_decodes_with_mcaps_reader(live_ukf):
             topics.setdefault(channel.topic, []).append((message.log_time, body))
     assert set(topics) >= {"/samples", "/estimates", "/raw/udp", "/events", "/log",
                            "/diagnostics", "/crane"}
-    rec = read_live_recording(live_ukf.recording())
+    rec = open_recording(live_ukf.recording()).as_received()
     assert sum(map(len, topics.values())) == rec.messages
     from appliance.recording.block_mcap import as_recording
 

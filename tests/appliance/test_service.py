@@ -21,7 +21,7 @@ from appliance.core.framing import ControlClient
 from appliance.live.logs import JournalFormatter, RateLimitedCounterLog, under_journal
 from appliance.live.runtime import Appliance
 from appliance.live.sdnotify import Notifier
-from appliance.recording.block_mcap import read_live_recording
+from appliance.recording.files import open_recording
 from tests.appliance.live import (
     RunningAppliance,
     appliance_here,
@@ -139,7 +139,7 @@ def test_the_service_signals_ready_pings_while_fed_and_stops_cleanly(tmp_path, s
             proc.kill()
         err = proc.stderr.read().decode()
         proc.stderr.close()
-    rec = read_live_recording(next((tmp_path / "rec").glob("*.mcap")))
+    rec = open_recording(next((tmp_path / "rec").glob("*.mcap"))).as_received()
     assert not rec.truncated and len(rec.estimates["seq"]) == 2000, err
     assert t_ready > t_exec
 

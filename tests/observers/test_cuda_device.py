@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from appliance.core.channels import parse_sensor_set
-from appliance.recording.json_mcap import read_recording
+from appliance.recording.files import load
 from observers.cuda import binding
 from observers.estimate import prepare
 from observers.pf import ParticleFilter
@@ -24,7 +24,7 @@ pytestmark = pytest.mark.skipif(
 
 @pytest.fixture(scope="module")
 def arrays():
-    rec = read_recording(REFERENCE)
+    rec = load(REFERENCE)
     return prepare(rec.sensors[:3000], parse_sensor_set("gyro1,s2"))
 
 

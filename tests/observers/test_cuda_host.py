@@ -12,7 +12,7 @@ import pytest
 
 from appliance.core.channels import parse_sensor_set
 from appliance.core.errors import ConfigError, ObserverError
-from appliance.recording.json_mcap import read_recording
+from appliance.recording.files import load
 from observers.cuda import binding
 from observers.estimate import prepare
 from observers.kernels.philox import draw, normal, philox4x32
@@ -153,7 +153,7 @@ def test_log_likelihood_equals_a_direct_sum(host_lib, p):
 
 @pytest.fixture(scope="module")
 def reference_arrays():
-    rec = read_recording(REFERENCE)
+    rec = load(REFERENCE)
     return rec.sensors[:3000]
 
 

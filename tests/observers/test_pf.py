@@ -10,7 +10,7 @@ from scipy.special import ndtri
 
 from appliance.core.channels import parse_sensor_set
 from appliance.core.errors import ConfigError
-from appliance.recording.json_mcap import read_recording
+from appliance.recording.files import load
 from observers.estimate import prepare, rmse
 from observers.kernels import pf as K
 from observers.kernels.pf_tools import resample_indices
@@ -154,7 +154,7 @@ def test_linear_gaussian_pf_mean_converges_to_the_kalman_filter(params):
 
 
 def _reference():
-    rec = read_recording(REFERENCE)
+    rec = load(REFERENCE)
     return rec, prepare(rec.sensors, parse_sensor_set("gyro1,s2"))
 
 
@@ -210,7 +210,7 @@ def test_per_sample_calls_equal_the_whole_run(params):
 
 
 def test_weights_are_finite_and_normalised_every_step_for_every_sensor_set(params):
-    rec = read_recording(REFERENCE)
+    rec = load(REFERENCE)
     tuning = load_pf_tuning()
     for code in range(16):
         mask = np.array([(code >> b) & 1 for b in range(4)], dtype=bool)

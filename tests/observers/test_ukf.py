@@ -7,7 +7,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from scipy.stats import chi2
 
 from appliance.core.channels import format_sensor_set, parse_sensor_set
-from appliance.recording.json_mcap import read_recording
+from appliance.recording.files import load
 from observers.estimate import estimate, prepare, rmse
 from observers.kernels import ukf as K
 from observers.kernels import ukf_work as W
@@ -150,7 +150,7 @@ def test_linear_model_equals_kalman_filter():
 
 @pytest.fixture(scope="module")
 def reference():
-    return read_recording(REFERENCE)
+    return load(REFERENCE)
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import subprocess
 import sys
 import time
 
-from appliance.recording.block_mcap import read_live_recording
+from appliance.recording.files import open_recording
 
 
 def tmux(*args, check=True) -> subprocess.CompletedProcess:
@@ -55,7 +55,7 @@ def test_demo_runs_live_takes_keys_and_quits_cleanly(tmp_path):
     assert left.stdout.strip() == ""  # the appliance and the twin are gone
     files = list((tmp_path / "recordings").glob("*.mcap"))
     assert len(files) == 1
-    rec = read_live_recording(files[0])
+    rec = open_recording(files[0]).as_received()
     assert not rec.truncated and len(rec.estimates["seq"]) > 500
     assert any(e["event"] == "sensors" for e in rec.events)
 
@@ -78,4 +78,4 @@ def test_a_dropped_terminal_stops_the_demo_and_leaves_nothing_running(tmp_path):
     finally:  # whatever the outcome, nothing of it may load the tests after
         subprocess.run(["pkill", "-f", str(tmp_path)], check=False)
     files = list((tmp_path / "recordings").glob("*.mcap"))
-    assert len(files) == 1 and not read_live_recording(files[0]).truncated
+    assert len(files) == 1 and not open_recording(files[0]).as_received().truncated

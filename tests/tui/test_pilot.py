@@ -137,10 +137,11 @@ async def replay_mode(tmp_path):
     from appliance.config import load_config
     from appliance.live.loop_commands import ReplaySeek
     from appliance.live.runtime import Appliance
-    from appliance.replay.session import ReplayOptions, recorded_frames, simulated_as_live
+    from appliance.recording.files import open_recording
+    from appliance.replay.session import ReplayOptions, recorded_frames
     from drivers.replay import ReplaySource, SampleFeeder
 
-    rec = simulated_as_live(ROOT / "recordings" / "cycle-40s.mcap")
+    rec = open_recording(ROOT / "recordings" / "cycle-40s.mcap").as_received()
     kind, frames = recorded_frames(rec, ReplayOptions(t_to=20.0))
     assert kind == "samples"
     holder = {}
