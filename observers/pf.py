@@ -274,8 +274,14 @@ class ParticleFilter:
         self.P[:] = P0
 
     def start(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:
-        """Initialise from a first sample (as the UKF does: see initial_estimate)."""
-        self.reset(*initial_estimate(z, present, u, self.p, self.tuning))
+        """Initialise from a first sample (as the UKF does: see initial_estimate); the
+        particles' payloads are drawn around where both joints' balances put it, when they
+        tell it (the CPU backends: the CUDA one carries no unknowns)."""
+        found: dict | None = ({} if "payload_kg" in self.names and self.engine is None
+                              else None)
+        self.reset(*initial_estimate(z, present, u, self.p, self.tuning, found))
+        if found:
+            self.fs[K.FS_AUG + A_PAYLOAD] = found["kg"]
 
     def step(self, u_hold: np.ndarray, z: np.ndarray, present: np.ndarray, dt: float):
         """One sample; returns (flags, nis). Estimate in ``x``, ``P``, ``innovation``."""

@@ -3,6 +3,12 @@
 The first sample gives the angles from the cylinder lengths where they are measured, else from
 the static torque balance of the measured pressures, and the rates from the gyros. The joint
 bounds are the cylinders' stroke ends (end stops both filters apply).
+
+A crane may start holding a log. Where the jib's angle is measured and the boom's is not, the
+two joints' balances then give both the boom's angle and the payload: each joint's torque is
+linear in the payload, so the jib's balance gives the payload at every boom angle, and the
+boom's balance picks the angle (``joint_balance``). Started from an empty hook instead, a
+250 kg log puts the boom's angle 0.5 rad off, beyond what the filter finds its way back from.
 """
 
 from __future__ import annotations
@@ -12,12 +18,14 @@ import math
 import numpy as np
 
 from observers.model import layout as L
-from observers.model.dynamics import static_residual
+from observers.model.dynamics import static_residual, static_residual_cs
 from observers.model.geometry import lift_angle, lift_length, tilt_angle, tilt_length
 
 # operating ranges searched when an angle must come from the static torque balance
 THETA1_RANGE = (math.radians(-24.0), math.radians(91.0))
 THETA2_RANGE = (math.radians(-170.0), math.radians(-2.0))
+# the payloads a start may find (kg): an empty hook's balance may give a little below zero
+PAYLOAD_RANGE = (-100.0, 1000.0)
 
 
 def joint_bounds(p: np.ndarray, tuning) -> np.ndarray:
@@ -47,10 +55,43 @@ def _balance_root(fn, lo: float, hi: float) -> float:
     return 0.5 * (a + b)
 
 
+def _payload_at(t1: float, t2: float, u: np.ndarray, p: np.ndarray) -> tuple[float, float]:
+    """The payload (kg) that balances the jib at (t1, t2), and the jib's torque per kg."""
+    c1, s1, c2, s2 = math.cos(t1), math.sin(t1), math.cos(t2), math.sin(t2)
+    r0 = static_residual_cs(c1, s1, c2, s2, u, p, 0.0, 0.0, 0.0)[1]
+    slope = static_residual_cs(c1, s1, c2, s2, u, p, 0.0, 0.0, 1.0)[1] - r0
+    return (-r0 / slope if slope != 0.0 else math.nan), slope
+
+
+def joint_balance(t2: float, u: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
+    """(theta1, payload kg, jib torque per kg) that balance both joints at rest with the jib
+    at t2; NaNs where no boom angle in range balances with a payload in PAYLOAD_RANGE."""
+    def boom(t: float) -> float:
+        mp = _payload_at(t, t2, u, p)[0]
+        c1, s1, c2, s2 = math.cos(t), math.sin(t), math.cos(t2), math.sin(t2)
+        return static_residual_cs(c1, s1, c2, s2, u, p, 0.0, 0.0, mp)[0]
+
+    grid = np.linspace(*THETA1_RANGE, 241)
+    mps = np.array([_payload_at(t, t2, u, p)[0] for t in grid])
+    ok = np.isfinite(mps) & (mps >= PAYLOAD_RANGE[0]) & (mps <= PAYLOAD_RANGE[1])
+    vals = np.array([boom(t) if k else math.nan for t, k in zip(grid, ok, strict=True)])
+    roots = np.flatnonzero(ok[:-1] & ok[1:] & (np.sign(vals[:-1]) * np.sign(vals[1:]) <= 0))
+    if roots.size == 0:
+        return math.nan, math.nan, math.nan
+    i = roots[np.argmin(np.abs(mps[roots]))]  # the lightest payload that balances
+    t1 = _balance_root(boom, grid[i], grid[i + 1])
+    mp, slope = _payload_at(t1, t2, u, p)
+    return t1, mp, slope
+
+
 def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.ndarray,
-                     tuning) -> tuple[np.ndarray, np.ndarray]:
+                     tuning, payload: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """x0, P0 from the first sample: angles from the cylinders where measured, else from the
-    static torque balance of the measured pressures; rates from the gyros, else zero."""
+    static torque balance of the measured pressures; rates from the gyros, else zero.
+    payload: a dict for a filter that estimates the payload: where the balances of both
+    joints give the boom's angle and the payload (the jib's angle measured, the boom's not),
+    it gets "kg" and "sigma_kg", the payload's start (the tilt cylinder's force prior as a
+    torque, over the jib's torque per kg)."""
     sig = np.array(tuning.p0_sigma)
     r = np.array(tuning.r_sigma)
     x = np.zeros(4)
@@ -63,6 +104,13 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
         var[L.TH2] = (r[L.S2] / abs(tilt_length(th2, p)[1])) ** 2
     t1 = th1 if math.isfinite(th1) else 0.5 * sum(THETA1_RANGE)
     t2 = th2 if math.isfinite(th2) else 0.5 * sum(THETA2_RANGE)
+    if payload is not None and math.isfinite(th2) and not math.isfinite(th1):
+        b1, mp, slope = joint_balance(th2, u, p)
+        if math.isfinite(b1):
+            th1 = t1 = b1
+            j2 = abs(tilt_length(th2, p)[1])
+            sd = j2 * tuning.aug_p0_sigma[0] / abs(slope)
+            payload["kg"], payload["sigma_kg"] = mp, min(sd, tuning.aug_p0_sigma[1])
     for _ in range(4):  # alternate: each unknown angle from its own joint's balance
         if not math.isfinite(th2):
             t2 = _balance_root(lambda t, a=t1: static_residual(a, t, u, p)[1], *THETA2_RANGE)

@@ -108,8 +108,14 @@ class Ukf:
                 for i, n in enumerate(self.names)}
 
     def start(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:
-        """Initialise from a first sample (see :func:`initial_estimate`)."""
-        self.reset(*initial_estimate(z, present, u, self.p, self.tuning))
+        """Initialise from a first sample (see :func:`initial_estimate`); an estimated
+        payload starts where both joints' balances put it, when they tell it."""
+        j = self.aug[A_PAYLOAD]
+        found: dict | None = {} if j >= 0 else None
+        self.reset(*initial_estimate(z, present, u, self.p, self.tuning, found))
+        if found:
+            self.xa[j] = found["kg"] / PAYLOAD_UNIT
+            self.Pa[j, j] = (found["sigma_kg"] / PAYLOAD_UNIT) ** 2
 
     def step(self, u_hold: np.ndarray, z: np.ndarray, present: np.ndarray, dt: float):
         """One sample: predict over dt (s) with inputs u_hold, update with the present channels

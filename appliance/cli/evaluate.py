@@ -13,7 +13,7 @@ from appliance.cli.args import count, observer_kinds, positive, sensor_sets
 def cmd_evaluate(a: argparse.Namespace) -> int:
     from appliance.core.progress import Progress
     from appliance.evaluate.runner import evaluate_suite, format_table, summarise
-    from appliance.evaluate.suite import SEEDS, SENSOR_SETS, suite
+    from appliance.evaluate.suite import PAYLOADS, PLANTS, SEEDS, SENSOR_SETS, WEAR, suite
 
     observers = observer_kinds(a.observers)
     sets = sensor_sets(a.sensors, SENSOR_SETS)  # a bad name fails here, not in a worker
@@ -26,9 +26,10 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     summary = summarise(rows)
     plural = "s" if len(seeds) > 1 else ""
-    header = (f"boomstate evaluate: {len(runs)} runs ({len(seeds)} seed{plural} x 2 payloads "
-              f"x 2 wear x 2 plants), {a.duration:g} s each; {', '.join(observers)}; "
-              f"{len(sets)} sensor sets; {wall:.0f} s")
+    header = (f"boomstate evaluate: {len(runs)} runs ({len(seeds)} seed{plural} x "
+              f"{len(PAYLOADS)} payloads x {len(WEAR)} wear x {len(PLANTS)} plants), "
+              f"{a.duration:g} s each; {', '.join(observers)}; {len(sets)} sensor sets; "
+              f"{wall:.0f} s")
     print(format_table(summary, header))
     if a.json is not None:
         a.json.write_text(json.dumps({"suite": {"runs": len(runs), "seeds": list(seeds),
@@ -48,7 +49,7 @@ def register(sub) -> None:
     sp.add_argument("--sensors", help="sensor sets separated by ';' (default: all; gyro1,s2; "
                                       "s1,s2; gyro1,gyro2; s2,gyro1,gyro2)")
     sp.add_argument("--seeds", type=count, default=3, help="seeds per condition (default 3: "
-                                                            "the suite's 24 runs)")
+                                                            "the suite's 36 runs)")
     sp.add_argument("--duration", type=positive, default=40.0,
                     help="seconds per run (default 40: the work cycle)")
     sp.add_argument("--particles", type=count, default=1024, help="particle filter: N")

@@ -1,4 +1,4 @@
-"""The fixed Monte Carlo suite: 24 cranes the observers were not tuned on.
+"""The fixed Monte Carlo suite: 36 cranes the observers were not tuned on.
 
 Every run is the 40 s work cycle on the twin with the default sensor models (per-run biases
 drawn from the seed), under one combination of:
@@ -6,11 +6,12 @@ drawn from the seed), under one combination of:
 | axis | values |
 |---|---|
 | seed | 101, 102, 103 (sensor biases and noise; the perturbation's draw) |
-| payload | none; a 250 kg log gripped at 8 s and released at 30 s |
+| payload | none; a 250 kg log gripped at 8 s, released at 30 s; one held from the start |
+|         | (the filter starts under load), released at 20 s |
 | wear | as new; the lift cylinder's friction x3 |
 | plant | nominal; masses, inertias, hydraulic constants drawn in their uncertainty |
 
-3 x 2 x 2 x 2 = 24 runs. Each is estimated by each observer with each sensor set.
+3 x 3 x 2 x 2 = 36 runs. Each is estimated by each observer with each sensor set.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from dataclasses import dataclass
 from drivers.twin.source import TwinSettings
 
 SEEDS = (101, 102, 103)
-PAYLOADS = {"none": (), "log 250 kg 8-30 s": ((8.0, 250.0), (30.0, 0.0))}
+PAYLOADS = {"none": (), "log 250 kg 8-30 s": ((8.0, 250.0), (30.0, 0.0)),
+            "log 250 kg held, 0-20 s": ((0.0, 250.0), (20.0, 0.0))}
 WEAR = {"new": (1.0, 1.0), "lift x3": (3.0, 1.0)}
 PLANTS = {"nominal": 0.0, "perturbed": 1.0}
 #: the sensor sets every observer is judged with
@@ -40,8 +42,10 @@ class SuiteRun:
 
     @property
     def payload_steps(self) -> list[float]:
+        """The times of the payload's changes during the run (not a load held from its
+        start: there is no time before it to settle back to)."""
         return [t for t, _ in self.settings.payload_schedule
-                if t < self.settings.duration_s]
+                if 0.0 < t < self.settings.duration_s]
 
 
 def suite(seeds: tuple[int, ...] = SEEDS, duration_s: float = 40.0) -> list[SuiteRun]:

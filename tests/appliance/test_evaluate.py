@@ -65,11 +65,14 @@ def test_settling_is_the_time_back_to_the_pre_step_error():
     assert math.isnan(settle_times(t, err, [9.5])[0])  # too close to the end to tell
 
 
-def test_the_suite_is_fixed_and_has_24_cranes():
+def test_the_suite_is_fixed_and_has_36_cranes():
     runs = suite()
-    assert len(runs) == 24 and len({r.name for r in runs}) == 24
+    assert len(runs) == 36 and len({r.name for r in runs}) == 36
     assert [r.name for r in runs] == [r.name for r in suite()]
-    assert sum(bool(r.payload_steps) for r in runs) == 12
+    assert sum(bool(r.payload_steps) for r in runs) == 24
+    # a third of the cranes start holding a log: no step at 0 s to settle from
+    held = [r for r in runs if r.settings.payload(np.zeros(1))[0] > 0]
+    assert len(held) == 12 and all(r.payload_steps == [20.0] for r in held)
     assert {r.settings.perturbation for r in runs} == {0.0, 1.0}
     assert len(SENSOR_SETS) >= 5
 
@@ -79,10 +82,10 @@ def test_evaluate_prints_the_table_and_writes_every_run(tmp_path, capsys):
     assert main(["evaluate", "--observers", "ukf", "--seeds", "1", "--duration", "3",
                  "--sensors", "all;gyro1,s2", "--workers", "1", "--json", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "8 runs (1 seed x 2 payloads x 2 wear x 2 plants), 3 s each" in text
+    assert "12 runs (1 seed x 3 payloads x 2 wear x 2 plants), 3 s each" in text
     assert "ukf  all" in text and "ukf  gyro1,s2" in text and "the paper" in text
     doc = json.loads(out.read_text())
-    assert len(doc["runs"]) == 16 and len(doc["summary"]) == 2
+    assert len(doc["runs"]) == 24 and len(doc["summary"]) == 2
     row = doc["runs"][0]
     assert set(row["rmse"]) == {"theta1", "omega1", "theta2", "omega2"}
     assert 0 <= row["nees_coverage"] <= 1 and row["divergences"] == 0
