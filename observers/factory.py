@@ -10,6 +10,7 @@ import numpy as np
 from appliance.core.channels import MEASUREMENT_CHANNELS, PRESSURE_CHANNELS, SENSOR_DTYPE
 from appliance.core.errors import ConfigError
 from observers.estimate import prepare
+from observers.kernels.consider import pose_posterior
 from observers.model.params import load_params
 from observers.pf import ParticleFilter
 from observers.protocol import Observer
@@ -50,6 +51,9 @@ def warm_up(obs: Observer) -> None:
     probe.start(z[0], present[0], u_now[0])
     probe.run(u_hold, u_now, z, present, dt)
     probe.step(u_hold[1], z[1], present[1], dt[1])
+    # a start with neither angle measured (the gyros alone), on a grid of one point
+    grid = np.zeros(1)
+    pose_posterior(u_now[0], probe.p, 1.0, 1.0, 1.0, grid, grid, grid, 1.0, np.empty(8))
 
 
 def describe_text(d: dict) -> str:

@@ -180,6 +180,8 @@ class ParticleFilter:
         if self.engine is None:
             self.mcfg[M.MC_TAU1] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
             self.mcfg[M.MC_TAU2] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]
+            if mask[L.S1] or mask[L.S2]:  # an angle measured: the start's spread is stale
+                self.mcfg[M.MC_FLOOR1] = self.mcfg[M.MC_FLOOR2] = 0.0
 
     def _augment(self, names: tuple[str, ...]) -> None:
         new = [n for n in names if n not in self.names]
@@ -275,13 +277,19 @@ class ParticleFilter:
 
     def start(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:
         """Initialise from a first sample (as the UKF does: see initial_estimate); the
-        particles' payloads are drawn around where both joints' balances put it, when they
-        tell it (the CPU backends: the CUDA one carries no unknowns)."""
-        found: dict | None = ({} if "payload_kg" in self.names and self.engine is None
-                              else None)
-        self.reset(*initial_estimate(z, present, u, self.p, self.tuning, found))
-        if found:
+        particles' payloads are drawn around where the balances put it, when they tell it,
+        and with neither angle measured the angles' reported variances keep the spread the
+        pressures allow (the CPU backends: the CUDA one carries no unknowns)."""
+        cpu = self.engine is None
+        found: dict = {}
+        x0, P0 = initial_estimate(z, present, u, self.p, self.tuning, found,
+                                  "payload_kg" in self.names and cpu)
+        self.reset(x0, P0)
+        if "kg" in found and "payload_kg" in self.names and cpu:
             self.fs[K.FS_AUG + A_PAYLOAD] = found["kg"]
+        both = self.mcfg[M.MC_TAU1] > 0.0 and self.mcfg[M.MC_TAU2] > 0.0
+        floor = found.get("angle_floor", (0.0, 0.0)) if both and cpu else (0.0, 0.0)
+        self.mcfg[M.MC_FLOOR1], self.mcfg[M.MC_FLOOR2] = floor
 
     def step(self, u_hold: np.ndarray, z: np.ndarray, present: np.ndarray, dt: float):
         """One sample; returns (flags, nis). Estimate in ``x``, ``P``, ``innovation``."""

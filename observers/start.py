@@ -9,6 +9,13 @@ two joints' balances then give both the boom's angle and the payload: each joint
 linear in the payload, so the jib's balance gives the payload at every boom angle, and the
 boom's balance picks the angle (``joint_balance``). Started from an empty hook instead, a
 250 kg log puts the boom's angle 0.5 rad off, beyond what the filter finds its way back from.
+
+Where neither angle is measured (the gyros alone), two balances cannot fix two angles and a
+payload: many poses hold the same pressures within the model's torque errors and a seal's
+friction, some 0.5 rad apart. The start then takes the mean and covariance of the poses the
+pressures allow (``pose_from_pressures``, a posterior over a grid of angles and payloads),
+and the filters never report an angle's variance below that spread: the gyros measure rates,
+and nothing later tells those poses apart.
 """
 
 from __future__ import annotations
@@ -17,6 +24,17 @@ import math
 
 import numpy as np
 
+from observers.kernels.consider import (
+    PP_C12,
+    PP_MP,
+    PP_QMIN,
+    PP_SDMP,
+    PP_TH1,
+    PP_TH2,
+    PP_V1,
+    PP_V2,
+    pose_posterior,
+)
 from observers.model import layout as L
 from observers.model.dynamics import static_residual, static_residual_cs
 from observers.model.geometry import lift_angle, lift_length, tilt_angle, tilt_length
@@ -84,14 +102,36 @@ def joint_balance(t2: float, u: np.ndarray, p: np.ndarray) -> tuple[float, float
     return t1, mp, slope
 
 
+#: the grid of pose_from_pressures: about 1 degree in each angle, 25 kg in the payload
+POSE_GRID = (116, 169, np.arange(0.0, PAYLOAD_RANGE[1] + 1.0, 25.0))
+
+
+def pose_from_pressures(u: np.ndarray, p: np.ndarray, tuning) -> np.ndarray:
+    """The posterior of the pose and payload the pressures alone allow at rest
+    (kernels.consider.pose_posterior: out[PP_*]), with the tuning's torque errors, force
+    prior and payload prior."""
+    g1 = np.linspace(*THETA1_RANGE, POSE_GRID[0])
+    g2 = np.linspace(*THETA2_RANGE, POSE_GRID[1])
+    out = np.empty(8)
+    t1, t2 = tuning.torque_error
+    pose_posterior(np.asarray(u, np.float64), p, t1, t2, tuning.aug_p0_sigma[0], g1, g2,
+                   POSE_GRID[2], tuning.aug_p0_sigma[1], out)
+    return out
+
+
 def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.ndarray,
-                     tuning, payload: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     tuning, found: dict | None = None,
+                     payload: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """x0, P0 from the first sample: angles from the cylinders where measured, else from the
     static torque balance of the measured pressures; rates from the gyros, else zero.
-    payload: a dict for a filter that estimates the payload: where the balances of both
-    joints give the boom's angle and the payload (the jib's angle measured, the boom's not),
-    it gets "kg" and "sigma_kg", the payload's start (the tilt cylinder's force prior as a
-    torque, over the jib's torque per kg)."""
+
+    payload: the filter estimates the payload. Then, where the balances of both joints give
+    the boom's angle and the payload (the jib's angle measured, the boom's not), the start
+    takes both (joint_balance), and ``found`` gets "kg" and "sigma_kg", the payload's start
+    (the tilt cylinder's force prior as a torque, over the jib's torque per kg). Where
+    neither angle is measured the angles' mean and covariance are those of
+    pose_from_pressures, and ``found`` gets "angle_floor" (the two angles' variances), and
+    with payload also the payload's "kg" and "sigma_kg"."""
     sig = np.array(tuning.p0_sigma)
     r = np.array(tuning.r_sigma)
     x = np.zeros(4)
@@ -104,13 +144,28 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
         var[L.TH2] = (r[L.S2] / abs(tilt_length(th2, p)[1])) ** 2
     t1 = th1 if math.isfinite(th1) else 0.5 * sum(THETA1_RANGE)
     t2 = th2 if math.isfinite(th2) else 0.5 * sum(THETA2_RANGE)
-    if payload is not None and math.isfinite(th2) and not math.isfinite(th1):
+    found = {} if found is None else found
+    if payload and math.isfinite(th2) and not math.isfinite(th1):
         b1, mp, slope = joint_balance(th2, u, p)
         if math.isfinite(b1):
             th1 = t1 = b1
             j2 = abs(tilt_length(th2, p)[1])
             sd = j2 * tuning.aug_p0_sigma[0] / abs(slope)
-            payload["kg"], payload["sigma_kg"] = mp, min(sd, tuning.aug_p0_sigma[1])
+            found["kg"], found["sigma_kg"] = mp, min(sd, tuning.aug_p0_sigma[1])
+    cov12 = 0.0
+    if not math.isfinite(th1) and not math.isfinite(th2):
+        pose = pose_from_pressures(u, p, tuning)
+        if math.isfinite(pose[PP_QMIN]):
+            th1, th2 = t1, t2 = pose[PP_TH1], pose[PP_TH2]
+            # at least a grid cell's spread; the covariance kept positive definite
+            var[L.TH1] = max(pose[PP_V1], _cell(THETA1_RANGE, POSE_GRID[0]))
+            var[L.TH2] = max(pose[PP_V2], _cell(THETA2_RANGE, POSE_GRID[1]))
+            spread = math.sqrt(pose[PP_V1] * pose[PP_V2])
+            rho = min(max(pose[PP_C12] / spread, -0.99), 0.99) if spread > 0.0 else 0.0
+            cov12 = rho * math.sqrt(var[L.TH1] * var[L.TH2])
+            found["angle_floor"] = (float(var[L.TH1]), float(var[L.TH2]))
+            if payload:
+                found["kg"], found["sigma_kg"] = pose[PP_MP], max(pose[PP_SDMP], 25.0)
     for _ in range(4):  # alternate: each unknown angle from its own joint's balance
         if not math.isfinite(th2):
             t2 = _balance_root(lambda t, a=t1: static_residual(a, t, u, p)[1], *THETA2_RANGE)
@@ -122,4 +177,11 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
     if present[L.GYRO2]:
         x[L.OM2] = z[L.GYRO2] - x[L.OM1]
         var[L.OM2] = r[L.GYRO2] ** 2 + (var[L.OM1] if present[L.GYRO1] else sig[1] ** 2)
-    return x, np.diag(var)
+    P = np.diag(var)
+    P[L.TH1, L.TH2] = P[L.TH2, L.TH1] = cov12
+    return x, P
+
+
+def _cell(rng: tuple[float, float], n: int) -> float:
+    """The variance of a uniform spread over one cell of an n-point grid over rng."""
+    return ((rng[1] - rng[0]) / (n - 1)) ** 2 / 12.0

@@ -85,6 +85,8 @@ class Ukf:
         # the model's torque error bounds what the filter can know of an unmeasured angle
         self.mcfg[M.MC_TAU1] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
         self.mcfg[M.MC_TAU2] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]
+        if mask[L.S1] or mask[L.S2]:  # an angle measured: the start's pose spread is stale
+            self.mcfg[M.MC_FLOOR1] = self.mcfg[M.MC_FLOOR2] = 0.0
 
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803
         self.x[:] = x0
@@ -109,13 +111,17 @@ class Ukf:
 
     def start(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:
         """Initialise from a first sample (see :func:`initial_estimate`); an estimated
-        payload starts where both joints' balances put it, when they tell it."""
+        payload starts where the balances put it, when they tell it; with neither angle
+        measured, the angles' reported variances keep the spread the pressures allow."""
         j = self.aug[A_PAYLOAD]
-        found: dict | None = {} if j >= 0 else None
-        self.reset(*initial_estimate(z, present, u, self.p, self.tuning, found))
-        if found:
+        found: dict = {}
+        self.reset(*initial_estimate(z, present, u, self.p, self.tuning, found, j >= 0))
+        if j >= 0 and "kg" in found:
             self.xa[j] = found["kg"] / PAYLOAD_UNIT
             self.Pa[j, j] = (found["sigma_kg"] / PAYLOAD_UNIT) ** 2
+        both = self.mcfg[M.MC_TAU1] > 0.0 and self.mcfg[M.MC_TAU2] > 0.0
+        floor = found.get("angle_floor", (0.0, 0.0)) if both else (0.0, 0.0)
+        self.mcfg[M.MC_FLOOR1], self.mcfg[M.MC_FLOOR2] = floor
 
     def step(self, u_hold: np.ndarray, z: np.ndarray, present: np.ndarray, dt: float):
         """One sample: predict over dt (s) with inputs u_hold, update with the present channels

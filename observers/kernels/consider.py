@@ -12,6 +12,7 @@ import math
 
 from appliance.core.jit import kernel
 from observers.model.dynamics import static_residual_cs
+from observers.model.geometry import lift_length_cs, tilt_length_cs
 
 #: the angle step (rad) of the torque balance's central difference, and its cos and sin
 BALANCE_STEP = 1e-3
@@ -54,3 +55,56 @@ def balance_change(j, c1, s1, c2, s2, d1, d2, mp, u, p):
             r = static_residual_cs(c1, s1, c, s, u, p, d1, d2, mp)[1]
         dr += sign * r
     return dr
+
+
+#: pose_posterior's output: the angles' means, variances and covariance, the payload's mean
+#: and sigma, and the smallest normalised squared balance residual over the grid
+PP_TH1, PP_TH2, PP_V1, PP_V2, PP_C12, PP_MP, PP_SDMP, PP_QMIN = range(8)
+
+
+@kernel
+def pose_posterior(u, p, t1, t2, force_sd, g1, g2, gm, mp_sd, out):
+    """What the pressures alone say of the pose, at rest: over the grid g1 x g2 (rad) of the
+    angles and gm (kg) of the payload, each point weighted by the likelihood of its two
+    torque balances, exp(-q / 2), q = sum_j (r_j / T_j)^2 with T_j^2 = t_j^2 + (J_j
+    force_sd)^2 (the model's torque error and a lumped force of the prior's sigma on the
+    cylinder's moment arm), and the payload's prior N(0, mp_sd^2). Writes out[PP_*]: the
+    moments of that posterior. The balances are linear in the payload, so each pose costs
+    two evaluations whatever gm holds."""
+    n1, n2, nm = g1.shape[0], g2.shape[0], gm.shape[0]
+    qmin = math.inf
+    for pass_ in range(2):
+        sw = s1 = s2 = s11 = s22 = s12 = sm = smm = 0.0
+        for i in range(n1):
+            c1, sn1 = math.cos(g1[i]), math.sin(g1[i])
+            j1 = lift_length_cs(c1, sn1, p)[1]
+            w1 = t1 * t1 + (j1 * force_sd) ** 2
+            for k in range(n2):
+                c2, sn2 = math.cos(g2[k]), math.sin(g2[k])
+                j2 = tilt_length_cs(c2, sn2, p)[1]
+                w2 = t2 * t2 + (j2 * force_sd) ** 2
+                a1, a2 = static_residual_cs(c1, sn1, c2, sn2, u, p, 0.0, 0.0, 0.0)
+                b1, b2 = static_residual_cs(c1, sn1, c2, sn2, u, p, 0.0, 0.0, 1.0)
+                for m in range(nm):
+                    r1 = a1 + gm[m] * (b1 - a1)
+                    r2 = a2 + gm[m] * (b2 - a2)
+                    q = r1 * r1 / w1 + r2 * r2 / w2 + (gm[m] / mp_sd) ** 2
+                    if pass_ == 0:
+                        qmin = min(qmin, q)
+                        continue
+                    w = math.exp(-0.5 * (q - qmin))
+                    sw += w
+                    s1 += w * g1[i]
+                    s2 += w * g2[k]
+                    s11 += w * g1[i] * g1[i]
+                    s22 += w * g2[k] * g2[k]
+                    s12 += w * g1[i] * g2[k]
+                    sm += w * gm[m]
+                    smm += w * gm[m] * gm[m]
+    m1, m2, mm = s1 / sw, s2 / sw, sm / sw
+    out[PP_TH1], out[PP_TH2] = m1, m2
+    out[PP_V1] = max(s11 / sw - m1 * m1, 0.0)
+    out[PP_V2] = max(s22 / sw - m2 * m2, 0.0)
+    out[PP_C12] = s12 / sw - m1 * m2
+    out[PP_MP], out[PP_SDMP] = mm, math.sqrt(max(smm / sw - mm * mm, 0.0))
+    out[PP_QMIN] = qmin

@@ -5,7 +5,9 @@ mon (2,) is its state: the windowed NIS per measured channel and whether the mis
 raised. mcfg (MC_SIZE,) its settings: the window (s), the level that raises the mismatch, the
 level that clears it, the largest covariance widening per step; then the torque error (N m)
 the model may make on each joint whose angle is not measured (0 where it is: the consider
-term, kernels.consider), which the filters keep in the same array.
+term, kernels.consider), which the filters keep in the same array; then the floor of the
+reported variance of each angle (rad^2; 0: none) where no cylinder sensor measures either
+angle (observers.start.pose_from_pressures: the spread of the poses the pressures allow).
 """
 
 import math
@@ -16,7 +18,8 @@ from appliance.core.jit import kernel
 FLAG_MISMATCH = 32
 MON_NIS, MON_RAISED = 0, 1
 MC_WEIGHT, MC_RAISE, MC_CLEAR, MC_WIDEN, MC_TAU1, MC_TAU2 = 0, 1, 2, 3, 4, 5
-MC_SIZE = 6
+MC_FLOOR1, MC_FLOOR2 = 6, 7
+MC_SIZE = 8
 
 
 @kernel

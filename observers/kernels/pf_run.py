@@ -26,7 +26,14 @@ import numpy as np
 
 from appliance.core.jit import parallel_kernel, standalone_kernel
 from observers.kernels.consider import balance_variance
-from observers.kernels.mismatch import FLAG_MISMATCH, MC_TAU1, MC_TAU2, mismatch_widening
+from observers.kernels.mismatch import (
+    FLAG_MISMATCH,
+    MC_FLOOR1,
+    MC_FLOOR2,
+    MC_TAU1,
+    MC_TAU2,
+    mismatch_widening,
+)
 from observers.kernels.pf import (
     A_B1,
     A_F1,
@@ -359,8 +366,8 @@ def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd):
     th1, th2 = out_x[k, 0], out_x[k, 2]
     v1, v2 = balance_variance(math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2), d1,
                               d2, mp, u, p, mcfg[MC_TAU1], mcfg[MC_TAU2], bnd)
-    out_p[k, 0, 0] += v1
-    out_p[k, 2, 2] += v2
+    out_p[k, 0, 0] = max(out_p[k, 0, 0] + v1, mcfg[MC_FLOOR1])
+    out_p[k, 2, 2] = max(out_p[k, 2, 2] + v2, mcfg[MC_FLOOR2])
 
 
 @standalone_kernel

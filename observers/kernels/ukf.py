@@ -33,7 +33,13 @@ The angle sums round differently from cos and sin of the summed angle, by an ulp
 import math
 
 from appliance.core.jit import kernel, standalone_kernel
-from observers.kernels.mismatch import FLAG_MISMATCH, MC_TAU1, MC_TAU2  # noqa: F401
+from observers.kernels.mismatch import (  # noqa: F401
+    FLAG_MISMATCH,
+    MC_FLOOR1,
+    MC_FLOOR2,
+    MC_TAU1,
+    MC_TAU2,
+)
 from observers.kernels.ukf_consistency import (
     consider_variance,
     keep_spread_at_stop,
@@ -322,8 +328,8 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
             derived_centre(x, u_now[k], p, vecs, out_derived[k])
             v1, v2 = consider_variance(vecs[VG1, 0], vecs[VG1, 1], vecs[VG2, 0], vecs[VG2, 1],
                                        x, u_hold[k], p, aug, mcfg, bnd)
-            out_p[k, 0, 0] += v1
-            out_p[k, 2, 2] += v2
+            out_p[k, 0, 0] = max(out_p[k, 0, 0] + v1, mcfg[MC_FLOOR1])
+            out_p[k, 2, 2] = max(out_p[k, 2, 2] + v2, mcfg[MC_FLOOR2])
 
 
 @kernel
@@ -343,6 +349,6 @@ def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, m
     if model == CRANE and (mcfg[MC_TAU1] > 0.0 or mcfg[MC_TAU2] > 0.0):  # the trig only then
         v1, v2 = consider_variance(math.cos(x[0]), math.sin(x[0]), math.cos(x[2]),
                                    math.sin(x[2]), x, u, p, aug, mcfg, bnd)
-        p4[0, 0] += v1
-        p4[2, 2] += v2
+        p4[0, 0] = max(p4[0, 0] + v1, mcfg[MC_FLOOR1])
+        p4[2, 2] = max(p4[2, 2] + v2, mcfg[MC_FLOOR2])
     return flags, nis

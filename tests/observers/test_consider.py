@@ -10,6 +10,7 @@ import pytest
 from appliance.core.channels import parse_sensor_set
 from drivers.twin.source import TwinSettings, simulate
 from observers.estimate import estimate, prepare
+from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2
 from observers.model.dynamics import static_residual
 from observers.model.params import load_params
 from observers.tuning import load_tuning
@@ -53,6 +54,10 @@ def test_reported_variance_adds_torque_error_over_the_balance_slope(twin_4s, sen
     if 2 in joints:
         d = _slope(lambda t: static_residual(th1, t, u, p)[1], th2)
         expect[2, 2] += (TORQUE[1] / abs(d)) ** 2
+    # with neither angle measured, never below the spread of the poses the pressures allow
+    floor = ukf.mcfg[[MC_FLOOR1, MC_FLOOR2]]
+    assert (floor > 0).all() == (joints == (0, 2))
+    expect[0, 0], expect[2, 2] = max(expect[0, 0], floor[0]), max(expect[2, 2], floor[1])
     np.testing.assert_allclose(run.P[-1], expect, rtol=1e-5, atol=0)
     np.testing.assert_array_equal(run.P[-1], ukf.P)
     if joints:  # and it is not small beside what the filter claims on its own

@@ -2,7 +2,6 @@
 where they have no spread, they learn a gyro's bias and a payload, they keep the filter's
 reproducibility, and the sigma reported for an unmeasured angle adds the consider term."""
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from drivers.twin.source import TwinSettings, simulate
 from observers.estimate import estimate, prepare
 from observers.kernels import pf as K
 from observers.kernels.consider import balance_variance
-from observers.kernels.mismatch import MC_TAU1, MC_TAU2
+from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2
 from observers.kernels.pf_run import doubt, spend_jitter
 from observers.model import layout as L
 from observers.model.params import load_params
@@ -167,10 +166,12 @@ def test_reported_angle_variance_adds_the_consider_term(twin_6s, sensor_set, joi
     u_hold, u_now, z, present, dt = (a[:800] for a in prepare(sensors, mask))
     tun = load_pf_tuning()
     runs = []
-    for torque in (tun.torque_error, (0.0, 0.0)):
-        pf = _pf(dataclasses.replace(tun, torque_error=torque), n=256)
+    for consider in (True, False):
+        pf = _pf(tun, n=256)
         pf.use_sensors(mask)
         pf.start(z[0], present[0], u_now[0])
+        if not consider:  # the same start, the term and the start's pose spread not reported
+            pf.mcfg[[MC_TAU1, MC_TAU2, MC_FLOOR1, MC_FLOOR2]] = 0.0
         runs.append((pf, pf.run(u_hold, u_now, z, present, dt)))
     (pf, a), (_, b) = runs
     np.testing.assert_array_equal(a.x, b.x)
@@ -179,8 +180,11 @@ def test_reported_angle_variance_adds_the_consider_term(twin_6s, sensor_set, joi
                               aug[K.A_F1], aug[K.A_F2], aug[K.A_MP], u_hold[-1], pf.p,
                               pf.mcfg[MC_TAU1], pf.mcfg[MC_TAU2], pf.bounds)
     expect = b.P[-1].copy()
-    expect[0, 0] += v1
-    expect[2, 2] += v2
+    # with neither angle measured, never below the spread of the poses the pressures allow
+    floor = pf.mcfg[[MC_FLOOR1, MC_FLOOR2]]
+    assert (floor > 0).all() == (joints == (0, 2))
+    expect[0, 0] = max(expect[0, 0] + v1, floor[0])
+    expect[2, 2] = max(expect[2, 2] + v2, floor[1])
     np.testing.assert_array_equal(a.P[-1], expect)
     assert (v1 > 0) == (0 in joints) and (v2 > 0) == (2 in joints)
     assert pf.mcfg[MC_TAU1] == (0.0 if mask[L.S1] else tun.torque_error[0])
