@@ -279,11 +279,14 @@ class ParticleFilter:
         """Initialise from a first sample (as the UKF does: see initial_estimate); the
         particles' payloads are drawn around where the balances put it, when they tell it,
         and with neither angle measured the angles' reported variances keep the spread the
-        pressures allow (the CPU backends: the CUDA one carries no unknowns)."""
+        pressures allow (the CPU backends: the CUDA one carries no unknowns). The cloud
+        itself starts at the balance roots, not over that spread: drawn over it, 1024
+        particles lost the data (NIS per channel 96 to 430) on 10 of the suite's 12 empty-
+        hook cranes with the gyros alone."""
         cpu = self.engine is None
         found: dict = {}
         x0, P0 = initial_estimate(z, present, u, self.p, self.tuning, found,
-                                  "payload_kg" in self.names and cpu)
+                                  "payload_kg" in self.names and cpu, pose_start=False)
         self.reset(x0, P0)
         if "kg" in found and "payload_kg" in self.names and cpu:
             self.fs[K.FS_AUG + A_PAYLOAD] = found["kg"]

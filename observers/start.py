@@ -120,8 +120,8 @@ def pose_from_pressures(u: np.ndarray, p: np.ndarray, tuning) -> np.ndarray:
 
 
 def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.ndarray,
-                     tuning, found: dict | None = None,
-                     payload: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                     tuning, found: dict | None = None, payload: bool = False,
+                     pose_start: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """x0, P0 from the first sample: angles from the cylinders where measured, else from the
     static torque balance of the measured pressures; rates from the gyros, else zero.
 
@@ -131,7 +131,9 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
     (the tilt cylinder's force prior as a torque, over the jib's torque per kg). Where
     neither angle is measured the angles' mean and covariance are those of
     pose_from_pressures, and ``found`` gets "angle_floor" (the two angles' variances), and
-    with payload also the payload's "kg" and "sigma_kg"."""
+    with payload also the payload's "kg" and "sigma_kg". pose_start False: the angles still
+    from the balance roots with the tuning's prior sigma (the particle filter's start: a
+    cloud drawn over the whole spread lost the data), the floor still found."""
     sig = np.array(tuning.p0_sigma)
     r = np.array(tuning.r_sigma)
     x = np.zeros(4)
@@ -156,14 +158,16 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
     if not math.isfinite(th1) and not math.isfinite(th2):
         pose = pose_from_pressures(u, p, tuning)
         if math.isfinite(pose[PP_QMIN]):
-            th1, th2 = t1, t2 = pose[PP_TH1], pose[PP_TH2]
             # at least a grid cell's spread; the covariance kept positive definite
-            var[L.TH1] = max(pose[PP_V1], _cell(THETA1_RANGE, POSE_GRID[0]))
-            var[L.TH2] = max(pose[PP_V2], _cell(THETA2_RANGE, POSE_GRID[1]))
+            v1 = max(pose[PP_V1], _cell(THETA1_RANGE, POSE_GRID[0]))
+            v2 = max(pose[PP_V2], _cell(THETA2_RANGE, POSE_GRID[1]))
+            found["angle_floor"] = (float(v1), float(v2))
+        if math.isfinite(pose[PP_QMIN]) and pose_start:
+            th1, th2 = t1, t2 = pose[PP_TH1], pose[PP_TH2]
+            var[L.TH1], var[L.TH2] = v1, v2
             spread = math.sqrt(pose[PP_V1] * pose[PP_V2])
             rho = min(max(pose[PP_C12] / spread, -0.99), 0.99) if spread > 0.0 else 0.0
-            cov12 = rho * math.sqrt(var[L.TH1] * var[L.TH2])
-            found["angle_floor"] = (float(var[L.TH1]), float(var[L.TH2]))
+            cov12 = rho * math.sqrt(v1 * v2)
             if payload:
                 found["kg"], found["sigma_kg"] = pose[PP_MP], max(pose[PP_SDMP], 25.0)
     for _ in range(4):  # alternate: each unknown angle from its own joint's balance
