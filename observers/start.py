@@ -4,11 +4,12 @@ The first sample gives the angles from the cylinder lengths where they are measu
 the static torque balance of the measured pressures, and the rates from the gyros. The joint
 bounds are the cylinders' stroke ends (end stops both filters apply).
 
-A crane may start holding a log. Where the jib's angle is measured and the boom's is not, the
-two joints' balances then give both the boom's angle and the payload: each joint's torque is
-linear in the payload, so the jib's balance gives the payload at every boom angle, and the
-boom's balance picks the angle (``joint_balance``). Started from an empty hook instead, a
-250 kg log puts the boom's angle 0.5 rad off, beyond what the filter finds its way back from.
+A crane may start holding a log. Where one joint's angle is measured and the other's is not,
+the two joints' balances then give both the other angle and the payload: each joint's torque
+is linear in the payload, so the measured joint's balance gives the payload at every angle of
+the other, and the other's balance picks the angle (``joint_balance``). Started from an empty
+hook instead, a 250 kg log puts the boom's angle 0.5 rad off, beyond what the filter finds its
+way back from.
 
 Where neither angle is measured (the gyros alone), two balances cannot fix two angles and a
 payload: many poses hold the same pressures within the model's torque errors and a seal's
@@ -73,33 +74,50 @@ def _balance_root(fn, lo: float, hi: float) -> float:
     return 0.5 * (a + b)
 
 
-def _payload_at(t1: float, t2: float, u: np.ndarray, p: np.ndarray) -> tuple[float, float]:
-    """The payload (kg) that balances the jib at (t1, t2), and the jib's torque per kg."""
-    c1, s1, c2, s2 = math.cos(t1), math.sin(t1), math.cos(t2), math.sin(t2)
-    r0 = static_residual_cs(c1, s1, c2, s2, u, p, 0.0, 0.0, 0.0)[1]
-    slope = static_residual_cs(c1, s1, c2, s2, u, p, 0.0, 0.0, 1.0)[1] - r0
+def _residual(j: int, t1: float, t2: float, u: np.ndarray, p: np.ndarray, mp: float) -> float:
+    """Joint j's static torque balance (N m) at (t1, t2) with a payload mp (kg)."""
+    return static_residual_cs(math.cos(t1), math.sin(t1), math.cos(t2), math.sin(t2), u, p,
+                              0.0, 0.0, mp)[j]
+
+
+def _payload_at(j: int, t1: float, t2: float, u: np.ndarray,
+                p: np.ndarray) -> tuple[float, float]:
+    """The payload (kg) that balances joint j at (t1, t2), and joint j's torque per kg."""
+    r0 = _residual(j, t1, t2, u, p, 0.0)
+    slope = _residual(j, t1, t2, u, p, 1.0) - r0
     return (-r0 / slope if slope != 0.0 else math.nan), slope
 
 
-def joint_balance(t2: float, u: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
-    """(theta1, payload kg, jib torque per kg) that balance both joints at rest with the jib
-    at t2; NaNs where no boom angle in range balances with a payload in PAYLOAD_RANGE."""
-    def boom(t: float) -> float:
-        mp = _payload_at(t, t2, u, p)[0]
-        c1, s1, c2, s2 = math.cos(t), math.sin(t), math.cos(t2), math.sin(t2)
-        return static_residual_cs(c1, s1, c2, s2, u, p, 0.0, 0.0, mp)[0]
+def joint_balance(t2: float, u: np.ndarray, p: np.ndarray,
+                  measured: int = 1) -> tuple[float, float, float]:
+    """(the unmeasured angle, payload kg, torque per kg of the measured angle's joint) that
+    balance both joints at rest with the measured joint's angle at t2 (measured 1: the jib's,
+    the boom's angle found; 0: the boom's, the jib's found). The measured joint's balance
+    gives the payload at every angle of the other, whose own balance picks the angle. NaNs
+    where no angle in range balances with a payload in PAYLOAD_RANGE."""
+    other = 1 - measured
+    rng = THETA1_RANGE if other == 0 else THETA2_RANGE
 
-    grid = np.linspace(*THETA1_RANGE, 241)
-    mps = np.array([_payload_at(t, t2, u, p)[0] for t in grid])
+    def pose(t: float) -> tuple[float, float]:
+        return (t, t2) if other == 0 else (t2, t)
+
+    def payload(t: float) -> float:
+        return _payload_at(measured, *pose(t), u, p)[0]
+
+    def balance(t: float) -> float:
+        return _residual(other, *pose(t), u, p, payload(t))
+
+    grid = np.linspace(*rng, 241)
+    mps = np.array([payload(t) for t in grid])
     ok = np.isfinite(mps) & (mps >= PAYLOAD_RANGE[0]) & (mps <= PAYLOAD_RANGE[1])
-    vals = np.array([boom(t) if k else math.nan for t, k in zip(grid, ok, strict=True)])
+    vals = np.array([balance(t) if k else math.nan for t, k in zip(grid, ok, strict=True)])
     roots = np.flatnonzero(ok[:-1] & ok[1:] & (np.sign(vals[:-1]) * np.sign(vals[1:]) <= 0))
     if roots.size == 0:
         return math.nan, math.nan, math.nan
     i = roots[np.argmin(np.abs(mps[roots]))]  # the lightest payload that balances
-    t1 = _balance_root(boom, grid[i], grid[i + 1])
-    mp, slope = _payload_at(t1, t2, u, p)
-    return t1, mp, slope
+    t = _balance_root(balance, grid[i], grid[i + 1])
+    mp, slope = _payload_at(measured, *pose(t), u, p)
+    return t, mp, slope
 
 
 #: the grid of pose_from_pressures: about 1 degree in each angle, 25 kg in the payload
@@ -126,9 +144,9 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
     static torque balance of the measured pressures; rates from the gyros, else zero.
 
     payload: the filter estimates the payload. Then, where the balances of both joints give
-    the boom's angle and the payload (the jib's angle measured, the boom's not), the start
-    takes both (joint_balance), and ``found`` gets "kg" and "sigma_kg", the payload's start
-    (the tilt cylinder's force prior as a torque, over the jib's torque per kg). Where
+    the unmeasured angle and the payload (one angle measured), the start takes both
+    (joint_balance), and ``found`` gets "kg" and "sigma_kg", the payload's start (the
+    measured joint's cylinder force prior as a torque, over that joint's torque per kg). Where
     neither angle is measured the angles' mean and covariance are those of
     pose_from_pressures, and ``found`` gets "angle_floor" (the two angles' variances), and
     with payload also the payload's "kg" and "sigma_kg". pose_start False: the angles still
@@ -147,12 +165,17 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
     t1 = th1 if math.isfinite(th1) else 0.5 * sum(THETA1_RANGE)
     t2 = th2 if math.isfinite(th2) else 0.5 * sum(THETA2_RANGE)
     found = {} if found is None else found
-    if payload and math.isfinite(th2) and not math.isfinite(th1):
-        b1, mp, slope = joint_balance(th2, u, p)
-        if math.isfinite(b1):
-            th1 = t1 = b1
-            j2 = abs(tilt_length(th2, p)[1])
-            sd = j2 * tuning.aug_p0_sigma[0] / abs(slope)
+    if payload and math.isfinite(th2) != math.isfinite(th1):  # one angle measured
+        measured = 1 if math.isfinite(th2) else 0
+        known = th2 if measured else th1
+        angle, mp, slope = joint_balance(known, u, p, measured)
+        if math.isfinite(angle):
+            if measured:
+                th1 = t1 = angle
+            else:
+                th2 = t2 = angle
+            arm = abs(tilt_length(th2, p)[1] if measured else lift_length(th1, p)[1])
+            sd = arm * tuning.aug_p0_sigma[0] / abs(slope)
             found["kg"], found["sigma_kg"] = mp, min(sd, tuning.aug_p0_sigma[1])
     cov12 = 0.0
     if not math.isfinite(th1) and not math.isfinite(th2):

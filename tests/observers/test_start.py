@@ -39,6 +39,18 @@ def test_both_balances_give_the_boom_angle_and_the_payload(kg):
     assert slope != 0.0 and math.isfinite(slope)
 
 
+@pytest.mark.parametrize("kg", [120.0, 250.0, 400.0])
+def test_with_the_boom_angle_measured_both_balances_give_the_jib_angle(kg):
+    """The other way round: the boom's angle known, the boom's balance gives the payload at
+    every jib angle and the jib's balance picks the angle. (An empty hook leaves the jib's
+    balance alone to say where the jib is, as before.)"""
+    u, true = first_sample(kg)
+    theta2, found, _ = joint_balance(float(true["theta1"]), u, load_params().vector(),
+                                     measured=0)
+    assert theta2 == pytest.approx(true["theta2"], abs=0.02)
+    assert found == pytest.approx(kg, abs=15.0)
+
+
 def test_no_balance_in_range_says_so():
     u, true = first_sample(0.0)
     u = np.array([3e8, 0.0, 3e8, 0.0])  # 3 kbar: no payload in range holds the booms down
@@ -46,16 +58,17 @@ def test_no_balance_in_range_says_so():
                                                       load_params().vector()))
 
 
-@pytest.mark.parametrize("sensor_set", ["gyro1,s2", "s2,gyro1,gyro2"])
+@pytest.mark.parametrize("sensor_set", ["gyro1,s2", "s2,gyro1,gyro2", "s1,gyro1,gyro2"])
 def test_a_crane_started_under_load_is_estimated_from_its_first_second(sensor_set):
-    """250 kg held from the start, with the twin's sensor biases and noise: the boom's angle
-    within 0.05 rad after 1 s and the payload within 30 kg after 3 s, both inside their
-    3 sigma."""
+    """250 kg held from the start, with the twin's sensor biases and noise: the unmeasured
+    angle within 0.05 rad after 1 s and the payload within 30 kg after 3 s, both inside
+    their 3 sigma."""
     sensors, truth = simulate(TwinSettings(seed=21, duration_s=6.0, payload_kg=250.0))
     ukf = Ukf(load_params(), load_tuning())
     run = estimate(ukf, sensors, parse_sensor_set(sensor_set))
-    err = run.x[:, 0] - truth["theta1"]
-    sigma = np.sqrt(run.P[:, 0, 0])
+    j = 2 if sensor_set.startswith("s1") else 0
+    err = run.x[:, j] - truth["theta2" if j else "theta1"]
+    sigma = np.sqrt(run.P[:, j, j])
     assert np.abs(err[1000:]).max() < 0.05
     assert np.mean(np.abs(err[1000:]) <= 3 * sigma[1000:]) > 0.95
     kg, kg_sigma = run.unknown("payload_kg")
