@@ -1,7 +1,7 @@
 """Recordings: the files boomstate reads and writes, and the recorder that writes them live.
 
 ``files`` (``open_recording``, the one way in for every reader of a file, and ``save``),
-``block_mcap`` (any MCAP file through mcap's own reader, a decoder per encoding),
+``mcap_read`` (any MCAP file through mcap's own reader, a decoder per encoding),
 ``json_decode`` (the JSON decoder), ``json_mcap`` (samples as JSON MCAP: the twin's and
 ``convert``'s files, written, and their fast decoder), ``recorder`` (the live recorder
 thread), ``rows``, ``blocks`` (its protobuf rows; format 1's column blocks), ``csvfile``,

@@ -2,7 +2,7 @@
 
 ``open_recording`` is the one way in for every reader of a file (``estimate``, ``replay``,
 ``info``, ``convert``, the fleet, the benchmarks). MCAP files are read by mcap's own reader with
-a decoder per message encoding (appliance.recording.block_mcap: protobuf and msgpack for the
+a decoder per message encoding (appliance.recording.mcap_read: protobuf and msgpack for the
 appliance's files, JSON for the twin's). The twin's files in this writer's exact form have a
 fast decoder besides (appliance.recording.json_mcap.read_fast: records split by hand, JSON by a
 numba kernel), since mcap's reader alone takes longer than the whole ``estimate`` budget for
@@ -19,14 +19,14 @@ import numpy as np
 
 from appliance.core.channels import CHANNELS
 from appliance.core.errors import RecordingError
-from appliance.recording.block_mcap import (
+from appliance.recording.csvfile import read_csv, write_csv
+from appliance.recording.json_mcap import SENSORS_TOPIC, Recording, read_fast, write_recording
+from appliance.recording.mcap_read import (
     LiveRecording,
     as_recording,
     is_live_recording,
-    read_live_recording,
+    read_mcap,
 )
-from appliance.recording.csvfile import read_csv, write_csv
-from appliance.recording.json_mcap import SENSORS_TOPIC, Recording, read_fast, write_recording
 from appliance.recording.recorder import PROFILE as APPLIANCE_PROFILE
 
 DECODERS = ("auto", "fast", "mcap")
@@ -107,7 +107,7 @@ def open_recording(path: str | Path, decoder: str = "auto") -> RecordingFile:
         if decoder == "fast":
             raise RecordingError(f"{path}: not in the form of the fast decoder (boomstate's "
                                  "own simulated recordings); open it with decoder 'auto'")
-    return RecordingFile(path, "mcap", content=read_live_recording(path))
+    return RecordingFile(path, "mcap", content=read_mcap(path))
 
 
 def load(path: str | Path) -> Recording:

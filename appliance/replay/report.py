@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from appliance.core.errors import RecordingError
-from appliance.recording.block_mcap import LiveRecording
 from appliance.recording.blocks import ESTIMATE_COLUMNS, decode_block, encode_block
+from appliance.recording.mcap_read import LiveRecording
 from appliance.recording.rows import as_stored
 from observers.factory import describe_text
 

@@ -32,9 +32,9 @@ from appliance.live.loop_commands import (
     UseObserver,
     UseSensors,
 )
-from appliance.recording.block_mcap import LiveRecording
 from appliance.recording.files import open_recording
 from appliance.recording.files import warm_up as warm_up_files
+from appliance.recording.mcap_read import LiveRecording
 from appliance.replay.player import sleep_until
 from appliance.replay.report import compare
 from drivers.base import new_counters

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from appliance.core.errors import RecordingError
-from appliance.recording.block_mcap import as_recording
 from appliance.recording.blocks import SAMPLE_COLUMNS, Block
 from appliance.recording.files import open_recording
 from appliance.recording.json_mcap import write_recording
+from appliance.recording.mcap_read import as_recording
 from appliance.recording.recorder import Recorder
 from appliance.recording.simulation import simulated_recording
 from drivers.twin.source import TwinSettings

@@ -224,7 +224,7 @@ def test_every_message_of_a_live_recording_decodes_with_mcaps_reader(live_ukf):
                            "/diagnostics", "/crane"}
     rec = open_recording(live_ukf.recording()).as_received()
     assert sum(map(len, topics.values())) == rec.messages
-    from appliance.recording.block_mcap import as_recording
+    from appliance.recording.mcap_read import as_recording
 
     listed = as_recording(rec).topics  # what `boomstate info` lists
     assert {t: listed[t] for t in ("/log", "/crane", "/crane/measured")} == \

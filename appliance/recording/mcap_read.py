@@ -69,7 +69,7 @@ def _concat(blocks: list[dict], columns: dict) -> dict[str, np.ndarray]:
     return out
 
 
-def read_live_recording(path: str | Path) -> LiveRecording:
+def read_mcap(path: str | Path) -> LiveRecording:
     """Every topic of an MCAP file, decoded by the messages' encodings (protobuf, msgpack,
     JSON)."""
     origin = str(path)
