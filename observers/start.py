@@ -88,18 +88,18 @@ def _payload_at(j: int, t1: float, t2: float, u: np.ndarray,
     return (-r0 / slope if slope != 0.0 else math.nan), slope
 
 
-def joint_balance(t2: float, u: np.ndarray, p: np.ndarray,
+def joint_balance(known: float, u: np.ndarray, p: np.ndarray,
                   measured: int = 1) -> tuple[float, float, float]:
     """(the unmeasured angle, payload kg, torque per kg of the measured angle's joint) that
-    balance both joints at rest with the measured joint's angle at t2 (measured 1: the jib's,
-    the boom's angle found; 0: the boom's, the jib's found). The measured joint's balance
+    balance both joints at rest with the measured joint's angle at ``known`` (measured 1: the
+    jib's, the boom's angle found; 0: the boom's, the jib's found). The measured joint's balance
     gives the payload at every angle of the other, whose own balance picks the angle. NaNs
     where no angle in range balances with a payload in PAYLOAD_RANGE."""
     other = 1 - measured
     rng = THETA1_RANGE if other == 0 else THETA2_RANGE
 
     def pose(t: float) -> tuple[float, float]:
-        return (t, t2) if other == 0 else (t2, t)
+        return (t, known) if other == 0 else (known, t)
 
     def payload(t: float) -> float:
         return _payload_at(measured, *pose(t), u, p)[0]
@@ -162,37 +162,18 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
         var[L.TH1] = (r[L.S1] / abs(lift_length(th1, p)[1])) ** 2
     if math.isfinite(th2):
         var[L.TH2] = (r[L.S2] / abs(tilt_length(th2, p)[1])) ** 2
+    found = {} if found is None else found
+    cov12 = 0.0
+    if payload and math.isfinite(th2) != math.isfinite(th1):  # one angle measured
+        th1, th2 = _start_under_load(th1, th2, u, p, tuning, found)
+    if not math.isfinite(th1) and not math.isfinite(th2):
+        pose = _start_from_pressures(u, p, tuning, found, payload and pose_start)
+        if pose is not None and pose_start:
+            th1, th2 = pose[0], pose[1]
+            var[L.TH1], var[L.TH2], cov12 = pose[2], pose[3], pose[4]
+    # what is still unknown: each angle from its own joint's balance, from mid-range
     t1 = th1 if math.isfinite(th1) else 0.5 * sum(THETA1_RANGE)
     t2 = th2 if math.isfinite(th2) else 0.5 * sum(THETA2_RANGE)
-    found = {} if found is None else found
-    if payload and math.isfinite(th2) != math.isfinite(th1):  # one angle measured
-        measured = 1 if math.isfinite(th2) else 0
-        known = th2 if measured else th1
-        angle, mp, slope = joint_balance(known, u, p, measured)
-        if math.isfinite(angle):
-            if measured:
-                th1 = t1 = angle
-            else:
-                th2 = t2 = angle
-            arm = abs(tilt_length(th2, p)[1] if measured else lift_length(th1, p)[1])
-            sd = arm * tuning.aug_p0_sigma[0] / abs(slope)
-            found["kg"], found["sigma_kg"] = mp, min(sd, tuning.aug_p0_sigma[1])
-    cov12 = 0.0
-    if not math.isfinite(th1) and not math.isfinite(th2):
-        pose = pose_from_pressures(u, p, tuning)
-        if math.isfinite(pose[PP_QMIN]):
-            # at least a grid cell's spread; the covariance kept positive definite
-            v1 = max(pose[PP_V1], _cell(THETA1_RANGE, POSE_GRID[0]))
-            v2 = max(pose[PP_V2], _cell(THETA2_RANGE, POSE_GRID[1]))
-            found["angle_floor"] = (float(v1), float(v2))
-        if math.isfinite(pose[PP_QMIN]) and pose_start:
-            th1, th2 = t1, t2 = pose[PP_TH1], pose[PP_TH2]
-            var[L.TH1], var[L.TH2] = v1, v2
-            spread = math.sqrt(pose[PP_V1] * pose[PP_V2])
-            rho = min(max(pose[PP_C12] / spread, -0.99), 0.99) if spread > 0.0 else 0.0
-            cov12 = rho * math.sqrt(v1 * v2)
-            if payload:
-                found["kg"], found["sigma_kg"] = pose[PP_MP], max(pose[PP_SDMP], 25.0)
     for _ in range(4):  # alternate: each unknown angle from its own joint's balance
         if not math.isfinite(th2):
             t2 = _balance_root(lambda t, a=t1: static_residual(a, t, u, p)[1], *THETA2_RANGE)
@@ -207,6 +188,40 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
     P = np.diag(var)
     P[L.TH1, L.TH2] = P[L.TH2, L.TH1] = cov12
     return x, P
+
+
+def _start_under_load(th1: float, th2: float, u: np.ndarray, p: np.ndarray, tuning,
+                      found: dict) -> tuple[float, float]:
+    """One angle measured (the other NaN): both angles, the unmeasured one from both joints'
+    balances with the payload they give (joint_balance; into ``found``); as they came where
+    no payload in range balances."""
+    measured = 1 if math.isfinite(th2) else 0
+    angle, mp, slope = joint_balance(th2 if measured else th1, u, p, measured)
+    if not math.isfinite(angle):
+        return th1, th2
+    th1, th2 = (angle, th2) if measured else (th1, angle)
+    arm = abs(tilt_length(th2, p)[1] if measured else lift_length(th1, p)[1])
+    sd = arm * tuning.aug_p0_sigma[0] / abs(slope)
+    found["kg"], found["sigma_kg"] = mp, min(sd, tuning.aug_p0_sigma[1])
+    return th1, th2
+
+
+def _start_from_pressures(u: np.ndarray, p: np.ndarray, tuning, found: dict,
+                          payload: bool) -> tuple[float, float, float, float, float] | None:
+    """Neither angle measured: (theta1, theta2, their variances, their covariance) of
+    pose_from_pressures, each variance at least a grid cell's and the covariance kept
+    positive definite; ``found`` gets "angle_floor" and, with payload, the payload's start."""
+    pose = pose_from_pressures(u, p, tuning)
+    if not math.isfinite(pose[PP_QMIN]):
+        return None
+    v1 = max(pose[PP_V1], _cell(THETA1_RANGE, POSE_GRID[0]))
+    v2 = max(pose[PP_V2], _cell(THETA2_RANGE, POSE_GRID[1]))
+    found["angle_floor"] = (float(v1), float(v2))
+    if payload:
+        found["kg"], found["sigma_kg"] = pose[PP_MP], max(pose[PP_SDMP], 25.0)
+    spread = math.sqrt(pose[PP_V1] * pose[PP_V2])
+    rho = min(max(pose[PP_C12] / spread, -0.99), 0.99) if spread > 0.0 else 0.0
+    return pose[PP_TH1], pose[PP_TH2], v1, v2, rho * math.sqrt(v1 * v2)
 
 
 def _cell(rng: tuple[float, float], n: int) -> float:
