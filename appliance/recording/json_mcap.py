@@ -196,7 +196,7 @@ def read_fast(path: str | Path) -> Recording | None:
     """The fast decoder of a simulated recording (the twin's and ``convert``'s files, in this
     writer's exact form): MCAP records split by hand, chunks on the reader's threads, JSON
     parsed by a numba kernel. None where the file is in any other form (another writer's
-    JSON, messages outside chunks, no ``/sensors``): appliance.recording.reader then reads it
+    JSON, messages outside chunks, no ``/sensors``): appliance.recording.files then reads it
     with mcap's own reader. Used only through ``open_recording``.
 
     A file cut off mid-write (no footer) is read up to its last complete chunk and marked

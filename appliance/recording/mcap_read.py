@@ -1,5 +1,5 @@
 """Any recording read with mcap's own reader, a decoder per message encoding: every topic into
-arrays. Used through ``appliance.recording.reader.open_recording``.
+arrays. Used through ``appliance.recording.files.open_recording``.
 
 The appliance's recordings (appliance.recording.recorder) in both formats: 2, one protobuf
 message per sample, step and frame (appliance.recording.rows), and 1, the msgpack column blocks
@@ -37,8 +37,9 @@ from appliance.recording.rows import decode_estimates, decode_samples
 
 @dataclass
 class LiveRecording:
-    """samples and estimates as column dicts (concatenated blocks), raw frames as lists of
-    (receive ns, bytes[, CAN id]), events and diagnostics as lists of dicts."""
+    """What an MCAP file holds, decoded: the appliance's samples and estimates as column
+    dicts (concatenated blocks), raw frames as lists of (receive ns, bytes[, CAN id]), events
+    and diagnostics as lists of dicts; a simulated file's samples and truth as rows."""
 
     samples: dict[str, np.ndarray]
     estimates: dict[str, np.ndarray]
