@@ -112,14 +112,44 @@ def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n):
 
 
 @kernel
+def _moves_the_crane(mats, i, aug):
+    """Whether column i of L = mats[ML] moves a point's crane state or what enters its
+    dynamics (the lumped forces, the payload). A gyro bias's column does neither: its points
+    step exactly as the centre does."""
+    for j in range(N):
+        if mats[ML, j, i] != 0.0:
+            return True
+    for a in (A_F1, A_F2, A_MP):
+        if aug[a] >= 0 and mats[ML, aug[a], i] != 0.0:
+            return True
+    return False
+
+
+@kernel
+def _copy_centre_step(sig, s, n):
+    """Sigma point s steps as the centre: the centre's stepped crane state, its own unknowns
+    (bit for bit what _euler_point would give it)."""
+    for j in range(N):
+        sig[SXF, s, j] = sig[SXF, 0, j]
+    for j in range(N, n):
+        sig[SXF, s, j] = sig[SX, s, j]
+
+
+@kernel
 def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
     """Euler step of every sigma point of the crane (X = x +- gamma L[:, i], L = mats[ML]),
     from the centre's geometry in vecs[VG1], vecs[VG2]: the cos and sin of a point's angles by
-    turn, a moment arm computed only where the angle differs from the centre's."""
+    turn, a moment arm computed only where the angle differs from the centre's; the points of
+    a column that moves neither the crane nor its dynamics (a gyro bias's) copy the centre's
+    step."""
     c1c, s1c, j1c = vecs[VG1, 0], vecs[VG1, 1], vecs[VG1, 3]
     c2c, s2c, j2c = vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 3]
     _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd, aug, n)
     for i in range(n):
+        if not _moves_the_crane(mats, i, aug):
+            _copy_centre_step(sig, 1 + i, n)
+            _copy_centre_step(sig, 1 + n + i, n)
+            continue
         d1, d2 = gamma * mats[ML, 0, i], gamma * mats[ML, 2, i]
         c1p, s1p, c1m, s1m = turn(c1c, s1c, d1)
         c2p, s2p, c2m, s2m = turn(c2c, s2c, d2)
