@@ -71,6 +71,8 @@ def test_demo_reports_the_run(tmp_path, capsys):
     assert main(["demo", "--report", "--duration", "5", "--dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "theta1 from s1" in out and out.count("RMSE against /truth") == 2
+    # the paper's figures only beside the paper's own sensor set (gyro1,s2, not all four)
+    assert out.count("paper UKF (gyro1,s2)") == 1
     assert (tmp_path / "demo.mcap").stat().st_size > 0
     assert (tmp_path / "estimate-gyro1-s2.csv").stat().st_size > 0
 

@@ -7,8 +7,10 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from appliance.cli.args import count, seed
-from appliance.core.channels import STATE_NAMES, STATE_UNITS
+from appliance.core.channels import STATE_NAMES, STATE_UNITS, parse_sensor_set
 from observers.factory import describe_text
 
 #: the paper's UKF RMSE with the gyro1,s2 sensor set (theta1, theta2, omega2)
@@ -48,13 +50,15 @@ def format_report(name: str, r: dict) -> str:
         for st, v in r["rmse_vs_measured"].items():
             lines.append(f"  {st:<8} {STATE_UNITS[st]:<8}         {v:10.4f}")
     if r["rmse"]:
+        # the paper measured gyro1,s2 only: its figures beside another set would mislead
+        paper_set = np.array_equal(parse_sensor_set(r["sensors"]), parse_sensor_set("gyro1,s2"))
         paper_rmse = PAPER_PF_RMSE if r["observer"] == "pf" else PAPER_UKF_RMSE
-        lines += ["", f"RMSE against /truth            this run   paper {r['observer'].upper()} "
-                      "(gyro1,s2)"]
+        lines += ["", "RMSE against /truth            this run"
+                  + (f"   paper {r['observer'].upper()} (gyro1,s2)" if paper_set else "")]
         for s in STATE_NAMES:
             paper = paper_rmse.get(s)
-            lines.append(f"  {s:<8} {STATE_UNITS[s]:<8}         {r['rmse'][s]:10.4f}   "
-                         + (f"{paper:.4f}" if paper else "-"))
+            lines.append(f"  {s:<8} {STATE_UNITS[s]:<8}         {r['rmse'][s]:10.4f}"
+                         + ((f"   {paper:.4f}" if paper else "   -") if paper_set else ""))
     return "\n".join(lines)
 
 
