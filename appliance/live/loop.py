@@ -16,6 +16,7 @@ a silence longer than ``max_gap_s`` restarts the filter at that sample.
 from __future__ import annotations
 
 import heapq
+import logging
 import math
 import queue
 import threading
@@ -52,6 +53,11 @@ from appliance.recording.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, Block
 from observers.protocol import FLAG_MISMATCH
 
 BAD_TIME_RESTART = 50
+
+log = logging.getLogger("boomstate.loop")
+#: how long stop() waits for the thread's step to end (under the unit's TimeoutStopSec of 30)
+STOP_WAIT_S = 10.0
+
 @dataclass(frozen=True)
 class LoopSettings:
     rate_hz: float = 1000.0          # the sender's nominal rate: time steps are checked with it
@@ -141,11 +147,19 @@ class EstimationLoop:
         self._wakeup.wake()
 
     def stop(self) -> None:
-        """Stop the thread after its current step, then hand on the partly filled blocks."""
+        """Stop the thread after its current step, then hand on the partly filled blocks. A
+        thread still inside its step after STOP_WAIT_S is left alone: stepping the held
+        samples or taking the blocks beside it would race the filter's arrays, so those are
+        not handed on (what the recorder has is whole) and the failure is logged."""
         self._stop.set()
         self.wake()
         if self._thread.is_alive():
-            self._thread.join(timeout=5.0)
+            self._thread.join(timeout=STOP_WAIT_S)
+        if self._thread.is_alive():
+            log.error("the estimation loop did not stop within %.0f s (still inside a step):"
+                      " its last %d samples are not recorded", STOP_WAIT_S,
+                      self.samples_block.n + len(self.heap))
+            return
         self.finish()
         self.flush()
         self.close()

@@ -1,6 +1,7 @@
 """The estimation loop on samples pushed into its ring: order, timing rules, commands, and
 agreement with the whole-run estimate of the same data."""
 
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -325,3 +326,35 @@ def test_a_view_from_another_thread_is_never_half_of_one_step():
         sys.setswitchinterval(before)
     assert all(np.ptp(w) == 0 for w in views)
     assert torn_plain > 0  # the race is real: without the version, copies are torn
+
+
+def test_a_loop_stuck_in_a_step_is_not_flushed_beside_it(sensors, monkeypatch, caplog):
+    """stop() waits for the thread's step; one still running after STOP_WAIT_S is left
+    alone (stepping or flushing beside it would race the filter's arrays) and logged."""
+    monkeypatch.setattr(loop_module, "STOP_WAIT_S", 0.2)
+    loop, ring, events = make_loop()
+    push_all(ring, sensors[:50])
+    inside, release = threading.Event(), threading.Event()
+
+    class StuckPump:
+        calls = 0
+
+        def pump(self):
+            self.calls += 1
+            if self.calls == 2:  # the 50 samples stepped into part-filled blocks first
+                inside.set()
+                release.wait(10.0)  # a source that blocks (a driver waiting on a dead bus)
+
+    loop.pump = StuckPump()
+    loop.start()
+    assert inside.wait(5.0)
+    assert loop.samples_block.n == 50  # held in the blocks, not yet handed on
+    before = list(events)
+    x_before = loop.observer.x.copy()
+    with caplog.at_level("ERROR", logger="boomstate.loop"):
+        loop.stop()
+    assert "did not stop within" in caplog.text
+    assert events == before and np.array_equal(loop.observer.x, x_before)  # nothing touched
+    release.set()
+    loop._thread.join(5.0)
+    assert not loop._thread.is_alive()
