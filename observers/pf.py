@@ -32,11 +32,10 @@ from observers.kernels import mismatch as M
 from observers.kernels import pf as K
 from observers.kernels.pf_run import pf_prior, pf_run
 from observers.kernels.resample import block_count
-from observers.model import layout as L
 from observers.model.dynamics import CRANE, ND
 from observers.model.params import CraneParams
 from observers.protocol import Run
-from observers.start import initial_estimate, joint_bounds
+from observers.start import consider_for, floor_from_start, initial_estimate, joint_bounds
 from observers.tuning import MAX_PARTICLES, MIN_PARTICLES, PfTuning
 
 
@@ -176,12 +175,8 @@ class ParticleFilter:
         names = AUG.choose_sampled(mask) if auto else ()
         if names != self.names:
             self._augment(names)
-        # the model's torque error bounds what the filter can know of an unmeasured angle
-        if self.engine is None:
-            self.mcfg[M.MC_TAU1] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
-            self.mcfg[M.MC_TAU2] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]
-            if mask[L.S1] or mask[L.S2]:  # an angle measured: the start's spread is stale
-                self.mcfg[M.MC_FLOOR1] = self.mcfg[M.MC_FLOOR2] = 0.0
+        if self.engine is None:  # the CUDA backend reports no consider term
+            consider_for(self.mcfg, mask, self.tuning)
 
     def _augment(self, names: tuple[str, ...]) -> None:
         new = [n for n in names if n not in self.names]
@@ -290,9 +285,7 @@ class ParticleFilter:
         self.reset(x0, P0)
         if "kg" in found and "payload_kg" in self.names and cpu:
             self.fs[K.FS_AUG + A_PAYLOAD] = found["kg"]
-        both = self.mcfg[M.MC_TAU1] > 0.0 and self.mcfg[M.MC_TAU2] > 0.0
-        floor = found.get("angle_floor", (0.0, 0.0)) if both and cpu else (0.0, 0.0)
-        self.mcfg[M.MC_FLOOR1], self.mcfg[M.MC_FLOOR2] = floor
+        floor_from_start(self.mcfg, found)  # none on CUDA: its torque errors stay off
 
     def step(self, u_hold: np.ndarray, z: np.ndarray, present: np.ndarray, dt: float):
         """One sample; returns (flags, nis). Estimate in ``x``, ``P``, ``innovation``."""

@@ -36,6 +36,7 @@ from observers.kernels.consider import (
     PP_V2,
     pose_posterior,
 )
+from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2
 from observers.model import layout as L
 from observers.model.dynamics import static_residual, static_residual_cs
 from observers.model.geometry import lift_angle, lift_length, tilt_angle, tilt_length
@@ -188,6 +189,23 @@ def initial_estimate(z: np.ndarray, present: np.ndarray, u: np.ndarray, p: np.nd
     P = np.diag(var)
     P[L.TH1, L.TH2] = P[L.TH2, L.TH1] = cov12
     return x, P
+
+
+def consider_for(mcfg: np.ndarray, mask: np.ndarray, tuning) -> None:
+    """Both filters' consider settings for the sensor set ``mask``: the model's torque error
+    on each joint whose angle is not measured (it bounds what a filter can know of that
+    angle); with an angle measured, the start's pose spread no longer holds."""
+    mcfg[MC_TAU1] = 0.0 if mask[L.S1] else tuning.torque_error[0]
+    mcfg[MC_TAU2] = 0.0 if mask[L.S2] else tuning.torque_error[1]
+    if mask[L.S1] or mask[L.S2]:
+        mcfg[MC_FLOOR1] = mcfg[MC_FLOOR2] = 0.0
+
+
+def floor_from_start(mcfg: np.ndarray, found: dict) -> None:
+    """The reported angle variances' floor from what initial_estimate found: the pose spread
+    the pressures allow, where neither angle is measured (both torque errors on), else none."""
+    both = mcfg[MC_TAU1] > 0.0 and mcfg[MC_TAU2] > 0.0
+    mcfg[MC_FLOOR1], mcfg[MC_FLOOR2] = found.get("angle_floor", (0.0, 0.0)) if both else (0.0, 0.0)
 
 
 def _start_under_load(th1: float, th2: float, u: np.ndarray, p: np.ndarray, tuning,

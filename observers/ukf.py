@@ -13,11 +13,10 @@ from observers import augment as A
 from observers.kernels import mismatch as M
 from observers.kernels import ukf as K
 from observers.kernels import ukf_work as W
-from observers.model import layout as L
 from observers.model.dynamics import CRANE, ND
 from observers.model.params import CraneParams
 from observers.protocol import Run
-from observers.start import initial_estimate, joint_bounds
+from observers.start import consider_for, floor_from_start, initial_estimate, joint_bounds
 from observers.tuning import UkfTuning
 
 #: the payload's place among the unknowns, and its unit in the kernel (ukf_work.AUG_UNIT)
@@ -82,11 +81,7 @@ class Ukf:
         names = A.choose(mask) if self.tuning.augment == "auto" else ()
         if names != self.names:  # both in the order of A.NAMES
             self._augment(names, keep=True)
-        # the model's torque error bounds what the filter can know of an unmeasured angle
-        self.mcfg[M.MC_TAU1] = 0.0 if mask[L.S1] else self.tuning.torque_error[0]
-        self.mcfg[M.MC_TAU2] = 0.0 if mask[L.S2] else self.tuning.torque_error[1]
-        if mask[L.S1] or mask[L.S2]:  # an angle measured: the start's pose spread is stale
-            self.mcfg[M.MC_FLOOR1] = self.mcfg[M.MC_FLOOR2] = 0.0
+        consider_for(self.mcfg, mask, self.tuning)
 
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803
         self.x[:] = x0
@@ -119,9 +114,7 @@ class Ukf:
         if j >= 0 and "kg" in found:
             self.xa[j] = found["kg"] / PAYLOAD_UNIT
             self.Pa[j, j] = (found["sigma_kg"] / PAYLOAD_UNIT) ** 2
-        both = self.mcfg[M.MC_TAU1] > 0.0 and self.mcfg[M.MC_TAU2] > 0.0
-        floor = found.get("angle_floor", (0.0, 0.0)) if both else (0.0, 0.0)
-        self.mcfg[M.MC_FLOOR1], self.mcfg[M.MC_FLOOR2] = floor
+        floor_from_start(self.mcfg, found)
 
     def step(self, u_hold: np.ndarray, z: np.ndarray, present: np.ndarray, dt: float):
         """One sample: predict over dt (s) with inputs u_hold, update with the present channels

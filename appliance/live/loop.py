@@ -58,6 +58,7 @@ log = logging.getLogger("boomstate.loop")
 #: how long stop() waits for the thread's step to end (under the unit's TimeoutStopSec of 30)
 STOP_WAIT_S = 10.0
 
+
 @dataclass(frozen=True)
 class LoopSettings:
     rate_hz: float = 1000.0          # the sender's nominal rate: time steps are checked with it
