@@ -1,10 +1,13 @@
-"""Offline estimation: a recording file in, one whole-run observer call, an estimate file out
+"""Offline estimation: a recording file in, whole-run observer calls, an estimate file out
 (``boomstate estimate``, and the benchmark that times it), with the timing split of the paper:
-reading, calculations, writing."""
+reading, calculations, writing (a CSV is written beside the calculations: what is left after
+them is the writing's share)."""
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -15,17 +18,17 @@ from appliance.core.progress import Progress
 from appliance.recording.estimates import (
     ESTIMATE_SCHEMA,
     ESTIMATE_TOPIC,
+    RunCsvWriter,
     estimate_table,
-    write_run_csv,
 )
 from appliance.recording.files import load
 from appliance.recording.files import warm_up as warm_up_files
 from appliance.recording.json_mcap import Recording, write_recording
 from observers.augment import NAMES as AUG_NAMES
 from observers.augment import WHY as AUG_WHY
-from observers.estimate import estimate, rmse
+from observers.estimate import concat_runs, estimate, estimate_parts, rmse
 from observers.factory import make_observer, warm_up
-from observers.protocol import FLAG_MISMATCH
+from observers.protocol import FLAG_MISMATCH, Run
 
 
 def run_estimate(input_path: Path, sensors: str, out: Path | None,
@@ -48,12 +51,13 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
     t2 = time.perf_counter()
     with Progress("estimate", rec.sensors.shape[0], "steps",
                   enabled=None if progress else False) as bar:
-        run = estimate(obs, rec.sensors, mask, bar.update if bar.enabled else None)
-    t3 = time.perf_counter()
-    if out is not None:
-        if out.suffix.lower() == ".csv":
-            write_run_csv(out, rec.sensors["t_ns"], run)
+        if out is not None and out.suffix.lower() == ".csv":
+            run, t3 = estimate_writing_csv(obs, rec.sensors, mask, out, bar)
         else:
+            run = estimate(obs, rec.sensors, mask, bar.update if bar.enabled else None)
+            t3 = time.perf_counter()
+    if out is not None:
+        if out.suffix.lower() != ".csv":
             table = estimate_table(rec.sensors["t_ns"], run)
             tuning = {k: repr(v) for k, v in obs.tuning.__dict__.items()}
             meta = {**rec.metadata, "estimate": {
@@ -68,7 +72,7 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
     report = {
         **obs.describe(), "sensors": format_sensor_set(mask), "steps": n,
         "read_s": t2 - t1, "calc_s": calc, "write_s": t4 - t3, "total_s": t4 - t1,
-        "startup_s": t1 - t0,
+        "startup_s": t1 - t0, "overlapped": out is not None and out.suffix.lower() == ".csv",
         "steps_per_s": n / calc if calc > 0 else float("inf"),
         "realtime_factor": duration / calc if calc > 0 else float("inf"),
         "rmse": rmse(run, rec.truth) if rec.truth is not None else None,
@@ -81,6 +85,39 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
     if run.ess is not None:
         report["ess_median"] = float(np.median(run.ess))
     return report
+
+
+#: steps per part where the CSV is written while the next part is estimated: the writing
+#: left after the last part is a part's (a few ms), and the parts' calls cost nothing beside
+OVERLAP_STEPS = 2_500
+
+
+def estimate_writing_csv(obs, sensors: np.ndarray, mask: np.ndarray, out: Path,
+                         bar: Progress) -> tuple[Run, float]:
+    """The estimate of the recording, its CSV written part by part on a second thread while
+    the next part is estimated (the observers' kernels run without the GIL, so on two cores
+    the writing hides behind the calculation): the same run and the same file as estimate
+    then write_run_csv. Returns the run and when its calculation ended (perf_counter)."""
+    t_ns, parts, pending, k = sensors["t_ns"], [], [], 0
+    part_path = out.with_name(f".{out.name}.part")  # out appears whole, or not at all
+    try:
+        with RunCsvWriter(part_path, out) as writer, ThreadPoolExecutor(1, "estimate-csv") as pool:
+            for part in estimate_parts(obs, sensors, mask, OVERLAP_STEPS):
+                n = part.x.shape[0]
+                pending.append(pool.submit(writer.write, t_ns[k:k + n], part))
+                parts.append(part)
+                k += n
+                bar.update(k)
+                while pending and pending[0].done():  # a failed write stops the run here
+                    pending.pop(0).result()
+            t_calc = time.perf_counter()
+            for f in pending:
+                f.result()
+        os.replace(part_path, out)
+    except BaseException:
+        part_path.unlink(missing_ok=True)
+        raise
+    return concat_runs(parts), t_calc
 
 
 def augmented_report(run) -> dict:

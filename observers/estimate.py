@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -56,20 +56,29 @@ def estimate(observer: Observer, sensors: np.ndarray, sensor_mask: np.ndarray,
     ``progress``, the run goes in chunks of PROGRESS_CHUNK steps and progress(steps done) is
     called after each: the same estimates bit for bit, as both observers keep their state
     (and the particle filter its random stream's position) between calls."""
-    u_hold, u_now, z, present, dt = arrays = prepare(sensors, sensor_mask)
-    observer.use_sensors(sensor_mask)
-    observer.start(z[0], present[0], u_now[0])
-    n = z.shape[0]
+    n = sensors.shape[0]
     if progress is None or n <= PROGRESS_CHUNK:
-        run = observer.run(u_hold, u_now, z, present, dt)
+        run = next(estimate_parts(observer, sensors, sensor_mask, max(n, 1)))
         if progress is not None:
             progress(n)
         return run
     parts = []
-    for k in range(0, n, PROGRESS_CHUNK):
-        parts.append(observer.run(*(a[k:k + PROGRESS_CHUNK] for a in arrays)))
-        progress(min(k + PROGRESS_CHUNK, n))
+    for part in estimate_parts(observer, sensors, sensor_mask, PROGRESS_CHUNK):
+        parts.append(part)
+        progress(min(len(parts) * PROGRESS_CHUNK, n))
     return concat_runs(parts)
+
+
+def estimate_parts(observer: Observer, sensors: np.ndarray, sensor_mask: np.ndarray,
+                   steps: int) -> Iterator[Run]:
+    """:func:`estimate` as consecutive runs of ``steps`` steps (the last may be shorter),
+    each handed on as soon as it is done (for a caller that writes one while the next is
+    estimated); concatenated, the same bits as one whole run."""
+    u_hold, u_now, z, present, dt = arrays = prepare(sensors, sensor_mask)
+    observer.use_sensors(sensor_mask)
+    observer.start(z[0], present[0], u_now[0])
+    for k in range(0, z.shape[0], steps):
+        yield observer.run(*(a[k:k + steps] for a in arrays))
 
 
 def concat_runs(parts: list[Run]) -> Run:

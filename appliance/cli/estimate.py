@@ -27,7 +27,9 @@ def format_report(name: str, r: dict) -> str:
              f"  reading from file          {r['read_s']:8.3f}",
              f"  calculations               {r['calc_s']:8.3f}   "
              f"({r['calc_s'] / r['steps'] * 1e6:.2f} us per step)",
-             f"  writing to file            {r['write_s']:8.3f}",
+             f"  writing to file            {r['write_s']:8.3f}"
+             + ("   (the rest written beside the calculations)" if r.get("overlapped")
+                else ""),
              f"  total                      {r['total_s']:8.3f}",
              f"  steps per second     {r['steps_per_s']:14,.0f}   real-time factor "
              f"{r['realtime_factor']:,.0f}x",

@@ -105,11 +105,55 @@ _RUN_FLOATS = [n for n in ESTIMATE_DTYPE.names if ESTIMATE_DTYPE[n].kind == "f"]
 def write_run_csv(path: str | Path, t_ns: np.ndarray, run) -> None:
     """An observer run as the estimate CSV (the columns of ESTIMATE_DTYPE, integers first),
     straight from the run's arrays: the same file as write_table_csv(estimate_table(...))."""
-    extra = unknown_columns(run)
-    floats = np.hstack([run.x, run.sigma, run.nis[:, None], run.derived, run.innovation]
-                       + [v[:, None] for _, v in extra])
-    write_blocks_csv(path, ["t_ns", "flags"], np.column_stack([t_ns, run.flags]),
-                      _RUN_FLOATS + [n for n, _ in extra], floats)
+    with RunCsvWriter(path) as w:
+        w.write(t_ns, run)
+
+
+class RunCsvWriter:
+    """The estimate CSV of consecutive runs (observers.estimate.estimate_parts), one part at
+    a time: the header from the first part's columns, then each part's lines; the same file
+    as write_run_csv of the whole run. A context manager; OSError as RecordingError, naming
+    ``shown`` (default: path; the file a user asked for where path is its part file)."""
+
+    def __init__(self, path: str | Path, shown: str | Path | None = None):
+        self.path = Path(path)
+        self._fh = None
+        try:
+            self._fh = self.path.open("wb")
+        except OSError as e:
+            raise RecordingError(f"{shown or path}: cannot write: {e.strerror}") from e
+        self.path = Path(shown or path)
+        self._names: list[str] | None = None
+
+    def write(self, t_ns: np.ndarray, run) -> None:
+        extra = unknown_columns(run)
+        names = _RUN_FLOATS + [n for n, _ in extra]
+        floats = np.hstack([run.x, run.sigma, run.nis[:, None], run.derived, run.innovation]
+                           + [v[:, None] for _, v in extra])
+        ints = np.column_stack([t_ns, run.flags]).astype(np.int64)
+        try:
+            if self._names is None:
+                self._names = names
+                self._fh.write(",".join(["t_ns", "flags"] + names).encode() + b"\n")
+            elif names != self._names:
+                raise RecordingError(f"{self.path}: a part of the run has other columns")
+            write_lines(self._fh, ints, np.ascontiguousarray(floats, dtype=np.float64))
+        except OSError as e:
+            raise RecordingError(f"{self.path}: cannot write: {e.strerror}") from e
+
+    def close(self) -> None:
+        if self._fh is not None:
+            fh, self._fh = self._fh, None
+            try:
+                fh.close()
+            except OSError as e:
+                raise RecordingError(f"{self.path}: cannot write: {e.strerror}") from e
+
+    def __enter__(self) -> RunCsvWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def write_blocks_csv(path, int_names, int_block, float_names, float_block) -> None:

@@ -182,16 +182,27 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mat
     for s in range(nsig):  # deviations from the mean, into X (no longer needed)
         for j in range(n):
             sig[SX, s, j] = sig[SXF, s, j] - x[j]
+    # four entries of a row at a time, each its own sum in the same order as one at a time
+    # (the same bits): one entry's chain of additions waits on each addition's latency, four
+    # interleaved fill it
     for i in range(n):
-        for j in range(i + 1):
-            acc = 0.0
+        for j0 in range(0, i + 1, 4):
+            j1, j2, j3 = min(j0 + 1, i), min(j0 + 2, i), min(j0 + 3, i)
+            a0, a1, a2, a3 = 0.0, 0.0, 0.0, 0.0
             for s in range(1, nsig):
-                acc += sig[SX, s, i] * sig[SX, s, j]
-            acc = wi * acc + wc0 * sig[SX, 0, i] * sig[SX, 0, j]
-            if dt > 0.0:
-                acc += Q[i, j] * dt
-            P[i, j] = acc
-            P[j, i] = acc
+                xi = sig[SX, s, i]
+                a0 += xi * sig[SX, s, j0]
+                a1 += xi * sig[SX, s, j1]
+                a2 += xi * sig[SX, s, j2]
+                a3 += xi * sig[SX, s, j3]
+            for q in range(min(4, i + 1 - j0)):
+                j = j0 + q
+                acc = a0 if q == 0 else (a1 if q == 1 else (a2 if q == 2 else a3))
+                acc = wi * acc + wc0 * sig[SX, 0, i] * sig[SX, 0, j]
+                if dt > 0.0:
+                    acc += Q[i, j] * dt
+                P[i, j] = acc
+                P[j, i] = acc
     if model == CRANE:
         keep_spread_at_stop(P, sig, nsig, 0, bnd[0], bnd[1], mats)
         keep_spread_at_stop(P, sig, nsig, 2, bnd[2], bnd[3], mats)

@@ -31,7 +31,14 @@ from observers.kernels.ukf_work import (
     N,
 )
 from observers.model import layout as L
-from observers.model.dynamics import CRANE, deriv_cs, derived_from, end_stops, observe
+from observers.model.dynamics import (
+    CRANE,
+    deriv_folded,
+    derived_from,
+    end_stops,
+    fold_payload,
+    observe,
+)
 from observers.model.geometry import lift_length_cs, tilt_length_cs, tip_position_cs
 
 #: the lightest payload a sigma point's gravity torques are given, as a share of the jib's
@@ -100,11 +107,13 @@ def turn(c, s, d):
 
 
 @kernel
-def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n):
-    """Sigma point s: XF = end_stops(X + dt f(X)) from the geometry at its angles."""
+def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n, fold):
+    """Sigma point s: XF = end_stops(X + dt f(X)) from the geometry at its angles (fold: the
+    jib folded with the centre's payload, the same for every point: dynamics.fold_payload)."""
     th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
     d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
-    d = deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, mp, mpi)
+    d = deriv_folded(c1, s1, j1, c2, s2, j2, om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, mp,
+                     mpi, fold)
     r = end_stops(th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3], bnd)
     sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
     for j in range(N, n):
@@ -141,10 +150,12 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
     from the centre's geometry in vecs[VG1], vecs[VG2]: the cos and sin of a point's angles by
     turn, a moment arm computed only where the angle differs from the centre's; the points of
     a column that moves neither the crane nor its dynamics (a gyro bias's) copy the centre's
-    step."""
+    step. The jib is folded with the centre's payload once for all points (each point's own
+    fold cost a standalone call and two divisions, the same for every point)."""
     c1c, s1c, j1c = vecs[VG1, 0], vecs[VG1, 1], vecs[VG1, 3]
     c2c, s2c, j2c = vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 3]
-    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd, aug, n)
+    fold = fold_payload(p, loads(sig, SX, 0, aug, p)[3])
+    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd, aug, n, fold)
     for i in range(n):
         if not _moves_the_crane(mats, i, aug):
             _copy_centre_step(sig, 1 + i, n)
@@ -158,8 +169,9 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
             j1p, j1m = lift_length_cs(c1p, s1p, p)[1], lift_length_cs(c1m, s1m, p)[1]
         if d2 != 0.0:
             j2p, j2m = tilt_length_cs(c2p, s2p, p)[1], tilt_length_cs(c2m, s2m, p)[1]
-        _euler_point(sig, 1 + i, c1p, s1p, j1p, c2p, s2p, j2p, u, dt, p, bnd, aug, n)
-        _euler_point(sig, 1 + n + i, c1m, s1m, j1m, c2m, s2m, j2m, u, dt, p, bnd, aug, n)
+        _euler_point(sig, 1 + i, c1p, s1p, j1p, c2p, s2p, j2p, u, dt, p, bnd, aug, n, fold)
+        _euler_point(sig, 1 + n + i, c1m, s1m, j1m, c2m, s2m, j2m, u, dt, p, bnd, aug, n,
+                     fold)
 
 
 @kernel

@@ -1,6 +1,7 @@
 import csv
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -98,3 +99,48 @@ def test_run_csv_equals_the_table_csv_across_pieces(tmp_path, monkeypatch):
     assert {"payload_kg", "sigma_payload_kg", "bias_gyro1"} <= set(back[0])
     assert "force_1" not in back[0]
     assert float(back[5]["payload_kg"]) == aug[5, 0, 2]
+
+
+def test_the_csv_written_beside_the_estimate_is_the_whole_runs(tmp_path, monkeypatch):
+    """`estimate --out X.csv` writes each part of the run while the next is estimated: the
+    same bytes as the whole run written after it, wherever the parts are cut (the UKF and
+    the particle filter keep their state between parts); a write that fails names the file,
+    stops the run and leaves neither the file nor its part behind."""
+    from appliance import offline
+    from appliance.core.errors import RecordingError
+    from appliance.core.progress import Progress
+    from appliance.recording import estimates
+    from appliance.recording.estimates import write_run_csv
+    from appliance.recording.files import load
+    from appliance.recording.reference import reference_recording
+    from observers.estimate import estimate
+    from observers.factory import make_observer
+
+    rec = load(reference_recording())
+    sensors = rec.sensors[:3001]
+    mask = np.array([False, True, True, False])  # gyro1,s2
+    def observer(kind):
+        return make_observer("ukf") if kind == "ukf" else make_observer("pf", particles=128,
+                                                                         seed=3)
+
+    for kind in ("ukf", "pf"):
+        whole = tmp_path / f"whole-{kind}.csv"
+        write_run_csv(whole, sensors["t_ns"], estimate(observer(kind), sensors, mask))
+        for steps in (7, 700, 5000):
+            monkeypatch.setattr(offline, "OVERLAP_STEPS", steps)
+            f = tmp_path / f"parts-{kind}-{steps}.csv"
+            run, _ = offline.estimate_writing_csv(observer(kind), sensors, mask, f,
+                                                  Progress("e", 1))
+            assert run.x.shape[0] == 3001
+            assert f.read_bytes() == whole.read_bytes(), (kind, steps)
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+
+    def full(fh, ints, floats):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(estimates, "write_lines", full)
+    monkeypatch.setattr(offline, "OVERLAP_STEPS", 500)
+    bad = tmp_path / "full.csv"
+    with pytest.raises(RecordingError, match="full.csv: cannot write: No space left"):
+        offline.estimate_writing_csv(make_observer("ukf"), sensors, mask, bad, Progress("e", 1))
+    assert not bad.exists() and not (tmp_path / ".full.csv.part").exists()
