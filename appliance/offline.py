@@ -49,15 +49,16 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
     t1 = time.perf_counter()
     rec = load(input_path) if rec is None else rec
     t2 = time.perf_counter()
+    csv = out is not None and out.suffix.lower() == ".csv"
     with Progress("estimate", rec.sensors.shape[0], "steps",
                   enabled=None if progress else False) as bar:
-        if out is not None and out.suffix.lower() == ".csv":
-            run, t3 = estimate_writing_csv(obs, rec.sensors, mask, out, bar)
+        if csv:
+            parts, t3 = estimate_writing_csv(obs, rec.sensors, mask, out, bar)
         else:
             run = estimate(obs, rec.sensors, mask, bar.update if bar.enabled else None)
             t3 = time.perf_counter()
     if out is not None:
-        if out.suffix.lower() != ".csv":
+        if not csv:
             table = estimate_table(rec.sensors["t_ns"], run)
             tuning = {k: repr(v) for k, v in obs.tuning.__dict__.items()}
             meta = {**rec.metadata, "estimate": {
@@ -66,13 +67,15 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
             write_recording(out, Recording(rec.sensors, rec.truth, meta),
                             extra=[(ESTIMATE_TOPIC, ESTIMATE_SCHEMA, table)])
     t4 = time.perf_counter()
+    if csv:
+        run = concat_runs(parts)  # for the report: the file is written, the total taken
     n = int(rec.sensors.shape[0])
     duration = float(rec.sensors["t_ns"][-1] - rec.sensors["t_ns"][0]) * 1e-9
     calc = t3 - t2
     report = {
         **obs.describe(), "sensors": format_sensor_set(mask), "steps": n,
         "read_s": t2 - t1, "calc_s": calc, "write_s": t4 - t3, "total_s": t4 - t1,
-        "startup_s": t1 - t0, "overlapped": out is not None and out.suffix.lower() == ".csv",
+        "startup_s": t1 - t0, "overlapped": csv,
         "steps_per_s": n / calc if calc > 0 else float("inf"),
         "realtime_factor": duration / calc if calc > 0 else float("inf"),
         "rmse": rmse(run, rec.truth) if rec.truth is not None else None,
@@ -93,11 +96,12 @@ OVERLAP_STEPS = 2_500
 
 
 def estimate_writing_csv(obs, sensors: np.ndarray, mask: np.ndarray, out: Path,
-                         bar: Progress) -> tuple[Run, float]:
+                         bar: Progress) -> tuple[list[Run], float]:
     """The estimate of the recording, its CSV written part by part on a second thread while
     the next part is estimated (the observers' kernels run without the GIL, so on two cores
     the writing hides behind the calculation): the same run and the same file as estimate
-    then write_run_csv. Returns the run and when its calculation ended (perf_counter)."""
+    then write_run_csv. Returns the run's parts (observers.estimate.concat_runs joins them)
+    and when its calculation ended (perf_counter)."""
     t_ns, parts, pending, k = sensors["t_ns"], [], [], 0
     part_path = out.with_name(f".{out.name}.part")  # out appears whole, or not at all
     try:
@@ -117,7 +121,7 @@ def estimate_writing_csv(obs, sensors: np.ndarray, mask: np.ndarray, out: Path,
     except BaseException:
         part_path.unlink(missing_ok=True)
         raise
-    return concat_runs(parts), t_calc
+    return parts, t_calc
 
 
 def augmented_report(run) -> dict:

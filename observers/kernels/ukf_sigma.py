@@ -33,11 +33,13 @@ from observers.kernels.ukf_work import (
 from observers.model import layout as L
 from observers.model.dynamics import (
     CRANE,
-    deriv_folded,
+    accelerate_with,
     derived_from,
     end_stops,
     fold_payload,
+    friction_nominal,
     observe,
+    rigid_body_folded,
 )
 from observers.model.geometry import lift_length_cs, tilt_length_cs, tip_position_cs
 
@@ -107,13 +109,17 @@ def turn(c, s, d):
 
 
 @kernel
-def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n, fold):
+def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n, fold, fr):
     """Sigma point s: XF = end_stops(X + dt f(X)) from the geometry at its angles (fold: the
-    jib folded with the centre's payload, the same for every point: dynamics.fold_payload)."""
+    jib folded with the centre's payload, the same for every point: dynamics.fold_payload;
+    fr: the centre's j1, omega1, j2, omega2 and nominal friction forces, which a point whose
+    arm and rate equal the centre's shares)."""
     th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
     d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
-    d = deriv_folded(c1, s1, j1, c2, s2, j2, om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, mp,
-                     mpi, fold)
+    f1 = fr[2] if j1 == fr[0] and om1 == fr[1] else friction_nominal(j1 * om1, p)
+    f2 = fr[5] if j2 == fr[3] and om2 == fr[4] else friction_nominal(j2 * om2, p)
+    rb = rigid_body_folded(c1, s1, c2, s2, om1, om2, p, mp, mpi, fold)
+    d = accelerate_with(om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, rb, j1, j2, f1, f2)
     r = end_stops(th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3], bnd)
     sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
     for j in range(N, n):
@@ -155,7 +161,9 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
     c1c, s1c, j1c = vecs[VG1, 0], vecs[VG1, 1], vecs[VG1, 3]
     c2c, s2c, j2c = vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 3]
     fold = fold_payload(p, loads(sig, SX, 0, aug, p)[3])
-    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd, aug, n, fold)
+    om1c, om2c = sig[SX, 0, 1], sig[SX, 0, 3]
+    fr = (j1c, om1c, friction_nominal(j1c * om1c, p), j2c, om2c, friction_nominal(j2c * om2c, p))
+    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd, aug, n, fold, fr)
     for i in range(n):
         if not _moves_the_crane(mats, i, aug):
             _copy_centre_step(sig, 1 + i, n)
@@ -169,9 +177,10 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
             j1p, j1m = lift_length_cs(c1p, s1p, p)[1], lift_length_cs(c1m, s1m, p)[1]
         if d2 != 0.0:
             j2p, j2m = tilt_length_cs(c2p, s2p, p)[1], tilt_length_cs(c2m, s2m, p)[1]
-        _euler_point(sig, 1 + i, c1p, s1p, j1p, c2p, s2p, j2p, u, dt, p, bnd, aug, n, fold)
+        _euler_point(sig, 1 + i, c1p, s1p, j1p, c2p, s2p, j2p, u, dt, p, bnd, aug, n, fold,
+                     fr)
         _euler_point(sig, 1 + n + i, c1m, s1m, j1m, c2m, s2m, j2m, u, dt, p, bnd, aug, n,
-                     fold)
+                     fold, fr)
 
 
 @kernel

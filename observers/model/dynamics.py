@@ -164,9 +164,18 @@ def deriv_folded(c1, s1, j1, c2, s2, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1, d2
 @kernel
 def accelerate(j1, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1, d2, rb):
     """The state's derivative from the rigid-body terms rb and the cylinders' forces."""
+    return accelerate_with(om1, om2, pa1, pb1, pa2, pb2, p, d1, d2, rb, j1, j2,
+                           friction_nominal(j1 * om1, p), friction_nominal(j2 * om2, p))
+
+
+@kernel
+def accelerate_with(om1, om2, pa1, pb1, pa2, pb2, p, d1, d2, rb, j1, j2, fr1, fr2):
+    """:func:`accelerate` with the cylinders' nominal friction forces given (fr1 =
+    friction_nominal(j1 om1), fr2 likewise), for a caller whose points share them (its
+    tanh is the costliest term): to the bit the same."""
     aa, ab = p[L.AREA_A], p[L.AREA_B]
-    f1 = pa1 * aa - pb1 * ab - friction_nominal(j1 * om1, p) + d1
-    f2 = pa2 * aa - pb2 * ab - friction_nominal(j2 * om2, p) + d2
+    f1 = pa1 * aa - pb1 * ab - fr1 + d1
+    f2 = pa2 * aa - pb2 * ab - fr2 + d2
     m11, m12, m22, k1, k2, g1, g2 = rb
     a1, a2 = solve_mass(m11, m12, m22, j1 * f1 - k1 - g1, j2 * f2 - k2 - g2)
     return om1, a1, om2, a2

@@ -113,7 +113,7 @@ def test_the_csv_written_beside_the_estimate_is_the_whole_runs(tmp_path, monkeyp
     from appliance.recording.estimates import write_run_csv
     from appliance.recording.files import load
     from appliance.recording.reference import reference_recording
-    from observers.estimate import estimate
+    from observers.estimate import concat_runs, estimate
     from observers.factory import make_observer
 
     rec = load(reference_recording())
@@ -129,9 +129,10 @@ def test_the_csv_written_beside_the_estimate_is_the_whole_runs(tmp_path, monkeyp
         for steps in (7, 700, 5000):
             monkeypatch.setattr(offline, "OVERLAP_STEPS", steps)
             f = tmp_path / f"parts-{kind}-{steps}.csv"
-            run, _ = offline.estimate_writing_csv(observer(kind), sensors, mask, f,
-                                                  Progress("e", 1))
-            assert run.x.shape[0] == 3001
+            parts, _ = offline.estimate_writing_csv(observer(kind), sensors, mask, f,
+                                                    Progress("e", 1))
+            assert [p.x.shape[0] for p in parts][:1] == [min(steps, 3001)]
+            assert concat_runs(parts).x.shape[0] == 3001
             assert f.read_bytes() == whole.read_bytes(), (kind, steps)
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
 
