@@ -72,7 +72,6 @@ from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for 
     VG1,
     VG2,
     VIDX,
-    VROW,
     VSY,
     VX0,
     VY,
@@ -123,6 +122,30 @@ def _finite(x, P):
             if not math.isfinite(P[i, j]):
                 return False
     return True
+
+
+@kernel
+def _gain(mats, n, m):
+    """K = Pxz S^-1 (mats[MK] from mats[MPXZ] and S's factor mats[MLS]): S K[i]^T = Pxz[i]^T
+    solved as _solve solves it, each row's operations in the same order (the same bits), the
+    rows side by side so that their divisions overlap instead of each waiting on the last."""
+    for i in range(n):
+        for a in range(m):
+            mats[MK, i, a] = mats[MPXZ, i, a]
+    for a in range(m):
+        d = mats[MLS, a, a]
+        for i in range(n):
+            t = mats[MK, i, a]
+            for k in range(a):
+                t -= mats[MLS, a, k] * mats[MK, i, k]
+            mats[MK, i, a] = t / d
+    for a in range(m - 1, -1, -1):
+        d = mats[MLS, a, a]
+        for i in range(n):
+            t = mats[MK, i, a]
+            for k in range(a + 1, m):
+                t -= mats[MLS, k, a] * mats[MK, i, k]
+            mats[MK, i, a] = t / d
 
 
 @kernel
@@ -276,13 +299,7 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mat
         nis = 0.0
         for a in range(m):
             nis += vecs[VY, a] * vecs[VSY, a]
-        # K = Pxz S^-1, one row at a time: S K[i]^T = Pxz[i]^T
-        for i in range(n):
-            for a in range(m):
-                vecs[VROW, a] = mats[MPXZ, i, a]
-            _solve(mats, MLS, vecs, VROW, m)
-            for a in range(m):
-                mats[MK, i, a] = vecs[VROW, a]
+        _gain(mats, n, m)
         for i in range(n):
             acc = 0.0
             for a in range(m):
