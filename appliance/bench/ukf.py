@@ -203,7 +203,8 @@ def format_bench(r: dict) -> str:
             row(f"UKF {a['states']} states ({s}), per-sample", a["live"]))],
         "",
         f"  estimate -> CSV, total            {r['estimate_total_s']:10.3f} s   (read "
-        f"{split['read_s']:.3f}, calc {split['calc_s']:.3f}, write {split['write_s']:.3f})",
+        f"{split['read_s']:.3f}, calc {split['calc_s']:.3f}, write {split['write_s']:.3f} after "
+        "the calc, the rest beside it)",
         "  the paper: 2.2 us per step (86 ms for 39,992 steps), estimate total 0.654 s",
         *([f"  reading it: fast decoder {r['read_s_by_decoder']['fast']:.3f} s, mcap's reader "
            f"{r['read_s_by_decoder']['mcap']:.3f} s (the budget for the whole estimate: 0.3 s)"]
