@@ -11,6 +11,13 @@ from appliance.cli.args import count, positive
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
+    if a.soak:
+        from appliance.bench.soak import bench_soak, format_soak
+
+        r = bench_soak(3600.0 if a.duration is None else a.duration, observer=a.observer,
+                       say=lambda line: print(line, file=sys.stderr, flush=True))
+        print(json.dumps(r, indent=2) if a.json else format_soak(r))
+        return 0 if r["ok"] else 1
     if a.live:
         return _bench_live(a)
     if a.gpu:
@@ -29,6 +36,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
 
 
 def _bench_live(a: argparse.Namespace) -> int:
+    a.duration = 60.0 if a.duration is None else a.duration
     from appliance.bench.live import bench_live_can, bench_live_udp, format_live
 
     runs = [("udp", "ukf"), ("can", "ukf"), ("slcan", "ukf"), ("udp", "pf")] \
@@ -65,6 +73,10 @@ def register(sub) -> None:
     sp.add_argument("--no-pf", action="store_true", help="leave out the particle filter rows")
     sp.add_argument("--live", action="store_true",
                     help="the live appliance: twin -> UDP/CAN -> appliance, with recording")
+    sp.add_argument("--soak", action="store_true",
+                    help="the live appliance for an hour (--duration to change it) at 1 kHz "
+                         "over a faulty link with a fuzzing control client: crashes, samples "
+                         "estimated, memory and descriptor growth")
     sp.add_argument("--gpu", action="store_true",
                     help="the device check of the CUDA particle filter: build, parity with "
                          "the CPU filter, timings (needs nvcc and an NVIDIA GPU)")
@@ -84,6 +96,6 @@ def register(sub) -> None:
     sp.add_argument("--particles", type=count, default=1024, help="--live: PF particles")
     sp.add_argument("--batch", type=int, default=1, choices=range(1, 65), metavar="K",
                     help="--live: samples per datagram")
-    sp.add_argument("--duration", type=positive, default=60.0,
-                    help="--live: seconds per run (default 60)")
+    sp.add_argument("--duration", type=positive, default=None,
+                    help="--live: seconds per run (default 60); --soak: seconds (default 3600)")
     sp.set_defaults(func=cmd_bench)

@@ -34,7 +34,7 @@ from pathlib import Path
 
 from appliance.core.errors import DriverError
 from appliance.core.framing import FrameError, FrameReader, pack
-from appliance.core.messages import Snapshot
+from appliance.core.messages import COMMANDS, Snapshot
 
 log = logging.getLogger("boomstate.control")
 
@@ -256,8 +256,10 @@ class ControlServer:
             self.refused["rate"] += 1
             return {**reply, "ok": False, "error": f"rate limited: at most "
                                                    f"{COMMANDS_PER_S:g} commands a second"}
-        if cmd not in READ_ONLY:
-            log.info("control: %r from %s", str(cmd)[:40], c.peer or "an unknown peer")
+        if isinstance(cmd, str) and cmd in COMMANDS and cmd not in READ_ONLY:
+            # what may change the appliance, with who sent it; not every unknown command (a
+            # fuzzing or broken client would fill the journal with them: they are refused)
+            log.info("control: %r from %s", cmd, c.peer or "an unknown peer")
         try:
             if cmd == "subscribe":
                 hz = m.get("rate_hz", 20.0)

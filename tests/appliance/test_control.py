@@ -87,6 +87,8 @@ def test_commands_that_change_the_appliance_are_logged_with_their_sender(server,
         with caplog.at_level(logging.INFO, logger="boomstate.control"):
             c.request("set_sensors", sensors="all")
             c.request("status")
+            for junk in ("nope", 7, None, b"status", "[" * 50):  # not logged (the appliance
+                c.request(junk)  # refuses them): a fuzzing client would fill the journal
     finally:
         c.close()
     lines = [r.getMessage() for r in caplog.records]

@@ -2,59 +2,16 @@
 non-finite numbers, unknown and known commands with wrong fields) at a running appliance fed
 at 1 kHz. It keeps answering, its threads live, and every sample is estimated and recorded."""
 
-import math
 import random
 import threading
 import time
 
-import msgpack
-
-from appliance.core.framing import HEADER, ControlClient
-from appliance.core.messages import COMMANDS
+from appliance.bench.fuzz import deep, frame
+from appliance.core.framing import ControlClient
 from appliance.recording.files import open_recording
 from tests.appliance.live import UdpTo, appliance_here, send_paced, twin_samples
 
 FRAMES = 20_000
-KEYS = ("cmd", "id", "sensors", "observer", "particles", "seed", "backend", "action", "value",
-        "rate_hz", "x", "event", "recv_ns", "")
-
-
-def scalar(r: random.Random):
-    return r.choice([
-        None, True, False, 0, -1, 2**63 - 1, -(2**63), 2**64 - 1, r.randint(-10**6, 10**6),
-        math.inf, -math.inf, math.nan, 1e308, -0.0, r.random(), "", "pf", "ukf", "all",
-        "s1,s2", "none", "start", "rotate", "seek_by", "x" * r.randint(0, 300),
-        bytes(r.randrange(256) for _ in range(r.randint(0, 40))),
-        msgpack.ExtType(r.randint(0, 127), b"\x01\x02"), "ünïcødé"])
-
-
-def value(r: random.Random, depth: int = 0):
-    roll = r.random()
-    if depth > 12 or roll < 0.6:
-        return scalar(r)
-    if roll < 0.8:
-        return [value(r, depth + 1) for _ in range(r.randint(0, 4))]
-    return {scalar(r) if r.random() < 0.2 else r.choice(KEYS): value(r, depth + 1)
-            for _ in range(r.randint(0, 4))}
-
-
-def frame(r: random.Random):
-    """A command map with a known or unknown cmd and random fields, or any value at all."""
-    if r.random() < 0.15:
-        return value(r)
-    m = {"cmd": r.choice([*COMMANDS, "snapshot", "subscribe", "nope", 7, None, b"status"])}
-    for _ in range(r.randint(0, 3)):
-        m[r.choice(KEYS[1:])] = value(r)
-    if m["cmd"] == "record" and m.get("action") == "stop":
-        m["action"] = "rotate"  # a valid stop is obeyed, not a fault: the test counts samples
-    return m
-
-
-def deep(n: int) -> bytes:
-    """A frame of a map nesting n arrays deep (written by hand: msgpack's own packer stops
-    at 512 levels, a hostile client's need not)."""
-    body = b"\x81\xa3cmd" + b"\x91" * n + b"\x00"
-    return HEADER.pack(len(body)) + body
 
 
 def test_random_frames_never_stop_the_appliance_answering_and_recording(tmp_path):

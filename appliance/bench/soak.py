@@ -1,0 +1,258 @@
+"""``boomstate bench --soak``: a long run of the live appliance against a faulty link and a
+fuzzing client, and whether it held.
+
+`boomstate run` in its own process, recording, fed the twin at 1 kHz over loopback UDP with
+the link's faults (loss, reordering, duplicates); a client sends random control frames
+(appliance.bench.fuzz) the whole time, reconnecting where the appliance ends a connection;
+a probe asks for the status twice a second and times the answer; the appliance's resident
+memory and open descriptors are sampled every few seconds from /proc. At the end: did it
+crash, was every sample that arrived estimated, how much did memory and descriptors grow.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from appliance.bench.fuzz import deep, frame
+from appliance.bench.live import _settle
+from appliance.core.framing import ControlClient
+from appliance.replay.player import LinkFaults, Player, free_udp_port, udp_sender
+from drivers.twin.source import TwinSettings
+
+#: the link of the soak: 1% of datagrams lost, 1% sent after the next one, 1% sent twice
+SOAK_FAULTS = LinkFaults(loss=0.01, reorder=0.01, duplicate=0.01, seed=17)
+#: the appliance's wait for a missing sample (loop.reorder_ms; 0 by default, where a
+#: datagram sent after its successor is late): the link holds one back by one period
+REORDER_MS = 5.0
+#: memory and descriptors are compared from this long after the start (the first minute
+#: loads kernels, fills buffers and opens the first recording)
+WARM_S = 60.0
+RSS_GROWTH_MB = 5.0
+PROBE_S, SAMPLE_S = 0.5, 5.0
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _fds(pid: int) -> int:
+    return len(os.listdir(f"/proc/{pid}/fd"))
+
+
+class _Fuzzer(threading.Thread):
+    """Random frames at ``rate_hz`` over a few connections; a connection the appliance ends
+    (a frame that is not a map, a rate limit) is opened again."""
+
+    def __init__(self, sock: str, rate_hz: float, stop: threading.Event, seed: int = 20261218):
+        super().__init__(name="soak-fuzz", daemon=True)
+        self.path, self.rate_hz, self.stop_event = sock, rate_hz, stop
+        self.r = random.Random(seed)
+        self.sent = self.reconnects = 0
+
+    def run(self) -> None:
+        clients = [ControlClient(self.path) for _ in range(4)]
+        try:
+            while not self.stop_event.wait(1.0 / self.rate_hz):
+                k = self.sent % len(clients)
+                try:
+                    if self.sent % 97:
+                        clients[k].send(frame(self.r))
+                    else:
+                        clients[k].sock.sendall(deep(5000 if self.sent % 2 else 64))
+                    clients[k].sock.setblocking(False)
+                    try:  # replies are read and thrown away: a client that never reads
+                        while clients[k].sock.recv(65536):  # is a fault of its own
+                            pass
+                    except BlockingIOError:
+                        pass
+                    finally:
+                        clients[k].sock.setblocking(True)
+                except OSError:
+                    clients[k].close()
+                    clients[k] = ControlClient(self.path)
+                    self.reconnects += 1
+                self.sent += 1
+        finally:
+            for c in clients:
+                c.close()
+
+
+class _Probe(threading.Thread):
+    """The status twice a second, timed; the appliance's memory and descriptors sampled."""
+
+    def __init__(self, sock: str, pid: int, stop: threading.Event):
+        super().__init__(name="soak-probe", daemon=True)
+        self.path, self.pid, self.stop_event = sock, pid, stop
+        self.latency_s: list[float] = []
+        self.samples: list[tuple[float, float, int]] = []  # (t, RSS MB, fds)
+        self.failures = 0
+
+    def run(self) -> None:
+        client = ControlClient(self.path)
+        t0 = last = time.monotonic()
+        try:
+            while not self.stop_event.wait(PROBE_S):
+                t = time.monotonic()
+                try:
+                    ok = client.request("status").get("ok", False)
+                    self.latency_s.append(time.monotonic() - t)
+                    self.failures += not ok
+                except OSError:
+                    self.failures += 1
+                    client.close()
+                    client = ControlClient(self.path)
+                if t - last >= SAMPLE_S:
+                    last = t
+                    self.samples.append((t - t0, _rss_mb(self.pid), _fds(self.pid)))
+        finally:
+            client.close()
+
+
+def _growth(samples: list[tuple[float, float, int]], end: tuple[float, float, int]
+            ) -> tuple[float, int]:
+    """RSS (MB) and descriptors at the end less at the first sample after WARM_S (or the
+    first of all in a shorter run)."""
+    warm = [s for s in samples if s[0] >= WARM_S] or samples or [end]
+    return end[1] - warm[0][1], end[2] - warm[0][2]
+
+
+def bench_soak(duration_s: float = 3600.0, fuzz_hz: float = 50.0,
+               faults: LinkFaults = SOAK_FAULTS, observer: str = "ukf",
+               say=None) -> dict:
+    """The soak; returns its figures and checks (``ok``: every check held). say(line): a
+    line of progress once a minute."""
+    say = say or (lambda line: None)
+    with tempfile.TemporaryDirectory(prefix="boomstate-soak-") as tmp:
+        port = free_udp_port()
+        sock, rec_dir = f"{tmp}/control.sock", Path(tmp) / "rec"
+        config = Path(tmp) / "boomstate.toml"  # a reorder window that covers the link's
+        config.write_text(f"[loop]\nreorder_ms = {REORDER_MS:g}\n")
+        cmd = [sys.executable, "-m", "appliance.cli", "run", "--udp", f"127.0.0.1:{port}",
+               "--socket", sock, "--record", str(rec_dir), "--observer", observer,
+               "--sensors", "gyro1,s2", "--config", str(config)]
+        err_path = Path(tmp) / "stderr.txt"  # a file, not a pipe: an undrained pipe fills
+        err_file = err_path.open("w")  # and the appliance's logging blocks on it
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file)
+        stop = threading.Event()
+        try:
+            client = ControlClient.when_up(sock, proc)
+            probe, fuzzer = _Probe(sock, proc.pid, stop), _Fuzzer(sock, fuzz_hz, stop)
+            send, close, _ = udp_sender(f"127.0.0.1:{port}", single_float=True)
+            player = Player(TwinSettings(), send, 1, faults)
+            probe.start()
+            fuzzer.start()
+            t0 = time.monotonic()
+            ticker = threading.Thread(target=_tick, args=(say, t0, duration_s, stop, proc),
+                                      daemon=True)
+            ticker.start()
+            player.play(duration_s, stop=lambda: proc.poll() is not None)
+            stop.set()
+            fuzzer.join(10)
+            probe.join(10)
+            close()
+            delivered = player.sent - player.duplicated
+            snap = _settle(client, delivered) if proc.poll() is None else {}
+            time.sleep(1.0)  # the fuzz clients' connections closed on the appliance's side
+            alive = proc.poll() is None
+            end = (time.monotonic() - t0, _rss_mb(proc.pid), _fds(proc.pid)) if alive \
+                else (0.0, float("nan"), 0)
+            client.close()
+        finally:
+            stop.set()
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            err_file.close()
+            err = err_path.read_text(errors="replace")
+        return _soak_report(duration_s, alive, proc.returncode, err, player, delivered, snap,
+                            probe, fuzzer, end, rec_dir if rec_dir.exists() else None)
+
+
+def _tick(say, t0: float, duration_s: float, stop: threading.Event, proc) -> None:
+    while not stop.wait(60.0):
+        say(f"  soak: {time.monotonic() - t0:5.0f} of {duration_s:.0f} s, appliance "
+            f"{'running' if proc.poll() is None else 'ENDED'}, RSS {_rss_mb(proc.pid):.1f} MB"
+            if proc.poll() is None else "  soak: the appliance ended")
+
+
+def _soak_report(duration_s, alive, returncode, err, player, delivered, snap, probe, fuzzer,
+                 end, rec_dir) -> dict:
+    c = snap.get("counters", {})
+    loop = snap.get("loop", {})
+    processed = int(loop.get("processed", 0))
+    late = int(c.get("late", 0))
+    lat = np.array(probe.latency_s or [np.nan]) * 1e3
+    rss_growth, fd_growth = _growth(probe.samples, end)
+    recorded = _recorded_estimates(rec_dir) if rec_dir is not None else 0
+    r = {
+        "duration_s": duration_s, "link": vars(player.faults),
+        "datagrams_sent": player.sent, "lost_on_link": player.lost,
+        "duplicated_on_link": player.duplicated, "reordered_on_link": player.reordered,
+        "delivered_samples": delivered, "estimated": processed, "recorded_estimates": recorded,
+        "late": late, "duplicates_dropped": int(c.get("duplicates", 0)),
+        "fuzz_frames": fuzzer.sent, "fuzz_reconnects": fuzzer.reconnects,
+        "status_answers": len(probe.latency_s), "status_failures": probe.failures,
+        "status_p50_ms": float(np.nanpercentile(lat, 50)),
+        "status_p99_ms": float(np.nanpercentile(lat, 99)), "status_max_ms": float(np.nanmax(lat)),
+        "rss_growth_mb": rss_growth, "fd_growth": fd_growth,
+        "rss_end_mb": end[1], "fds_end": end[2],
+        "alive_at_end": alive, "exit_code": returncode,
+        "stderr_tail": (err or "")[-2000:],
+    }
+    r["checks"] = {
+        "no crash (alive to the end, exit 0 on SIGTERM)": alive and returncode == 0,
+        "every sample that arrived estimated": processed + late == delivered and late == 0,
+        "every estimate recorded": recorded == processed,
+        "status always answered": probe.failures == 0 and bool(probe.latency_s),
+        f"RSS growth <= {RSS_GROWTH_MB:g} MB": rss_growth <= RSS_GROWTH_MB,
+        "no descriptor growth": fd_growth <= 0,
+    }
+    r["ok"] = all(r["checks"].values())
+    return r
+
+
+def _recorded_estimates(rec_dir: Path) -> int:
+    from appliance.recording.files import open_recording
+
+    return sum(len(open_recording(f).as_received().estimates["seq"])
+               for f in sorted(rec_dir.glob("*.mcap")))
+
+
+def format_soak(r: dict) -> str:
+    f = r["link"]
+    lines = [
+        f"boomstate bench --soak: {r['duration_s']:.0f} s at 1 kHz, link loss {f['loss']:.0%}, "
+        f"reorder {f['reorder']:.0%} (reorder_ms {REORDER_MS:g}), duplicates "
+        f"{f['duplicate']:.0%}; a fuzzing client "
+        f"({r['fuzz_frames']:,} frames, {r['fuzz_reconnects']:,} connections ended and opened "
+        "again)",
+        f"  samples delivered {r['delivered_samples']:,}, estimated {r['estimated']:,}, "
+        f"recorded {r['recorded_estimates']:,}, late {r['late']:,}; on the link: lost "
+        f"{r['lost_on_link']:,}, duplicated {r['duplicated_on_link']:,} (dropped as such "
+        f"{r['duplicates_dropped']:,}), reordered {r['reordered_on_link']:,}",
+        f"  status answered {r['status_answers']:,} times: p50 {r['status_p50_ms']:.2f} ms, "
+        f"p99 {r['status_p99_ms']:.2f} ms, max {r['status_max_ms']:.1f} ms",
+        f"  memory {r['rss_end_mb']:.1f} MB at the end, {r['rss_growth_mb']:+.2f} MB after the "
+        f"first {WARM_S:.0f} s; descriptors {r['fds_end']} ({r['fd_growth']:+d})",
+        *[f"  {'ok  ' if v else 'FAIL'} {k}" for k, v in r["checks"].items()],
+    ]
+    if not r["ok"] and r["stderr_tail"]:
+        lines += ["  the appliance's stderr, last lines:", r["stderr_tail"]]
+    return "\n".join(lines)
