@@ -18,6 +18,15 @@ def cmd_bench(a: argparse.Namespace) -> int:
                        say=lambda line: print(line, file=sys.stderr, flush=True))
         print(json.dumps(r, indent=2) if a.json else format_soak(r))
         return 0 if r["ok"] else 1
+    if a.faults:
+        from appliance.bench.faults import bench_faults
+
+        print("boomstate bench --faults: each fault against a live appliance fed at 1 kHz, "
+              "recording", file=sys.stderr, flush=True)
+        r = bench_faults(say=None if a.json else lambda line: print(line, flush=True))
+        if a.json:
+            print(json.dumps(r, indent=2, default=str))
+        return 0 if r["ok"] else 1
     if a.live:
         return _bench_live(a)
     if a.gpu:
@@ -77,6 +86,11 @@ def register(sub) -> None:
                     help="the live appliance for an hour (--duration to change it) at 1 kHz "
                          "over a faulty link with a fuzzing control client: crashes, samples "
                          "estimated, memory and descriptor growth")
+    sp.add_argument("--faults", action="store_true",
+                    help="faults injected into a live appliance, a row each: control fuzz, "
+                         "forged sequences, a rejected sender's flood, 1,100 control "
+                         "connections, unsigned datagrams, a deleted recording directory, a "
+                         "full disk, hostile recordings")
     sp.add_argument("--gpu", action="store_true",
                     help="the device check of the CUDA particle filter: build, parity with "
                          "the CPU filter, timings (needs nvcc and an NVIDIA GPU)")

@@ -28,9 +28,10 @@ bounded (``max_queued`` items each; more are dropped and counted).
 
 No fault stops the recording for good: a file that cannot be written (a full disk, its
 directory deleted, anything the writer raises) is abandoned, the fault is reported in
-``state()`` (``failed``) and the log, and a new file is tried every ``retry_s`` while
-recording is on. Files are created exclusively (never through a link planted at the name),
-and the directory is synced when one is created or finished.
+``state()`` (``failed``) and the log, and a new file is tried while recording is on: after
+FIRST_RETRY_S (a deleted directory or a disk freed again loses little), then twice as long
+after each failed try, up to every ``retry_s``. Files are created exclusively (never through
+a link planted at the name), and the directory is synced when one is created or finished.
 """
 
 from __future__ import annotations
@@ -62,6 +63,8 @@ ENCODE = {"samples": encode_samples, "estimates": encode_estimates}
 #: how long frames and events wait for the first samples to place them in sensor time; after
 #: that (a source that sends nothing decodable) they are written at their receive time
 HOLD_S = 5.0
+#: the first try at a new file after a failure (s); each failed try doubles the wait
+FIRST_RETRY_S = 0.25
 #: the raw frames' queues: (kind, message, its fields in the order raw_udp / raw_can queue them)
 RAW_COLUMNS = (("udp", "RawDatagrams", ("recv_ns", "sender", "data")),
                ("can", "RawCanFrames", ("recv_ns", "id", "data", "arrival_ns")))
@@ -109,6 +112,7 @@ class Recorder:
         self.rotate_s, self.rotate_bytes = rotate_s, rotate_bytes
         self.flush_s, self.fsync = flush_s, fsync
         self.retry_s, self.max_queued = retry_s, max_queued
+        self._retry_delay = min(FIRST_RETRY_S, retry_s)
         self.failed: str | None = None  # the fault that abandoned the last file, until a new one
         self._retry_at = 0.0
         # items dropped per queue (full), and while failed: each has one writer thread
@@ -220,21 +224,23 @@ class Recorder:
     def _fail(self, e: Exception) -> None:
         self.errors += 1
         self.last_error = self.failed = str(e) or type(e).__name__
-        log.error("recording failed: %s; a new file is tried every %g s", self.failed,
-                  self.retry_s)
+        log.error("recording failed: %s; a new file is tried in %g s, then every %g s at "
+                  "most", self.failed, self._retry_delay, self.retry_s)
         self._abandon()
-        self._retry_at = time.monotonic() + self.retry_s
+        self._retry_at = time.monotonic() + self._retry_delay
+        self._retry_delay = min(2.0 * self._retry_delay, self.retry_s)
 
     def _retry(self) -> None:
         """While recording is on and the last file was abandoned: a new one, when due."""
         if self.failed is None or not self.recording or self._w is not None \
                 or time.monotonic() < self._retry_at:
             return
-        self._retry_at = time.monotonic() + self.retry_s
+        self._retry_at = time.monotonic() + self._retry_delay
         self.directory.mkdir(parents=True, exist_ok=True)  # it may have been deleted
         self._open()
         log.info("recording resumed after: %s", self.failed)
         self.failed = None
+        self._retry_delay = min(FIRST_RETRY_S, self.retry_s)
 
     def _do(self, what: str) -> None:
         if what == "start" and self._w is None:

@@ -167,6 +167,33 @@ def test_a_deleted_directory_is_made_again_and_recorded_into(tmp_path):
     assert set(range(100, 200)) <= set(_samples_in(d))
 
 
+def test_a_new_file_is_tried_soon_after_a_failure_then_less_and_less_often(tmp_path):
+    """With the default retry_s (5 s) a deleted directory is recording again well within a
+    second (the first try comes after FIRST_RETRY_S), while a fault that stays (the folder's
+    place taken by a file) is tried at doubling intervals, not every quarter second."""
+    import shutil
+
+    from appliance.recording.recorder import FIRST_RETRY_S
+
+    d = tmp_path / "rec"
+    r = Recorder(d, flush_s=0.05, fsync=False)
+    r.start()
+    r.put("samples", sample_block(0))
+    wait_for(lambda: r.messages >= 1)
+    shutil.rmtree(d)
+    wait_for(lambda: r.state()["failed"] is not None)
+    t = time.monotonic()
+    wait_for(lambda: r.state()["failed"] is None, timeout=4.0)
+    assert time.monotonic() - t < 4 * FIRST_RETRY_S + 0.5
+    shutil.rmtree(d)
+    d.write_bytes(b"")  # the folder cannot be made again while this stands
+    wait_for(lambda: r.state()["failed"] is not None)
+    errors = r.errors
+    time.sleep(2.0)  # tries after 0.25, 0.5 and 1 s more: three, where a fixed 0.25 made eight
+    r.stop()
+    assert 1 <= r.errors - errors <= 4
+
+
 def test_a_link_planted_at_the_next_name_is_not_written_through(tmp_path):
     """Names are predictable (time and a counter): a link planted at one is skipped, never
     followed, and what it points at is untouched."""

@@ -1,0 +1,362 @@
+"""``boomstate bench --faults``: faults injected into a live appliance, one row each: did it
+survive (still running and answering), the samples lost, the time to recover, memory growth.
+
+Each row starts `boomstate run` in its own process (recording, a 5 ms reorder window) and
+feeds it the twin at 1 kHz over loopback UDP from 127.0.0.1 while the fault is made: control
+fuzz; forged sequence numbers; a flood from a sender the allow-list rejects; 1,100 control
+connections; unsigned datagrams where a key is required; the recording directory deleted; a
+full disk (a small tmpfs, where the machine lets this process mount one) freed again. The
+hostile-recording row feeds crafted files to `boomstate info` and `estimate`. A sample is
+lost when the twin sent it and no recording holds it.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from appliance.bench.fuzz import deep, frame
+from appliance.bench.soak import _fds, _rss_mb
+from appliance.core.channels import CHANNELS
+from appliance.core.framing import ControlClient
+from appliance.replay.player import LinkFaults, Player, free_udp_port, udp_sender
+from drivers.twin.source import TwinSettings
+
+FUZZ_FRAMES = 20_000
+ANSWER_MS = 50.0
+RECOVER_S = 10.0
+ZEROS = [0.0] * len(CHANNELS)
+
+
+class _Live:
+    """`boomstate run` in its own process with ``config`` (TOML lines) and a recording."""
+
+    def __init__(self, tmp: Path, config: str = "", rec_dir: Path | None = None):
+        self.tmp, self.port = tmp, free_udp_port()
+        self.sock, self.rec_dir = str(tmp / "control.sock"), rec_dir or tmp / "rec"
+        cfg = tmp / "boomstate.toml"
+        cfg.write_text(f"[loop]\nreorder_ms = 5\n[record]\nflush_s = 0.2\n{config}")
+        self.err = (tmp / "stderr.txt").open("w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "appliance.cli", "run", "--udp", f"127.0.0.1:{self.port}",
+             "--socket", self.sock, "--record", str(self.rec_dir), "--sensors", "gyro1,s2",
+             "--config", str(cfg)], stdout=subprocess.DEVNULL, stderr=self.err)
+        self.client = ControlClient.when_up(self.sock, self.proc)
+        self.rss0 = _rss_mb(self.proc.pid)
+        self.sent_seqs: set[int] = set()
+        self.last_seq = self.last_t = 0
+
+    def feed(self, seconds: float, key: bytes | None = None) -> threading.Thread:
+        """The twin for ``seconds`` at 1 kHz, on a thread (joined by the caller)."""
+        send, close, _ = udp_sender(f"127.0.0.1:{self.port}", single_float=True, key=key)
+
+        def sent(seq, t_ns, values):
+            send(seq, t_ns, values)
+            self.sent_seqs.add(seq)
+            self.last_seq, self.last_t = seq, int(t_ns[-1])
+
+        def play():
+            Player(TwinSettings(), sent, 1, LinkFaults()).play(seconds)
+            close()
+
+        th = threading.Thread(target=play, name="faults-feed", daemon=True)
+        th.start()
+        return th
+
+    def answers(self, timeout: float = 2.0) -> float | None:
+        """Seconds a fresh client waits for the status; None if no answer."""
+        t = time.monotonic()
+        try:
+            c = ControlClient(self.sock, timeout=timeout)
+            try:
+                ok = c.request("status").get("ok")
+            finally:
+                c.close()
+        except OSError:
+            return None
+        return time.monotonic() - t if ok else None
+
+    def recording(self) -> dict:
+        return self.client.request("snapshot")["snapshot"]["recording"]
+
+    def finish(self) -> dict:
+        """Stop the appliance; what a row reports besides its own figures."""
+        alive = self.proc.poll() is None and self.answers() is not None
+        rss = _rss_mb(self.proc.pid) if self.proc.poll() is None else float("nan")
+        self.client.close()
+        self.proc.terminate()
+        code = self.proc.wait(60)
+        self.err.close()
+        got = _recorded_seqs(self.rec_dir)
+        return {"survived": alive and code == 0, "lost": len(self.sent_seqs - got),
+                "rss_growth_mb": rss - self.rss0}
+
+
+def _recorded_seqs(d: Path) -> set[int]:
+    from appliance.recording.files import open_recording
+
+    out: set[int] = set()
+    for f in sorted(d.glob("*.mcap")) if d.exists() else []:
+        try:
+            out.update(int(s) for s in open_recording(f).as_received().samples["seq"])
+        except Exception:  # noqa: BLE001 (a file cut off by the fault reads as far as it goes)
+            pass
+    return out
+
+
+def _until(cond, timeout: float) -> float | None:
+    t = time.monotonic()
+    while time.monotonic() - t < timeout:
+        if cond():
+            return time.monotonic() - t
+        time.sleep(0.05)
+    return None
+
+
+def row_control_fuzz(tmp: Path) -> dict:
+    app = _Live(tmp)
+    feed = app.feed(12.0)
+    r, worst, sent = random.Random(20261218), 0.0, 0
+    clients = [ControlClient(app.sock) for _ in range(8)]
+    while sent < FUZZ_FRAMES:
+        for k, c in enumerate(clients):
+            try:
+                c.send(frame(r)) if sent % 97 else c.sock.sendall(deep(5000))
+            except OSError:  # it ended this connection (a frame that is not a map): again
+                c.close()
+                clients[k] = ControlClient(app.sock)
+            sent += 1
+        if sent % 800 < 8:
+            worst = max(worst, app.answers() or float("inf"))
+    for c in clients:
+        c.close()
+    feed.join()
+    out = app.finish()
+    return {**out, "detail": f"{sent:,} frames, status within {worst * 1e3:.1f} ms at worst",
+            "ok": out["survived"] and out["lost"] == 0 and worst * 1e3 <= ANSWER_MS}
+
+
+def row_forged_sequences(tmp: Path) -> dict:
+    """From the sender's own address: now and then a datagram 50,000 ahead, or 100,000
+    behind, at the real sample's time (what a forged or corrupt number looks like)."""
+    from drivers.udp.wire import encode
+
+    app = _Live(tmp)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    feed = app.feed(8.0)
+    t0 = time.monotonic()
+    forged = 0
+    while feed.is_alive():
+        off = 50_000 if forged % 2 else -100_000 - forged
+        sock.sendto(encode(app.last_seq + off, app.last_t + 1_000_000, ZEROS, True),
+                    ("127.0.0.1", app.port))
+        forged += 1
+        time.sleep(0.05)
+    sock.close()
+    snap = app.client.request("snapshot")["snapshot"]
+    out = app.finish()
+    jumps = snap["loop"].get("unconfirmed_jumps", 0)
+    return {**out, "detail": f"{forged} forged over {time.monotonic() - t0:.0f} s, {jumps} "
+                             "held and dropped", "ok": out["survived"] and out["lost"] == 0}
+
+
+def row_rejected_flood(tmp: Path) -> dict:
+    """The allow-list takes 127.0.0.1 only; 127.0.0.2 floods the port as fast as it can."""
+    from drivers.udp.wire import encode
+
+    app = _Live(tmp, '[input]\nudp_allow = ["127.0.0.1"]\n')
+    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    flood.bind(("127.0.0.2", 0))
+    data = encode(1, 0, ZEROS, True)
+    feed = app.feed(8.0)
+    n = 0
+    while feed.is_alive():
+        for _ in range(200):
+            flood.sendto(data, ("127.0.0.1", app.port))
+        n += 200
+        time.sleep(0.001)
+    flood.close()
+    c = app.client.request("snapshot")["snapshot"]["counters"]
+    out = app.finish()
+    return {**out, "detail": f"{n:,} datagrams from a rejected sender, {c['rejected']:,} "
+                             "rejected", "ok": out["survived"] and out["lost"] == 0}
+
+
+def row_control_connections(tmp: Path) -> dict:
+    app = _Live(tmp)
+    feed = app.feed(6.0)
+    time.sleep(1.0)  # its recording file open, its first snapshot served
+    fds0 = _fds(app.proc.pid)
+    held = []
+    for _ in range(1100):
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            s.connect(app.sock)
+        except OSError:
+            s.close()
+            continue
+        held.append(s)
+    t = time.monotonic()  # a client connected before them (an operator's screen) is served
+    during = time.monotonic() - t if app.client.request("status")["ok"] else None
+    fresh = app.answers()  # one more is told the socket is full and closed
+    for s in held:
+        s.close()
+    feed.join()
+    back = _until(lambda: _fds(app.proc.pid) <= fds0, RECOVER_S)
+    out = app.finish()
+    answered = f"in {during * 1e3:.1f} ms" if during is not None else "NOT answered"
+    return {**out, "recover_s": back,
+            "detail": f"{len(held):,} of 1,100 connected; an earlier client's status {answered} "
+                      f"while they were open, a new one {'refused' if fresh is None else 'served'}"
+                      "; recover: descriptors back where they were",
+            "ok": out["survived"] and out["lost"] == 0 and during is not None
+            and back is not None}
+
+
+def row_unsigned(tmp: Path) -> dict:
+    """A key is required: the twin signs, a forger does not (the same sequence numbers)."""
+    from drivers.udp.wire import encode
+
+    key = os.urandom(32)
+    (tmp / "udp.key").write_bytes(key)
+    app = _Live(tmp, f'[input]\nudp_key = "{tmp / "udp.key"}"\n')
+    forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    feed = app.feed(6.0, key=key)
+    n = 0
+    while feed.is_alive():
+        forger.sendto(encode(app.last_seq + 1, app.last_t + 1_000_000, ZEROS, True),
+                      ("127.0.0.1", app.port))
+        n += 1
+        time.sleep(0.002)
+    forger.close()
+    c = app.client.request("snapshot")["snapshot"]["counters"]
+    out = app.finish()
+    return {**out, "detail": f"{n:,} unsigned just ahead, {c['rejected']:,} rejected",
+            "ok": out["survived"] and out["lost"] == 0 and c["rejected"] >= n}
+
+
+def row_deleted_directory(tmp: Path) -> dict:
+    app = _Live(tmp)
+    feed = app.feed(8.0)
+    time.sleep(3.0)
+    shutil.rmtree(app.rec_dir)
+    _until(lambda: app.recording()["failed"] is not None, 3.0)
+    back = _until(lambda: app.recording()["failed"] is None and app.rec_dir.is_dir(), RECOVER_S)
+    feed.join()
+    out = app.finish()
+    return {**out, "recover_s": back, "lost_expected": True,
+            "detail": "the files so far deleted with it (their samples count as lost)",
+            "ok": out["survived"] and back is not None}
+
+
+def row_full_disk(tmp: Path) -> dict:
+    mnt = tmp / "small"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=24m", "tmpfs", str(mnt)],
+                      capture_output=True).returncode:
+        return {"survived": None, "lost": None, "ok": False,
+                "detail": "not run: this process may not mount a tmpfs"}
+    try:
+        app = _Live(tmp, rec_dir=mnt / "rec")
+        feed = app.feed(12.0)
+        time.sleep(2.0)
+        filler = mnt / "filler"
+        with filler.open("wb") as fh:
+            try:
+                while True:
+                    fh.write(b"\0" * (1 << 20))
+            except OSError:
+                pass
+        failed = _until(lambda: app.recording()["failed"] is not None, 5.0)
+        time.sleep(1.0)
+        filler.unlink()
+        back = _until(lambda: app.recording()["failed"] is None, RECOVER_S)
+        feed.join()
+        out = app.finish()
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+    return {**out, "recover_s": back, "lost_expected": True,
+            "detail": f"full after {failed if failed is None else round(failed, 2)} s; "
+                      "what came while full is lost, counted",
+            "ok": out["survived"] and failed is not None and back is not None}
+
+
+def row_hostile_recordings(tmp: Path) -> dict:
+    """`boomstate info` and `estimate` on each hostile copy of the reference recording: a
+    clear error (exit 2) or what is whole of it (exit 0), never a traceback, in bounded
+    memory (the children's peak resident size)."""
+    import resource
+
+    from appliance.bench.hostile import hostile_copies
+    from appliance.recording.reference import reference_recording
+
+    bad = []
+    files = hostile_copies(reference_recording(), tmp)
+    for f in files:
+        for argv in (["info", str(f)], ["estimate", str(f), "--sensors", "gyro1,s2"]):
+            p = subprocess.run([sys.executable, "-m", "appliance.cli", *argv],
+                               capture_output=True, text=True, timeout=300)
+            if p.returncode not in (0, 2) or "Traceback" in p.stderr:
+                bad.append(f"{argv[0]} {f.name}: exit {p.returncode}")
+    peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    return {"survived": not bad, "lost": 0, "rss_growth_mb": float("nan"),
+            "detail": f"{len(files)} files, info and estimate each; children's peak RSS "
+                      f"{peak_mb:.0f} MB" + (f"; {'; '.join(bad)}" if bad else ""),
+            "ok": not bad and peak_mb < 1024}
+
+
+ROWS = {
+    "control fuzz": row_control_fuzz,
+    "forged sequence numbers": row_forged_sequences,
+    "flood from a rejected sender": row_rejected_flood,
+    "1,100 control connections": row_control_connections,
+    "unsigned datagrams, key required": row_unsigned,
+    "recording directory deleted": row_deleted_directory,
+    "full disk, freed again": row_full_disk,
+    "hostile recordings": row_hostile_recordings,
+}
+
+
+def bench_faults(rows: list[str] | None = None, say=None) -> dict:
+    """Every row (or those named); ``ok``: every row passed."""
+    say = say or (lambda line: None)
+    out = {}
+    for name, fn in ROWS.items():
+        if rows and name not in rows:
+            continue
+        with tempfile.TemporaryDirectory(prefix="boomstate-faults-") as tmp:
+            t = time.monotonic()
+            try:
+                r = fn(Path(tmp))
+            except Exception as e:  # noqa: BLE001 (a row that cannot run is a failed row)
+                r = {"survived": None, "lost": None, "ok": False,
+                     "detail": f"the row did not run: {type(e).__name__}: {e}"}
+            r["seconds"] = time.monotonic() - t
+        out[name] = r
+        say(format_row(name, r))
+    return {"rows": out, "ok": all(r["ok"] for r in out.values())}
+
+
+def format_row(name: str, r: dict) -> str:
+    lost = "-" if r.get("lost") is None else f"{r['lost']:,}" + (
+        " (expected)" if r.get("lost_expected") else "")
+    rec = r.get("recover_s")
+    rss = r.get("rss_growth_mb", float("nan"))
+    return (f"  {'ok  ' if r['ok'] else 'FAIL'} {name:34s} survived "
+            f"{'-' if r.get('survived') is None else 'yes' if r['survived'] else 'NO':3s}  lost "
+            f"{lost:>16s}  recover {'-' if rec is None else f'{rec:.2f} s':>7s}  memory "
+            f"{'-' if rss != rss else f'{rss:+.1f} MB':>8s}  {r['detail']}")
+
+
+def format_faults(r: dict) -> str:
+    return "\n".join(["boomstate bench --faults: each fault against a live appliance fed at "
+                      "1 kHz, recording"]
+                     + [format_row(n, row) for n, row in r["rows"].items()])
