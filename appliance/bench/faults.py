@@ -23,6 +23,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from appliance.bench.fuzz import deep, frame
 from appliance.bench.soak import _fds, _rss_mb
 from appliance.core.channels import CHANNELS
@@ -39,16 +41,18 @@ ZEROS = [0.0] * len(CHANNELS)
 class _Live:
     """`boomstate run` in its own process with ``config`` (TOML lines) and a recording."""
 
-    def __init__(self, tmp: Path, config: str = "", rec_dir: Path | None = None):
+    def __init__(self, tmp: Path, config: str = "", rec_dir: Path | None = None,
+                 can: str | None = None):
         self.tmp, self.port = tmp, free_udp_port()
         self.sock, self.rec_dir = str(tmp / "control.sock"), rec_dir or tmp / "rec"
         cfg = tmp / "boomstate.toml"
         cfg.write_text(f"[loop]\nreorder_ms = 5\n[record]\nflush_s = 0.2\n{config}")
         self.err = (tmp / "stderr.txt").open("w")
+        source = ["--can", can] if can else ["--udp", f"127.0.0.1:{self.port}"]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "appliance.cli", "run", "--udp", f"127.0.0.1:{self.port}",
-             "--socket", self.sock, "--record", str(self.rec_dir), "--sensors", "gyro1,s2",
-             "--config", str(cfg)], stdout=subprocess.DEVNULL, stderr=self.err)
+            [sys.executable, "-m", "appliance.cli", "run", *source, "--socket", self.sock,
+             "--record", str(self.rec_dir), "--sensors", "gyro1,s2", "--config", str(cfg)],
+            stdout=subprocess.DEVNULL, stderr=self.err)
         self.client = ControlClient.when_up(self.sock, self.proc)
         self.rss0 = _rss_mb(self.proc.pid)
         self.sent_seqs: set[int] = set()
@@ -95,21 +99,29 @@ class _Live:
         self.proc.terminate()
         code = self.proc.wait(60)
         self.err.close()
-        got = _recorded_seqs(self.rec_dir)
+        got, rows, latency = _recorded(self.rec_dir)
         return {"survived": alive and code == 0, "lost": len(self.sent_seqs - got),
-                "rss_growth_mb": rss - self.rss0}
+                "recorded": rows,
+                "rss_growth_mb": rss - self.rss0,
+                "latency_p99_us": float(np.percentile(latency, 99)) if latency.size else None}
 
 
-def _recorded_seqs(d: Path) -> set[int]:
+def _recorded(d: Path) -> tuple[set[int], int, np.ndarray]:
+    """The sample numbers the recordings in ``d`` hold, how many samples, and their
+    estimates' latencies."""
     from appliance.recording.files import open_recording
 
-    out: set[int] = set()
+    seqs: set[int] = set()
+    lat, rows = [], 0
     for f in sorted(d.glob("*.mcap")) if d.exists() else []:
         try:
-            out.update(int(s) for s in open_recording(f).as_received().samples["seq"])
-        except Exception:  # noqa: BLE001 (a file cut off by the fault reads as far as it goes)
-            pass
-    return out
+            rec = open_recording(f).as_received()
+        except Exception:  # noqa: BLE001 (a file the fault cut off reads as far as it goes)
+            continue
+        seqs.update(int(s) for s in rec.samples["seq"])
+        rows += len(rec.samples["seq"])
+        lat.append(np.asarray(rec.estimates["latency_us"], dtype=np.float64))
+    return seqs, rows, np.concatenate(lat) if lat else np.zeros(0)
 
 
 def _until(cond, timeout: float) -> float | None:
@@ -289,6 +301,66 @@ def row_full_disk(tmp: Path) -> dict:
             "ok": out["survived"] and failed is not None and back is not None}
 
 
+def row_can_unplugged(tmp: Path) -> dict:
+    """An slcan adapter on a pseudo-terminal, reached by a fixed path (a link, as udev names
+    a USB adapter): unplugged (the terminal closed, the link gone) for 3 s, then plugged back
+    (a new terminal behind the same path)."""
+    import tty
+
+    from appliance.bench.live import slcan_adapter
+
+    link = tmp / "ttyCAN"
+
+    def plug():
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        link.unlink(missing_ok=True)
+        link.symlink_to(os.ttyname(slave))
+        return slcan_adapter((master, slave))
+
+    adapter = {"now": plug()}
+    app = _Live(tmp, can=f"slcan:{link}")
+    sent = {"n": 0, "unplugged": False}
+    lock = threading.Lock()  # the twin's writes and the unplugging take turns
+
+    def send(seq, t_ns, values):
+        with lock:
+            if not sent["unplugged"]:
+                adapter["now"][0](seq, t_ns, values)
+                sent["n"] += 1
+
+    feed = threading.Thread(target=lambda: Player(TwinSettings(), send, 1).play(12.0),
+                            daemon=True)
+    feed.start()
+    time.sleep(3.0)
+    with lock:
+        sent["unplugged"] = True
+        adapter["now"][1]()
+        link.unlink()
+    time.sleep(3.0)
+    before = app.client.request("snapshot")["snapshot"]["loop"]["processed"]
+    with lock:
+        adapter["now"] = plug()
+        sent["unplugged"] = False
+    back = _until(lambda: app.client.request("snapshot")["snapshot"]["loop"]["processed"]
+                  > before + 100, RECOVER_S)
+    sent0 = sent["n"]  # once it is back, every cycle must be estimated again
+    done0 = app.client.request("snapshot")["snapshot"]["loop"]["processed"]
+    feed.join()
+    time.sleep(0.5)
+    snap = app.client.request("snapshot")["snapshot"]
+    after = sent["n"] - sent0
+    lost_after = after - (snap["loop"]["processed"] - done0)
+    out = app.finish()
+    adapter["now"][1]()
+    recorded = out.pop("recorded")
+    return {**out, "lost": sent["n"] - recorded, "lost_expected": True, "recover_s": back,
+            "lost_after_recovery": lost_after,
+            "detail": f"{sent['n']:,} cycles sent while plugged, {recorded:,} recorded; once "
+                      f"back, {lost_after:,} of {after:,} lost",
+            "ok": out["survived"] and back is not None and lost_after <= 0.01 * max(after, 1)}
+
+
 def row_hostile_recordings(tmp: Path) -> dict:
     """`boomstate info` and `estimate` on each hostile copy of the reference recording: a
     clear error (exit 2) or what is whole of it (exit 0), never a traceback, in bounded
@@ -321,6 +393,7 @@ ROWS = {
     "unsigned datagrams, key required": row_unsigned,
     "recording directory deleted": row_deleted_directory,
     "full disk, freed again": row_full_disk,
+    "CAN adapter unplugged and back": row_can_unplugged,
     "hostile recordings": row_hostile_recordings,
 }
 
@@ -350,10 +423,12 @@ def format_row(name: str, r: dict) -> str:
         " (expected)" if r.get("lost_expected") else "")
     rec = r.get("recover_s")
     rss = r.get("rss_growth_mb", float("nan"))
+    p99 = r.get("latency_p99_us")
     return (f"  {'ok  ' if r['ok'] else 'FAIL'} {name:34s} survived "
             f"{'-' if r.get('survived') is None else 'yes' if r['survived'] else 'NO':3s}  lost "
             f"{lost:>16s}  recover {'-' if rec is None else f'{rec:.2f} s':>7s}  memory "
-            f"{'-' if rss != rss else f'{rss:+.1f} MB':>8s}  {r['detail']}")
+            f"{'-' if rss != rss else f'{rss:+.1f} MB':>8s}  p99 "
+            f"{'-' if p99 is None else f'{p99:,.0f} us':>9s}  {r['detail']}")
 
 
 def format_faults(r: dict) -> str:

@@ -48,9 +48,10 @@ def hostile_copies(src: Path, out: Path) -> list[Path]:
     files = {}
     files["huge-chunk-claims.mcap"] = raw
     files["cut-off.mcap"] = raw[:len(raw) * 3 // 5]
-    flipped = bytearray(raw)
-    for k in range(len(raw) // 3, len(raw) // 3 + 64):
-        flipped[k] ^= 0x5A
+    flipped = bytearray(raw)  # 16 bytes at each tenth: chunks' data, and some index
+    for tenth in range(1, 10):
+        for k in range(len(raw) * tenth // 10, len(raw) * tenth // 10 + 16):
+            flipped[k] ^= 0x5A
     files["flipped-bytes.mcap"] = bytes(flipped)
     files["garbage.mcap"] = MAGIC + bytes((i * 7919) % 251 for i in range(200_000))
     after_header = len(MAGIC) + 9 + int.from_bytes(raw[len(MAGIC) + 1:len(MAGIC) + 9], "little")

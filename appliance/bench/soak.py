@@ -34,9 +34,11 @@ SOAK_FAULTS = LinkFaults(loss=0.01, reorder=0.01, duplicate=0.01, seed=17)
 #: the appliance's wait for a missing sample (loop.reorder_ms; 0 by default, where a
 #: datagram sent after its successor is late): the link holds one back by one period
 REORDER_MS = 5.0
-#: memory and descriptors are compared from this long after the start (the first minute
-#: loads kernels, fills buffers and opens the first recording)
-WARM_S = 60.0
+#: memory and descriptors are compared from this long after the start, or a sixth of a
+#: shorter soak: until then kernels load, buffers fill, the fuzz builds its first particle
+#: filters and the first recording (10 minutes) rotates (an hour's soak grew 12 MB in its
+#: first ten minutes, then under 1 MB in the next ten)
+WARM_S = 600.0
 RSS_GROWTH_MB = 5.0
 PROBE_S, SAMPLE_S = 0.5, 5.0
 
@@ -121,11 +123,10 @@ class _Probe(threading.Thread):
             client.close()
 
 
-def _growth(samples: list[tuple[float, float, int]], end: tuple[float, float, int]
-            ) -> tuple[float, int]:
-    """RSS (MB) and descriptors at the end less at the first sample after WARM_S (or the
-    first of all in a shorter run)."""
-    warm = [s for s in samples if s[0] >= WARM_S] or samples or [end]
+def _growth(samples: list[tuple[float, float, int]], end: tuple[float, float, int],
+            warm_s: float) -> tuple[float, int]:
+    """RSS (MB) and descriptors at the end less at the first sample after warm_s."""
+    warm = [s for s in samples if s[0] >= warm_s] or samples or [end]
     return end[1] - warm[0][1], end[2] - warm[0][2]
 
 
@@ -199,7 +200,9 @@ def _soak_report(duration_s, alive, returncode, err, player, delivered, snap, pr
     processed = int(loop.get("processed", 0))
     late = int(c.get("late", 0))
     lat = np.array(probe.latency_s or [np.nan]) * 1e3
-    rss_growth, fd_growth = _growth(probe.samples, end)
+    warm_s = min(WARM_S, duration_s / 6.0)
+    rss_growth, fd_growth = _growth(probe.samples, end, warm_s)
+    first_growth, _ = _growth(probe.samples, end, min(60.0, warm_s))
     recorded = _recorded_estimates(rec_dir) if rec_dir is not None else 0
     r = {
         "duration_s": duration_s, "link": vars(player.faults),
@@ -211,7 +214,10 @@ def _soak_report(duration_s, alive, returncode, err, player, delivered, snap, pr
         "status_answers": len(probe.latency_s), "status_failures": probe.failures,
         "status_p50_ms": float(np.nanpercentile(lat, 50)),
         "status_p99_ms": float(np.nanpercentile(lat, 99)), "status_max_ms": float(np.nanmax(lat)),
-        "rss_growth_mb": rss_growth, "fd_growth": fd_growth,
+        "warm_s": warm_s, "rss_growth_mb": rss_growth, "fd_growth": fd_growth,
+        "rss_growth_after_first_minute_mb": first_growth,
+        "rss_per_minute_mb": [round(m, 2) for t, m, _ in probe.samples
+                              if int(t) % 60 < SAMPLE_S],
         "rss_end_mb": end[1], "fds_end": end[2],
         "alive_at_end": alive, "exit_code": returncode,
         "stderr_tail": (err or "")[-2000:],
@@ -249,8 +255,9 @@ def format_soak(r: dict) -> str:
         f"{r['duplicates_dropped']:,}), reordered {r['reordered_on_link']:,}",
         f"  status answered {r['status_answers']:,} times: p50 {r['status_p50_ms']:.2f} ms, "
         f"p99 {r['status_p99_ms']:.2f} ms, max {r['status_max_ms']:.1f} ms",
-        f"  memory {r['rss_end_mb']:.1f} MB at the end, {r['rss_growth_mb']:+.2f} MB after the "
-        f"first {WARM_S:.0f} s; descriptors {r['fds_end']} ({r['fd_growth']:+d})",
+        f"  memory {r['rss_end_mb']:.1f} MB at the end: {r['rss_growth_mb']:+.2f} MB since "
+        f"{r['warm_s']:.0f} s, {r['rss_growth_after_first_minute_mb']:+.2f} MB since the first "
+        f"minute; descriptors {r['fds_end']} ({r['fd_growth']:+d})",
         *[f"  {'ok  ' if v else 'FAIL'} {k}" for k, v in r["checks"].items()],
     ]
     if not r["ok"] and r["stderr_tail"]:
