@@ -43,6 +43,10 @@ def open_bus(interface: str, channel: str, bitrate: int | None = None, **kw) -> 
     try:
         if interface == "virtual":
             return can.Bus(interface="virtual", channel=channel, receive_own_messages=False, **kw)
+        if interface == "slcan":  # python-can's own reads a byte a call: too slow at 1 kHz
+            from drivers.canbus.slcan import BufferedSlcanBus
+
+            return BufferedSlcanBus(channel=channel, bitrate=bitrate, **kw)
         return can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kw)
     except (can.CanError, OSError, ValueError, ImportError) as e:
         raise DriverError(f"can: cannot open {interface}:{channel}: {e}") from e
