@@ -220,6 +220,8 @@ def _soak_report(duration_s, alive, returncode, err, player, delivered, snap, pr
                               if int(t) % 60 < SAMPLE_S],
         "rss_end_mb": end[1], "fds_end": end[2],
         "alive_at_end": alive, "exit_code": returncode,
+        # where samples went that were not estimated: the source's and the loop's counters
+        "counters": c, "loop": loop, "ring_overflows": snap.get("ring_overflows", 0),
         "stderr_tail": (err or "")[-2000:],
     }
     r["checks"] = {

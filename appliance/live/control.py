@@ -45,6 +45,10 @@ ACCEPT_REST_S = 0.5
 COMMANDS_PER_S = 50.0
 #: commands that only read: not logged with their sender
 READ_ONLY = ("subscribe", "unsubscribe", "snapshot", "status")
+#: bytes read from one client a turn: a client that floods the socket gets a turn's work
+#: like any other (at 64 kB a turn, hundreds of frames, a fuzzing client kept a new one
+#: waiting 70 ms), its frames wait in the socket meanwhile
+READ_BYTES = 1 << 12
 
 
 class _Client:
@@ -212,7 +216,7 @@ class ControlServer:
 
     def _read(self, c: _Client) -> None:
         try:
-            data = c.sock.recv(1 << 16)
+            data = c.sock.recv(READ_BYTES)
         except OSError as e:
             if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
                 return
