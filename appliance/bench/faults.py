@@ -5,9 +5,10 @@ Each row starts `boomstate run` in its own process (recording, a 5 ms reorder wi
 feeds it the twin at 1 kHz over loopback UDP from 127.0.0.1 while the fault is made: control
 fuzz; forged sequence numbers; a flood from a sender the allow-list rejects; 1,100 control
 connections; unsigned datagrams where a key is required; the recording directory deleted; a
-full disk (a small tmpfs, where the machine lets this process mount one) freed again. The
-hostile-recording row feeds crafted files to `boomstate info` and `estimate`. A sample is
-lost when the twin sent it and no recording holds it.
+full disk (a small tmpfs, where the machine lets this process mount one) freed again; the
+CAN adapter (slcan on a pseudo-terminal) unplugged and plugged back. The hostile-recording
+row feeds crafted files to `boomstate info` and `estimate`. A sample is lost when the twin
+sent it and no recording holds it. The harness: appliance.bench.fault_harness.
 """
 
 from __future__ import annotations
@@ -23,13 +24,12 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
-
+from appliance.bench.fault_harness import LiveAppliance, until
 from appliance.bench.fuzz import deep, frame
-from appliance.bench.soak import _fds, _rss_mb
+from appliance.bench.soak import _fds
 from appliance.core.channels import CHANNELS
 from appliance.core.framing import ControlClient
-from appliance.replay.player import LinkFaults, Player, free_udp_port, udp_sender
+from appliance.replay.player import Player
 from drivers.twin.source import TwinSettings
 
 FUZZ_FRAMES = 20_000
@@ -38,103 +38,8 @@ RECOVER_S = 10.0
 ZEROS = [0.0] * len(CHANNELS)
 
 
-class _Live:
-    """`boomstate run` in its own process with ``config`` (TOML lines) and a recording."""
-
-    def __init__(self, tmp: Path, config: str = "", rec_dir: Path | None = None,
-                 can: str | None = None):
-        self.tmp, self.port = tmp, free_udp_port()
-        self.sock, self.rec_dir = str(tmp / "control.sock"), rec_dir or tmp / "rec"
-        cfg = tmp / "boomstate.toml"
-        cfg.write_text(f"[loop]\nreorder_ms = 5\n[record]\nflush_s = 0.2\n{config}")
-        self.err = (tmp / "stderr.txt").open("w")
-        source = ["--can", can] if can else ["--udp", f"127.0.0.1:{self.port}"]
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "appliance.cli", "run", *source, "--socket", self.sock,
-             "--record", str(self.rec_dir), "--sensors", "gyro1,s2", "--config", str(cfg)],
-            stdout=subprocess.DEVNULL, stderr=self.err)
-        self.client = ControlClient.when_up(self.sock, self.proc)
-        self.rss0 = _rss_mb(self.proc.pid)
-        self.sent_seqs: set[int] = set()
-        self.last_seq = self.last_t = 0
-
-    def feed(self, seconds: float, key: bytes | None = None) -> threading.Thread:
-        """The twin for ``seconds`` at 1 kHz, on a thread (joined by the caller)."""
-        send, close, _ = udp_sender(f"127.0.0.1:{self.port}", single_float=True, key=key)
-
-        def sent(seq, t_ns, values):
-            send(seq, t_ns, values)
-            self.sent_seqs.add(seq)
-            self.last_seq, self.last_t = seq, int(t_ns[-1])
-
-        def play():
-            Player(TwinSettings(), sent, 1, LinkFaults()).play(seconds)
-            close()
-
-        th = threading.Thread(target=play, name="faults-feed", daemon=True)
-        th.start()
-        return th
-
-    def answers(self, timeout: float = 2.0) -> float | None:
-        """Seconds a fresh client waits for the status; None if no answer."""
-        t = time.monotonic()
-        try:
-            c = ControlClient(self.sock, timeout=timeout)
-            try:
-                ok = c.request("status").get("ok")
-            finally:
-                c.close()
-        except OSError:
-            return None
-        return time.monotonic() - t if ok else None
-
-    def recording(self) -> dict:
-        return self.client.request("snapshot")["snapshot"]["recording"]
-
-    def finish(self) -> dict:
-        """Stop the appliance; what a row reports besides its own figures."""
-        alive = self.proc.poll() is None and self.answers() is not None
-        rss = _rss_mb(self.proc.pid) if self.proc.poll() is None else float("nan")
-        self.client.close()
-        self.proc.terminate()
-        code = self.proc.wait(60)
-        self.err.close()
-        got, rows, latency = _recorded(self.rec_dir)
-        return {"survived": alive and code == 0, "lost": len(self.sent_seqs - got),
-                "recorded": rows,
-                "rss_growth_mb": rss - self.rss0,
-                "latency_p99_us": float(np.percentile(latency, 99)) if latency.size else None}
-
-
-def _recorded(d: Path) -> tuple[set[int], int, np.ndarray]:
-    """The sample numbers the recordings in ``d`` hold, how many samples, and their
-    estimates' latencies."""
-    from appliance.recording.files import open_recording
-
-    seqs: set[int] = set()
-    lat, rows = [], 0
-    for f in sorted(d.glob("*.mcap")) if d.exists() else []:
-        try:
-            rec = open_recording(f).as_received()
-        except Exception:  # noqa: BLE001 (a file the fault cut off reads as far as it goes)
-            continue
-        seqs.update(int(s) for s in rec.samples["seq"])
-        rows += len(rec.samples["seq"])
-        lat.append(np.asarray(rec.estimates["latency_us"], dtype=np.float64))
-    return seqs, rows, np.concatenate(lat) if lat else np.zeros(0)
-
-
-def _until(cond, timeout: float) -> float | None:
-    t = time.monotonic()
-    while time.monotonic() - t < timeout:
-        if cond():
-            return time.monotonic() - t
-        time.sleep(0.05)
-    return None
-
-
 def row_control_fuzz(tmp: Path) -> dict:
-    app = _Live(tmp)
+    app = LiveAppliance(tmp)
     feed = app.feed(12.0)
     r, worst, sent = random.Random(20261218), 0.0, 0
     clients = [ControlClient(app.sock) for _ in range(8)]
@@ -161,7 +66,7 @@ def row_forged_sequences(tmp: Path) -> dict:
     behind, at the real sample's time (what a forged or corrupt number looks like)."""
     from drivers.udp.wire import encode
 
-    app = _Live(tmp)
+    app = LiveAppliance(tmp)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     feed = app.feed(8.0)
     t0 = time.monotonic()
@@ -184,7 +89,7 @@ def row_rejected_flood(tmp: Path) -> dict:
     """The allow-list takes 127.0.0.1 only; 127.0.0.2 floods the port as fast as it can."""
     from drivers.udp.wire import encode
 
-    app = _Live(tmp, '[input]\nudp_allow = ["127.0.0.1"]\n')
+    app = LiveAppliance(tmp, '[input]\nudp_allow = ["127.0.0.1"]\n')
     flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     flood.bind(("127.0.0.2", 0))
     data = encode(1, 0, ZEROS, True)
@@ -203,7 +108,7 @@ def row_rejected_flood(tmp: Path) -> dict:
 
 
 def row_control_connections(tmp: Path) -> dict:
-    app = _Live(tmp)
+    app = LiveAppliance(tmp)
     feed = app.feed(6.0)
     time.sleep(1.0)  # its recording file open, its first snapshot served
     fds0 = _fds(app.proc.pid)
@@ -222,7 +127,7 @@ def row_control_connections(tmp: Path) -> dict:
     for s in held:
         s.close()
     feed.join()
-    back = _until(lambda: _fds(app.proc.pid) <= fds0, RECOVER_S)
+    back = until(lambda: _fds(app.proc.pid) <= fds0, RECOVER_S)
     out = app.finish()
     answered = f"in {during * 1e3:.1f} ms" if during is not None else "NOT answered"
     return {**out, "recover_s": back,
@@ -239,7 +144,7 @@ def row_unsigned(tmp: Path) -> dict:
 
     key = os.urandom(32)
     (tmp / "udp.key").write_bytes(key)
-    app = _Live(tmp, f'[input]\nudp_key = "{tmp / "udp.key"}"\n')
+    app = LiveAppliance(tmp, f'[input]\nudp_key = "{tmp / "udp.key"}"\n')
     forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     feed = app.feed(6.0, key=key)
     n = 0
@@ -256,12 +161,12 @@ def row_unsigned(tmp: Path) -> dict:
 
 
 def row_deleted_directory(tmp: Path) -> dict:
-    app = _Live(tmp)
+    app = LiveAppliance(tmp)
     feed = app.feed(8.0)
     time.sleep(3.0)
     shutil.rmtree(app.rec_dir)
-    _until(lambda: app.recording()["failed"] is not None, 3.0)
-    back = _until(lambda: app.recording()["failed"] is None and app.rec_dir.is_dir(), RECOVER_S)
+    until(lambda: app.recording()["failed"] is not None, 3.0)
+    back = until(lambda: app.recording()["failed"] is None and app.rec_dir.is_dir(), RECOVER_S)
     feed.join()
     out = app.finish()
     return {**out, "recover_s": back, "lost_expected": True,
@@ -277,7 +182,7 @@ def row_full_disk(tmp: Path) -> dict:
         return {"survived": None, "lost": None, "ok": False,
                 "detail": "not run: this process may not mount a tmpfs"}
     try:
-        app = _Live(tmp, rec_dir=mnt / "rec")
+        app = LiveAppliance(tmp, rec_dir=mnt / "rec")
         feed = app.feed(12.0)
         time.sleep(2.0)
         filler = mnt / "filler"
@@ -287,10 +192,10 @@ def row_full_disk(tmp: Path) -> dict:
                     fh.write(b"\0" * (1 << 20))
             except OSError:
                 pass
-        failed = _until(lambda: app.recording()["failed"] is not None, 5.0)
+        failed = until(lambda: app.recording()["failed"] is not None, 5.0)
         time.sleep(1.0)
         filler.unlink()
-        back = _until(lambda: app.recording()["failed"] is None, RECOVER_S)
+        back = until(lambda: app.recording()["failed"] is None, RECOVER_S)
         feed.join()
         out = app.finish()
     finally:
@@ -319,7 +224,7 @@ def row_can_unplugged(tmp: Path) -> dict:
         return slcan_adapter((master, slave))
 
     adapter = {"now": plug()}
-    app = _Live(tmp, can=f"slcan:{link}")
+    app = LiveAppliance(tmp, can=f"slcan:{link}")
     sent = {"n": 0, "unplugged": False}
     lock = threading.Lock()  # the twin's writes and the unplugging take turns
 
@@ -342,7 +247,7 @@ def row_can_unplugged(tmp: Path) -> dict:
     with lock:
         adapter["now"] = plug()
         sent["unplugged"] = False
-    back = _until(lambda: app.client.request("snapshot")["snapshot"]["loop"]["processed"]
+    back = until(lambda: app.client.request("snapshot")["snapshot"]["loop"]["processed"]
                   > before + 100, RECOVER_S)
     sent0 = sent["n"]  # once it is back, every cycle must be estimated again
     done0 = app.client.request("snapshot")["snapshot"]["loop"]["processed"]

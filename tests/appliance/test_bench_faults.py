@@ -30,7 +30,7 @@ def test_the_fault_rows_against_a_live_appliance():
     names = ["forged sequence numbers", "unsigned datagrams, key required",
              "1,100 control connections"]
     r = bench_faults(names)
-    assert list(r["rows"]) == names and set(names) <= set(ROWS)
+    assert set(r["rows"]) == set(names) and set(names) <= set(ROWS)
     assert r["ok"], format_faults(r)
     for row in r["rows"].values():
         assert row["survived"] and row["lost"] == 0
