@@ -16,6 +16,20 @@ from appliance.core.framing import ControlClient
 from appliance.replay.player import LinkFaults, Player, free_udp_port, udp_sender
 from drivers.twin.source import TwinSettings
 
+#: every appliance a row started: what a row that raised left running is stopped after it
+STARTED: list = []
+
+
+def stop_left_running() -> None:
+    """Stop every appliance a row started and did not finish (a row that raised)."""
+    while STARTED:
+        app = STARTED.pop()
+        app.client.close()
+        if app.proc.poll() is None:
+            app.proc.kill()
+            app.proc.wait(30)
+        app.err.close()
+
 
 class LiveAppliance:
     """`boomstate run` in its own process with ``config`` (TOML lines) and a recording."""
@@ -32,6 +46,7 @@ class LiveAppliance:
             [sys.executable, "-m", "appliance.cli", "run", *source, "--socket", self.sock,
              "--record", str(self.rec_dir), "--sensors", "gyro1,s2", "--config", str(cfg)],
             stdout=subprocess.DEVNULL, stderr=self.err)
+        STARTED.append(self)
         self.client = ControlClient.when_up(self.sock, self.proc)
         self.rss0 = _rss_mb(self.proc.pid)
         self.sent_seqs: set[int] = set()

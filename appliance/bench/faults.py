@@ -24,7 +24,7 @@ import threading
 import time
 from pathlib import Path
 
-from appliance.bench.fault_harness import LiveAppliance, until
+from appliance.bench.fault_harness import LiveAppliance, stop_left_running, until
 from appliance.bench.fuzz import deep, frame
 from appliance.bench.soak import _fds
 from appliance.core.channels import CHANNELS
@@ -317,6 +317,8 @@ def bench_faults(rows: list[str] | None = None, say=None) -> dict:
             except Exception as e:  # noqa: BLE001 (a row that cannot run is a failed row)
                 r = {"survived": None, "lost": None, "ok": False,
                      "detail": f"the row did not run: {type(e).__name__}: {e}"}
+            finally:
+                stop_left_running()
             r["seconds"] = time.monotonic() - t
         out[name] = r
         say(format_row(name, r))

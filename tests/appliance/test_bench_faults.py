@@ -48,3 +48,19 @@ def test_a_hostile_recording_is_refused_or_read_whole_by_both_decoders(tmp_path,
             assert name in str(e)  # the error names the file
             continue
         assert name == "cut-off.mcap" and rec.truncated and 0 < rows < 40001, (name, rows)
+
+
+def test_a_row_that_raises_is_a_failed_row_and_leaves_no_appliance_running(monkeypatch):
+    from appliance.bench import faults
+    from appliance.bench.fault_harness import LiveAppliance
+
+    started = []
+
+    def broken(tmp):
+        started.append(LiveAppliance(tmp))
+        raise ValueError("a fault of the row itself")
+
+    monkeypatch.setitem(faults.ROWS, "broken", broken)
+    r = bench_faults(["broken"])
+    assert not r["ok"] and "did not run: ValueError" in r["rows"]["broken"]["detail"]
+    assert started and started[0].proc.poll() is not None
