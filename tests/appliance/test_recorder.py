@@ -191,7 +191,7 @@ def test_a_new_file_is_tried_soon_after_a_failure_then_less_and_less_often(tmp_p
     errors = r.errors
     time.sleep(2.0)  # tries after 0.25, 0.5 and 1 s more: three, where a fixed 0.25 made eight
     r.stop()
-    assert 1 <= r.errors - errors <= 4
+    assert r.errors - errors in range(1, 5)  # at least one try, at most four
 
 
 def test_a_link_planted_at_the_next_name_is_not_written_through(tmp_path):
