@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from appliance.bench.fault_harness import LiveAppliance, stop_left_running, until
-from appliance.bench.fuzz import deep, frame
+from appliance.bench.fuzz import fuzz_one
 from appliance.bench.soak import _fds
 from appliance.core.channels import CHANNELS
 from appliance.core.framing import ControlClient
@@ -44,12 +44,8 @@ def row_control_fuzz(tmp: Path) -> dict:
     r, worst, sent = random.Random(20261218), 0.0, 0
     clients = [ControlClient(app.sock) for _ in range(8)]
     while sent < FUZZ_FRAMES:
-        for k, c in enumerate(clients):
-            try:
-                c.send(frame(r)) if sent % 97 else c.sock.sendall(deep(5000))
-            except OSError:  # it ended this connection (a frame that is not a map): again
-                c.close()
-                clients[k] = ControlClient(app.sock)
+        for k in range(len(clients)):
+            fuzz_one(clients, k, r, sent, app.sock)
             sent += 1
         if sent % 800 < 8:
             worst = max(worst, app.answers() or float("inf"))

@@ -9,7 +9,7 @@ import random
 
 import msgpack
 
-from appliance.core.framing import HEADER
+from appliance.core.framing import HEADER, ControlClient
 from appliance.core.messages import COMMANDS
 
 KEYS = ("cmd", "id", "sensors", "observer", "particles", "seed", "backend", "action", "value",
@@ -54,3 +54,32 @@ def deep(n: int) -> bytes:
     at 512 levels, a hostile client's need not)."""
     body = b"\x81\xa3cmd" + b"\x91" * n + b"\x00"
     return HEADER.pack(len(body)) + body
+
+
+def fuzz_one(clients: list[ControlClient], k: int, r: random.Random, n: int, path: str,
+             read_replies: bool = False) -> bool:
+    """Frame number n to clients[k]: a random one, or every 97th a map nesting 5,000 (odd
+    n) or 64 levels deep. A connection the appliance ended (a frame that is not a map, a
+    client that never reads) is opened again in its place; returns whether it was.
+    read_replies: the replies waiting are read and thrown away (a fuzzer that never reads
+    is a fault of its own, which the appliance ends)."""
+    c = clients[k]
+    try:
+        if n % 97:
+            c.send(frame(r))
+        else:
+            c.sock.sendall(deep(5000 if n % 2 else 64))
+        if read_replies:
+            c.sock.setblocking(False)
+            try:
+                while c.sock.recv(65536):
+                    pass
+            except BlockingIOError:
+                pass
+            finally:
+                c.sock.setblocking(True)
+        return False
+    except OSError:
+        c.close()
+        clients[k] = ControlClient(path)
+        return True

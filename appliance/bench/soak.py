@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from appliance.bench.fuzz import deep, frame
+from appliance.bench.fuzz import fuzz_one
 from appliance.bench.live import _settle
 from appliance.core.framing import ControlClient
 from appliance.replay.player import LinkFaults, Player, free_udp_port, udp_sender
@@ -68,24 +68,8 @@ class _Fuzzer(threading.Thread):
         clients = [ControlClient(self.path) for _ in range(4)]
         try:
             while not self.stop_event.wait(1.0 / self.rate_hz):
-                k = self.sent % len(clients)
-                try:
-                    if self.sent % 97:
-                        clients[k].send(frame(self.r))
-                    else:
-                        clients[k].sock.sendall(deep(5000 if self.sent % 2 else 64))
-                    clients[k].sock.setblocking(False)
-                    try:  # replies are read and thrown away: a client that never reads
-                        while clients[k].sock.recv(65536):  # is a fault of its own
-                            pass
-                    except BlockingIOError:
-                        pass
-                    finally:
-                        clients[k].sock.setblocking(True)
-                except OSError:
-                    clients[k].close()
-                    clients[k] = ControlClient(self.path)
-                    self.reconnects += 1
+                self.reconnects += fuzz_one(clients, self.sent % len(clients), self.r,
+                                            self.sent, self.path, read_replies=True)
                 self.sent += 1
         finally:
             for c in clients:
