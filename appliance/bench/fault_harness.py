@@ -93,19 +93,25 @@ class LiveAppliance:
         self.proc.terminate()
         code = self.proc.wait(60)
         self.err.close()
-        got, rows, latency = recorded(self.rec_dir)
+        got, estimated, rows, latency = recorded(self.rec_dir)
         return {"survived": alive and code == 0, "lost": len(self.sent_seqs - got),
-                "recorded": rows,
+                "not_estimated": len((self.sent_seqs & got) - estimated), "recorded": rows,
                 "rss_growth_mb": rss - self.rss0,
                 "latency_p99_us": float(np.percentile(latency, 99)) if latency.size else None}
 
 
-def recorded(d: Path) -> tuple[set[int], int, np.ndarray]:
-    """The sample numbers the recordings in ``d`` hold, how many samples, and their
-    estimates' latencies."""
+def whole(out: dict) -> bool:
+    """A row's appliance survived, and every sample the twin sent is recorded and estimated."""
+    return bool(out["survived"]) and out["lost"] == 0 and out["not_estimated"] == 0
+
+
+def recorded(d: Path) -> tuple[set[int], set[int], int, np.ndarray]:
+    """The sample numbers the recordings in ``d`` hold, those they hold an estimate of, how
+    many samples, and the estimates' latencies."""
     from appliance.recording.files import open_recording
 
     seqs: set[int] = set()
+    estimated: set[int] = set()
     lat, rows = [], 0
     for f in sorted(d.glob("*.mcap")) if d.exists() else []:
         try:
@@ -113,9 +119,10 @@ def recorded(d: Path) -> tuple[set[int], int, np.ndarray]:
         except Exception:  # noqa: BLE001 (a file the fault cut off reads as far as it goes)
             continue
         seqs.update(int(s) for s in rec.samples["seq"])
+        estimated.update(int(s) for s in rec.estimates["seq"])
         rows += len(rec.samples["seq"])
         lat.append(np.asarray(rec.estimates["latency_us"], dtype=np.float64))
-    return seqs, rows, np.concatenate(lat) if lat else np.zeros(0)
+    return seqs, estimated, rows, np.concatenate(lat) if lat else np.zeros(0)
 
 
 def until(cond, timeout: float) -> float | None:

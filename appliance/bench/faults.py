@@ -24,9 +24,10 @@ import threading
 import time
 from pathlib import Path
 
-from appliance.bench.fault_harness import LiveAppliance, stop_left_running, until
+from appliance.bench.fault_harness import LiveAppliance, stop_left_running, until, whole
 from appliance.bench.fuzz import fuzz_one
 from appliance.bench.soak import _fds
+from appliance.bench.status_probe import StatusProbe
 from appliance.core.channels import CHANNELS
 from appliance.core.framing import ControlClient
 from appliance.replay.player import Player
@@ -39,22 +40,26 @@ ZEROS = [0.0] * len(CHANNELS)
 
 
 def row_control_fuzz(tmp: Path) -> dict:
+    """8 fuzzing clients, and the status asked for every 50 ms from a process of its own
+    (appliance.bench.status_probe) the whole time."""
     app = LiveAppliance(tmp)
+    probe = StatusProbe(app.sock)
     feed = app.feed(12.0)
-    r, worst, sent = random.Random(20261218), 0.0, 0
+    r, sent = random.Random(20261218), 0
     clients = [ControlClient(app.sock) for _ in range(8)]
     while sent < FUZZ_FRAMES:
         for k in range(len(clients)):
             fuzz_one(clients, k, r, sent, app.sock)
             sent += 1
-        if sent % 800 < 8:
-            worst = max(worst, app.answers() or float("inf"))
     for c in clients:
         c.close()
     feed.join()
+    probe.close()
+    worst = probe.worst_s()
     out = app.finish()
-    return {**out, "detail": f"{sent:,} frames, status within {worst * 1e3:.1f} ms at worst",
-            "ok": out["survived"] and out["lost"] == 0 and worst * 1e3 <= ANSWER_MS}
+    return {**out, "detail": f"{sent:,} frames, status asked {len(probe.latency_s):,} times, "
+                             f"within {worst * 1e3:.1f} ms at worst",
+            "ok": whole(out) and worst * 1e3 <= ANSWER_MS}
 
 
 def row_forged_sequences(tmp: Path) -> dict:
@@ -78,7 +83,7 @@ def row_forged_sequences(tmp: Path) -> dict:
     out = app.finish()
     jumps = snap["loop"].get("unconfirmed_jumps", 0)
     return {**out, "detail": f"{forged} forged over {time.monotonic() - t0:.0f} s, {jumps} "
-                             "held and dropped", "ok": out["survived"] and out["lost"] == 0}
+                             "held and dropped", "ok": whole(out)}
 
 
 def row_rejected_flood(tmp: Path) -> dict:
@@ -100,7 +105,7 @@ def row_rejected_flood(tmp: Path) -> dict:
     c = app.client.request("snapshot")["snapshot"]["counters"]
     out = app.finish()
     return {**out, "detail": f"{n:,} datagrams from a rejected sender, {c['rejected']:,} "
-                             "rejected", "ok": out["survived"] and out["lost"] == 0}
+                             "rejected", "ok": whole(out)}
 
 
 def row_control_connections(tmp: Path) -> dict:
@@ -130,7 +135,7 @@ def row_control_connections(tmp: Path) -> dict:
             "detail": f"{len(held):,} of 1,100 connected; an earlier client's status {answered} "
                       f"while they were open, a new one {'refused' if fresh is None else 'served'}"
                       "; recover: descriptors back where they were",
-            "ok": out["survived"] and out["lost"] == 0 and during is not None
+            "ok": whole(out) and during is not None
             and back is not None}
 
 
@@ -153,7 +158,7 @@ def row_unsigned(tmp: Path) -> dict:
     c = app.client.request("snapshot")["snapshot"]["counters"]
     out = app.finish()
     return {**out, "detail": f"{n:,} unsigned just ahead, {c['rejected']:,} rejected",
-            "ok": out["survived"] and out["lost"] == 0 and c["rejected"] >= n}
+            "ok": whole(out) and c["rejected"] >= n}
 
 
 def row_deleted_directory(tmp: Path) -> dict:
@@ -324,6 +329,8 @@ def bench_faults(rows: list[str] | None = None, say=None) -> dict:
 def format_row(name: str, r: dict) -> str:
     lost = "-" if r.get("lost") is None else f"{r['lost']:,}" + (
         " (expected)" if r.get("lost_expected") else "")
+    if r.get("not_estimated"):
+        lost += f", {r['not_estimated']:,} not estimated"
     rec = r.get("recover_s")
     rss = r.get("rss_growth_mb", float("nan"))
     p99 = r.get("latency_p99_us")

@@ -4,7 +4,7 @@ fuzzing client, and whether it held.
 `boomstate run` in its own process, recording, fed the twin at 1 kHz over loopback UDP with
 the link's faults (loss, reordering, duplicates); a client sends random control frames
 (appliance.bench.fuzz) the whole time, reconnecting where the appliance ends a connection;
-a probe asks for the status twice a second and times the answer; the appliance's resident
+a probe in its own process times the status twice a second; the appliance's resident
 memory and open descriptors are sampled every few seconds from /proc. At the end: did it
 crash, was every sample that arrived estimated, how much did memory and descriptors grow.
 """
@@ -25,6 +25,7 @@ import numpy as np
 
 from appliance.bench.fuzz import fuzz_one
 from appliance.bench.live import _settle
+from appliance.bench.status_probe import StatusProbe
 from appliance.core.framing import ControlClient
 from appliance.replay.player import LinkFaults, Player, free_udp_port, udp_sender
 from drivers.twin.source import TwinSettings
@@ -77,34 +78,32 @@ class _Fuzzer(threading.Thread):
 
 
 class _Probe(threading.Thread):
-    """The status twice a second, timed; the appliance's memory and descriptors sampled."""
+    """The status twice a second, timed from a process of its own (StatusProbe); the
+    appliance's memory and descriptors sampled here."""
 
     def __init__(self, sock: str, pid: int, stop: threading.Event):
         super().__init__(name="soak-probe", daemon=True)
         self.path, self.pid, self.stop_event = sock, pid, stop
-        self.latency_s: list[float] = []
         self.samples: list[tuple[float, float, int]] = []  # (t, RSS MB, fds)
-        self.failures = 0
+        self.status: StatusProbe | None = None
+
+    @property
+    def latency_s(self) -> list[float]:
+        return self.status.latency_s if self.status else []
+
+    @property
+    def failures(self) -> int:
+        return self.status.failures if self.status else 0
 
     def run(self) -> None:
-        client = ControlClient(self.path)
-        t0 = last = time.monotonic()
+        self.status = StatusProbe(self.path, PROBE_S)
+        t0 = time.monotonic()
         try:
-            while not self.stop_event.wait(PROBE_S):
-                t = time.monotonic()
-                try:
-                    ok = client.request("status").get("ok", False)
-                    self.latency_s.append(time.monotonic() - t)
-                    self.failures += not ok
-                except OSError:
-                    self.failures += 1
-                    client.close()
-                    client = ControlClient(self.path)
-                if t - last >= SAMPLE_S:
-                    last = t
-                    self.samples.append((t - t0, _rss_mb(self.pid), _fds(self.pid)))
+            while not self.stop_event.wait(SAMPLE_S):
+                self.samples.append((time.monotonic() - t0, _rss_mb(self.pid),
+                                     _fds(self.pid)))
         finally:
-            client.close()
+            self.status.close()
 
 
 def _growth(samples: list[tuple[float, float, int]], end: tuple[float, float, int],

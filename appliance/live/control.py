@@ -35,6 +35,7 @@ from pathlib import Path
 from appliance.core.errors import DriverError
 from appliance.core.framing import FrameError, FrameReader, pack
 from appliance.core.messages import COMMANDS, Snapshot
+from appliance.core.ratelimit import TokenBucket
 
 log = logging.getLogger("boomstate.control")
 
@@ -49,6 +50,8 @@ READ_ONLY = ("subscribe", "unsubscribe", "snapshot", "status")
 #: like any other (at 64 kB a turn, hundreds of frames, a fuzzing client kept a new one
 #: waiting 70 ms), its frames wait in the socket meanwhile
 READ_BYTES = 1 << 12
+#: a snapshot built this recently is sent again rather than built anew (5 ms)
+SNAPSHOT_REUSE_NS = 5_000_000
 
 
 class _Client:
@@ -58,19 +61,8 @@ class _Client:
         self.out = bytearray()
         self.period_ns = 0  # 0: not subscribed
         self.due_ns = 0
-        self.tokens, self.refill_ns = 2 * COMMANDS_PER_S, time.monotonic_ns()
+        self.rate = TokenBucket(COMMANDS_PER_S, 2 * COMMANDS_PER_S)
         self.peer = _peer(sock)
-
-    def allow_command(self) -> bool:
-        """A token bucket: COMMANDS_PER_S a second, bursts of twice that."""
-        now = time.monotonic_ns()
-        self.tokens = min(2 * COMMANDS_PER_S,
-                          self.tokens + (now - self.refill_ns) * 1e-9 * COMMANDS_PER_S)
-        self.refill_ns = now
-        if self.tokens < 1.0:
-            return False
-        self.tokens -= 1.0
-        return True
 
 
 def _peer(sock: socket.socket) -> str:
@@ -98,6 +90,8 @@ class ControlServer:
         self.pending: list[tuple[_Client, dict, Future]] = []
         self.refused = {"clients": 0, "rate": 0, "unread": 0}
         self._rest_until = 0.0  # the listening socket rests until then (file limit reached)
+        self._next_publish = 0  # subscribers' snapshots are built no sooner than this
+        self._wire: tuple[int, dict] | None = None  # (built at, a snapshot as sent)
         self.sock = self._bind()
         self.sel = selectors.DefaultSelector()
         self.sel.register(self.sock, selectors.EVENT_READ)
@@ -154,7 +148,8 @@ class ControlServer:
                 self.sel.register(self.sock, selectors.EVENT_READ)
             now = time.monotonic_ns()
             due = [c.due_ns for c in self.clients.values() if c.period_ns]
-            timeout = min(max((min(due) - now) / 1e9, 0.0), 0.1) if due else 0.1
+            timeout = min(max((max(min(due), self._next_publish) - now) / 1e9, 0.0), 0.1) \
+                if due else 0.1
             if self.pending:
                 timeout = min(timeout, 0.02)
             for key, mask in self.sel.select(timeout):
@@ -256,7 +251,7 @@ class ControlServer:
     def _answer(self, c: _Client, m: dict) -> dict | None:
         cmd = m.get("cmd")
         reply = {"type": "reply", "id": m.get("id"), "cmd": cmd}
-        if not c.allow_command():
+        if not c.rate.allow():
             self.refused["rate"] += 1
             return {**reply, "ok": False, "error": f"rate limited: at most "
                                                    f"{COMMANDS_PER_S:g} commands a second"}
@@ -276,7 +271,7 @@ class ControlServer:
                 c.period_ns = 0
                 return {**reply, "ok": True}
             if cmd == "snapshot":
-                return {**reply, "ok": True, "snapshot": self.snapshot().to_wire()}
+                return {**reply, "ok": True, "snapshot": self._snapshot_wire()}
             result = self.command(m)
             if isinstance(result, Future):
                 self.pending.append((c, reply, result))
@@ -286,11 +281,16 @@ class ControlServer:
             return _failed(reply, e)
 
     def _publish(self) -> None:
+        """A snapshot to every subscriber that is due: built once for all of them, and at
+        most once each min_period (so many subscribers cost what one at max_hz does)."""
         now = time.monotonic_ns()
+        if now < self._next_publish:
+            return
         due = [c for c in self.clients.values() if c.period_ns and c.due_ns <= now]
         if not due:
             return
-        frame = pack(self.snapshot().to_wire())
+        self._next_publish = now + self.min_period_ns
+        frame = pack(self._snapshot_wire())
         for c in due:
             c.due_ns = max(c.due_ns + c.period_ns, now)
             if len(c.out) > MAX_PENDING:
@@ -298,6 +298,14 @@ class ControlServer:
                 continue
             c.out += frame
             self._write(c)
+
+    def _snapshot_wire(self) -> dict:
+        """The snapshot as sent; one built less than SNAPSHOT_REUSE_NS ago is sent again (a
+        client asking as fast as its rate limit allows, or many of them, cost one build)."""
+        now = time.monotonic_ns()
+        if self._wire is None or now - self._wire[0] >= SNAPSHOT_REUSE_NS:
+            self._wire = (now, self.snapshot().to_wire())
+        return self._wire[1]
 
     def _queue(self, c: _Client, msg: dict) -> None:
         if len(c.out) > MAX_UNREAD:  # it sends and never reads

@@ -46,7 +46,7 @@ from appliance.live.loop_commands import (
 from appliance.live.loop_kernels import NM, store_estimate, take_sample
 from appliance.live.loop_kernels import warm as warm_loop_kernels
 from appliance.live.loop_sequence import take_in_sequence
-from appliance.live.loop_view import LoopView, consistent_view
+from appliance.live.loop_view import LoopView, Published, consistent_view
 from appliance.live.timing import StepTimes
 from appliance.live.wakeup import Wakeup
 from appliance.recording.blocks import ESTIMATE_COLUMNS, SAMPLE_COLUMNS, Block
@@ -100,9 +100,10 @@ class EstimationLoop:
         self.estimates_block = Block(ESTIMATE_COLUMNS, settings.block_rows)
         self.heap: list = []
         self.stats = dict.fromkeys(("processed", "bad_time", "restarts", "waiting",
-                                    "stale_events", "unconfirmed_jumps", "late"), 0)
+                                    "stale_events", "unconfirmed_jumps", "late",
+                                    "taken_back"), 0)
         self.jump: tuple | None = None  # (seq, recv, t, values) of a jump held to confirm
-        self.version = 0  # even between steps, odd while a step writes (a seqlock: view())
+        self.late_run = (0, -1)  # late samples in a row going on from each other, the last
         self.period_ns = int(round(1e9 / settings.rate_hz))
         self.timeout_ns = int(settings.sensor_timeout_ms * 1e6)
         self.wait_ns = int(settings.reorder_ms * 1e6)
@@ -111,17 +112,18 @@ class EstimationLoop:
         self.schedule: list[tuple[int, LoopCommand]] = []  # (call, command): a replay's
         self.last_seq, self.last_t = -1, 0
         self.bad_run = 0
-        self.u = np.full(4, np.nan)
+        # x, sigma, u, z in one array: published (to other threads' views) in one copy
+        self.state = np.full(12 + NM, np.nan)
+        self.x, self.sigma, self.u, self.z = (self.state[0:4], self.state[4:8],
+                                              self.state[8:12], self.state[12:])
         self.u_prev = np.full(4, np.nan)
-        self.z = np.full(NM, np.nan)
         self.last_seen = np.full(len(CHANNELS), -(2**62), np.int64)
         self.seen = np.zeros(len(CHANNELS), np.int64)  # samples with each channel's value
         self.stale = np.zeros(len(CHANNELS), np.bool_)
         self._stale_due = -(2**62)
         self.present = np.zeros(NM, np.bool_)
-        self.x = np.full(4, np.nan)
-        self.sigma = np.full(4, np.nan)
         self.t_ns, self.seq, self.nis, self.flags = 0, -1, math.nan, 0
+        self.published = Published(NM, len(CHANNELS))  # what view() copies
         # a source with a file descriptor and pump() (UDP) is read on this thread: no hand-over
         # between threads (a GIL switch and a wake-up per sample); others push from their own
         self.pump = pump
@@ -293,11 +295,10 @@ class EstimationLoop:
             if dt_ns > self.settings.max_gap_s * 1e9:
                 self._restart(f"a gap of {dt_ns / 1e9:.3f} s")
         self.bad_run = 0
-        self.version += 1  # odd while the published state is written: see view()
         try:
             self._estimate(seq, recv, t, vals, c0)
         finally:
-            self.version += 1
+            self.published.publish(self)  # for view(): see appliance.live.loop_view
 
     def _estimate(self, seq: int, recv: int, t: int, vals: np.ndarray, c0: int) -> None:
         """The sample into the inputs and measurements, one filter step, the estimate out."""

@@ -62,13 +62,12 @@ def batch_length(loop: EstimationLoop, k: int, n: int) -> int:
     return m if good.all() else int(np.argmin(good))
 
 def step_batch(loop: EstimationLoop, k: int, m: int) -> int:
-    """Step the m samples from the k-th unread one on (see batch_length) in one call (the
-    loop's version odd meanwhile, as for one step: EstimationLoop.view)."""
-    loop.version += 1
+    """Step the m samples from the k-th unread one on (see batch_length) in one call, then
+    publish the state after the last (as after one step: EstimationLoop.view)."""
     try:
         return _step_batch(loop, k, m)
     finally:
-        loop.version += 1
+        loop.published.publish(loop)
 
 
 def _step_batch(loop: EstimationLoop, k: int, m: int) -> int:

@@ -38,6 +38,7 @@ from appliance.core.messages import (
     decode_command,
     encode_command,
 )
+from appliance.core.ratelimit import TokenBucket
 from appliance.core.ring import SampleRing
 from appliance.live.control import ControlServer
 from appliance.live.loop import EstimationLoop, LoopSettings
@@ -55,6 +56,13 @@ from observers.model.params import load_params
 from observers.protocol import FLAG_MISMATCH
 
 log = logging.getLogger("boomstate")
+
+
+#: commands that change what the loop does (each may restart the filter): at most this many a
+#: second over all clients, in bursts of CHANGES_BURST (a person toggling sensors makes a few;
+#: a fuzzing client's resets, 18 a second, held the loop up for 0.5 s of every second)
+CHANGES_PER_S, CHANGES_BURST = 5.0, 20.0
+CHANGES = (SetSensors, SetObserver, Reset, Record)
 
 
 def _path(text: str):
@@ -75,6 +83,7 @@ class Appliance:
         self.geometry = Geometry.of(params)
         self._building: Future | None = None  # set_observer's build, while it runs
         self._building_lock = threading.Lock()
+        self._changes = TokenBucket(CHANGES_PER_S, CHANGES_BURST)
         self.ring = SampleRing(cfg.input.ring)
         self.recorder = None
         if cfg.record.dir:
@@ -274,8 +283,12 @@ class Appliance:
         fields, or a Future of them for set_observer (built and compiled on a thread of its
         own: with a cold kernel cache that takes minutes, and the control socket serves on).
         Raises ValueError for a bad command: one that does not decode is neither recorded nor
-        carried out."""
+        carried out; nor is a change past the appliance's budget for them (CHANGES_PER_S over
+        all clients: each may restart the filter, whose start takes up to 30 ms of the loop)."""
         c = decode_command(m)
+        if isinstance(c, CHANGES) and not self._changes.allow():
+            raise ValueError(f"busy: at most {CHANGES_PER_S:g} changes a second, over all "
+                             "clients; ask again")
         try:
             if isinstance(c, SetObserver):
                 return self._set_observer(c)  # its event when the build is done

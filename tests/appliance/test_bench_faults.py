@@ -25,15 +25,17 @@ def test_a_short_soak_holds_every_check():
 
 
 def test_the_fault_rows_against_a_live_appliance():
-    """Forged sequence numbers and unsigned datagrams where a key is required lose no sample;
-    1,100 control connections leave an earlier client served and no descriptor behind."""
+    """Forged sequence numbers and unsigned datagrams where a key is required lose no sample
+    and leave none unestimated (a forged number before the twin's first one used to set the
+    numbering, and every real sample after it was late); 1,100 control connections leave an
+    earlier client served and no descriptor behind."""
     names = ["forged sequence numbers", "unsigned datagrams, key required",
              "1,100 control connections"]
     r = bench_faults(names)
     assert set(r["rows"]) == set(names) and set(names) <= set(ROWS)
     assert r["ok"], format_faults(r)
     for row in r["rows"].values():
-        assert row["survived"] and row["lost"] == 0
+        assert row["survived"] and row["lost"] == row["not_estimated"] == 0
 
 
 @pytest.mark.parametrize("name", ["huge-chunk-claims.mcap", "cut-off.mcap", "flipped-bytes.mcap",

@@ -262,6 +262,57 @@ def test_a_forged_sequence_far_ahead_is_not_believed_and_no_real_sample_is_lost(
     assert estimates(events)["seq"].tolist() == s["seq"].tolist()
 
 
+def test_a_forged_number_before_the_senders_first_does_not_set_the_numbering(sensors):
+    """A datagram 50,000 ahead that arrives before any real sample: the first sample is a
+    jump from nothing, held for the next to confirm; the real numbering does not confirm the
+    forged one, so it is dropped and every real sample is stepped."""
+    s = sensors[:300].copy()
+    forged = s[:1].copy()
+    forged["seq"] += 50_000
+    loop, ring, events = make_loop()
+    _one_at_a_time(loop, ring, np.concatenate([forged, s]))
+    assert estimates(events)["seq"].tolist() == s["seq"].tolist()
+    assert loop.stats["late"] == 0 and loop.stats["unconfirmed_jumps"] == 1
+
+
+def test_the_numbering_is_taken_back_from_a_jump_two_forged_numbers_confirmed(sensors):
+    """Two forged numbers in a row confirm each other and the loop follows them; the real
+    numbering goes on below, late, and after LATE_TAKEOVER of its samples in a row the loop
+    restarts on it: the forgery costs those samples, not the rest of the run."""
+    from appliance.live.loop_sequence import LATE_TAKEOVER
+
+    s = sensors[:600].copy()
+    forged = s[200:202].copy()
+    forged["seq"] += 50_000
+    forged["t_ns"] += 50_000 * 1_000_000  # its time as far ahead: no bad time to drop it
+    loop, ring, events = make_loop(reorder_ms=0.0)  # no window: the two are due at once
+    _one_at_a_time(loop, ring, np.concatenate([s[:200], forged, s[200:]]))
+    seqs = estimates(events)["seq"].tolist()
+    back = 200 + LATE_TAKEOVER - 1  # the sample that completes the run is the new first
+    assert seqs == [*s["seq"][:200], *forged["seq"], *s["seq"][back:]]
+    assert loop.stats["late"] == LATE_TAKEOVER and loop.stats["taken_back"] == 1
+    reasons = [p["reason"] for k, p in events if k == "event" and p["event"] == "restart"]
+    assert len(reasons) == loop.stats["restarts"] == 2  # the forged gap's, and the way back
+    assert "stray" in reasons[-1]
+
+
+def test_late_samples_scattered_over_a_run_never_take_the_numbering_back(sensors):
+    """Reordered samples that come after their window (every 7th one held back 30 samples)
+    are late, but they do not go on from each other: no takeover, no restart."""
+    s = sensors[:1200]
+    order = list(range(len(s)))
+    for k in range(10, len(s) - 40, 7):
+        order.remove(k)
+        order.insert(order.index(k + 30) + 1, k)
+    loop, ring, events = make_loop(reorder_ms=0.0)
+    for k in order:
+        push_all(ring, s[k:k + 1])
+        loop.poll()
+    loop.flush()
+    assert loop.stats["late"] > 100
+    assert loop.stats["taken_back"] == 0 and loop.stats["restarts"] == 0
+
+
 def test_a_real_jump_is_confirmed_by_the_next_sample_and_both_are_stepped(sensors):
     """A sender that skips 300 numbers (an outage) and one that starts over at 0: the next
     sample confirms each, one sample later; nothing is lost."""
@@ -281,9 +332,9 @@ def test_a_real_jump_is_confirmed_by_the_next_sample_and_both_are_stepped(sensor
 
 
 def test_a_view_from_another_thread_is_never_half_of_one_step():
-    """A writer that fills the published state element by element (as a step does: the
-    measurements, then the estimate) under the loop's version: every view taken meanwhile is
-    one step's whole, where plain copies catch writes half done."""
+    """A writer that fills the published state element by element (the measurements, then
+    the estimate) under its version: every view taken meanwhile is one step's whole, where
+    plain copies catch writes half done."""
     import sys
     import threading
     from types import SimpleNamespace
@@ -295,8 +346,8 @@ def test_a_view_from_another_thread_is_never_half_of_one_step():
     try:
         lp = SimpleNamespace(version=0, t_ns=0, seq=0, started=True, x=np.zeros(4),
                              sigma=np.zeros(4), nis=0.0, flags=0, z=np.zeros(4), u=np.zeros(4),
-                             mask=np.ones(4, bool), stale=np.zeros(8, bool),
-                             seen=np.zeros(8, np.int64), observer=None)
+                             stale=np.zeros(8, bool), seen=np.zeros(8, np.int64))
+        loop = SimpleNamespace(published=lp, mask=np.ones(4, bool), observer=None)
         stop = threading.Event()
 
         def writer():
@@ -317,7 +368,7 @@ def test_a_view_from_another_thread_is_never_half_of_one_step():
             for _ in range(3000):
                 plain = np.concatenate([lp.z, lp.x, lp.sigma])
                 torn_plain += int(np.ptp(plain) > 0)
-                v = consistent_view(lp)
+                v = consistent_view(loop)
                 views.append(np.concatenate([v.z, v.x, v.sigma, [v.seq]]))
         finally:
             stop.set()
@@ -358,3 +409,37 @@ def test_a_loop_stuck_in_a_step_is_not_flushed_beside_it(sensors, monkeypatch, c
     release.set()
     loop._thread.join(5.0)
     assert not loop._thread.is_alive()
+
+
+def test_a_view_does_not_wait_for_a_step_and_shows_the_last_one_whole(sensors):
+    """A view taken while a step runs (here: the filter's start, held up on purpose) comes at
+    once, with the state the step before published; after the step, that step's state."""
+    import threading
+
+    loop, ring, _ = make_loop()
+    s = sensors[:50]
+    _one_at_a_time(loop, ring, s)
+    before = loop.view()
+    assert before.seq == int(s["seq"][-1]) and np.all(np.isfinite(before.x))
+    entered, release = threading.Event(), threading.Event()
+    real = loop.observer.start
+
+    def slow_start(*a):
+        entered.set()
+        release.wait(5.0)
+        real(*a)
+
+    loop.observer.start = slow_start
+    loop.started = False  # a reset: the next sample starts the filter afresh
+    worker = threading.Thread(target=_one_at_a_time, args=(loop, ring, sensors[50:52]))
+    worker.start()
+    try:
+        assert entered.wait(5.0)
+        v = loop.view()  # the step is held inside the start: the view must not wait for it
+        assert v.seq == before.seq and np.array_equal(v.x, before.x)
+        assert np.array_equal(v.z, before.z) and np.array_equal(v.u, before.u)
+    finally:
+        release.set()
+        worker.join()
+    after = loop.view()
+    assert after.seq == int(sensors["seq"][51]) and np.array_equal(after.x, loop.x)
