@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from appliance.bench.soak import _rss_mb
+from appliance.bench.status_probe import ask_status
 from appliance.core.framing import ControlClient
 from appliance.replay.player import LinkFaults, Player, free_udp_port, udp_sender
 from drivers.twin.source import TwinSettings
@@ -69,18 +70,9 @@ class LiveAppliance:
         th.start()
         return th
 
-    def answers(self, timeout: float = 2.0) -> float | None:
+    def answers(self) -> float | None:
         """Seconds a fresh client waits for the status; None if no answer."""
-        t = time.monotonic()
-        try:
-            c = ControlClient(self.sock, timeout=timeout)
-            try:
-                ok = c.request("status").get("ok")
-            finally:
-                c.close()
-        except OSError:
-            return None
-        return time.monotonic() - t if ok else None
+        return ask_status(self.sock)
 
     def recording(self) -> dict:
         return self.client.request("snapshot")["snapshot"]["recording"]

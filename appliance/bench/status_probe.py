@@ -53,7 +53,8 @@ class StatusProbe:
         self.proc.stdout.close()
 
 
-def _ask(path: str) -> float | None:
+def ask_status(path: str) -> float | None:
+    """Seconds a fresh client waits for the status; None if no answer (in 2 s)."""
     from appliance.core.framing import ControlClient
 
     t = time.monotonic()
@@ -79,7 +80,7 @@ def main(argv: list[str]) -> int:
     threading.Thread(target=watch_stdin, daemon=True).start()
     while not ended.is_set():
         t = time.monotonic()
-        s = _ask(path)
+        s = ask_status(path)
         sys.stdout.write("fail\n" if s is None else f"{s:.6f}\n")
         sys.stdout.flush()
         ended.wait(max(interval - (time.monotonic() - t), 0.0))
