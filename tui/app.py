@@ -121,6 +121,17 @@ class BoomstateTui(App):
         self.window_s = WINDOWS_S[0]
         self.redraws = 0  # screens drawn from a snapshot (the bench's redraw rate)
         self._id = 0
+        self._loop: asyncio.AbstractEventLoop | None = None  # the app's, once it runs
+        self._stop_asked = False
+
+    def stop_soon(self) -> None:
+        """Quit at the event loop's next turn, or as soon as the app is up. Safe from a signal
+        handler, which runs between any two bytecodes, Textual's own included: exiting (or
+        raising) there, in the middle of Textual starting up, left its writer's queue stuck
+        and the process running after its terminal was gone."""
+        self._stop_asked = True
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self.exit)
 
     def run(self, *args, **kw):
         """Run the screen at a lower priority than the estimator (NICE)."""
@@ -147,6 +158,9 @@ class BoomstateTui(App):
         yield Footer()
 
     def on_mount(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        if self._stop_asked:  # asked before the loop ran (stop_soon)
+            self.exit()
         self.query_one("#states").border_title = "states"
         self.query_one("#doubt").border_title = "doubt"
         self.query_one("#crane").border_title = "crane"

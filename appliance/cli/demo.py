@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -33,6 +34,25 @@ def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> None:
         proc.wait()
 
 
+#: after a hang-up: the children get this long to stop (the appliance finishes its
+#: recording), then the UI this long more to end by itself before the process is ended for
+#: it (a Textual app on a terminal that is gone may never get through its shutdown: one in
+#: three did not, at a hang-up during its start)
+CHILDREN_STOP_S, UI_END_S = 10.0, 2.0
+
+
+def _exit_later(children: list[subprocess.Popen], code: int) -> None:
+    t0 = time.monotonic()
+    for p in children:
+        try:
+            p.wait(max(CHILDREN_STOP_S - (time.monotonic() - t0), 0.1))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    time.sleep(UI_END_S)
+    os._exit(code)
+
+
 def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = "ukf") -> int:
     from tui.app import BoomstateTui
 
@@ -41,19 +61,23 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
     port, sock = free_udp_port(), str(d / "control.sock")
     app = BoomstateTui(sock)
     children: list[subprocess.Popen] = []  # the twin, the appliance: in the order to stop
+    ui = {"running": False}
 
     def hang_up(signum, frame):
         """The terminal went away (an ssh connection dropped: SIGHUP) or a stop was asked
         (SIGTERM). The appliance and the twin run in sessions of their own, where the signal
         does not reach them: they are told to stop now (a UI on a terminal that is gone may
-        not get as far as the finally below, which waits for them), then the UI ends."""
+        not get as far as the finally below, which waits for them), then the UI ends: at its
+        event loop's next turn (never from inside Textual's code, which this handler may
+        interrupt anywhere), and the process soon after its children whatever happens."""
         for p in children:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        if app.is_running:
-            app.exit()
-        else:
-            raise SystemExit(128 + signum)
+        if not ui["running"]:
+            raise SystemExit(128 + signum)  # still in this function's own code
+        app.stop_soon()
+        threading.Thread(target=_exit_later, args=(children, 128 + signum), daemon=True,
+                         name="hang-up").start()
 
     before = {s: signal.signal(s, hang_up) for s in (signal.SIGHUP, signal.SIGTERM)}
     log = (d / "appliance.log").open("w")
@@ -76,6 +100,7 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                 start_new_session=True)
         children.insert(0, twin)
+        ui["running"] = True
         app.run()
     finally:
         _stop(twin)

@@ -62,12 +62,13 @@ def test_demo_runs_live_takes_keys_and_quits_cleanly(tmp_path):
 
 def test_a_dropped_terminal_stops_the_demo_and_leaves_nothing_running(tmp_path):
     """The operator's ssh connection drops (tmux goes, the demo gets SIGHUP): the appliance
-    and the twin, in sessions of their own, stop too, and the recording is whole."""
+    and the twin, in sessions of their own, stop too, and the recording is whole. The drop
+    comes as soon as the screen shows the appliance live, while the UI is still starting:
+    there one hang-up in three used to leave the UI stuck in its shutdown for good."""
     cmd = f"{sys.executable} -m appliance.cli demo --dir {tmp_path}"
     tmux("new-session", "-d", "-s", "demo", "-x", "100", "-y", "30", cmd)
     try:
-        first = wait_screen(lambda s: "● live" in s and seq_on(s) > 0)
-        wait_screen(lambda s: seq_on(s) > seq_on(first) + 500, timeout=20)
+        wait_screen(lambda s: "● live" in s)
     finally:
         tmux("kill-server", check=False)  # the terminal goes: SIGHUP to the demo
     t0 = time.monotonic()
