@@ -57,9 +57,12 @@ def wear_figures(sensors: np.ndarray, p: np.ndarray) -> dict:
 
 
 def estimate_one(path: str, out_dir: str, sensors: str = "gyro1,s2", observer: str = "ukf",
-                 particles: int | None = None) -> dict:
+                 particles: int | None = None, run_id: str = "") -> dict:
     """One recording: its estimate CSV and summary row in ``out_dir``; the row (with
-    ``skipped`` where an earlier run finished it, ``error`` where it failed)."""
+    ``skipped`` where an earlier run finished it, ``error`` where it failed). ``run_id``
+    marks the rows this run writes: a row of the same run found already is this task's own
+    work, done by a worker that was lost before it could report it (the scheduler ran the
+    task again), and counts as done, not skipped."""
     src, out = Path(path), Path(out_dir)
     stem = output_stem(src)
     row_file = out / f"{stem}.json"
@@ -68,7 +71,7 @@ def estimate_one(path: str, out_dir: str, sensors: str = "gyro1,s2", observer: s
         if row_file.exists():
             done = json.loads(row_file.read_text())
             if done.get("source") == source:
-                return {**done, "skipped": True}
+                return {**done, "skipped": not run_id or done.get("run") != run_id}
         from appliance.offline import run_estimate
         from appliance.recording.files import load
         from appliance.recording.summary import summarise
@@ -81,7 +84,7 @@ def estimate_one(path: str, out_dir: str, sensors: str = "gyro1,s2", observer: s
         r = run_estimate(src, sensors, tmp, observer=observer,
                          particles=particles if observer == "pf" else None, rec=rec)
         os.replace(tmp, csv)
-        row = {"recording": str(src), "source": source, "estimate": csv.name,
+        row = {"recording": str(src), "source": source, "run": run_id, "estimate": csv.name,
                "observer": observer, "sensors": r["sensors"], "samples": info["samples"],
                "duration_s": info["duration_s"], "gaps": len(info["gaps"]),
                "missing_samples": sum(g["missing_samples"] for g in info["gaps"]),
@@ -203,7 +206,7 @@ def fleet_estimate(paths: list[Path], out_dir: Path, scheduler: str | None = Non
         t_warm = time.perf_counter()
         futures = client.map(estimate_one, [str(p) for p in paths], out_dir=str(out_dir),
                              sensors=sensors, observer=observer, particles=particles,
-                             pure=False)
+                             run_id=os.urandom(8).hex(), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         rows: list[dict | None] = [None] * len(paths)
         for n, f in enumerate(as_completed(futures), start=1):
@@ -213,7 +216,8 @@ def fleet_estimate(paths: list[Path], out_dir: Path, scheduler: str | None = Non
         nworkers = len(client.scheduler_info()["workers"])
     wall = time.perf_counter() - t0
     for tmp in out_dir.glob(".*"):  # a worker killed mid-task leaves its temporary behind
-        if tmp.suffix in (".csv", ".json") and tmp.is_file():
+        # (the row's, the CSV's, or the CSV writer's own .part beside that)
+        if tmp.suffix in (".csv", ".json", ".part") and tmp.is_file():
             tmp.unlink(missing_ok=True)
     table = write_table([r for r in rows if r], out_dir)
     return {"rows": rows, "table": str(table), "workers": nworkers, "wall_s": wall,

@@ -63,6 +63,22 @@ def test_a_second_run_skips_what_is_done_and_redoes_what_changed(fleet, tmp_path
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries left
 
 
+def test_a_task_run_again_in_the_same_run_counts_its_own_row_as_done(fleet, tmp_path):
+    """A worker that wrote a recording's row and was lost before it reported it: the
+    scheduler runs the task again, which finds that row. Of this run: done, not skipped (the
+    fleet's count would miss it); of an earlier run: skipped."""
+    from appliance.fleet.estimate import estimate_one
+
+    _, paths = fleet
+    out = tmp_path / "out"
+    out.mkdir()
+    first = estimate_one(str(paths[0]), str(out), run_id="run-a")
+    again = estimate_one(str(paths[0]), str(out), run_id="run-a")
+    later = estimate_one(str(paths[0]), str(out), run_id="run-b")
+    assert not first["skipped"] and not again["skipped"] and later["skipped"]
+    assert again["estimate"] == first["estimate"] and again["run"] == "run-a"
+
+
 def test_the_command_reports_the_fleet_and_fails_on_a_broken_recording(fleet, tmp_path, capsys):
     d, _ = fleet
     rc = main(["fleet", "estimate", str(d / "*.mcap"), "--out", str(tmp_path / "o"),
