@@ -106,6 +106,22 @@ class StatePlot(PlotWidget):
                 stack.enter_context(c.batch_refresh())
             super()._render_plot()
 
+    def _render_line_plot(self, dataset) -> None:
+        """textual-plot's line, the same segments to the same canvas, with the data mapped to
+        its pixel coordinates by one numpy expression each (the library's own formula, in
+        its order of operations: the same floats) instead of a Python call per point."""
+        if not dataset.hires_mode:
+            super()._render_line_plot(dataset)
+            return
+        r = self._scale_rectangle
+        x = r.x + (np.asarray(dataset.x, dtype=float) - self._x_min) * (r.right - r.x) \
+            / (self._x_max - self._x_min)
+        y = r.bottom + (np.asarray(dataset.y, dtype=float) - self._y_min) * (r.y - r.bottom) \
+            / (self._y_max - self._y_min)
+        segments = np.column_stack((x[:-1], y[:-1], x[1:], y[1:])).tolist()
+        self.query_one("#plot", Canvas).draw_hires_lines(
+            segments, style=dataset.line_style, hires_mode=dataset.hires_mode)
+
     def show(self, hist: History, state: str, window_s: float, sensors: dict) -> None:
         self.state = state
         self.clear()

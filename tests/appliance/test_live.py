@@ -190,6 +190,33 @@ def test_the_control_socket_answers_bad_commands_and_survives_bad_frames(tmp_pat
     assert all("x" not in c for c in commands)
 
 
+def test_changes_past_the_appliances_budget_are_refused_and_not_recorded(tmp_path):
+    """Resets from two clients as fast as they go: a burst of CHANGES_BURST is carried out
+    (about, with what the budget refills meanwhile), the rest refused as busy and never
+    recorded; reading commands are not in the budget."""
+    from appliance.core.framing import ControlClient
+    from appliance.live.runtime import CHANGES_BURST, CHANGES_PER_S
+
+    app = RunningAppliance(tmp_path)
+    other = None
+    try:
+        other = ControlClient(app.sock_path)
+        t0 = time.monotonic()
+        replies = [c.request("reset") for _ in range(20) for c in (app.client, other)]
+        spent = time.monotonic() - t0
+        ok = sum(r["ok"] for r in replies)
+        assert CHANGES_BURST <= ok <= CHANGES_BURST + 1 + CHANGES_PER_S * spent
+        assert all("busy" in r["error"] for r in replies if not r["ok"])
+        assert app.client.request("status")["ok"]
+    finally:
+        if other is not None:
+            other.close()
+        assert app.stop() == 0
+    rec = open_recording(app.recording()).as_received()
+    resets = [e for e in rec.events if e["event"] == "command" and e["cmd"] == "reset"]
+    assert len(resets) == ok and all(e["ok"] for e in resets)
+
+
 def test_status_reads_a_running_appliance_as_its_snapshot(tmp_path, capsys):
     app = RunningAppliance(tmp_path, "--sensors", "gyro1,s2")
     s, vals = twin_samples(500)
