@@ -135,7 +135,8 @@ def bench_soak(duration_s: float = 3600.0, fuzz_hz: float = 50.0,
             client = ControlClient.when_up(sock, proc)
             probe, fuzzer = _Probe(sock, proc.pid, stop), _Fuzzer(sock, fuzz_hz, stop)
             send, close, _ = udp_sender(f"127.0.0.1:{port}", single_float=True)
-            player = Player(TwinSettings(), send, 1, faults)
+            sender = _SendTimes(send)
+            player = Player(TwinSettings(), sender, 1, faults)
             probe.start()
             fuzzer.start()
             t0 = time.monotonic()
@@ -166,7 +167,7 @@ def bench_soak(duration_s: float = 3600.0, fuzz_hz: float = 50.0,
             err_file.close()
             err = err_path.read_text(errors="replace")
         return _soak_report(duration_s, alive, proc.returncode, err, player, delivered, snap,
-                            probe, fuzzer, end, rec_dir if rec_dir.exists() else None)
+                            probe, fuzzer, end, rec_dir if rec_dir.exists() else None, sender)
 
 
 def _tick(say, t0: float, duration_s: float, stop: threading.Event, proc) -> None:
@@ -177,7 +178,7 @@ def _tick(say, t0: float, duration_s: float, stop: threading.Event, proc) -> Non
 
 
 def _soak_report(duration_s, alive, returncode, err, player, delivered, snap, probe, fuzzer,
-                 end, rec_dir) -> dict:
+                 end, rec_dir, sender) -> dict:
     c = snap.get("counters", {})
     loop = snap.get("loop", {})
     processed = int(loop.get("processed", 0))
@@ -186,13 +187,19 @@ def _soak_report(duration_s, alive, returncode, err, player, delivered, snap, pr
     warm_s = min(WARM_S, duration_s / 6.0)
     rss_growth, fd_growth = _growth(probe.samples, end, warm_s)
     first_growth, _ = _growth(probe.samples, end, min(60.0, warm_s))
-    recorded = _recorded_estimates(rec_dir) if rec_dir is not None else 0
+    recorded, late_seqs = _recorded(rec_dir) if rec_dir is not None else (0, [])
+    # late by the link: the twin's side sent it more than the reorder window after the
+    # later-numbered datagram the appliance then stepped first
+    held = sender.held_past_window
+    held_by_link = sum(1 for q in late_seqs if q in held)
     r = {
         "duration_s": duration_s, "link": vars(player.faults),
         "datagrams_sent": player.sent, "lost_on_link": player.lost,
         "duplicated_on_link": player.duplicated, "reordered_on_link": player.reordered,
         "delivered_samples": delivered, "estimated": processed, "recorded_estimates": recorded,
         "late": late, "duplicates_dropped": int(c.get("duplicates", 0)),
+        "late_held_by_link": held_by_link,
+        "sent_past_the_window_ms": [round(held[q], 2) for q in late_seqs if q in held][:100],
         "fuzz_frames": fuzzer.sent, "fuzz_reconnects": fuzzer.reconnects,
         "status_answers": len(probe.latency_s), "status_failures": probe.failures,
         "status_p50_ms": float(np.nanpercentile(lat, 50)),
@@ -209,7 +216,9 @@ def _soak_report(duration_s, alive, returncode, err, player, delivered, snap, pr
     }
     r["checks"] = {
         "no crash (alive to the end, exit 0 on SIGTERM)": alive and returncode == 0,
-        "every sample that arrived estimated": processed + late == delivered and late == 0,
+        # a sample the link held past the reorder window is late by design (loop.reorder_ms)
+        "every sample that arrived in its window estimated":
+            processed + late == delivered and late == held_by_link,
         "every estimate recorded": recorded == processed,
         "status always answered": probe.failures == 0 and bool(probe.latency_s),
         f"RSS growth <= {RSS_GROWTH_MB:g} MB": rss_growth <= RSS_GROWTH_MB,
@@ -219,11 +228,37 @@ def _soak_report(duration_s, alive, returncode, err, player, delivered, snap, pr
     return r
 
 
-def _recorded_estimates(rec_dir: Path) -> int:
+def _recorded(rec_dir: Path) -> tuple[int, list[int]]:
+    """The estimates the recordings hold, and the samples they hold without one (late)."""
     from appliance.recording.files import open_recording
 
-    return sum(len(open_recording(f).as_received().estimates["seq"])
-               for f in sorted(rec_dir.glob("*.mcap")))
+    seqs, est = [], []
+    for f in sorted(rec_dir.glob("*.mcap")):
+        rec = open_recording(f).as_received()
+        seqs.append(np.asarray(rec.samples["seq"], np.int64))
+        est.append(np.asarray(rec.estimates["seq"], np.int64))
+    if not seqs:
+        return 0, []
+    done = np.concatenate(est)
+    return len(done), np.setdiff1d(np.concatenate(seqs), done).tolist()
+
+
+class _SendTimes:
+    """The twin's send, timed: each datagram sent after a later-numbered one (the link held
+    it back) with how long after that one it went out. Past the appliance's reorder window
+    it is late by design; within it a late one is the appliance's fault."""
+
+    def __init__(self, send):
+        self._send, self.last_seq, self.last_ns = send, -1, 0
+        self.held_past_window: dict[int, float] = {}  # seq -> ms after its successor
+
+    def __call__(self, seq, t_ns, values) -> None:
+        self._send(seq, t_ns, values)
+        now = time.monotonic_ns()
+        if seq < self.last_seq and (now - self.last_ns) / 1e6 > REORDER_MS:
+            self.held_past_window[int(seq)] = (now - self.last_ns) / 1e6
+        if seq > self.last_seq:
+            self.last_seq, self.last_ns = seq, now
 
 
 def format_soak(r: dict) -> str:
@@ -235,7 +270,10 @@ def format_soak(r: dict) -> str:
         f"({r['fuzz_frames']:,} frames, {r['fuzz_reconnects']:,} connections ended and opened "
         "again)",
         f"  samples delivered {r['delivered_samples']:,}, estimated {r['estimated']:,}, "
-        f"recorded {r['recorded_estimates']:,}, late {r['late']:,}; on the link: lost "
+        f"recorded {r['recorded_estimates']:,}, late {r['late']:,} (of them sent by the twin's "
+        f"side past the {REORDER_MS:g} ms window: {r['late_held_by_link']:,}, "
+        f"{', '.join(f'{a:g}' for a in r['sent_past_the_window_ms'][:8]) or '-'} ms after "
+        "their successors); on the link: lost "
         f"{r['lost_on_link']:,}, duplicated {r['duplicated_on_link']:,} (dropped as such "
         f"{r['duplicates_dropped']:,}), reordered {r['reordered_on_link']:,}",
         f"  status answered {r['status_answers']:,} times: p50 {r['status_p50_ms']:.2f} ms, "

@@ -99,21 +99,18 @@ class EstimationLoop:
         self.samples_block = Block(SAMPLE_COLUMNS, settings.block_rows)
         self.estimates_block = Block(ESTIMATE_COLUMNS, settings.block_rows)
         self.heap: list = []
-        self.stats = dict.fromkeys(("processed", "bad_time", "restarts", "waiting",
-                                    "stale_events", "unconfirmed_jumps", "late",
-                                    "taken_back"), 0)
+        self.stats = dict.fromkeys(("processed", "bad_time", "restarts", "waiting", "stale_events",
+                                    "unconfirmed_jumps", "late", "taken_back"), 0)
         self.jump: tuple | None = None  # (seq, recv, t, values) of a jump held to confirm
-        self.late_run = (0, -1)  # late samples in a row going on from each other, the last
+        self.late_run = (0, -1)  # late samples in a row going on from each other; the last
         self.period_ns = int(round(1e9 / settings.rate_hz))
         self.timeout_ns = int(settings.sensor_timeout_ms * 1e6)
         self.wait_ns = int(settings.reorder_ms * 1e6)
         self.started = False
         self.calls = 0  # samples that reached a step; commands are recorded against it
         self.schedule: list[tuple[int, LoopCommand]] = []  # (call, command): a replay's
-        self.last_seq, self.last_t = -1, 0
-        self.bad_run = 0
-        # x, sigma, u, z in one array: published (to other threads' views) in one copy
-        self.state = np.full(12 + NM, np.nan)
+        self.last_seq, self.last_t, self.bad_run = -1, 0, 0
+        self.state = np.full(12 + NM, np.nan)  # x, sigma, u, z: published in one copy
         self.x, self.sigma, self.u, self.z = (self.state[0:4], self.state[4:8],
                                               self.state[8:12], self.state[12:])
         self.u_prev = np.full(4, np.nan)
@@ -232,6 +229,10 @@ class EstimationLoop:
             blk.n += 1
             if blk.full:
                 self.sink("samples", blk.take())
+            if self.heap and seq == self.last_seq + 1:  # what the heap waits for: next, even
+                # when a loop held up past the window reads it late by its own clock
+                done += self._take(seq, recv, t, vals) + self._process_due(recv)
+                continue
             if self.heap:
                 done += self._process_due(recv)
             if not self.heap and not self._held(seq, recv, recv):

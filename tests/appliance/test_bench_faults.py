@@ -21,7 +21,7 @@ def test_a_short_soak_holds_every_check():
     assert r["lost_on_link"] > 0 and r["duplicated_on_link"] > 0 and r["reordered_on_link"] > 0
     assert r["estimated"] == r["delivered_samples"] == r["recorded_estimates"]
     assert r["fuzz_frames"] > 400 and r["status_answers"] > 20
-    assert "ok   every sample that arrived estimated" in text
+    assert "ok   every sample that arrived in its window estimated" in text
 
 
 def test_the_fault_rows_against_a_live_appliance():

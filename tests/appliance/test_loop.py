@@ -443,3 +443,24 @@ def test_a_view_does_not_wait_for_a_step_and_shows_the_last_one_whole(sensors):
         worker.join()
     after = loop.view()
     assert after.seq == int(sensors["seq"][51]) and np.array_equal(after.x, loop.x)
+
+
+def test_the_sample_the_reorder_window_waits_for_is_never_late_when_the_loop_reads_it_late(
+        sensors):
+    """Sample 11 arrives before 10 and waits for it; the loop is held up and reads 10 only
+    6 ms later by its own clock, past the 5 ms window, before it got to step 11: 10 is next
+    in line and is stepped first, not dropped as late."""
+    s = sensors[:40]
+    v = rows(s)
+    loop, ring, events = make_loop(reorder_ms=5.0)
+    r0 = 10**12
+    for k in range(10):
+        ring.push(r0 + k * 10**6, int(s["t_ns"][k]), int(s["seq"][k]), v[k])
+    loop.poll(now_ns=r0 + 9 * 10**6)
+    ring.push(r0 + 10 * 10**6, int(s["t_ns"][11]), int(s["seq"][11]), v[11])
+    loop.poll(now_ns=r0 + 10 * 10**6 + 1)  # 11 waits for 10
+    ring.push(r0 + 16 * 10**6, int(s["t_ns"][10]), int(s["seq"][10]), v[10])
+    loop.poll(now_ns=r0 + 16 * 10**6)  # 10 read 6 ms after 11
+    loop.flush()
+    assert loop.stats["late"] == 0
+    assert estimates(events)["seq"].tolist() == s["seq"][:12].tolist()
