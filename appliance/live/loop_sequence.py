@@ -19,6 +19,7 @@ thread.
 
 from __future__ import annotations
 
+import heapq
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -44,7 +45,13 @@ def take_in_sequence(loop: EstimationLoop, seq: int, recv: int, t: int,
     if last < 0 or seq > last + JUMP_SAMPLES or seq < last - RESTART_BELOW:
         held, loop.jump = loop.jump, None
         if held is not None and 0 < seq - held[0] <= JUMP_CONFIRM:
-            return _believed(loop, *held) + _believed(loop, seq, recv, t, vals)
+            done = _believed(loop, *held)
+            if seq == held[0] + 1 or loop.wait_ns <= 0:
+                return done + _believed(loop, seq, recv, t, vals)
+            # numbers between the two are missing: this one waits for them as any sample does
+            # (the reorder window), or the one the link sent after it would be late
+            heapq.heappush(loop.heap, (seq, recv, t, vals.copy()))
+            return done
         if held is not None:
             loop.stats["unconfirmed_jumps"] += 1
         loop.jump = (seq, recv, t, vals.copy())

@@ -464,3 +464,17 @@ def test_the_sample_the_reorder_window_waits_for_is_never_late_when_the_loop_rea
     loop.flush()
     assert loop.stats["late"] == 0
     assert estimates(events)["seq"].tolist() == s["seq"][:12].tolist()
+
+
+def test_a_sample_reordered_right_after_the_first_is_not_late(sensors):
+    """The first sample is held for the next to confirm it; where that next one skips a
+    number (the link sent 1 after 2), it waits for the missing one in the reorder window."""
+    s = sensors[:30]
+    order = [0, 2, 1, *range(3, 30)]
+    loop, ring, events = make_loop(reorder_ms=5.0)
+    for k in order:
+        push_all(ring, s[k:k + 1])
+        loop.poll(now_ns=1000 + k)
+    loop.flush()
+    assert loop.stats["late"] == 0
+    assert estimates(events)["seq"].tolist() == s["seq"].tolist()
