@@ -78,9 +78,8 @@ class EstimationLoop:
 
     ``sink(kind, payload)`` receives ``("samples", block)``, ``("estimates", block)`` and
     ``("event", dict)``; ``on_estimate(loop)`` is called after every step, or run of steps
-    (the 40 Hz output checks its clock there). Everything a snapshot shows is in attributes
-    read by other threads: ``x``, ``sigma``, ``z``, ``u``, ``t_ns``, ``seq``, ``nis``,
-    ``flags``.
+    (the 40 Hz output checks its clock there). Other threads read what the last step
+    published, through ``view()``.
     """
 
     def __init__(self, ring: SampleRing, counters: dict[str, int], observer, mask: np.ndarray,
@@ -177,9 +176,10 @@ class EstimationLoop:
     def _run(self) -> None:
         while not self._stop.is_set():
             self._wakeup.wait(self._wait_s())
-            if self.pump is not None:
-                self.pump.pump()
-            self.poll()
+            # the reorder window's clock: when the pump began, where it emptied the socket (a
+            # sample the loop was too busy to read is not late for that); else none (0)
+            began = time.monotonic_ns()
+            self.poll(None if self.pump is None else began if self.pump.pump() else 0)
             if self.watchdog is not None:
                 self.watchdog(self)
 

@@ -140,25 +140,25 @@ class UdpSource(UdpDecoder, Source):
     def fileno(self) -> int:
         return self.sock.fileno()
 
-    def pump(self) -> int:
+    def pump(self) -> bool:
         """Read every datagram waiting in the socket, without blocking (for a consumer that
-        reads the source on its own thread instead of start()); returns how many."""
+        reads the source on its own thread instead of start()). True when the socket was
+        emptied (all that came before the call is in the ring), False when PUMP_MAX stopped
+        it: the consumer's reorder window then must not run on its own clock."""
         if self.sock.fileno() < 0:  # closed
-            return 0
+            return True
         if self.sock.gettimeout() != 0.0:
             self.sock.setblocking(False)
-        n = 0
-        while n < PUMP_MAX:
+        for _ in range(PUMP_MAX):
             try:
                 k, peer = self.sock.recvfrom_into(self._buf)
             except (BlockingIOError, InterruptedError):
-                return n
+                return True
             except OSError as e:
                 self.last_error = str(e)
-                return n
+                return True
             self.handle(time.monotonic_ns(), bytes(self._view[:k]), peer[0])
-            n += 1
-        return n
+        return False
 
     def _release(self) -> None:
         self.sock.close()

@@ -478,3 +478,40 @@ def test_a_sample_reordered_right_after_the_first_is_not_late(sensors):
     loop.flush()
     assert loop.stats["late"] == 0
     assert estimates(events)["seq"].tolist() == s["seq"].tolist()
+
+
+def test_a_sample_the_loop_was_too_busy_to_read_is_not_late(sensors):
+    """The loop reads 0-9 and 11 (the link sent 10 after 11), then its filter's start holds it
+    up 20 ms, past the 5 ms window: 10 came within the window but waits unread in the socket.
+    The window runs on the time the loop's read began, so 11 still waits and 10 is stepped
+    first (on the loop's own clock 11 was due, and 10 was dropped as late)."""
+    import time
+
+    s = sensors[:40]
+    v = rows(s)
+    loop, ring, events = make_loop(reorder_ms=5.0)
+    obs, start = loop.observer, loop.observer.start
+
+    def slow_start(*a):
+        time.sleep(0.02)  # the start from the pressures takes tens of ms
+        return start(*a)
+
+    obs.start = slow_start
+    batches = [[*range(10), 11], [10], list(range(12, 40))]
+    fed = threading.Event()
+
+    class Socket:  # a pumped source: reads what came, stamped at its read
+        def pump(self):
+            if batches:
+                for k in batches.pop(0):
+                    ring.push(time.monotonic_ns(), int(s["t_ns"][k]), int(s["seq"][k]), v[k])
+            else:
+                fed.set()
+            return True
+
+    loop.pump = Socket()
+    loop.start()
+    assert fed.wait(5.0)
+    loop.stop()
+    assert loop.stats["late"] == 0
+    assert estimates(events)["seq"].tolist() == s["seq"].tolist()

@@ -60,3 +60,28 @@ def test_live_input_has_no_replay_controls():
             s.control("pause")
     finally:
         s.close()
+
+
+def test_a_pump_says_whether_it_emptied_the_socket():
+    """pump() reads at most PUMP_MAX datagrams: False while more wait (the loop must not run
+    its reorder window on its own clock then), True once the socket is empty."""
+    import socket
+
+    import numpy as np
+
+    from appliance.core.channels import CHANNELS
+    from drivers.udp.source import PUMP_MAX
+    from drivers.udp.wire import encode
+
+    s = UdpSource(SampleRing(4096), "127.0.0.1", 0)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for k in range(PUMP_MAX + 10):
+            tx.sendto(encode(k, np.array([k * 1_000_000]), np.zeros((1, len(CHANNELS)))), s.address)
+        time.sleep(0.2)
+        assert s.pump() is False and s.counters["samples"] == PUMP_MAX
+        assert s.pump() is True and s.counters["samples"] == PUMP_MAX + 10
+        assert s.pump() is True
+    finally:
+        tx.close()
+        s.close()
