@@ -250,8 +250,9 @@ def row_can_unplugged(tmp: Path) -> dict:
         sent["unplugged"] = False
     back = until(lambda: app.client.request("snapshot")["snapshot"]["loop"]["processed"]
                   > before + 100, RECOVER_S)
-    sent0 = sent["n"]  # once it is back, every cycle must be estimated again
-    done0 = app.client.request("snapshot")["snapshot"]["loop"]["processed"]
+    with lock:  # once it is back, every cycle must be estimated again: the count starts with
+        sent0 = sent["n"]  # the twin held until what it sent so far is estimated (read
+        done0 = _settled(app)  # at once, cycles still on their way counted as found ones)
     feed.join()
     time.sleep(0.5)
     snap = app.client.request("snapshot")["snapshot"]
@@ -265,6 +266,18 @@ def row_can_unplugged(tmp: Path) -> dict:
             "detail": f"{sent['n']:,} cycles sent while plugged, {recorded:,} recorded; once "
                       f"back, {lost_after:,} of {after:,} lost",
             "ok": out["survived"] and back is not None and lost_after <= 0.01 * max(after, 1)}
+
+
+def _settled(app: LiveAppliance) -> int:
+    """The appliance's processed count once two reads 50 ms apart agree (at most 2 s)."""
+    last = -1
+    for _ in range(40):
+        n = app.client.request("snapshot")["snapshot"]["loop"]["processed"]
+        if n == last:
+            break
+        last = n
+        time.sleep(0.05)
+    return last
 
 
 def row_hostile_recordings(tmp: Path) -> dict:
