@@ -114,9 +114,9 @@ class PfTuning:
 
     def aug_noise(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
         """The kernel's qa (kernels.pf_unknowns: each unknown's random walk as the sqrt of its
-        density, the jumps' rate, the jumps' sigma: the prior's, for the forces and the
-        payload) and the prior sigmas, in the order of observers.augment.NAMES; zero for an
-        unknown not in ``names``."""
+        density, the jumps' rate, the prior's sigma: the jumps' for the forces and the
+        payload, the bound's for a gyro bias) and the prior sigmas, in the order of
+        observers.augment.NAMES; zero for an unknown not in ``names``."""
         from observers.augment import NAMES
         from observers.kernels.pf_unknowns import NA, NQA, QA_JUMP, QA_SD
 
@@ -127,8 +127,7 @@ class PfTuning:
                 kind = _aug_kind(n)
                 qa[i] = math.sqrt(self.aug_q[kind])
                 sd[i] = self.aug_p0_sigma[kind]
-                if kind < 2:  # a force or the payload
-                    qa[QA_SD + i] = sd[i]
+                qa[QA_SD + i] = sd[i]
         return qa, sd
 
     @property

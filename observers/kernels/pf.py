@@ -54,6 +54,7 @@ from observers.kernels.pf_unknowns import (  # noqa: F401 (the unknowns' layout,
     NQA,
     advance_unknowns,
     draw_unknowns,
+    learn_biases,
     loads,
     payload_inertia,
     rb_finish,
@@ -243,8 +244,7 @@ def weigh_block(model, b, X, G, A, lw, fs, ew, cs, blk, u, z, mask, dt, p, sd, q
             advance(model, i, X, G, A, u, dt, p, sd, fs, bnd, method, seed, step, qa, fold)
         d0, d1, d2, d3, ll = residuals(model, i, X, G, A, z, mask, p, rinv)
         if A.shape[1] > 0:  # each particle's bias given its trajectory (see the module note)
-            A[i, A_B1] -= fs[FS_GAIN] * d2
-            A[i, A_B2] -= fs[FS_GAIN + 1] * d3
+            learn_biases(i, A, fs, qa, d2, d3)
         lp = lw[i] - lwc
         if math.isfinite(ll) and lp > -math.inf:
             w = ew[i] * wscale  # = exp(lp), without the exp

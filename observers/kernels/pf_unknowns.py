@@ -11,7 +11,9 @@ bias's random walk, a particle's likelihood takes the reading's variance plus it
 particle's mean moves by the Kalman gain times its residual, and it shrinks by that gain.
 Sampled biases would have to be found by particles that happen to hold the right one; the
 cloud collapses onto some value long before the angle sensor has shown which (measured: -1.6
-against a true +3 mrad/s).
+against a true +3 mrad/s). A particle's mean is kept within BIAS_BOUND prior sigmas: a bias
+that learns fast enough to follow the data otherwise takes up the rate error a wrong load
+makes (a log gripped), and the gyro stops holding the rate (0.2 rad/s off on such runs).
 """
 
 from appliance.core.jit import inline_kernel, standalone_kernel
@@ -28,9 +30,11 @@ from observers.model import layout as L
 #: augmented unknowns (observers.augment.NAMES): force 1, force 2, payload, gyro biases 1, 2
 NA = 5
 A_F1, A_F2, A_MP, A_B1, A_B2 = range(NA)
-#: qa: the random walks' sqrt densities (NA), the jumps' rate (per second), the jumps'
-#: sigmas (NA; 0 where an unknown does not jump)
+#: qa: the random walks' sqrt densities (NA), the jumps' rate (per second), the priors'
+#: sigmas (NA; 0 for an unknown not estimated): a force's or the payload's jumps draw from
+#: it, a gyro bias is bounded by BIAS_BOUND of it
 QA_JUMP, QA_SD, NQA = NA, NA + 1, 2 * NA + 1
+BIAS_BOUND = 4.0
 # fs: [lwc, last estimate (4), pending roughening (4), 1 / total], then for the unknowns
 FS_AUG = 10        # NA: their last estimate
 FS_AUGR = 15       # NA: their pending roughening jitter
@@ -142,3 +146,15 @@ def rb_finish(fs):
     """After the weighing: each updated bias's conditional variance shrunk by its gain."""
     for j in range(2):
         fs[FS_PB + j] *= 1.0 - fs[FS_GAIN + j]
+
+
+@inline_kernel
+def learn_biases(i, A, fs, qa, d2, d3):
+    """Particle i's gyro biases moved by this step's gains times its residuals (the
+    conditional means: see the module note), each kept within BIAS_BOUND prior sigmas."""
+    for j in range(2):
+        g = fs[FS_GAIN + j]
+        if g > 0.0:
+            a = A_B1 + j
+            bound = BIAS_BOUND * qa[QA_SD + a]
+            A[i, a] = min(max(A[i, a] - g * (d2 if j == 0 else d3), -bound), bound)

@@ -106,6 +106,24 @@ def test_a_gyro_bias_is_learnt_and_the_rate_freed_of_it():
     assert np.median(err["auto"]) < 0.5 * np.median(err["off"]), err
 
 
+def test_a_gyro_bias_is_held_within_its_bound(twin_6s):
+    """A gyro reading 50 mrad/s off (14 sigma of its 3.5 mrad/s spec: a broken gyro, or a rate
+    error a wrong load makes): each particle's bias stays within BIAS_BOUND prior sigmas, so
+    the bias never takes up the whole offset, and what it cannot is flagged as a model
+    mismatch instead of hidden."""
+    from observers.kernels.pf_unknowns import BIAS_BOUND
+
+    sensors, _ = twin_6s
+    off = sensors.copy()
+    off["gyro1"] += 0.05
+    run = estimate(_pf(n=256), off, ALL)
+    b, _ = run.unknown("bias_gyro1")
+    bound = BIAS_BOUND * load_pf_tuning().aug_p0_sigma[2]
+    assert np.nanmax(np.abs(b)) <= bound * (1 + 1e-12)
+    assert np.nanmax(b) > 0.9 * bound  # it went as far as it may
+    assert np.mean(run.flags[2000:] & FLAG_MISMATCH > 0) > 0.5
+
+
 def test_payload_is_found_after_a_log_is_gripped():
     """A 250 kg log gripped at 3 s, all four sensors, over four seeds of the filter (one run
     is the luck of its draws: measured 92, 36, 25 and 16 kg): 3 s after the step the payload's
