@@ -175,6 +175,7 @@ class ParticleFilter:
         names = AUG.choose_sampled(mask) if auto else ()
         if names != self.names:
             self._augment(names)
+        self.qa = self.tuning.aug_noise(self.names, mask)[0]  # a bias's walk: its angle seen?
         if self.engine is None:  # the CUDA backend reports no consider term
             consider_for(self.mcfg, mask, self.tuning)
 

@@ -104,6 +104,9 @@ class PfTuning:
     #: random-walk densities and prior sigmas of a lumped force, the payload, a gyro bias
     aug_q: tuple[float, float, float] = (0.0, 0.0, 0.0)
     aug_p0_sigma: tuple[float, float, float] = (1000.0, 200.0, 3.5e-3)
+    #: a gyro bias's random walk where the angle its gyro integrates is measured (gyro1: s1;
+    #: gyro2, the jib's absolute rate: s1 and s2); 0: aug_q's everywhere (see aug_noise)
+    aug_q_bias_angle_measured: float = 0.0
     #: how often (per second) a particle's payload, and its forces, are drawn afresh
     aug_jump: float = 0.0
     #: the torque errors (N m) of the consider term for an unmeasured angle (as the UKF's)
@@ -112,20 +115,32 @@ class PfTuning:
     #: None: off
     consistency: tuple[float, float, float, float] | None = None
 
-    def aug_noise(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    def aug_noise(self, names: tuple[str, ...], mask=None) -> tuple[np.ndarray, np.ndarray]:
         """The kernel's qa (kernels.pf_unknowns: each unknown's random walk as the sqrt of its
         density, the jumps' rate, the prior's sigma: the jumps' for the forces and the
         payload, the bound's for a gyro bias) and the prior sigmas, in the order of
-        observers.augment.NAMES; zero for an unknown not in ``names``."""
+        observers.augment.NAMES; zero for an unknown not in ``names``.
+
+        A gyro bias whose angle the sensor set ``mask`` measures walks faster: there the
+        angle's drift tells the bias from the rate, and a bias that keeps learning follows
+        after the cloud's ancestors have merged; where the angle is unmeasured, so quick a bias
+        takes up the rate error of a wrong pose (the suite with gyro1,s2: NEES coverage 0.42
+        with the slow walk, 0.14 with the quick one everywhere)."""
         from observers.augment import NAMES
-        from observers.kernels.pf_unknowns import NA, NQA, QA_JUMP, QA_SD
+        from observers.kernels.pf_unknowns import A_B1, NA, NQA, QA_JUMP, QA_SD
+        from observers.model import layout as L
 
         qa, sd = np.zeros(NQA), np.zeros(NA)
         qa[QA_JUMP] = self.aug_jump
+        seen = mask is not None and bool(mask[L.S1])
+        angle_measured = (seen, seen and bool(mask[L.S2]))  # gyro1's angle, gyro2's
         for i, n in enumerate(NAMES):
             if n in names:
                 kind = _aug_kind(n)
-                qa[i] = math.sqrt(self.aug_q[kind])
+                q = self.aug_q[kind]
+                if kind == 2 and angle_measured[i - A_B1] and self.aug_q_bias_angle_measured:
+                    q = self.aug_q_bias_angle_measured
+                qa[i] = math.sqrt(q)
                 sd[i] = self.aug_p0_sigma[kind]
                 qa[QA_SD + i] = sd[i]
         return qa, sd
@@ -271,6 +286,8 @@ def load_pf_tuning(path: str | Path | None = None) -> PfTuning:
         backend=f.choice("backend", BACKENDS),
         parallel_min_particles=f.integer("parallel_min_particles", 1, MAX_PARTICLES),
         **f.unknowns(), aug_jump=f.sub("augment").nonneg("jump_per_s"),
+        aug_q_bias_angle_measured=f.sub("augment").sub("process_noise").nonneg(
+            "gyro_bias_angle_measured_rad2_per_s3"),
         torque_error=f.torque_error(),
         consistency=(f.consistency() if f.sub("consistency").choice("mode", ("on", "off"))
                      == "on" else None),

@@ -33,3 +33,22 @@ def test_shipped_tuning_loads():
 def test_bad_tuning_names_the_key(tmp_path, old, new, message):
     with pytest.raises(ConfigError, match=message):
         load_tuning(edited(tmp_path, old, new))
+
+
+def test_a_gyro_bias_walks_quickly_only_where_its_angle_is_measured():
+    """gyro1's bias takes the quick walk where s1 is measured, gyro2's (the jib's absolute
+    rate) where s1 and s2 are; elsewhere, and with no sensor set given, the slow one."""
+    import numpy as np
+
+    from observers.augment import NAMES
+    from observers.kernels.pf_unknowns import A_B1, A_B2
+    from observers.tuning import load_pf_tuning
+
+    t = load_pf_tuning()
+    slow, quick = t.aug_q[2] ** 0.5, t.aug_q_bias_angle_measured ** 0.5
+    assert quick > 5 * slow
+    for mask, b1, b2 in [((1, 1, 1, 1), quick, quick), ((1, 0, 1, 1), quick, slow),
+                         ((0, 1, 1, 1), slow, slow), ((0, 0, 1, 1), slow, slow),
+                         (None, slow, slow)]:
+        qa = t.aug_noise(NAMES, None if mask is None else np.array(mask, dtype=bool))[0]
+        assert (qa[A_B1], qa[A_B2]) == pytest.approx((b1, b2)), mask
