@@ -124,6 +124,21 @@ def test_a_gyro_bias_is_held_within_its_bound(twin_6s):
     assert np.mean(run.flags[2000:] & FLAG_MISMATCH > 0) > 0.5
 
 
+def test_a_filter_takes_its_biases_walk_from_each_sensor_set():
+    """The quick walk where the gyro's angle is measured, set again whenever the sensor set
+    changes, even to one that carries the same unknowns."""
+    t = load_pf_tuning()
+    pf = _pf(n=16)
+    for name in ("all", "s1,gyro1,gyro2", "gyro1,s2", "all"):
+        mask = parse_sensor_set(name)
+        pf.use_sensors(mask)
+        assert np.array_equal(pf.qa, t.aug_noise(pf.names, mask)[0]), name
+    pf.use_sensors(parse_sensor_set("all"))
+    assert pf.qa[K.A_B1] == pytest.approx(t.aug_q_bias_angle_measured ** 0.5)
+    pf.use_sensors(parse_sensor_set("gyro1,s2"))
+    assert pf.qa[K.A_B1] == pytest.approx(t.aug_q[2] ** 0.5)
+
+
 def test_payload_is_found_after_a_log_is_gripped():
     """A 250 kg log gripped at 3 s, all four sensors, over four seeds of the filter (one run
     is the luck of its draws: measured 92, 36, 25 and 16 kg): 3 s after the step the payload's
