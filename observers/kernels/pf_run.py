@@ -74,6 +74,7 @@ from observers.kernels.pf import (
     tri,
     weigh_block,
 )
+from observers.kernels.pf_unknowns import report_unresolved_biases
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
 from observers.kernels.resample import (
     B_SCALE,
@@ -260,7 +261,8 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
         if not publish(blk, nb, total, fs, na, out_x, out_p, out_aug, k):
             flags |= FLAG_DIVERGED
             st[3] += 1
-        flags |= doubt(model, out_x, out_p, k, fs, na, uk, p, mcfg, bnd, nis, mk, dtk)
+        flags |= doubt(model, out_x, out_p, out_aug, k, fs, na, uk, p, qa, mcfg, bnd, nis, mk,
+                       dtk)
         fs[0] = lmax + math.log(total)
         fs[9] = 1.0 / total
         out_nis[k] = nis
@@ -337,14 +339,15 @@ def publish(blk, nb, total, fs, na, out_x, out_p, out_aug, k):
 
 
 @standalone_kernel
-def doubt(model, out_x, out_p, k, fs, na, u, p, mcfg, bnd, nis, mask, dt):
+def doubt(model, out_x, out_p, out_aug, k, fs, na, u, p, qa, mcfg, bnd, nis, mask, dt):
     """What estimate k adds to its covariance beyond the cloud's; returns FLAG_MISMATCH while
     the consistency monitor (kernels.mismatch, on this step's NIS) has it raised, else 0.
     While raised the reported covariance of the crane's states is widened by the monitor's
     factor f, and the cloud with it: the next step's noise adds (f - 1) times each state's
     variance (fs[FS_WIDEN:], kernels.pf.process_sd). A cloud whose model has lost the data
     keeps its spread otherwise, and resampling makes it narrower still. Then the consider
-    term of an unmeasured angle, which the particles do not hold."""
+    term of an unmeasured angle, and of a gyro bias learnt only through its drift
+    (kernels.pf_unknowns.report_unresolved_biases), which the particles do not hold."""
     f = mismatch_widening(fs[FS_MON:FS_MON + 2], mcfg, nis, mask, dt)
     if f > 1.0:
         for a in range(4):
@@ -352,22 +355,27 @@ def doubt(model, out_x, out_p, k, fs, na, u, p, mcfg, bnd, nis, mask, dt):
             for c in range(4):
                 out_p[k, a, c] *= f
     if model == CRANE and (mcfg[MC_TAU1] > 0.0 or mcfg[MC_TAU2] > 0.0):
-        report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd)
+        v1, v2 = report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd)
+        if na > 0:
+            report_unresolved_biases(out_p, out_aug, k, fs, qa, v1, v2, dt)
     return FLAG_MISMATCH if f > 0.0 else 0
 
 
 @standalone_kernel
 def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd):
     """The consider term of the torque errors mcfg[MC_TAU1:] at estimate k (its unknowns'
-    means, where carried) added to the angle variances it reports."""
+    means, where carried) added to the angle variances it reports; returns what each
+    angle's takes (the floor's share included)."""
     d1, d2, mp = 0.0, 0.0, 0.0
     if na > 0:
         d1, d2, mp = fs[FS_AUG + A_F1], fs[FS_AUG + A_F2], fs[FS_AUG + A_MP]
     th1, th2 = out_x[k, 0], out_x[k, 2]
     v1, v2 = balance_variance(math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2), d1,
                               d2, mp, u, p, mcfg[MC_TAU1], mcfg[MC_TAU2], bnd)
-    out_p[k, 0, 0] = max(out_p[k, 0, 0] + v1, mcfg[MC_FLOOR1])
-    out_p[k, 2, 2] = max(out_p[k, 2, 2] + v2, mcfg[MC_FLOOR2])
+    p1, p2 = out_p[k, 0, 0], out_p[k, 2, 2]
+    out_p[k, 0, 0] = max(p1 + v1, mcfg[MC_FLOOR1])
+    out_p[k, 2, 2] = max(p2 + v2, mcfg[MC_FLOOR2])
+    return out_p[k, 0, 0] - p1, out_p[k, 2, 2] - p2
 
 
 @standalone_kernel

@@ -40,10 +40,12 @@ FS_AUG = 10        # NA: their last estimate
 FS_AUGR = 15       # NA: their pending roughening jitter
 FS_PB = 20         # 2: the gyro biases' conditional variance (shared: see the note above)
 FS_GAIN = 22       # 2: this step's Kalman gain of each gyro bias (0: not updated)
+FS_UT = 24         # 2: seconds each gyro bias has been learnt with its angle unmeasured
+FS_UI = 26         # 2: the integral of its angle's consider variance over those (rad^2 s)
 # and then for the whole filter
-FS_MON = 24        # 2: the consistency monitor's state (kernels.mismatch)
-FS_WIDEN = 26      # 4: the variance the next step adds to the crane's states (mismatch raised)
-NFS = 30
+FS_MON = 28        # 2: the consistency monitor's state (kernels.mismatch)
+FS_WIDEN = 30      # 4: the variance the next step adds to the crane's states (mismatch raised)
+NFS = 34
 #: the lightest payload a particle's gravity torques are given, as a share of the jib's mass
 #: (as the UKF's, ukf_sigma.PAYLOAD_FLOOR): a jib lighter than the nominal one shows so
 PAYLOAD_FLOOR = -0.5
@@ -111,6 +113,7 @@ def draw_unknowns(A, sd, fs, p, seed, step):
     for j in range(2):
         if sd[A_B1 + j] > 0.0:
             fs[FS_PB + j] = sd[A_B1 + j] ** 2
+            fs[FS_UT + j] = fs[FS_UI + j] = 0.0
     for i in range(A.shape[0]):
         r = draw(seed, step, i, STREAM_AUG_PRIOR)
         for a in range(A_B1):
@@ -158,3 +161,61 @@ def learn_biases(i, A, fs, qa, d2, d3):
             a = A_B1 + j
             bound = BIAS_BOUND * qa[QA_SD + a]
             A[i, a] = min(max(A[i, a] - g * (d2 if j == 0 else d3), -bound), bound)
+
+
+@inline_kernel
+def drift_left(fs, j, v, prior, dt):
+    """The variance the drift of gyro j's angle leaves of its bias after this step (v: the
+    angle's consider variance now), 1 / (1 / prior^2 + t^2 / (2 v)), v the mean over the t
+    seconds it has been learnt so (fs[FS_UT + j], fs[FS_UI + j], advanced here)."""
+    fs[FS_UT + j] += dt
+    fs[FS_UI + j] += v * dt
+    t = fs[FS_UT + j]
+    return 1.0 / (1.0 / (prior * prior) + t * t * t / (2.0 * fs[FS_UI + j]))
+
+
+@inline_kernel
+def lift_to(out_aug, k, a, u):
+    """Raises unknown a's reported variance at estimate k to u where it is less; returns by
+    how much."""
+    lift = u - out_aug[k, 1, a] if out_aug[k, 1, a] < u else 0.0
+    out_aug[k, 1, a] += lift
+    return lift
+
+
+@standalone_kernel
+def report_unresolved_biases(out_p, out_aug, k, fs, qa, v1, v2, dt):
+    """What estimate k adds for a gyro bias whose angle no sensor measures (v1, v2: the
+    consider variances of theta1 and theta2 this step, 0 where measured; gyro 1 integrates
+    theta1, gyro 2 theta1 + theta2). Such a bias shows only through its angle's drift
+    against the torque balance, whose error is a constant of the run (a mass, a seal), so
+    two looks t apart tell it to sqrt(2 v) / t, v the balance's variance over the run (the
+    mean of v since the bias was drawn: a stretch where the balance is steep does not tell
+    more, as its error there is the same torque error's). The cloud cannot hold that: each
+    particle's bias is the conditional mean given its own trajectory, its rates are pinned
+    to the reading, and resampling keeps few trajectories, so the cloud's spread of the bias
+    falls to 0.1 mrad/s within seconds against misses of 2 to 4 mrad/s (the suite with
+    gyro1,s2). The bias's reported variance is raised to what the drift leaves (drift_left)
+    where the cloud holds less (at first it holds the prior), and the rates its gyro gives
+    take the same raise: omega1 = gyro1 - b1, and omega2 = gyro2 - b2 - omega1, so b1 moves
+    omega2 the other way where gyro 2 is read too. With theta2 measured and both gyros read,
+    gyro2 - gyro1 tells b2 - b1 to the jib's rate's precision: b2 is then as unresolved as
+    b1 (its variance raised to b1's) but omega2, which takes their difference, is not."""
+    l1, l2, u1 = 0.0, 0.0, 0.0
+    if fs[FS_PB] > 0.0 and v1 > 0.0 and qa[QA_SD + A_B1] > 0.0:
+        u1 = drift_left(fs, 0, v1, qa[QA_SD + A_B1], dt)
+        l1 = lift_to(out_aug, k, A_B1, u1)
+    both = fs[FS_PB + 1] > 0.0
+    if both and v2 <= 0.0 and fs[FS_PB] > 0.0:  # tied to b1 through gyro2 - gyro1
+        if u1 > 0.0:
+            lift_to(out_aug, k, A_B2, u1)
+        out_p[k, 1, 1] += l1
+        return
+    if both and qa[QA_SD + A_B2] > 0.0:
+        u2 = drift_left(fs, 1, v1 + v2, qa[QA_SD + A_B2], dt)
+        l2 = lift_to(out_aug, k, A_B2, u2)
+    out_p[k, 1, 1] += l1
+    out_p[k, 3, 3] += l2 + (l1 if both else 0.0)
+    if both:
+        out_p[k, 1, 3] -= l1
+        out_p[k, 3, 1] -= l1

@@ -14,6 +14,7 @@ from observers.kernels import pf as K
 from observers.kernels.consider import balance_variance
 from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2
 from observers.kernels.pf_run import doubt, spend_jitter
+from observers.kernels.pf_unknowns import FS_UI, FS_UT, QA_SD, report_unresolved_biases
 from observers.model import layout as L
 from observers.model.params import load_params
 from observers.pf import ParticleFilter
@@ -189,11 +190,13 @@ def test_switching_sensors_keeps_shared_unknowns_and_drops_the_rest(twin_6s):
 
 
 @pytest.mark.parametrize("sensor_set,joints", [("gyro1,s2", (0,)), ("gyro1,gyro2", (0, 2)),
-                                               ("all", ())])
+                                               ("s2,gyro1,gyro2", (0,)), ("all", ())])
 def test_reported_angle_variance_adds_the_consider_term(twin_6s, sensor_set, joints):
     """Known answer: the reported variance of an unmeasured angle is the cloud's plus the
-    torque error over the balance's slope at the estimate (its unknowns' means), the other
-    entries the cloud's own; the estimate itself is that of a filter without the term."""
+    torque error over the balance's slope at the estimate (its unknowns' means); the rates
+    its gyros give, and their biases, take what the angle's drift leaves of each bias where
+    the cloud holds less; the other entries are the cloud's own; the estimate itself is that
+    of a filter without the terms."""
     sensors, _ = twin_6s
     mask = parse_sensor_set(sensor_set)
     u_hold, u_now, z, present, dt = (a[:800] for a in prepare(sensors, mask))
@@ -218,10 +221,89 @@ def test_reported_angle_variance_adds_the_consider_term(twin_6s, sensor_set, joi
     assert (floor > 0).all() == (joints == (0, 2))
     expect[0, 0] = max(expect[0, 0] + v1, floor[0])
     expect[2, 2] = max(expect[2, 2] + v2, floor[1])
-    np.testing.assert_array_equal(a.P[-1], expect)
+    # and the rates: what the drift of each unmeasured gyro's angle leaves of its bias, where
+    # the cloud holds less
+    ut, ui = pf.fs[FS_UT:FS_UT + 2], pf.fs[FS_UI:FS_UI + 2]
+    assert (ut[0] > 0) == (0 in joints) and (ut[1] > 0) == (mask[L.GYRO2] and 2 in joints)
+    both, tied = mask[L.GYRO2], mask[L.GYRO2] and joints == (0,)  # tied: b2 - b1 told
+    pu = []
+    for j in range(2):
+        a_b, cloud = K.A_B1 + j, b.augmented[-1, 1, K.A_B1 + j]
+        i = 0 if tied else j
+        left = 1.0 / (1.0 / tun.aug_p0_sigma[2] ** 2 + ut[i] ** 3 / (2 * ui[i])) if ut[i] else 0
+        pu.append(max(left - cloud, 0.0) if np.isfinite(cloud) else 0.0)
+        np.testing.assert_allclose(np.nan_to_num(a.augmented[-1, 1, a_b]),
+                                   np.nan_to_num(cloud) + pu[j], rtol=1e-13)
+    assert (pu[0] > 0) == (0 in joints)  # the cloud has let go of it within 0.8 s
+    expect[1, 1] += pu[0]
+    if both and not tied:
+        expect[3, 3] += pu[1] + pu[0]
+        expect[1, 3] -= pu[0]
+        expect[3, 1] -= pu[0]
+    np.testing.assert_allclose(a.P[-1], expect, rtol=1e-13, atol=0.0)
     assert (v1 > 0) == (0 in joints) and (v2 > 0) == (2 in joints)
     assert pf.mcfg[MC_TAU1] == (0.0 if mask[L.S1] else tun.torque_error[0])
 
+
+def test_an_unresolved_bias_adds_what_the_drift_leaves_to_its_rates():
+    """Known answer: a gyro bias learnt only through its angle's drift against a balance whose
+    consider variance is v on average over T seconds is told to 1 / (1 / prior + T^2 /
+    (2 v)); its reported variance is raised to that where the cloud's is less, and the
+    rates take the same raise (omega1 = gyro1 - b1, omega2 = gyro2 - b2 - omega1), except
+    that with theta2 measured gyro2 - gyro1 tells b2 - b1, so b2 takes b1's and omega2
+    nothing; a bias whose angle is measured (v = 0) or not carried adds nothing."""
+    prior, dt = 3.5e-3, 1e-3
+    qa = np.zeros(K.NQA)
+    qa[QA_SD + K.A_B1] = qa[QA_SD + K.A_B2] = prior
+    steps = 20_000
+    for gyro2, v2 in ((True, 0.0), (True, 0.04), (False, 0.04)):
+        fs = np.zeros(K.NFS)
+        fs[K.FS_PB] = fs[K.FS_PB + 1] = 1e-8
+        if not gyro2:  # bias 2 not carried
+            fs[K.FS_PB + 1] = 0.0
+        for i in range(steps):  # the balance's variance going from 0.005 to 0.015 rad^2
+            v1 = 0.005 + 0.01 * i / (steps - 1)
+            out_p, out_aug = np.zeros((1, 4, 4)), np.zeros((1, 2, K.NA))
+            report_unresolved_biases(out_p, out_aug, 0, fs, qa, v1, v2, dt)
+        t = steps * dt
+        u1 = 1.0 / (1.0 / prior ** 2 + t * t / (2 * 0.01))
+        u2 = 1.0 / (1.0 / prior ** 2 + t * t / (2 * (0.01 + v2))) if gyro2 else 0.0
+        tied = gyro2 and v2 == 0.0  # theta2 measured: gyro2 - gyro1 tells b2 - b1
+        assert out_aug[0, 1, K.A_B1] == pytest.approx(u1, rel=1e-3)
+        assert out_aug[0, 1, K.A_B2] == pytest.approx(u2, rel=1e-3)  # u1 where tied
+        expect = np.zeros((4, 4))
+        expect[1, 1] = u1
+        if gyro2 and not tied:  # omega2 = gyro2 - b2 - omega1
+            expect[3, 3] = u2 + u1
+            expect[1, 3] = expect[3, 1] = -u1
+        np.testing.assert_allclose(out_p[0], expect, rtol=1e-3, atol=1e-20)
+        assert np.all(np.linalg.eigvalsh(out_p[0]) >= -1e-20)  # a covariance it adds
+        # a cloud that still holds more than the drift leaves is reported as it is
+        held = np.zeros((1, 2, K.NA))
+        held[0, 1, K.A_B1] = held[0, 1, K.A_B2] = 2 * u1
+        out_p = np.zeros((1, 4, 4))
+        report_unresolved_biases(out_p, held, 0, fs, qa, 0.01, v2, dt)
+        assert held[0, 1, K.A_B1] == 2 * u1 and out_p[0, 1, 1] == 0.0
+    fs = np.zeros(K.NFS)
+    fs[K.FS_PB] = fs[K.FS_PB + 1] = 1e-8
+    out_p, out_aug = np.zeros((1, 4, 4)), np.zeros((1, 2, K.NA))
+    report_unresolved_biases(out_p, out_aug, 0, fs, qa, 0.0, 0.0, dt)  # both angles measured
+    assert not out_p.any() and not out_aug.any() and not fs[FS_UT:FS_UI + 2].any()
+
+
+def test_an_unmeasured_angles_gyro_bias_is_reported_as_uncertain_as_it_is():
+    """gyro1,s2 on the suite's first crane (seed 101, its gyro1 biased by -2.8 mrad/s, near
+    its spec's sigma), 20 s: with theta1 known only through the balance the cloud learns
+    little of the bias, and the rate's sigma says so. Over the last 10 s the rate's miss is
+    within about one reported sigma (it was 2.6: the cloud's own spread of 1 mrad/s
+    against a 2.7 mrad/s miss), and the bias's sigma stays near its prior at first."""
+    sensors, truth = simulate(TwinSettings(seed=101, duration_s=20.0))
+    run = estimate(_pf(n=1024, seed=101), sensors, parse_sensor_set("gyro1,s2"))
+    late = slice(10_000, None)
+    z = (run.x[late, 1] - truth["omega1"][late]) / np.sqrt(run.P[late, 1, 1])
+    assert np.sqrt(np.mean(z ** 2)) < 1.5, np.sqrt(np.mean(z ** 2))
+    _, sd = run.unknown("bias_gyro1")
+    assert 2e-3 < np.median(sd[1:2000]) <= load_pf_tuning().aug_p0_sigma[2]
 
 
 def test_mismatch_is_raised_where_the_model_cannot_explain_the_data():
@@ -248,8 +330,8 @@ def test_a_raised_mismatch_widens_the_report_and_the_next_steps_noise():
     cov = np.array([[4.0, 1.0, 0, 0], [1.0, 9.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 2.0]]) * 1e-6
     out_x, out_p = np.zeros((1, 4)), cov[None].copy()
     mask = np.ones(4, np.bool_)
-    flag = doubt(0, out_x, out_p, 0, fs, 0, np.zeros(4), load_params().vector(), mcfg,
-                 np.zeros(5), 24.0, mask, 1e-3)
+    flag = doubt(0, out_x, out_p, np.zeros((1, 2, K.NA)), 0, fs, 0, np.zeros(4),
+                 load_params().vector(), np.zeros(K.NQA), mcfg, np.zeros(5), 24.0, mask, 1e-3)
     assert flag == FLAG_MISMATCH
     f = 1.01  # the window's excess (2) capped at widen_per_step
     np.testing.assert_allclose(out_p[0], f * cov, rtol=1e-15)
