@@ -25,20 +25,14 @@ import numba
 import numpy as np
 
 from appliance.core.jit import parallel_kernel, standalone_kernel
-from observers.kernels.consider import balance_variance
 from observers.kernels.mismatch import (
     FLAG_MISMATCH,
-    MC_FLOOR1,
-    MC_FLOOR2,
     MC_TAU1,
     MC_TAU2,
     mismatch_widening,
 )
 from observers.kernels.pf import (
     A_B1,
-    A_F1,
-    A_F2,
-    A_MP,
     B_AX,
     B_AXX,
     B_E2,
@@ -74,7 +68,7 @@ from observers.kernels.pf import (
     tri,
     weigh_block,
 )
-from observers.kernels.pf_unknowns import report_unresolved_biases
+from observers.kernels.pf_unknowns import report_consider, report_unresolved_biases
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
 from observers.kernels.resample import (
     B_SCALE,
@@ -346,8 +340,9 @@ def doubt(model, out_x, out_p, out_aug, k, fs, na, u, p, qa, mcfg, bnd, nis, mas
     factor f, and the cloud with it: the next step's noise adds (f - 1) times each state's
     variance (fs[FS_WIDEN:], kernels.pf.process_sd). A cloud whose model has lost the data
     keeps its spread otherwise, and resampling makes it narrower still. Then the consider
-    term of an unmeasured angle, and of a gyro bias learnt only through its drift
-    (kernels.pf_unknowns.report_unresolved_biases), which the particles do not hold."""
+    term of an unmeasured angle (its next step's noise takes f - 1 times that too), and of a
+    gyro bias learnt only through its drift (kernels.pf_unknowns), which the particles do
+    not hold."""
     f = mismatch_widening(fs[FS_MON:FS_MON + 2], mcfg, nis, mask, dt)
     if f > 1.0:
         for a in range(4):
@@ -355,27 +350,10 @@ def doubt(model, out_x, out_p, out_aug, k, fs, na, u, p, qa, mcfg, bnd, nis, mas
             for c in range(4):
                 out_p[k, a, c] *= f
     if model == CRANE and (mcfg[MC_TAU1] > 0.0 or mcfg[MC_TAU2] > 0.0):
-        v1, v2 = report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd)
+        v1, v2 = report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f)
         if na > 0:
             report_unresolved_biases(out_p, out_aug, k, fs, qa, v1, v2, dt)
     return FLAG_MISMATCH if f > 0.0 else 0
-
-
-@standalone_kernel
-def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd):
-    """The consider term of the torque errors mcfg[MC_TAU1:] at estimate k (its unknowns'
-    means, where carried) added to the angle variances it reports; returns what each
-    angle's takes (the floor's share included)."""
-    d1, d2, mp = 0.0, 0.0, 0.0
-    if na > 0:
-        d1, d2, mp = fs[FS_AUG + A_F1], fs[FS_AUG + A_F2], fs[FS_AUG + A_MP]
-    th1, th2 = out_x[k, 0], out_x[k, 2]
-    v1, v2 = balance_variance(math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2), d1,
-                              d2, mp, u, p, mcfg[MC_TAU1], mcfg[MC_TAU2], bnd)
-    p1, p2 = out_p[k, 0, 0], out_p[k, 2, 2]
-    out_p[k, 0, 0] = max(p1 + v1, mcfg[MC_FLOOR1])
-    out_p[k, 2, 2] = max(p2 + v2, mcfg[MC_FLOOR2])
-    return out_p[k, 0, 0] - p1, out_p[k, 2, 2] - p2
 
 
 @standalone_kernel

@@ -14,9 +14,17 @@ cloud collapses onto some value long before the angle sensor has shown which (me
 against a true +3 mrad/s). A particle's mean is kept within BIAS_BOUND prior sigmas: a bias
 that learns fast enough to follow the data otherwise takes up the rate error a wrong load
 makes (a log gripped), and the gyro stops holding the rate (0.2 rad/s off on such runs).
+
+What the cloud does not hold is added to what an estimate reports: the consider term of an
+angle no sensor measures (report_consider) and what its drift leaves of its gyro's bias
+(report_unresolved_biases).
 """
 
+import math
+
 from appliance.core.jit import inline_kernel, standalone_kernel
+from observers.kernels.consider import balance_variance
+from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2
 from observers.kernels.philox import (
     STREAM_AUG_JUMP,
     STREAM_AUG_PRIOR,
@@ -161,6 +169,31 @@ def learn_biases(i, A, fs, qa, d2, d3):
             a = A_B1 + j
             bound = BIAS_BOUND * qa[QA_SD + a]
             A[i, a] = min(max(A[i, a] - g * (d2 if j == 0 else d3), -bound), bound)
+
+
+@standalone_kernel
+def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f):
+    """The consider term of the torque errors mcfg[MC_TAU1:] at estimate k (its unknowns'
+    means, where carried) added to the angle variances it reports; returns what each
+    angle's takes (the floor's share included). While the consistency monitor widens by f
+    > 1, the next step's noise of each angle adds f - 1 times that too (fs[FS_WIDEN:]): a
+    cloud settled on a wrong root of the torque balance is a few mrad wide (0.6 rad off on a
+    perturbed crane of the suite with gyro1,s2), and widening it by its own spread never
+    reaches the crane; so it spreads over the poses the balance allows, and the data pick."""
+    d1, d2, mp = 0.0, 0.0, 0.0
+    if na > 0:
+        d1, d2, mp = fs[FS_AUG + A_F1], fs[FS_AUG + A_F2], fs[FS_AUG + A_MP]
+    th1, th2 = out_x[k, 0], out_x[k, 2]
+    v1, v2 = balance_variance(math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2), d1,
+                              d2, mp, u, p, mcfg[MC_TAU1], mcfg[MC_TAU2], bnd)
+    p1, p2 = out_p[k, 0, 0], out_p[k, 2, 2]
+    out_p[k, 0, 0] = max(p1 + v1, mcfg[MC_FLOOR1])
+    out_p[k, 2, 2] = max(p2 + v2, mcfg[MC_FLOOR2])
+    v1, v2 = out_p[k, 0, 0] - p1, out_p[k, 2, 2] - p2
+    if f > 1.0:
+        fs[FS_WIDEN] += (f - 1.0) * v1
+        fs[FS_WIDEN + 2] += (f - 1.0) * v2
+    return v1, v2
 
 
 @inline_kernel

@@ -2,11 +2,13 @@
 where they have no spread, they learn a gyro's bias and a payload, they keep the filter's
 reproducibility, and the sigma reported for an unmeasured angle adds the consider term."""
 
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from appliance.core.channels import STATE_NAMES, parse_sensor_set
+from appliance.evaluate.suite import suite
 from drivers.twin.conditions import payload_at
 from drivers.twin.source import TwinSettings, simulate
 from observers.estimate import estimate, prepare
@@ -16,6 +18,7 @@ from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2
 from observers.kernels.pf_run import doubt, spend_jitter
 from observers.kernels.pf_unknowns import FS_UI, FS_UT, QA_SD, report_unresolved_biases
 from observers.model import layout as L
+from observers.model.dynamics import CRANE
 from observers.model.params import load_params
 from observers.pf import ParticleFilter
 from observers.protocol import FLAG_MISMATCH
@@ -343,6 +346,51 @@ def test_a_raised_mismatch_widens_the_report_and_the_next_steps_noise():
                                rtol=1e-12)
     spend_jitter(fs, 0)
     assert not fs[K.FS_WIDEN:K.FS_WIDEN + 4].any()
+
+
+def test_a_raised_mismatch_spreads_an_unmeasured_angle_over_what_the_balance_allows(twin_6s):
+    """Known answer: with theta1 unmeasured the next step's noise of theta1 grows by (f - 1)
+    times its reported variance, the consider term's share included, not the cloud's alone:
+    a cloud on a wrong pose is a few mrad wide, and 1% of that a step never reaches the
+    true one."""
+    sensors, truth = twin_6s
+    mask = parse_sensor_set("gyro1,s2")
+    u_hold = prepare(sensors, mask)[0]
+    pf = _pf()
+    pf.use_sensors(mask)
+    fs = np.zeros(K.NFS)
+    fs[K.FS_MON:K.FS_MON + 2] = 6.0, 1.0  # the window at twice the raising level
+    mcfg = pf.mcfg.copy()
+    mcfg[:4] = 0.5, 3.0, 1.5, 1.01
+    assert mcfg[MC_TAU1] > 0.0 and mcfg[MC_TAU2] == 0.0
+    cov = np.diag([4.0, 9.0, 1.0, 2.0]) * 1e-6
+    k = 2000
+    out_x = np.array([[truth[s][k] for s in STATE_NAMES]])
+    out_p = cov[None].copy()
+    doubt(CRANE, out_x, out_p, np.zeros((1, 2, K.NA)), 0, fs, 0, u_hold[k], pf.p,
+          np.zeros(K.NQA), mcfg, pf.bounds, 24.0, mask, 1e-3)
+    f = 1.01
+    v1 = out_p[0, 0, 0] - f * cov[0, 0]  # the consider term's share of theta1's variance
+    assert v1 > 100 * cov[0, 0]
+    np.testing.assert_allclose(fs[K.FS_WIDEN:K.FS_WIDEN + 4],
+                               (f - 1) * (np.diag(cov) + [v1, 0, 0, 0]), rtol=1e-12)
+
+
+def test_a_cloud_on_a_wrong_pose_finds_the_crane_again():
+    """The suite's second crane (seed 101, a perturbed plant, no payload), gyro1,s2: within a
+    second the cloud settled on a wrong root of the balance (theta1 0.6 rad off, the payload
+    at its floor) and lost the data from 3 s on (NIS per channel 180 to 3,000 from 3 to 8 s,
+    hundreds until the end). With the mismatch spreading theta1 over what the balance allows
+    it finds the crane again by 6 s."""
+    run = suite()[1]
+    assert run.name == "seed 101, payload none, wear new, perturbed"
+    sensors, truth = simulate(replace(run.settings, duration_s=12.0))
+    res = estimate(_pf(n=1024, seed=101), sensors, parse_sensor_set("gyro1,s2"))
+    late = slice(6000, None)
+    assert np.nanmean(res.nis[late]) / 2 < 3.0, np.nanmean(res.nis[late]) / 2
+    err = res.x[late, 0] - truth["theta1"][late]
+    assert np.max(np.abs(err)) < 0.25, np.max(np.abs(err))
+
 
 def test_a_collapsed_cloud_at_one_wrong_rate_is_spread_again():
     """Every particle at the rate bound, a rate no gyro measures: each collapse redraws the
