@@ -12,6 +12,7 @@ import numpy as np
 from observers import augment as A
 from observers.kernels import mismatch as M
 from observers.kernels import ukf as K
+from observers.kernels import ukf_consistency as C
 from observers.kernels import ukf_work as W
 from observers.model.dynamics import CRANE, ND
 from observers.model.params import CraneParams
@@ -44,9 +45,11 @@ class Ukf:
         self.vecs = np.zeros((W.NV, W.NMAX))
         self._innov = np.full((1, 4), np.nan)
         self.innovation = self._innov[0]
-        self.mon = np.zeros(2)  # the consistency monitor's state (kernels.mismatch)
+        # the consistency monitor's state (kernels.mismatch), then the unresolved biases'
+        self.mon = np.zeros(C.MON_SIZE)
         self.mcfg = np.zeros(M.MC_SIZE)
         self.mcfg[:4] = tuning.consistency
+        self.mcfg[M.MC_BIAS_SD] = tuning.aug_prior(("bias_gyro1",))[0]
         self.repairs = 0
         self.divergences = 0
         self._augment(())
@@ -86,7 +89,8 @@ class Ukf:
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803
         self.x[:] = x0
         self.P[:] = P0
-        self.mon[:] = (1.0, 0.0)
+        self.mon[:] = 0.0
+        self.mon[:2] = (1.0, 0.0)
         self._augment(self.names)
 
     def payload_into(self, out: np.ndarray) -> None:
@@ -100,9 +104,18 @@ class Ukf:
 
     def augmented(self) -> dict[str, tuple[float, float]]:
         """Each augmented unknown's (estimate, sigma), by name (observers.augment.NAMES)."""
-        return {n: (float(self.xa[W.N + i] * self.unit[i]),
-                    float(np.sqrt(self.Pa[W.N + i, W.N + i]) * self.unit[i]))
-                for i, n in enumerate(self.names)}
+        out = {}
+        for i, n in enumerate(self.names):
+            v, lift = self.Pa[W.N + i, W.N + i], self._unresolved(n)
+            sd = np.sqrt(v * self.unit[i] ** 2 + lift) if lift else np.sqrt(v) * self.unit[i]
+            out[n] = (float(self.xa[W.N + i] * self.unit[i]), float(sd))
+        return out
+
+    def _unresolved(self, name: str) -> float:
+        """What the last step's report added to a gyro bias's variance (rad^2/s^2;
+        kernels.ukf_consistency.report_unresolved_biases), 0 for the other unknowns."""
+        j = ("bias_gyro1", "bias_gyro2").index(name) if name.startswith("bias_") else -1
+        return float(self.mon[C.MON_LIFT + j]) if j >= 0 else 0.0
 
     def start(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:
         """Initialise from a first sample (see :func:`initial_estimate`); an estimated

@@ -7,7 +7,9 @@ level that clears it, the largest covariance widening per step; then the torque 
 the model may make on each joint whose angle is not measured (0 where it is: the consider
 term, kernels.consider), which the filters keep in the same array; then the floor of the
 reported variance of each angle (rad^2; 0: none) where no cylinder sensor measures either
-angle (observers.start.pose_from_pressures: the spread of the poses the pressures allow).
+angle (observers.start.pose_from_pressures: the spread of the poses the pressures allow); then
+the prior sigma of a gyro bias (rad/s; the UKF's report of an unresolved one,
+kernels.ukf_consistency.report_unresolved_biases).
 """
 
 import math
@@ -18,8 +20,8 @@ from appliance.core.jit import kernel
 FLAG_MISMATCH = 32
 MON_NIS, MON_RAISED = 0, 1
 MC_WEIGHT, MC_RAISE, MC_CLEAR, MC_WIDEN, MC_TAU1, MC_TAU2 = 0, 1, 2, 3, 4, 5
-MC_FLOOR1, MC_FLOOR2 = 6, 7
-MC_SIZE = 8
+MC_FLOOR1, MC_FLOOR2, MC_BIAS_SD = 6, 7, 8
+MC_SIZE = 9
 
 
 @kernel

@@ -41,10 +41,11 @@ from observers.kernels.mismatch import (  # noqa: F401
     MC_TAU2,
 )
 from observers.kernels.ukf_consistency import (
-    consider_variance,
+    MON_LIFT,
     keep_spread_at_stop,
     limit_covariance,
     monitor,
+    report_doubt,
 )
 from observers.kernels.ukf_sigma import (
     _observe_crane,
@@ -55,6 +56,7 @@ from observers.kernels.ukf_sigma import (
     loads,
 )
 from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for callers)
+    A_B1,
     AUG_UNIT,
     FLAG_DIVERGED,
     FLAG_PREDICT_ONLY,
@@ -354,10 +356,10 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
         if model == CRANE:
             centre_geometry(x, p, vecs)
             derived_centre(x, u_now[k], p, vecs, out_derived[k])
-            v1, v2 = consider_variance(vecs[VG1, 0], vecs[VG1, 1], vecs[VG2, 0], vecs[VG2, 1],
-                                       x, u_hold[k], p, aug, mcfg, bnd)
-            out_p[k, 0, 0] = max(out_p[k, 0, 0] + v1, mcfg[MC_FLOOR1])
-            out_p[k, 2, 2] = max(out_p[k, 2, 2] + v2, mcfg[MC_FLOOR2])
+            report_doubt(vecs[VG1, 0], vecs[VG1, 1], vecs[VG2, 0], vecs[VG2, 1], x, P,
+                         u_hold[k], p, aug, mcfg, bnd, mon, dt[k], out_p[k])
+            for j in range(2):  # a gyro bias's report with what report_doubt left of it
+                out_aug[k, 1, A_B1 + j] += mon[MON_LIFT + j]
 
 
 @kernel
@@ -375,8 +377,6 @@ def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, m
         for j in range(N):
             p4[i, j] = P[i, j]
     if model == CRANE and (mcfg[MC_TAU1] > 0.0 or mcfg[MC_TAU2] > 0.0):  # the trig only then
-        v1, v2 = consider_variance(math.cos(x[0]), math.sin(x[0]), math.cos(x[2]),
-                                   math.sin(x[2]), x, u, p, aug, mcfg, bnd)
-        p4[0, 0] = max(p4[0, 0] + v1, mcfg[MC_FLOOR1])
-        p4[2, 2] = max(p4[2, 2] + v2, mcfg[MC_FLOOR2])
+        report_doubt(math.cos(x[0]), math.sin(x[0]), math.cos(x[2]), math.sin(x[2]), x, P, u,
+                     p, aug, mcfg, bnd, mon, dt, p4)
     return flags, nis

@@ -1,14 +1,24 @@
 """What keeps the UKF's covariance honest: each variance capped at its joint's range, an
 angle's variance kept where an end stop clamps its points, the consistency monitor that widens
 the covariance when the model no longer explains the data, and the consider term the model's
-own torque error adds to the reported variance of an angle no sensor measures."""
+own torque error adds to the reported variance of an angle no sensor measures, and what is
+left unresolved of a gyro's bias where neither angle is measured."""
 
 import math
 
 from appliance.core.jit import kernel
 from observers.kernels.consider import balance_variance
-from observers.kernels.mismatch import FLAG_MISMATCH, MC_TAU1, MC_TAU2, mismatch_widening
+from observers.kernels.mismatch import (
+    FLAG_MISMATCH,
+    MC_BIAS_SD,
+    MC_FLOOR1,
+    MC_FLOOR2,
+    MC_TAU1,
+    MC_TAU2,
+    mismatch_widening,
+)
 from observers.kernels.ukf_work import (
+    A_B1,
     A_F1,
     A_F2,
     A_MP,
@@ -17,6 +27,11 @@ from observers.kernels.ukf_work import (
     SXF,
     N,
 )
+
+#: mon (MON_SIZE,): the consistency monitor's state (kernels.mismatch: 2), then per gyro bias
+#: the seconds it has been learnt with neither angle measured, the integral of its angle's
+#: reported variance over them (rad^2 s), and the last raise of its reported variance
+MON_UT, MON_UI, MON_LIFT, MON_SIZE = 2, 4, 6, 8
 
 
 @kernel
@@ -100,3 +115,48 @@ def consider_variance(c1, s1, c2, s2, x, u, p, aug, mcfg, b):
     explain every torque mismatch, and lose it."""
     return balance_variance(c1, s1, c2, s2, _unknown(x, aug, A_F1), _unknown(x, aug, A_F2),
                             _unknown(x, aug, A_MP), u, p, mcfg[MC_TAU1], mcfg[MC_TAU2], b)
+
+
+@kernel
+def report_unresolved_biases(mon, P, aug, mcfg, v1, v2, dt, rep):
+    """With neither angle measured (the angles' floor set), the reported rates rep (4, 4)
+    and gyro biases (mon[MON_LIFT:]) take what the angles' drift leaves unresolved of each
+    bias (v1, v2: the variances added to theta1's and theta2's report this step; gyro 1
+    integrates theta1, gyro 2 theta1 + theta2), as the particle filter's
+    (kernels.pf_unknowns.report_unresolved_biases): 1 / (1 / prior^2 + t^2 / (2 v)), v the
+    mean over the t seconds, where the filter's own variance is less. The UKF's is
+    conditional on a pose only the pressures tell, to 0.3 rad: learnt against a wrong one,
+    its biases were 2 to 13 mrad/s off against a sigma of 1 (the suite with the gyros
+    alone). Where an angle is measured the UKF learns the bias (gyro1,s2: omega1 1.5
+    mrad/s), and nothing is added."""
+    mon[MON_LIFT] = mon[MON_LIFT + 1] = 0.0
+    if mcfg[MC_FLOOR1] <= 0.0 or mcfg[MC_BIAS_SD] <= 0.0:
+        return
+    for j in range(2):
+        i, v = aug[A_B1 + j], v1 if j == 0 else v1 + v2
+        if i < 0 or v <= 0.0:
+            continue
+        mon[MON_UT + j] += dt
+        mon[MON_UI + j] += v * dt
+        t = mon[MON_UT + j]
+        u = 1.0 / (1.0 / mcfg[MC_BIAS_SD] ** 2 + t * t * t / (2.0 * mon[MON_UI + j]))
+        have = P[i, i] * AUG_UNIT[A_B1 + j] ** 2
+        mon[MON_LIFT + j] = u - have if have < u else 0.0
+    l1, l2 = mon[MON_LIFT], mon[MON_LIFT + 1]
+    rep[1, 1] += l1
+    if aug[A_B1 + 1] >= 0:  # omega2 = gyro2 - b2 - omega1
+        rep[3, 3] += l2 + l1
+        rep[1, 3] -= l1
+        rep[3, 1] -= l1
+
+
+@kernel
+def report_doubt(c1, s1, c2, s2, x, P, u, p, aug, mcfg, b, mon, dt, rep):
+    """What the reported crane covariance rep (4, 4) adds to the filter's at the estimate x
+    (c1, s1, c2, s2: the cos and sin of its angles): the consider term of each unmeasured
+    angle, never below the angles' floor, then the unresolved gyro biases."""
+    v1, v2 = consider_variance(c1, s1, c2, s2, x, u, p, aug, mcfg, b)
+    p1, p2 = rep[0, 0], rep[2, 2]
+    rep[0, 0] = max(p1 + v1, mcfg[MC_FLOOR1])
+    rep[2, 2] = max(p2 + v2, mcfg[MC_FLOOR2])
+    report_unresolved_biases(mon, P, aug, mcfg, rep[0, 0] - p1, rep[2, 2] - p2, dt, rep)
