@@ -255,8 +255,7 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
         if not publish(blk, nb, total, fs, na, out_x, out_p, out_aug, k):
             flags |= FLAG_DIVERGED
             st[3] += 1
-        flags |= doubt(model, out_x, out_p, out_aug, k, fs, na, uk, p, qa, mcfg, bnd, nis, mk,
-                       dtk)
+        flags |= doubt(model, out_x, out_p, out_aug, k, fs, na, uk, p, qa, mcfg, bnd, nis, mk, dtk)
         fs[0] = lmax + math.log(total)
         fs[9] = 1.0 / total
         out_nis[k] = nis
