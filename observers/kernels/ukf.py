@@ -379,4 +379,6 @@ def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, m
     if model == CRANE and (mcfg[MC_TAU1] > 0.0 or mcfg[MC_TAU2] > 0.0):  # the trig only then
         report_doubt(math.cos(x[0]), math.sin(x[0]), math.cos(x[2]), math.sin(x[2]), x, P, u,
                      p, aug, mcfg, bnd, mon, dt, p4)
+    else:  # both angles measured: no bias left unresolved (as ukf_run's report_doubt says)
+        mon[MON_LIFT] = mon[MON_LIFT + 1] = 0.0
     return flags, nis

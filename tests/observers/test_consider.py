@@ -162,3 +162,10 @@ def test_with_the_gyros_alone_the_rates_sigma_says_how_little_is_known_of_the_bi
         live.step(u_hold[k], zs[k], present[k], dt[k])
     np.testing.assert_array_equal(live.P, runs[True].P[2999])
     assert live.augmented()["bias_gyro1"][1] == runs[True].unknown("bias_gyro1")[1][2999]
+    # an angle sensor switched on: the bias is learnt, and its sigma is the filter's own again
+    live.use_sensors(parse_sensor_set("all"))
+    _, _, zs, present, _ = prepare(sensors[3000:3010], parse_sensor_set("all"))
+    for k in range(10):
+        live.step(u_hold[2999], zs[k], present[k], dt[2999])
+    j = live.names.index("bias_gyro1")
+    assert live.augmented()["bias_gyro1"][1] == np.sqrt(live.Pa[4 + j, 4 + j]) * 1e-3
