@@ -349,7 +349,7 @@ def doubt(model, out_x, out_p, out_aug, k, fs, na, u, p, qa, mcfg, bnd, nis, mas
             for c in range(4):
                 out_p[k, a, c] *= f
     if model == CRANE and (mcfg[MC_TAU1] > 0.0 or mcfg[MC_TAU2] > 0.0):
-        v1, v2 = report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f)
+        v1, v2 = report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f, dt)
         if na > 0:
             report_unresolved_biases(out_p, out_aug, k, fs, qa, v1, v2, dt)
     return FLAG_MISMATCH if f > 0.0 else 0

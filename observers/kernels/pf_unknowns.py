@@ -53,7 +53,11 @@ FS_UI = 26         # 2: the integral of its angle's consider variance over those
 # and then for the whole filter
 FS_MON = 28        # 2: the consistency monitor's state (kernels.mismatch)
 FS_WIDEN = 30      # 4: the variance the next step adds to the crane's states (mismatch raised)
-NFS = 34
+FS_CV = 34         # 2: each unmeasured angle's consider variance as last reported (rad^2)
+NFS = 36
+#: how long (s) an unmeasured angle's consider variance takes to fall by e where the balance
+#: steepens (report_consider)
+CONSIDER_MEMORY_S = 5.0
 #: the lightest payload a particle's gravity torques are given, as a share of the jib's mass
 #: (as the UKF's, ukf_sigma.PAYLOAD_FLOOR): a jib lighter than the nominal one shows so
 PAYLOAD_FLOOR = -0.5
@@ -172,10 +176,15 @@ def learn_biases(i, A, fs, qa, d2, d3):
 
 
 @standalone_kernel
-def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f):
+def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f, dt):
     """The consider term of the torque errors mcfg[MC_TAU1:] at estimate k (its unknowns'
-    means, where carried) added to the angle variances it reports; returns what each
-    angle's takes (the floor's share included). While the consistency monitor widens by f
+    means, where carried), smoothed over CONSIDER_MEMORY_S (fs[FS_CV:]), added to the angle
+    variances it reports; returns what each angle's takes (the floor's share included). The
+    smoothing: the particles' angle is carried by the gyro and pulled to the balance only
+    through the dynamics, so an error made where the balance is flat stays where it is steep
+    (seed 103 of the suite with gyro1,s2: 0.16 rad off against an instant term of 0.03 rad
+    there; the run's median sigma 0.12 rad without the smoothing, 0.15 with it, against an
+    RMSE of 0.19). While the consistency monitor widens by f
     > 1, the next step's noise of each angle adds f - 1 times that too (fs[FS_WIDEN:]): a
     cloud settled on a wrong root of the torque balance is a few mrad wide (0.6 rad off on a
     perturbed crane of the suite with gyro1,s2), and widening it by its own spread never
@@ -186,6 +195,10 @@ def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f):
     th1, th2 = out_x[k, 0], out_x[k, 2]
     v1, v2 = balance_variance(math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2), d1,
                               d2, mp, u, p, mcfg[MC_TAU1], mcfg[MC_TAU2], bnd)
+    if fs[FS_CV] > 0.0 or fs[FS_CV + 1] > 0.0:
+        g = min(dt / CONSIDER_MEMORY_S, 1.0)
+        v1, v2 = fs[FS_CV] + g * (v1 - fs[FS_CV]), fs[FS_CV + 1] + g * (v2 - fs[FS_CV + 1])
+    fs[FS_CV], fs[FS_CV + 1] = v1, v2
     p1, p2 = out_p[k, 0, 0], out_p[k, 2, 2]
     out_p[k, 0, 0] = max(p1 + v1, mcfg[MC_FLOOR1])
     out_p[k, 2, 2] = max(p2 + v2, mcfg[MC_FLOOR2])

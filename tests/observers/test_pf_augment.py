@@ -16,7 +16,13 @@ from observers.kernels import pf as K
 from observers.kernels.consider import balance_variance
 from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2
 from observers.kernels.pf_run import doubt, spend_jitter
-from observers.kernels.pf_unknowns import FS_UI, FS_UT, QA_SD, report_unresolved_biases
+from observers.kernels.pf_unknowns import (
+    CONSIDER_MEMORY_S,
+    FS_UI,
+    FS_UT,
+    QA_SD,
+    report_unresolved_biases,
+)
 from observers.model import layout as L
 from observers.model.dynamics import CRANE
 from observers.model.params import load_params
@@ -196,7 +202,10 @@ def test_switching_sensors_keeps_shared_unknowns_and_drops_the_rest(twin_6s):
                                                ("s2,gyro1,gyro2", (0,)), ("all", ())])
 def test_reported_angle_variance_adds_the_consider_term(twin_6s, sensor_set, joints):
     """Known answer: the reported variance of an unmeasured angle is the cloud's plus the
-    torque error over the balance's slope at the estimate (its unknowns' means); the rates
+    torque error over the balance's slope at the estimate (its unknowns' means), smoothed
+    over CONSIDER_MEMORY_S (the angle carries an error made where the balance was flat
+    through where it is steep: a suite run with gyro1,s2 was 0.16 rad off against an instant
+    term of 0.03 there); the rates
     its gyros give, and their biases, take what the angle's drift leaves of each bias where
     the cloud holds less; the other entries are the cloud's own; the estimate itself is that
     of a filter without the terms."""
@@ -214,10 +223,15 @@ def test_reported_angle_variance_adds_the_consider_term(twin_6s, sensor_set, joi
         runs.append((pf, pf.run(u_hold, u_now, z, present, dt)))
     (pf, a), (_, b) = runs
     np.testing.assert_array_equal(a.x, b.x)
-    x, aug = a.x[-1], np.nan_to_num(a.augmented[-1, 0])  # an unknown not carried is zero
-    v1, v2 = balance_variance(np.cos(x[0]), np.sin(x[0]), np.cos(x[2]), np.sin(x[2]),
-                              aug[K.A_F1], aug[K.A_F2], aug[K.A_MP], u_hold[-1], pf.p,
-                              pf.mcfg[MC_TAU1], pf.mcfg[MC_TAU2], pf.bounds)
+    # the balance's consider term at each estimate, smoothed over CONSIDER_MEMORY_S
+    cv = np.zeros(2)
+    for k in range(len(a.x)):
+        x, aug = a.x[k], np.nan_to_num(a.augmented[k, 0])  # an unknown not carried is zero
+        v = np.array(balance_variance(np.cos(x[0]), np.sin(x[0]), np.cos(x[2]), np.sin(x[2]),
+                                      aug[K.A_F1], aug[K.A_F2], aug[K.A_MP], u_hold[k], pf.p,
+                                      pf.mcfg[MC_TAU1], pf.mcfg[MC_TAU2], pf.bounds))
+        cv = cv + min(dt[k] / CONSIDER_MEMORY_S, 1.0) * (v - cv) if cv.any() else v
+    v1, v2 = cv
     expect = b.P[-1].copy()
     # with neither angle measured, never below the spread of the poses the pressures allow
     floor = pf.mcfg[[MC_FLOOR1, MC_FLOOR2]]
