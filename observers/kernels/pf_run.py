@@ -14,9 +14,11 @@ scratch (wk[18:22] the readings' effective inverse variances, wk[22:29] the step
 kernels.pf.process_sd), st (5,) int64 = [step, resamples,
 recoveries, divergences, current buffer], fs (NFS,) = [lwc, last estimate (4), pending
 roughening jitter (4), 1 / the last total weight, the unknowns' last estimate (NA) and
-pending jitter (NA), the gyro biases' conditional variances (2) and gains (2), the
-consistency monitor's state (2) and widening (4)] (kernels.pf_unknowns' FS_*; the unknowns'
-entries unused where AA has no columns).
+pending jitter (NA), the gyro biases' conditional variances (2) and gains (2), the seconds
+and the integral of the consider variance each bias has been learnt with its angle unmeasured
+(2 + 2), the consistency monitor's state (2) and widening (4), the smoothed consider variance
+of each angle (2)] (kernels.pf_unknowns' FS_*; the unknowns' entries unused where AA has no
+columns).
 """
 
 import math
