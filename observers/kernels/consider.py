@@ -20,6 +20,16 @@ COS_STEP, SIN_STEP = math.cos(BALANCE_STEP), math.sin(BALANCE_STEP)
 
 
 @kernel
+def bias_left_by_drift(t, vdt, prior):
+    """The variance of a gyro bias whose angle no sensor measures, after t seconds (both
+    filters' report of an unresolved bias): the bias shows only through the angle's drift
+    against the torque balance, whose error is a constant of the run, so two looks t apart
+    tell it to sqrt(2 v) / t, v the balance's variance (its mean over the t seconds: vdt /
+    t, vdt its integral); with its prior sigma, 1 / (1 / prior^2 + t^2 / (2 v))."""
+    return 1.0 / (1.0 / (prior * prior) + t * t * t / (2.0 * vdt))
+
+
+@kernel
 def balance_variance(c1, s1, c2, s2, d1, d2, mp, u, p, t1, t2, b):
     """(var theta1, var theta2) that the torque errors t1, t2 (N m; 0 where the angle is
     measured) leave in the angles balancing the torques at an estimate whose angles have

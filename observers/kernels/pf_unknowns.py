@@ -23,7 +23,7 @@ angle no sensor measures (report_consider) and what its drift leaves of its gyro
 import math
 
 from appliance.core.jit import inline_kernel, standalone_kernel
-from observers.kernels.consider import balance_variance
+from observers.kernels.consider import balance_variance, bias_left_by_drift
 from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2
 from observers.kernels.philox import (
     STREAM_AUG_JUMP,
@@ -212,12 +212,11 @@ def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f, dt):
 @inline_kernel
 def drift_left(fs, j, v, prior, dt):
     """The variance the drift of gyro j's angle leaves of its bias after this step (v: the
-    angle's consider variance now), 1 / (1 / prior^2 + t^2 / (2 v)), v the mean over the t
-    seconds it has been learnt so (fs[FS_UT + j], fs[FS_UI + j], advanced here)."""
+    angle's consider variance now; kernels.consider.bias_left_by_drift), the seconds it has
+    been learnt so and their integral of v (fs[FS_UT + j], fs[FS_UI + j]) advanced here."""
     fs[FS_UT + j] += dt
     fs[FS_UI + j] += v * dt
-    t = fs[FS_UT + j]
-    return 1.0 / (1.0 / (prior * prior) + t * t * t / (2.0 * fs[FS_UI + j]))
+    return bias_left_by_drift(fs[FS_UT + j], fs[FS_UI + j], prior)
 
 
 @inline_kernel

@@ -7,7 +7,7 @@ left unresolved of a gyro's bias where neither angle is measured."""
 import math
 
 from appliance.core.jit import kernel
-from observers.kernels.consider import balance_variance
+from observers.kernels.consider import balance_variance, bias_left_by_drift
 from observers.kernels.mismatch import (
     FLAG_MISMATCH,
     MC_BIAS_SD,
@@ -123,8 +123,8 @@ def report_unresolved_biases(mon, P, aug, mcfg, v1, v2, dt, rep):
     and gyro biases (mon[MON_LIFT:]) take what the angles' drift leaves unresolved of each
     bias (v1, v2: the variances added to theta1's and theta2's report this step; gyro 1
     integrates theta1, gyro 2 theta1 + theta2), as the particle filter's
-    (kernels.pf_unknowns.report_unresolved_biases): 1 / (1 / prior^2 + t^2 / (2 v)), v the
-    mean over the t seconds, where the filter's own variance is less. The UKF's is
+    (kernels.pf_unknowns.report_unresolved_biases; kernels.consider.bias_left_by_drift),
+    where the filter's own variance is less. The UKF's is
     conditional on a pose only the pressures tell, to 0.3 rad: learnt against a wrong one,
     its biases were 2 to 13 mrad/s off against a sigma of 1 (the suite with the gyros
     alone). Where an angle is measured the UKF learns the bias (gyro1,s2: omega1 1.5
@@ -138,8 +138,7 @@ def report_unresolved_biases(mon, P, aug, mcfg, v1, v2, dt, rep):
             continue
         mon[MON_UT + j] += dt
         mon[MON_UI + j] += v * dt
-        t = mon[MON_UT + j]
-        u = 1.0 / (1.0 / mcfg[MC_BIAS_SD] ** 2 + t * t * t / (2.0 * mon[MON_UI + j]))
+        u = bias_left_by_drift(mon[MON_UT + j], mon[MON_UI + j], mcfg[MC_BIAS_SD])
         have = P[i, i] * AUG_UNIT[A_B1 + j] ** 2
         mon[MON_LIFT + j] = u - have if have < u else 0.0
     l1, l2 = mon[MON_LIFT], mon[MON_LIFT + 1]
