@@ -30,6 +30,18 @@ def bias_left_by_drift(t, vdt, prior):
 
 
 @kernel
+def raise_rates(rep, l1, l2, gyro2):
+    """The reported crane covariance rep (4, 4) with gyro bias 1's variance raised by l1 and
+    bias 2's by l2: omega1 = gyro1 - b1, and, where gyro 2 is read (gyro2), omega2 = gyro2 -
+    b2 - omega1, so b1 moves omega2 the other way."""
+    rep[1, 1] += l1
+    if gyro2:
+        rep[3, 3] += l2 + l1
+        rep[1, 3] -= l1
+        rep[3, 1] -= l1
+
+
+@kernel
 def balance_variance(c1, s1, c2, s2, d1, d2, mp, u, p, t1, t2, b):
     """(var theta1, var theta2) that the torque errors t1, t2 (N m; 0 where the angle is
     measured) leave in the angles balancing the torques at an estimate whose angles have

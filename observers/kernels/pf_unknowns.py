@@ -23,7 +23,7 @@ angle no sensor measures (report_consider) and what its drift leaves of its gyro
 import math
 
 from appliance.core.jit import inline_kernel, standalone_kernel
-from observers.kernels.consider import balance_variance, bias_left_by_drift
+from observers.kernels.consider import balance_variance, bias_left_by_drift, raise_rates
 from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2
 from observers.kernels.philox import (
     STREAM_AUG_JUMP,
@@ -184,8 +184,8 @@ def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f, dt):
     through the dynamics, so an error made where the balance is flat stays where it is steep
     (seed 103 of the suite with gyro1,s2: 0.16 rad off against an instant term of 0.03 rad
     there; the run's median sigma 0.12 rad without the smoothing, 0.15 with it, against an
-    RMSE of 0.19). While the consistency monitor widens by f
-    > 1, the next step's noise of each angle adds f - 1 times that too (fs[FS_WIDEN:]): a
+    RMSE of 0.19). While the consistency monitor widens by f > 1, the next step's noise of
+    each angle adds f - 1 times that too (fs[FS_WIDEN:]): a
     cloud settled on a wrong root of the torque balance is a few mrad wide (0.6 rad off on a
     perturbed crane of the suite with gyro1,s2), and widening it by its own spread never
     reaches the crane; so it spreads over the poses the balance allows, and the data pick."""
@@ -242,8 +242,7 @@ def report_unresolved_biases(out_p, out_aug, k, fs, qa, v1, v2, dt):
     falls to 0.1 mrad/s within seconds against misses of 2 to 4 mrad/s (the suite with
     gyro1,s2). The bias's reported variance is raised to what the drift leaves (drift_left)
     where the cloud holds less (at first it holds the prior), and the rates its gyro gives
-    take the same raise: omega1 = gyro1 - b1, and omega2 = gyro2 - b2 - omega1, so b1 moves
-    omega2 the other way where gyro 2 is read too. With theta2 measured and both gyros read,
+    take the same raise (kernels.consider.raise_rates). With theta2 measured and both gyros read,
     gyro2 - gyro1 tells b2 - b1 to the jib's rate's precision: b2 is then as unresolved as
     b1 (its variance raised to b1's) but omega2, which takes their difference, is not."""
     l1, l2, u1 = 0.0, 0.0, 0.0
@@ -251,16 +250,9 @@ def report_unresolved_biases(out_p, out_aug, k, fs, qa, v1, v2, dt):
         u1 = drift_left(fs, 0, v1, qa[QA_SD + A_B1], dt)
         l1 = lift_to(out_aug, k, A_B1, u1)
     both = fs[FS_PB + 1] > 0.0
-    if both and v2 <= 0.0 and fs[FS_PB] > 0.0:  # tied to b1 through gyro2 - gyro1
-        if u1 > 0.0:
-            lift_to(out_aug, k, A_B2, u1)
-        out_p[k, 1, 1] += l1
-        return
-    if both and qa[QA_SD + A_B2] > 0.0:
-        u2 = drift_left(fs, 1, v1 + v2, qa[QA_SD + A_B2], dt)
-        l2 = lift_to(out_aug, k, A_B2, u2)
-    out_p[k, 1, 1] += l1
-    out_p[k, 3, 3] += l2 + (l1 if both else 0.0)
-    if both:
-        out_p[k, 1, 3] -= l1
-        out_p[k, 3, 1] -= l1
+    tied = both and v2 <= 0.0 and fs[FS_PB] > 0.0  # b2 - b1 told by gyro2 - gyro1
+    if tied and u1 > 0.0:
+        lift_to(out_aug, k, A_B2, u1)
+    elif both and not tied and qa[QA_SD + A_B2] > 0.0:
+        l2 = lift_to(out_aug, k, A_B2, drift_left(fs, 1, v1 + v2, qa[QA_SD + A_B2], dt))
+    raise_rates(out_p[k], l1, l2, both and not tied)

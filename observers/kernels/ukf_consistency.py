@@ -7,7 +7,7 @@ left unresolved of a gyro's bias where neither angle is measured."""
 import math
 
 from appliance.core.jit import kernel
-from observers.kernels.consider import balance_variance, bias_left_by_drift
+from observers.kernels.consider import balance_variance, bias_left_by_drift, raise_rates
 from observers.kernels.mismatch import (
     FLAG_MISMATCH,
     MC_BIAS_SD,
@@ -141,12 +141,7 @@ def report_unresolved_biases(mon, P, aug, mcfg, v1, v2, dt, rep):
         u = bias_left_by_drift(mon[MON_UT + j], mon[MON_UI + j], mcfg[MC_BIAS_SD])
         have = P[i, i] * AUG_UNIT[A_B1 + j] ** 2
         mon[MON_LIFT + j] = u - have if have < u else 0.0
-    l1, l2 = mon[MON_LIFT], mon[MON_LIFT + 1]
-    rep[1, 1] += l1
-    if aug[A_B1 + 1] >= 0:  # omega2 = gyro2 - b2 - omega1
-        rep[3, 3] += l2 + l1
-        rep[1, 3] -= l1
-        rep[3, 1] -= l1
+    raise_rates(rep, mon[MON_LIFT], mon[MON_LIFT + 1], aug[A_B1 + 1] >= 0)
 
 
 @kernel
