@@ -93,6 +93,16 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
 #: steps per part where the CSV is written while the next part is estimated: the writing
 #: left after the last part is a part's (a few ms), and the parts' calls cost nothing beside
 OVERLAP_STEPS = 2_500
+#: whether the CSV is written on a second thread beside the estimate (set_write_beside)
+_write_beside = True
+
+
+def set_write_beside(on: bool) -> None:
+    """Write an estimate's CSV beside the calculation (the default: on two cores the writing
+    hides behind it), or after it on one thread (off: for a process that runs one estimate
+    per core beside others, such as a fleet's worker, where a second thread only competes)."""
+    global _write_beside
+    _write_beside = bool(on)
 
 
 def estimate_writing_csv(obs, sensors: np.ndarray, mask: np.ndarray, out: Path,
@@ -106,7 +116,8 @@ def estimate_writing_csv(obs, sensors: np.ndarray, mask: np.ndarray, out: Path,
     part_path = out.with_name(f".{out.name}.part")  # out appears whole, or not at all
     try:
         with RunCsvWriter(part_path, out) as writer, ThreadPoolExecutor(1, "estimate-csv") as pool:
-            for part in estimate_parts(obs, sensors, mask, OVERLAP_STEPS):
+            steps = OVERLAP_STEPS if _write_beside else max(1, sensors.shape[0])
+            for part in estimate_parts(obs, sensors, mask, steps):
                 n = part.x.shape[0]
                 pending.append(pool.submit(writer.write, t_ns[k:k + n], part))
                 parts.append(part)

@@ -109,14 +109,31 @@ def _json_default(v):
 
 def warm_worker(observer: str = "ukf", particles: int | None = None) -> str:
     """Build the observer (or each of "ukf,pf") once on a worker (its kernels loaded,
-    compiled where the cache is cold), before any task."""
+    compiled where the cache is cold), before any task; and sets the worker up for one task
+    per core (one_task_per_core)."""
     from appliance.recording.files import warm_up as warm_up_files
     from observers.factory import make_observer, warm_up
 
+    one_task_per_core()
     for kind in observer.split(","):
         warm_up(make_observer(kind, particles=particles if kind == "pf" else None))
     warm_up_files()
     return f"{observer} ready"
+
+
+def one_task_per_core() -> None:
+    """A worker's process as the cluster uses it, a task per core: each task on its own
+    thread alone (the reader's pool and the CSV's writing thread beside the estimate only
+    compete with the other workers' tasks), and the allocator reusing the memory a task
+    frees (appliance.core.allocator). 24 recordings of 40 s on two workers of the 2-core
+    machine: 7.3 s before, 5.3-5.7 s with the allocator's setting, 4.8-5.1 s with both."""
+    from appliance import offline
+    from appliance.core.allocator import keep_freed_memory
+    from appliance.recording import json_rows
+
+    keep_freed_memory()
+    json_rows.set_parse_threads(1)
+    offline.set_write_beside(False)
 
 
 def _warm_plugin(observer: str, particles: int | None):

@@ -263,6 +263,13 @@ _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
 
 
+def set_parse_threads(n: int) -> None:
+    """The threads the reader parses on from now on (1: the caller's alone, for a process
+    that runs one such task per core beside others, such as a fleet's worker)."""
+    global PARSE_THREADS
+    PARSE_THREADS = max(1, int(n))
+
+
 def parallel(fn, items: list) -> list:
     """fn over items, in order, on a small pool of threads (for work that releases the GIL:
     numba kernels, zstd, zlib); in the caller's thread when there is one item."""

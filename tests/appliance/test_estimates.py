@@ -134,6 +134,14 @@ def test_the_csv_written_beside_the_estimate_is_the_whole_runs(tmp_path, monkeyp
             assert [p.x.shape[0] for p in parts][:1] == [min(steps, 3001)]
             assert concat_runs(parts).x.shape[0] == 3001
             assert f.read_bytes() == whole.read_bytes(), (kind, steps)
+        monkeypatch.setattr(offline, "_write_beside", True)
+        offline.set_write_beside(False)  # a fleet's worker: the whole run, then its CSV
+        f = tmp_path / f"after-{kind}.csv"
+        parts, _ = offline.estimate_writing_csv(observer(kind), sensors, mask, f,
+                                                Progress("e", 1))
+        offline.set_write_beside(True)
+        assert [p.x.shape[0] for p in parts] == [3001]
+        assert f.read_bytes() == whole.read_bytes(), kind
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
 
     def full(fh, ints, floats):
