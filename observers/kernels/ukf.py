@@ -254,10 +254,10 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mat
                 P[i, i] = mats[MS, i, i]
         if not ok:
             return _diverged(x, P, vecs, mats, flags)
-        _sigma_points(x, mats, sig, SXF, gamma)
         if model == CRANE:
             _observe_crane(x, mats, sig, vecs, m, gamma, p, aug)
         else:
+            _sigma_points(x, mats, sig, SXF, gamma)
             for s in range(nsig):
                 x0, x1, x2, x3 = sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3]
                 for a in range(m):
