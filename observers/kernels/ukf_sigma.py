@@ -195,8 +195,9 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
     turn, a moment arm computed only where the angle differs from the centre's; the points of
     a column that moves neither the crane nor its dynamics (a gyro bias's) copy the centre's
     step, and those of a column that moves only its dynamics (a lumped force's, the
-    payload's) step from it (_load_point). The jib is folded with the centre's payload once for all points (each point's own
-    fold cost a standalone call and two divisions, the same for every point)."""
+    payload's) step from it (_load_point). The jib is folded with the centre's payload once
+    for all points (each point's own fold cost a standalone call and two divisions, the same
+    for every point)."""
     c1c, s1c, j1c = vecs[VG1, 0], vecs[VG1, 1], vecs[VG1, 3]
     c2c, s2c, j2c = vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 3]
     fold = fold_payload(p, loads(sig, SX, 0, aug, p)[3])
