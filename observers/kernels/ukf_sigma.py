@@ -38,7 +38,6 @@ from observers.model.dynamics import (
     fold_payload,
     friction_nominal,
     rigid_body_folded,
-    solve_mass,
 )
 from observers.model.geometry import lift_length_cs, tilt_length_cs, tip_position_cs
 
@@ -123,45 +122,6 @@ def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n, fold, fr
     sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
     for j in range(N, n):
         sig[SXF, s, j] = sig[SX, s, j]
-    return d[1], d[3], rb[0], rb[1], rb[2]
-
-
-@kernel
-def _tip_pull(c1, s1, c2, s2, p):
-    """The gravity torques on both joints of one kilogram more at the tip (N m/kg), as
-    dynamics.rigid_body_folded adds a payload beyond the folded one."""
-    cphi, sphi = c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
-    gt = p[L.GRAV] * (p[L.TX] * cphi - p[L.TY] * sphi)
-    return p[L.GRAV] * (p[L.O2X] * c1 - p[L.O2Y] * s1) + gt, gt
-
-
-@kernel
-def _load_point(sig, s, dt, p, bnd, aug, n, centre):
-    """Sigma point s of a column that moves only what enters the dynamics (a lumped force's
-    or the payload's: L is lower triangular, so the crane's state is the centre's), stepped
-    from the centre's step: the joint torques change by what its forces and payload add,
-    and the accelerations by M^-1 times that (M the centre's; the same sums, rounded
-    otherwise than a point's own evaluation). centre: the centre's accelerations, M, its
-    moment arms, lumped forces and payload, and the tip's pull per kg (_tip_pull)."""
-    a1, a2, m11, m12, m22, j1, j2, d1c, d2c, mpc, k1, k2 = centre
-    d1, d2, mp, _ = loads(sig, SX, s, aug, p)
-    e1, e2 = solve_mass(m11, m12, m22, j1 * (d1 - d1c) - (mp - mpc) * k1,
-                        j2 * (d2 - d2c) - (mp - mpc) * k2)
-    th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
-    r = end_stops(th1 + dt * om1, om1 + dt * (a1 + e1), th2 + dt * om2, om2 + dt * (a2 + e2),
-                  bnd)
-    sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
-    for j in range(N, n):
-        sig[SXF, s, j] = sig[SX, s, j]
-
-
-@kernel
-def _moves_the_state(mats, i):
-    """Whether column i of L = mats[ML] moves a point's crane state."""
-    for j in range(N):
-        if mats[ML, j, i] != 0.0:
-            return True
-    return False
 
 
 @kernel
@@ -194,28 +154,18 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
     from the centre's geometry in vecs[VG1], vecs[VG2]: the cos and sin of a point's angles by
     turn, a moment arm computed only where the angle differs from the centre's; the points of
     a column that moves neither the crane nor its dynamics (a gyro bias's) copy the centre's
-    step, and those of a column that moves only its dynamics (a lumped force's, the
-    payload's) step from it (_load_point). The jib is folded with the centre's payload once
-    for all points (each point's own fold cost a standalone call and two divisions, the same
-    for every point)."""
+    step. The jib is folded with the centre's payload once for all points (each point's own
+    fold cost a standalone call and two divisions, the same for every point)."""
     c1c, s1c, j1c = vecs[VG1, 0], vecs[VG1, 1], vecs[VG1, 3]
     c2c, s2c, j2c = vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 3]
     fold = fold_payload(p, loads(sig, SX, 0, aug, p)[3])
     om1c, om2c = sig[SX, 0, 1], sig[SX, 0, 3]
     fr = (j1c, om1c, friction_nominal(j1c * om1c, p), j2c, om2c, friction_nominal(j2c * om2c, p))
-    a1, a2, m11, m12, m22 = _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd,
-                                         aug, n, fold, fr)
-    d1c, d2c, mpc, _ = loads(sig, SX, 0, aug, p)
-    k1, k2 = _tip_pull(c1c, s1c, c2c, s2c, p)
-    centre = (a1, a2, m11, m12, m22, j1c, j2c, d1c, d2c, mpc, k1, k2)
+    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd, aug, n, fold, fr)
     for i in range(n):
         if not _moves_the_crane(mats, i, aug):
             _copy_centre_step(sig, 1 + i, n)
             _copy_centre_step(sig, 1 + n + i, n)
-            continue
-        if not _moves_the_state(mats, i):
-            _load_point(sig, 1 + i, dt, p, bnd, aug, n, centre)
-            _load_point(sig, 1 + n + i, dt, p, bnd, aug, n, centre)
             continue
         d1, d2 = gamma * mats[ML, 0, i], gamma * mats[ML, 2, i]
         c1p, s1p, c1m, s1m = turn(c1c, s1c, d1)
@@ -232,6 +182,13 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
 
 
 @kernel
+def _gyro_reading(om1, om2, bias, jib, unit):
+    """A gyro's reading of a point with rates om1, om2 and that gyro's bias (in the state's
+    unit; 0 where not estimated): the sums dynamics.observe and aug_value form, to the bit."""
+    return (om1 + om2 if jib else om1) + bias * unit
+
+
+@kernel
 def _cylinder_length(c, cs, sn, p):
     return lift_length_cs(cs, sn, p)[0] if c == L.S1 else tilt_length_cs(cs, sn, p)[0]
 
@@ -241,8 +198,8 @@ def _observe_crane(x, mats, sig, vecs, m, gamma, p, aug):
     """Z = h(X) of the points X = x +- gamma L[:, i] (L = mats[ML]) redrawn from the predicted
     estimate, on the m present channels, from x and L alone (the points themselves are not
     formed): a cylinder length from the centre's cos and sin turned per column (turn); a
-    gyro, its rate plus its bias where that is estimated, is linear in the state, so its
-    points read the centre's reading +- gamma times L's column through that sum."""
+    gyro its rate plus its bias where that is estimated, from the point's entries x +- gamma
+    L[:, i] of those alone (the same bits as from the formed points)."""
     n = x.shape[0]
     for a in range(m):
         c = int(vecs[VIDX, a])
@@ -258,17 +215,14 @@ def _observe_crane(x, mats, sig, vecs, m, gamma, p, aug):
                     cp, sp, cm, sm = turn(cc, sc, d)
                     zp, zm = _cylinder_length(c, cp, sp, p), _cylinder_length(c, cm, sm, p)
                 sig[SZ, 1 + i, a], sig[SZ, 1 + n + i, a] = zp, zm
-        else:  # linear in the state: the points' readings are the centre's +- gamma L h
+        else:
             jib = c == L.GYRO2  # gyro 2 reads the jib's absolute rate, omega1 + omega2
-            jb = aug[A_B1] if c == L.GYRO1 else aug[A_B2]
-            unit = AUG_UNIT[A_B1]
-            zc = x[1] + x[3] if jib else x[1]
-            if jb >= 0:
-                zc += x[jb] * unit
-            sig[SZ, 0, a] = zc
+            jb = aug[A_B2] if jib else aug[A_B1]
+            unit = AUG_UNIT[A_B2] if jib else AUG_UNIT[A_B1]
+            sig[SZ, 0, a] = _gyro_reading(x[1], x[3], x[jb] if jb >= 0 else 0.0, jib, unit)
             for i in range(n):
-                h = mats[ML, 1, i] + mats[ML, 3, i] if jib else mats[ML, 1, i]
-                if jb >= 0:
-                    h += mats[ML, jb, i] * unit
-                d = gamma * h
-                sig[SZ, 1 + i, a], sig[SZ, 1 + n + i, a] = zc + d, zc - d
+                g1, g3 = gamma * mats[ML, 1, i], gamma * mats[ML, 3, i]
+                gb = gamma * mats[ML, jb, i] if jb >= 0 else 0.0
+                b = x[jb] if jb >= 0 else 0.0
+                sig[SZ, 1 + i, a] = _gyro_reading(x[1] + g1, x[3] + g3, b + gb, jib, unit)
+                sig[SZ, 1 + n + i, a] = _gyro_reading(x[1] - g1, x[3] - g3, b - gb, jib, unit)
