@@ -175,6 +175,20 @@ def learn_biases(i, A, fs, qa, d2, d3):
             A[i, a] = min(max(A[i, a] - g * (d2 if j == 0 else d3), -bound), bound)
 
 
+@inline_kernel
+def _smoothed(last, now, tau, dt):
+    """An angle's consider variance over CONSIDER_MEMORY_S from its last value and this
+    step's; each angle on its own: none while a sensor measures the angle (tau 0), and this
+    step's as it stands where there was none before (the sensor switched off, or the run's
+    start), so that the sigma is the balance's from the first step without it, not one that
+    grows over seconds from zero (nor one that keeps a measured angle's doubt as long)."""
+    if tau == 0.0:
+        return 0.0
+    if last > 0.0:
+        return last + min(dt / CONSIDER_MEMORY_S, 1.0) * (now - last)
+    return now
+
+
 @standalone_kernel
 def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f, dt):
     """The consider term of the torque errors mcfg[MC_TAU1:] at estimate k (its unknowns'
@@ -195,9 +209,8 @@ def report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f, dt):
     th1, th2 = out_x[k, 0], out_x[k, 2]
     v1, v2 = balance_variance(math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2), d1,
                               d2, mp, u, p, mcfg[MC_TAU1], mcfg[MC_TAU2], bnd)
-    if fs[FS_CV] > 0.0 or fs[FS_CV + 1] > 0.0:
-        g = min(dt / CONSIDER_MEMORY_S, 1.0)
-        v1, v2 = fs[FS_CV] + g * (v1 - fs[FS_CV]), fs[FS_CV + 1] + g * (v2 - fs[FS_CV + 1])
+    v1 = _smoothed(fs[FS_CV], v1, mcfg[MC_TAU1], dt)
+    v2 = _smoothed(fs[FS_CV + 1], v2, mcfg[MC_TAU2], dt)
     fs[FS_CV], fs[FS_CV + 1] = v1, v2
     p1, p2 = out_p[k, 0, 0], out_p[k, 2, 2]
     out_p[k, 0, 0] = max(p1 + v1, mcfg[MC_FLOOR1])

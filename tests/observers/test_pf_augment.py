@@ -18,9 +18,11 @@ from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2
 from observers.kernels.pf_run import doubt, spend_jitter
 from observers.kernels.pf_unknowns import (
     CONSIDER_MEMORY_S,
+    FS_CV,
     FS_UI,
     FS_UT,
     QA_SD,
+    report_consider,
     report_unresolved_biases,
 )
 from observers.model import layout as L
@@ -230,7 +232,7 @@ def test_reported_angle_variance_adds_the_consider_term(twin_6s, sensor_set, joi
         v = np.array(balance_variance(np.cos(x[0]), np.sin(x[0]), np.cos(x[2]), np.sin(x[2]),
                                       aug[K.A_F1], aug[K.A_F2], aug[K.A_MP], u_hold[k], pf.p,
                                       pf.mcfg[MC_TAU1], pf.mcfg[MC_TAU2], pf.bounds))
-        cv = cv + min(dt[k] / CONSIDER_MEMORY_S, 1.0) * (v - cv) if cv.any() else v
+        cv = np.where(cv > 0, cv + min(dt[k] / CONSIDER_MEMORY_S, 1.0) * (v - cv), v)
     v1, v2 = cv
     expect = b.P[-1].copy()
     # with neither angle measured, never below the spread of the poses the pressures allow
@@ -388,6 +390,37 @@ def test_a_raised_mismatch_spreads_an_unmeasured_angle_over_what_the_balance_all
     assert v1 > 100 * cov[0, 0]
     np.testing.assert_allclose(fs[K.FS_WIDEN:K.FS_WIDEN + 4],
                                (f - 1) * (np.diag(cov) + [v1, 0, 0, 0]), rtol=1e-12)
+
+
+def test_an_angle_a_sensor_stops_measuring_takes_its_consider_term_at_once(twin_6s):
+    """Known answer, each angle's smoothing on its own: where s2 was just switched off (theta2
+    had no consider term) theta2 reports the balance's term at once, not one that grows from
+    zero over CONSIDER_MEMORY_S, while theta1 (unmeasured before too) keeps smoothing; and
+    where s1 measures theta1 again, its term is gone at once."""
+    sensors, truth = twin_6s
+    mask = parse_sensor_set("gyro1,gyro2")
+    u = prepare(sensors, mask)[0][2000]
+    pf = _pf()
+    pf.use_sensors(mask)
+    mcfg = pf.mcfg.copy()
+    mcfg[[MC_FLOOR1, MC_FLOOR2]] = 0.0
+    assert mcfg[MC_TAU1] > 0.0 and mcfg[MC_TAU2] > 0.0
+    x = np.array([truth[s][2000] for s in STATE_NAMES])
+    v = balance_variance(np.cos(x[0]), np.sin(x[0]), np.cos(x[2]), np.sin(x[2]), 0.0, 0.0,
+                         0.0, u, pf.p, mcfg[MC_TAU1], mcfg[MC_TAU2], pf.bounds)
+    assert min(v) > 0.0
+    fs = np.zeros(K.NFS)
+    fs[FS_CV] = 4.0 * v[0]  # theta1's term as smoothed so far; theta2 was measured
+    g = 1e-3 / CONSIDER_MEMORY_S
+    got = report_consider(x[None], np.zeros((1, 4, 4)), 0, fs, 0, u, pf.p, mcfg, pf.bounds,
+                          1.0, 1e-3)
+    np.testing.assert_allclose(got, [4.0 * v[0] + g * (v[0] - 4.0 * v[0]), v[1]],
+                               rtol=1e-15)
+    mcfg[MC_TAU1] = 0.0  # s1 measures theta1 again
+    got = report_consider(x[None], np.zeros((1, 4, 4)), 0, fs, 0, u, pf.p, mcfg, pf.bounds,
+                          1.0, 1e-3)
+    np.testing.assert_allclose(got, [0.0, v[1]], rtol=1e-15)
+    assert fs[FS_CV] == 0.0
 
 
 def test_a_cloud_on_a_wrong_pose_finds_the_crane_again():
