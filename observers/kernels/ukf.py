@@ -81,6 +81,8 @@ from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for 
     N,
     _chol_repaired,
     _solve,
+    at_stop,
+    correct,
 )
 from observers.model.dynamics import CRANE, EULER, end_stops, observe, propagate
 
@@ -302,19 +304,8 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mat
         for a in range(m):
             nis += vecs[VY, a] * vecs[VSY, a]
         _gain(mats, n, m)
-        for i in range(n):
-            acc = 0.0
-            for a in range(m):
-                acc += mats[MK, i, a] * vecs[VY, a]
-            x[i] += acc
-        # P -= K S K^T  (= K Pxz^T)
-        for i in range(n):
-            for j in range(i + 1):
-                acc = 0.0
-                for a in range(m):
-                    acc += mats[MK, i, a] * mats[MPXZ, j, a]
-                P[i, j] -= acc
-                P[j, i] = P[i, j]
+        # against an end stop the unknowns are held (the data there do not tell them)
+        correct(x, P, mats, vecs, n, m, N if n > N and model == CRANE and at_stop(x, bnd) else n)
     if model == CRANE:
         r = end_stops(x[0], x[1], x[2], x[3], bnd)
         x[0], x[1], x[2], x[3] = r[0], r[1], r[2], r[3]

@@ -35,6 +35,11 @@ VX0, VZHAT, VY, VSY, VROW, VIDX = 0, 1, 2, 3, 4, 5
 #: (row VG1) and theta2 (row VG2), see centre_geometry
 VG1, VG2 = 6, 7
 NV = 8
+#: an angle within this of its range's end (rad) is at a stroke's end stop (at_stop): a boom
+#: chattering against a stiff stop (1e9 N/m, the twin's is 1e7) moved 2 mrad in and out
+#: about it, and with 2 mrad taught the unknowns its impacts; the approach at 0.18 rad/s
+#: crosses 5 mrad in 28 ms
+STOP_REACH = 5e-3
 
 
 @kernel
@@ -89,3 +94,38 @@ def _solve(mats, lo, vecs, v, n):
         for k in range(i + 1, n):
             s -= mats[lo, k, i] * vecs[v, k]
         vecs[v, i] = s / mats[lo, i, i]
+
+
+@kernel
+def at_stop(x, bnd):
+    """Whether x's angles are at an end of their range (within STOP_REACH, bnd: the joint
+    bounds): against a stop the crane is held by a force the model does not have (a
+    cylinder driven into its end, the boom's weight on it: the twin's boom chattered there
+    at 15 Hz with a 400 kg log), so the data there tell nothing of the unknowns."""
+    return (x[0] <= bnd[0] + STOP_REACH or x[0] >= bnd[1] - STOP_REACH
+            or x[2] <= bnd[2] + STOP_REACH or x[2] >= bnd[3] - STOP_REACH)
+
+
+@kernel
+def correct(x, P, mats, vecs, n, m, nk):
+    """x += K y, P -= K S K^T (= K Pxz^T) with the gain mats[MK], the innovation vecs[VY] and
+    Pxz mats[MPXZ], for the first nk states; the states after them (n: none) are held, as
+    in Schmidt's consider update: their gain rows taken as zero, so their covariance with
+    the corrected states becomes P - Pxz K^T and their own stays. With nk = n, the plain
+    update to the bit."""
+    for i in range(nk):
+        acc = 0.0
+        for a in range(m):
+            acc += mats[MK, i, a] * vecs[VY, a]
+        x[i] += acc
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            if i < nk:
+                for a in range(m):
+                    acc += mats[MK, i, a] * mats[MPXZ, j, a]
+            elif j < nk:
+                for a in range(m):
+                    acc += mats[MPXZ, i, a] * mats[MK, j, a]
+            P[i, j] -= acc
+            P[j, i] = P[i, j]

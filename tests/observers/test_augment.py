@@ -231,3 +231,53 @@ def test_the_particle_filter_samples_the_forces_only_with_both_angles_measured(s
     mask = parse_sensor_set(sensor_set)
     assert A.choose_sampled(mask) == expect
     assert set(expect) <= set(A.choose(mask))
+
+
+def test_against_an_end_stop_the_unknowns_are_held_schmidts_update():
+    """Known answer of correct(): with the unknowns held (nk = 4 of 8), the crane's states
+    take the plain update, the unknowns' estimates and own covariance stay, their covariance
+    with the crane's states becomes P - Pxz K^T, and P stays symmetric positive definite;
+    with nk = n it is the plain update."""
+    rng = np.random.default_rng(5)
+    n, m = 8, 2
+    a = rng.normal(size=(n, n))
+    P0 = a @ a.T + n * np.eye(n)
+    H = rng.normal(size=(m, n))
+    Pxz, S = P0 @ H.T, H @ P0 @ H.T + np.eye(m)
+    Kg, y = Pxz @ np.linalg.inv(S), rng.normal(size=m)
+    mats, vecs = np.zeros((6, W.NMAX, W.NMAX)), np.zeros((W.NV, W.NMAX))
+    mats[W.MK, :n, :m], mats[W.MPXZ, :n, :m], vecs[W.VY, :m] = Kg, Pxz, y
+    x0 = rng.normal(size=n)
+    x, P = x0.copy(), P0.copy()
+    W.correct(x, P, mats, vecs, n, m, n)
+    np.testing.assert_allclose(x, x0 + Kg @ y, rtol=1e-12)
+    np.testing.assert_allclose(P, P0 - Kg @ S @ Kg.T, rtol=1e-10, atol=1e-12)
+    x, P = x0.copy(), P0.copy()
+    W.correct(x, P, mats, vecs, n, m, 4)
+    Ks = Kg.copy()
+    Ks[4:] = 0.0  # Schmidt: the held states' gain rows zero, in the Joseph form
+    joseph = P0 - Ks @ Pxz.T - Pxz @ Ks.T + Ks @ S @ Ks.T
+    np.testing.assert_allclose(x, x0 + Ks @ y, rtol=1e-12)
+    np.testing.assert_allclose(P, joseph, rtol=1e-10, atol=1e-12)
+    assert (P[4:, 4:] == P0[4:, 4:]).all() and (P == P.T).all()
+    assert np.linalg.eigvalsh(P).min() > 0.0
+
+
+def test_a_boom_driven_into_its_end_stop_keeps_its_payload_and_forces():
+    """A 400 kg log held from the start (seed 1003): at 24.3 s the cycle lowers the boom
+    into the lift cylinder's retracted end, where the twin's boom rests against its stop and
+    chatters, held by a force the observer's model does not have (the stop's). With the
+    unknowns learned there the payload went to 482 kg (608 just after), the lift
+    cylinder's lumped force to 6.7 kN; held while against a stop, they stay."""
+    sensors, truth = simulate(TwinSettings(seed=1003, payload_kg=400.0, duration_s=30.0))
+    assert truth["theta1"].min() < -0.43  # into the stop (-0.4254 rad)
+    ukf = Ukf(load_params(), load_tuning())
+    run = estimate(ukf, sensors, parse_sensor_set("all"))
+    payload, force1 = run.unknown("payload_kg")[0], run.unknown("force_1")[0]
+    stop = slice(24_300, 27_500)  # against the stop: held
+    assert np.ptp(payload[stop]) < 1.0 and np.ptp(force1[stop]) < 10.0
+    # off it again (the twin's stop gives way 80 mrad under this load, and the estimate,
+    # held at the stroke's end, meets the crane again at 27.7 s): back within 10 kg in 1 s
+    after = slice(28_500, None)
+    assert np.abs(payload[after] - 400.0).max() < 10.0, np.abs(payload[after] - 400.0).max()
+    assert np.abs(force1[24_000:]).max() < 1000.0
