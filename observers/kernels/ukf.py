@@ -17,7 +17,9 @@ leaves the last finite estimate in place and sets FLAG_DIVERGED.
 Bounds (bnd, 5 values: theta1 lo/hi, theta2 lo/hi, largest |omega|): the cylinders' stroke ends
 are end stops, applied to every propagated sigma point and to the estimate, and each variance
 is capped at that of a uniform spread over its range (P <- D P D with D diagonal keeps it SPD),
-so that a long spell without measurements leaves a wide but sane estimate.
+so that a long spell without measurements leaves a wide but sane estimate. Against a stop
+(within ukf_work.STOP_REACH of it) the crane is held by a force the model does not have, and
+the update holds the augmented unknowns (ukf_work.correct, Schmidt's consider update).
 
 Speed: the per-sigma-point functions take and return scalars, and the work arrays are indexed
 in place rather than sliced, because each array view handed to a kernel costs an atomic
