@@ -118,14 +118,17 @@ def correct(x, P, mats, vecs, n, m, nk):
         for a in range(m):
             acc += mats[MK, i, a] * vecs[VY, a]
         x[i] += acc
-    for i in range(n):
+    for i in range(nk):  # the plain rows (all of them with nothing held)
         for j in range(i + 1):
             acc = 0.0
-            if i < nk:
-                for a in range(m):
-                    acc += mats[MK, i, a] * mats[MPXZ, j, a]
-            elif j < nk:
-                for a in range(m):
-                    acc += mats[MPXZ, i, a] * mats[MK, j, a]
+            for a in range(m):
+                acc += mats[MK, i, a] * mats[MPXZ, j, a]
+            P[i, j] -= acc
+            P[j, i] = P[i, j]
+    for i in range(nk, n):  # a held state: its covariance with the corrected ones
+        for j in range(nk):
+            acc = 0.0
+            for a in range(m):
+                acc += mats[MPXZ, i, a] * mats[MK, j, a]
             P[i, j] -= acc
             P[j, i] = P[i, j]
