@@ -219,10 +219,10 @@ def _observe_crane(x, mats, sig, vecs, m, gamma, p, aug):
             jib = c == L.GYRO2  # gyro 2 reads the jib's absolute rate, omega1 + omega2
             jb = aug[A_B2] if jib else aug[A_B1]
             unit = AUG_UNIT[A_B2] if jib else AUG_UNIT[A_B1]
-            sig[SZ, 0, a] = _gyro_reading(x[1], x[3], x[jb] if jb >= 0 else 0.0, jib, unit)
+            b = x[jb] if jb >= 0 else 0.0
+            sig[SZ, 0, a] = _gyro_reading(x[1], x[3], b, jib, unit)
             for i in range(n):
                 g1, g3 = gamma * mats[ML, 1, i], gamma * mats[ML, 3, i]
                 gb = gamma * mats[ML, jb, i] if jb >= 0 else 0.0
-                b = x[jb] if jb >= 0 else 0.0
                 sig[SZ, 1 + i, a] = _gyro_reading(x[1] + g1, x[3] + g3, b + gb, jib, unit)
                 sig[SZ, 1 + n + i, a] = _gyro_reading(x[1] - g1, x[3] - g3, b - gb, jib, unit)

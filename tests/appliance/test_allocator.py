@@ -30,7 +30,8 @@ def _faults(mode: str) -> dict:
     return json.loads(out)
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+@pytest.mark.skipif(not sys.platform.startswith("linux"),
+                    reason="not Linux: the machine's C library has no glibc mallopt")
 def test_a_freed_block_is_used_again_instead_of_faulted_in_anew():
     fresh, kept = _faults("fresh"), _faults("kept")
     assert kept["kept"] is True
