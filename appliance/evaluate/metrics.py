@@ -1,7 +1,9 @@
 """What one observer run says against the truth: RMSE per state, NEES coverage (the share of
 steps whose normalised estimation error lies inside the two-sided 95% chi-square band of the
 state's dimension: about 0.95 for an honest sigma), NIS per measured channel (about 1), the
-time to settle after each payload step, divergences.
+time to settle after each payload step, divergences; and the payload, where the observer
+estimates it: its RMSE, its error PAYLOAD_AFTER_S after each change (and after the start), and
+the share of steps its sigma covers (|error| <= 1.96 sigma: about 0.95 for an honest sigma).
 
 The chi-square quantiles: appliance.core.chi2 (no scipy on the appliance).
 """
@@ -22,6 +24,10 @@ NEES_BAND = 0.95
 SETTLE_FLOOR = (1e-3, 4e-3, 1e-3, 4e-3)
 SETTLE_BEFORE_S = 2.0
 SETTLE_HOLD_S = 1.0
+#: the payload is judged from this long after each change (and after the start) to the next
+PAYLOAD_AFTER_S = 3.0
+#: |error| / sigma inside this is a covered step (the two-sided 95% band of one normal)
+Z95 = 1.959964
 
 
 def nees(x: np.ndarray, P: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -85,9 +91,28 @@ def settle_times(t_s: np.ndarray, err: np.ndarray, steps: list[float]) -> list[f
     return out
 
 
+def payload_figures(t_s: np.ndarray, est: np.ndarray, sigma: np.ndarray, true_kg: np.ndarray,
+                    changes: list[float]) -> dict:
+    """The payload estimate against the truth: RMSE (kg); for the start and each change at
+    the times ``changes``, the largest |error| from PAYLOAD_AFTER_S after it to the next
+    change or the end (NaN where that stretch is empty); the share of steps whose |error| is
+    within Z95 sigma."""
+    err = est - true_kg
+    bounds = [0.0, *changes, math.inf]
+    after = []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        seg = (t_s >= a + PAYLOAD_AFTER_S) & (t_s < b)
+        after.append(float(np.nanmax(np.abs(err[seg]))) if seg.any() else math.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a sigma of 0 covers no error
+        z = np.abs(err) / sigma
+    return {"rmse_kg": float(np.sqrt(np.nanmean(err ** 2))), "after_change_kg": after,
+            "coverage": float(np.mean(z <= Z95))}
+
+
 def run_metrics(run, truth: np.ndarray, n_measured: int, payload_steps: list[float],
-                divergences: int) -> dict:
-    """The figures of one observer run (a Run) against the twin's truth rows."""
+                divergences: int, true_payload_kg: np.ndarray | None = None) -> dict:
+    """The figures of one observer run (a Run) against the twin's truth rows (and the true
+    payload at each of them, for an observer that estimates it)."""
     x_true = np.column_stack([truth[s] for s in STATE_NAMES])
     err = run.x - x_true
     t_s = (truth["t_ns"] - truth["t_ns"][0]) * 1e-9
@@ -108,4 +133,7 @@ def run_metrics(run, truth: np.ndarray, n_measured: int, payload_steps: list[flo
                          for i, s in enumerate(STATE_NAMES)},
         "settle_s": settle,
         "divergences": int(divergences),
+        "payload": (payload_figures(t_s, *est, true_payload_kg, payload_steps)
+                    if (est := run.unknown("payload_kg")) is not None
+                    and true_payload_kg is not None else None),
     }

@@ -10,11 +10,14 @@ from collections.abc import Callable
 import numpy as np
 
 from appliance.core.channels import STATE_NAMES, parse_sensor_set
-from appliance.evaluate.metrics import run_metrics
+from appliance.evaluate.metrics import PAYLOAD_AFTER_S, run_metrics
 from appliance.evaluate.suite import PAPER, SuiteRun
 from drivers.twin.source import simulate
 from observers.estimate import estimate
 from observers.factory import make_observer
+
+#: the payload target: within this of the truth PAYLOAD_AFTER_S after each change
+PAYLOAD_TOLERANCE_KG = 10.0
 
 
 def run_observer(kind: str, sensors: np.ndarray, sensor_set: str, particles: int | None,
@@ -34,6 +37,7 @@ def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[s
                  particles: int) -> list[dict]:
     """Every observer with every sensor set on one crane of the suite: a row each."""
     sensors, truth = simulate(run.settings)
+    true_kg = run.settings.payload((truth["t_ns"] - truth["t_ns"][0]) * 1e-9)
     rows = []
     for kind in observers:
         for sensor_set in sensor_sets:
@@ -41,7 +45,7 @@ def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[s
                                              run.settings.seed)
             mask = parse_sensor_set(sensor_set)
             m = run_metrics(result, truth, int(mask.sum()), run.payload_steps,
-                            obs.counters()["divergences"])
+                            obs.counters()["divergences"], true_kg)
             rows.append({"run": run.name, "seed": run.settings.seed, "observer": kind,
                          "sensors": sensor_set, "calc_s": calc,
                          "twin": run.settings.as_metadata(), **m})
@@ -107,8 +111,24 @@ def summarise(rows: list[dict]) -> list[dict]:
             "payload_steps": len(settle),
             "divergences": sum(r["divergences"] for r in mine),
             "paper": PAPER.get(kind) if sensor_set == "gyro1,s2" else None,
+            "payload": _payload_summary([r["payload"] for r in mine if r.get("payload")]),
         })
     return out
+
+
+def _payload_summary(runs: list[dict]) -> dict | None:
+    """The payload's figures over the runs that estimated it: median RMSE, the median and
+    the worst error PAYLOAD_AFTER_S after a change (the start included), the share of those
+    within PAYLOAD_TOLERANCE_KG, the median and the worst sigma coverage."""
+    if not runs:
+        return None
+    after = [a for r in runs for a in r["after_change_kg"] if math.isfinite(a)]
+    return {"runs": len(runs), "rmse_kg": _median(r["rmse_kg"] for r in runs),
+            "after_change_kg": _median(after), "after_change_max_kg": max(after, default=math.nan),
+            "within_tolerance": (sum(a <= PAYLOAD_TOLERANCE_KG for a in after) / len(after)
+                                 if after else math.nan),
+            "coverage": _median(r["coverage"] for r in runs),
+            "coverage_min": min(r["coverage"] for r in runs)}
 
 
 def _f(v: float, width: int = 8, digits: int = 4) -> str:
@@ -134,4 +154,22 @@ def format_table(summary: list[dict], header: str) -> str:
             p = s["paper"]
             lines.append(f"  {'':4} {'  the paper':<16}     {_f(p['theta1'])} {'-':>8} "
                          f"{_f(p['theta2'])} {_f(p['omega2'])}")
-    return "\n".join(lines)
+    return "\n".join(lines + payload_table(summary))
+
+
+def payload_table(summary: list[dict]) -> list[str]:
+    """The payload's lines, for the sets whose observer estimated it (none: no lines)."""
+    rows = [s for s in summary if s.get("payload")]
+    if not rows:
+        return []
+    lines = ["", f"the payload, kg (error from {PAYLOAD_AFTER_S:g} s after the start and each "
+             f"change; within {PAYLOAD_TOLERANCE_KG:g} kg: the share of those)",
+             "                          RMSE   after: median    worst  within   sigma cov (worst)"]
+    for s in rows:
+        q = s["payload"]
+        lines.append(f"  {s['observer']:<4} {s['sensors']:<16} {_f(q['rmse_kg'], 7, 1)}"
+                     f"        {_f(q['after_change_kg'], 7, 1)}"
+                     f"  {_f(q['after_change_max_kg'], 7, 1)}"
+                     f"    {_f(q['within_tolerance'], 4, 2)}     {_f(q['coverage'], 5, 2)}"
+                     f" ({_f(q['coverage_min'], 4, 2)})")
+    return lines

@@ -10,7 +10,7 @@ from scipy import stats
 
 from appliance.cli.main import main
 from appliance.core.chi2 import chi2_ppf, gamma_p
-from appliance.evaluate.metrics import coverage, nees, settle_times, tails
+from appliance.evaluate.metrics import coverage, nees, payload_figures, settle_times, tails
 from appliance.evaluate.suite import SENSOR_SETS, suite
 
 
@@ -65,6 +65,30 @@ def test_settling_is_the_time_back_to_the_pre_step_error():
     assert math.isnan(settle_times(t, err, [9.5])[0])  # too close to the end to tell
 
 
+def test_the_payload_is_judged_from_3_s_after_the_start_and_each_change():
+    """A log of 250 kg gripped at 8 s and let go at 30 s; the estimate takes 2 s to follow
+    each change, then is 5 kg off with a sigma of 5 kg (inside 1.96 sigma) until 20 s, where
+    it is 30 kg off with the same sigma (outside) until the log is let go."""
+    t = np.arange(0, 40, 0.001)
+    true_kg = np.where((t >= 8.0) & (t < 30.0), 250.0, 0.0)
+    est = true_kg + 5.0
+    est[(t >= 20.0) & (t < 30.0)] += 25.0
+    for change in (8.0, 30.0):
+        late = (t >= change) & (t < change + 2.0)
+        est[late] = true_kg[np.searchsorted(t, change) - 1] + 5.0  # still the old value
+    f = payload_figures(t, est, np.full_like(t, 5.0), true_kg, [8.0, 30.0])
+    assert f["after_change_kg"] == pytest.approx([5.0, 30.0, 5.0])
+    late_s, off_s = 4.0, 10.0  # 2 s after each change, and 20-30 s
+    assert f["coverage"] == pytest.approx(1.0 - (late_s + off_s) / 40.0, abs=1e-4)
+    err = est - true_kg
+    assert f["rmse_kg"] == pytest.approx(np.sqrt(np.mean(err ** 2)))
+    # a change too close to the end leaves nothing to judge after it
+    end = payload_figures(t, est, np.ones_like(t), true_kg, [38.0])
+    assert math.isnan(end["after_change_kg"][1])
+    # a collapsed sigma (0) covers no step, and says so without a warning
+    assert payload_figures(t, est, np.zeros_like(t), true_kg, [8.0, 30.0])["coverage"] == 0.0
+
+
 def test_the_suite_is_fixed_and_has_36_cranes():
     runs = suite()
     assert len(runs) == 36 and len({r.name for r in runs}) == 36
@@ -91,6 +115,10 @@ def test_evaluate_prints_the_table_and_writes_every_run(tmp_path, capsys):
     assert 0 <= row["nees_coverage"] <= 1 and row["divergences"] == 0
     all_set = next(s for s in doc["summary"] if s["sensors"] == "all")
     assert all_set["rmse"]["theta1"] < 0.01  # with s1, theta1 is measured
+    # the augmented UKF estimates the payload: its figures against the twin's truth
+    assert all_set["payload"]["runs"] == 12 and row["payload"]["rmse_kg"] >= 0.0
+    assert len(row["payload"]["after_change_kg"]) == 1  # 3 s only: the start, no change
+    assert "the payload, kg" in text
     assert main(["evaluate", "--observers", "kalman"]) == 2
     assert main(["evaluate", "--sensors", "gyro9"]) == 2
 
