@@ -65,6 +65,18 @@ def choose_sampled(mask: np.ndarray) -> tuple[str, ...]:
     return tuple(n for n in choose(mask) if both or not n.startswith("force_"))
 
 
+def payload_consider_variance(p: np.ndarray, torque_joint2_n_m: float) -> float:
+    """The variance (kg^2) every report of the payload adds to the filter's own: the jib's
+    torque budget ([*.model_error] torque_joint2_n_m: the jib's mass +-10 %, the tilt seal)
+    as a mass at the tip's reach from the jib's joint, (tau2 / (g |T|))^2, 9.6 kg for 200 N m.
+    A torque error of the jib's model is, to the data, a payload: a constant of the crane that
+    the filter learns as one, and its own sigma cannot cover (the suite with all four sensors,
+    the UKF on the perturbed plants: 12 to 21 kg off with a sigma of 4 kg; coverage 0.00 to
+    0.41 on seven of those eighteen runs)."""
+    reach = float(np.hypot(p[L.TX], p[L.TY]))
+    return (torque_joint2_n_m / (p[L.GRAV] * reach)) ** 2
+
+
 def index_map(names: tuple[str, ...]) -> np.ndarray:
     """The kernel's ``aug`` (NA,): each unknown's index in the state (after the crane's 4),
     -1 where it is not estimated."""

@@ -93,13 +93,14 @@ class ParticleFilter:
         # torque errors (use_sensors): kernels.mismatch
         self.mcfg = np.zeros(M.MC_SIZE)
         self.mcfg[:4] = tuning.consistency or (1.0, math.inf, 1.0, 1.0)
+        self.mcfg[M.MC_PAYLOAD_VAR] = AUG.payload_consider_variance(self.p, tuning.torque_error[1])
         self.lw, self.ew, self.cs = np.zeros(m), np.zeros(m), np.zeros(m)
         self.idx = np.zeros(m, dtype=np.int64)
         self.blk = np.zeros((block_count(m) + 1, K.NB_COLS))
         self.wk = np.zeros(29)
         self.st = np.zeros(5, dtype=np.int64)  # step, counters, current buffer
         # lwc, last estimate (4), pending roughening (4), 1 / total, then the unknowns' last
-        # estimate (5) and pending roughening (5), the gyro biases' variances and gains (2, 2),
+        # estimate (5), the payload's roughening, the gyro biases' variances and gains (2, 2),
         # the consistency monitor's state (2) and widening (4): kernels.pf_unknowns' FS_*
         self.fs = np.zeros(K.NFS)
         # one-sample buffers for the live call
@@ -195,7 +196,6 @@ class ParticleFilter:
             if n not in names or n in new:  # dropped, or to be drawn from its prior
                 cur[:, i] = 0.0
                 self.fs[K.FS_AUG + i] = 0.0
-                self.fs[K.FS_AUGR + i] = 0.0
                 if i >= K.A_B1:  # a gyro bias: its shared conditional variance
                     self.fs[K.FS_PB + i - K.A_B1] = 0.0
         sd_new = np.array([self.sda[i] if n in new else 0.0 for i, n in enumerate(AUG.NAMES)])

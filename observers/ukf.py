@@ -50,6 +50,7 @@ class Ukf:
         self.mcfg = np.zeros(M.MC_SIZE)
         self.mcfg[:4] = tuning.consistency
         self.mcfg[M.MC_BIAS_SD] = tuning.aug_prior(("bias_gyro1",))[0]
+        self.mcfg[M.MC_PAYLOAD_VAR] = A.payload_consider_variance(self.p, tuning.torque_error[1])
         self.repairs = 0
         self.divergences = 0
         self._augment(())
@@ -95,10 +96,12 @@ class Ukf:
 
     def payload_into(self, out: np.ndarray) -> None:
         """(estimate kg, variance kg^2) of the payload now into out (2,), NaN where it is not
-        estimated: the numbers ukf_run writes for a step (its out_aug), bit for bit."""
+        estimated: the numbers ukf_run writes for a step (its out_aug, the payload's consider
+        variance included), bit for bit."""
         j = self.aug[A_PAYLOAD]
         if j >= 0:
-            out[0], out[1] = self.xa[j] * PAYLOAD_UNIT, self.Pa[j, j] * PAYLOAD_UNIT ** 2
+            out[0] = self.xa[j] * PAYLOAD_UNIT
+            out[1] = self.Pa[j, j] * PAYLOAD_UNIT ** 2 + self.mcfg[M.MC_PAYLOAD_VAR]
         else:
             out[:] = np.nan
 
@@ -107,6 +110,7 @@ class Ukf:
         out = {}
         for i, n in enumerate(self.names):
             v, lift = self.Pa[W.N + i, W.N + i], self._unresolved(n)
+            lift += self.mcfg[M.MC_PAYLOAD_VAR] if n == "payload_kg" else 0.0
             sd = np.sqrt(v * self.unit[i] ** 2 + lift) if lift else np.sqrt(v) * self.unit[i]
             out[n] = (float(self.xa[W.N + i] * self.unit[i]), float(sd))
         return out

@@ -9,7 +9,8 @@ term, kernels.consider), which the filters keep in the same array; then the floo
 reported variance of each angle (rad^2; 0: none) where no cylinder sensor measures either
 angle (observers.start.pose_from_pressures: the spread of the poses the pressures allow); then
 the prior sigma of a gyro bias (rad/s; the UKF's report of an unresolved one,
-kernels.ukf_consistency.report_unresolved_biases).
+kernels.ukf_consistency.report_unresolved_biases); then the payload's consider variance
+(kg^2, observers.augment.payload_consider_variance), which every report of the payload adds.
 """
 
 import math
@@ -20,8 +21,8 @@ from appliance.core.jit import kernel
 FLAG_MISMATCH = 32
 MON_NIS, MON_RAISED = 0, 1
 MC_WEIGHT, MC_RAISE, MC_CLEAR, MC_WIDEN, MC_TAU1, MC_TAU2 = 0, 1, 2, 3, 4, 5
-MC_FLOOR1, MC_FLOOR2, MC_BIAS_SD = 6, 7, 8
-MC_SIZE = 9
+MC_FLOOR1, MC_FLOOR2, MC_BIAS_SD, MC_PAYLOAD_VAR = 6, 7, 8, 9
+MC_SIZE = 10
 
 
 @kernel

@@ -44,9 +44,9 @@ from observers.kernels.pf_unknowns import (  # noqa: F401 (the unknowns' layout,
     A_F2,
     A_MP,
     FS_AUG,
-    FS_AUGR,
     FS_GAIN,
     FS_MON,
+    FS_PAYR,
     FS_PB,
     FS_WIDEN,
     NA,
@@ -99,9 +99,9 @@ B_EXX = 24         # 10: sum e dx_i dx_j, packed
 B_AX = 34          # NA: sum e da, da = a - shift (the augmented unknowns)
 B_AXX = 39         # NA: sum e da^2 (their variances only: what a report shows)
 B_MOM_END = 44     # the moments are columns B_E2 .. B_MOM_END - 1
-B_MIN = 44         # N + NA: component minima (for roughening)
-B_MAXX = 53        # N + NA: component maxima
-NB_COLS = 62
+B_MIN = 44         # N + 1: the crane's states' minima, then the payload's (for roughening)
+B_MAXX = 49        # N + 1: their maxima
+NB_COLS = 54
 
 
 @inline_kernel
@@ -159,12 +159,14 @@ def process_sd(qsd, qa, fs, dt, sd):
     """This step's noise sigmas, the same for every particle: sd[0:4] for the crane's states
     (process noise qsd sqrt(dt), the pending roughening jitter fs[5:9], the monitor's widening
     fs[FS_WIDEN:], a variance: one draw of their summed variance), sd[4:7] for the sampled
-    unknowns (random walks, pending jitter fs[FS_AUGR:]). One normal per component a
-    particle-step: the generator is most of what a particle costs beyond the model."""
+    unknowns (random walks; the payload's with its pending jitter fs[FS_PAYR], the forces
+    never roughened: pf_run.set_roughening). One normal per component a particle-step: the
+    generator is most of what a particle costs beyond the model."""
     for a in range(4):
         sd[a] = math.sqrt(qsd[a] * qsd[a] * dt + fs[5 + a] * fs[5 + a] + fs[FS_WIDEN + a])
     for a in range(A_B1):
-        sd[4 + a] = math.sqrt(qa[a] * qa[a] * dt + fs[FS_AUGR + a] * fs[FS_AUGR + a])
+        r = fs[FS_PAYR] if a == A_MP else 0.0
+        sd[4 + a] = math.sqrt(qa[a] * qa[a] * dt + r * r)
 
 
 @inline_kernel
@@ -330,17 +332,18 @@ def block_moments(b, X, A, lw, mx, fs, ew, cs, blk):
 @inline_kernel
 def copy_particle(i, j, X, G, A, Xn, Gn, An, lw, ew, blk, b):
     """Offspring j = particle i, into the other buffer (Xn, Gn, An), with equal weight; block
-    b keeps the component ranges of what it copied (for roughening)."""
+    b keeps the ranges of the crane's states and the payload it copied (for roughening)."""
     for c in range(N):
         v = X[i, c]
         Xn[j, c] = v
         blk[b, B_MIN + c] = min(blk[b, B_MIN + c], v)
         blk[b, B_MAXX + c] = max(blk[b, B_MAXX + c], v)
     for c in range(A.shape[1]):
-        v = A[i, c]
-        An[j, c] = v
-        blk[b, B_MIN + N + c] = min(blk[b, B_MIN + N + c], v)
-        blk[b, B_MAXX + N + c] = max(blk[b, B_MAXX + N + c], v)
+        An[j, c] = A[i, c]
+    if A.shape[1] > 0:
+        v = A[i, A_MP]
+        blk[b, B_MIN + N] = min(blk[b, B_MIN + N], v)
+        blk[b, B_MAXX + N] = max(blk[b, B_MAXX + N], v)
     for c in range(NG):
         Gn[j, c] = G[i, c]
     lw[j] = 0.0
@@ -349,7 +352,7 @@ def copy_particle(i, j, X, G, A, Xn, Gn, An, lw, ew, blk, b):
 
 @inline_kernel
 def clear_ranges(b, blk):
-    for c in range(N + NA):
+    for c in range(N + 1):
         blk[b, B_MIN + c] = math.inf
         blk[b, B_MAXX + c] = -math.inf
 

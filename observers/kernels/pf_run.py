@@ -13,8 +13,8 @@ into the other; st[4] says which holds the set), lw, ew, cs (N,), idx (N,) int64
 scratch (wk[18:22] the readings' effective inverse variances, wk[22:29] the step's noise:
 kernels.pf.process_sd), st (5,) int64 = [step, resamples,
 recoveries, divergences, current buffer], fs (NFS,) = [lwc, last estimate (4), pending
-roughening jitter (4), 1 / the last total weight, the unknowns' last estimate (NA) and
-pending jitter (NA), the gyro biases' conditional variances (2) and gains (2), the seconds
+roughening jitter (4), 1 / the last total weight, the unknowns' last estimate (NA), the
+payload's pending jitter, the gyro biases' conditional variances (2) and gains (2), the seconds
 and the integral of the consider variance each bias has been learnt with its angle unmeasured
 (2 + 2), the consistency monitor's state (2) and widening (4), the smoothed consider variance
 of each angle (2)] (kernels.pf_unknowns' FS_*; the unknowns' entries unused where AA has no
@@ -29,12 +29,16 @@ import numpy as np
 from appliance.core.jit import parallel_kernel, standalone_kernel
 from observers.kernels.mismatch import (
     FLAG_MISMATCH,
+    MC_PAYLOAD_VAR,
     MC_TAU1,
     MC_TAU2,
     mismatch_widening,
 )
 from observers.kernels.pf import (
     A_B1,
+    A_F1,
+    A_F2,
+    A_MP,
     B_AX,
     B_AXX,
     B_E2,
@@ -52,8 +56,8 @@ from observers.kernels.pf import (
     FLAG_RECOVERED,
     FLAG_RESAMPLED,
     FS_AUG,
-    FS_AUGR,
     FS_MON,
+    FS_PAYR,
     FS_PB,
     FS_WIDEN,
     LOG_TINY,
@@ -70,7 +74,7 @@ from observers.kernels.pf import (
     tri,
     weigh_block,
 )
-from observers.kernels.pf_unknowns import report_consider, report_unresolved_biases
+from observers.kernels.pf_unknowns import QA_SD, report_consider, report_unresolved_biases
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
 from observers.kernels.resample import (
     B_SCALE,
@@ -235,7 +239,7 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
                         reff, bnd, method, seed, step, fold)
         if na > 0:
             rb_finish(fs)
-        spend_jitter(fs, na)
+        spend_jitter(fs)
         combine(blk, nb, B_PW, B_PDD + 10)
         nis = innovation_nis(blk, nb, zk, mk, reff, wk, out_innov, k)
         lmax = scale_blocks(blk, nb)
@@ -279,7 +283,7 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
             flags |= FLAG_RESAMPLED
             st[1] += 1
             if rough > 0.0:  # the jitter is added in the next step's propagation
-                set_roughening(blk, nb, fs, na, rough * n ** -0.25)
+                set_roughening(blk, nb, fs, na, qa, rough * n ** -0.25)
         if model == CRANE:
             derived(out_x[k], u_now[k], p, out_derived[k])
         out_flags[k] = flags
@@ -298,23 +302,31 @@ def step_terms(model, na, qsd, qa, fs, dt, p, wk):
 
 
 @standalone_kernel
-def spend_jitter(fs, na):
+def spend_jitter(fs):
     """A pending roughening jitter, and the monitor's widening, are spent by the step that
     added them."""
     for a in range(4):
         fs[5 + a] = 0.0
         fs[FS_WIDEN + a] = 0.0
-    for a in range(na):
-        fs[FS_AUGR + a] = 0.0
+    fs[FS_PAYR] = 0.0
 
 
 @standalone_kernel
-def set_roughening(blk, nb, fs, na, scale):
-    """The next step's jitter: scale (max - min) of each component over the offspring."""
+def set_roughening(blk, nb, fs, na, qa, scale):
+    """The next step's jitter of the crane's states, and of the payload where the forces are
+    not carried (their priors' sigmas 0: an angle unmeasured): scale (max - min) of each over the
+    offspring. The forces and the payload balance each other along a ridge (a lighter
+    payload and a pulling lift cylinder hold the crane alike), and a jitter that scales with
+    the cloud's spread (the jumps keep it kN and hundreds of kg wide) made them a random walk
+    of kN a second-root that resampling steered along it: with all four sensors forces 10 kN
+    off with a sigma of 0.5 kN, the suite's payload RMSE 58.5 kg (13.8 unroughened, 16.7 with
+    the forces alone unroughened). Their walks and jumps keep them spread. Where an angle is
+    unmeasured the payload's ridge is with that angle, and its jitter is what lets the
+    cloud's angle follow the balance (gyro1,s2 unroughened: theta1 0.111 rad against 0.086)."""
     for a in range(4):
         fs[5 + a] = scale * component_range(blk, nb, a)
-    for a in range(na):
-        fs[FS_AUGR + a] = scale * component_range(blk, nb, 4 + a)
+    if na > 0 and qa[QA_SD + A_F1] == 0.0 and qa[QA_SD + A_F2] == 0.0:
+        fs[FS_PAYR] = scale * component_range(blk, nb, 4)
 
 
 @standalone_kernel
@@ -341,9 +353,9 @@ def doubt(model, out_x, out_p, out_aug, k, fs, na, u, p, qa, mcfg, bnd, nis, mas
     factor f, and the cloud with it: the next step's noise adds (f - 1) times each state's
     variance (fs[FS_WIDEN:], kernels.pf.process_sd). A cloud whose model has lost the data
     keeps its spread otherwise, and resampling makes it narrower still. Then the consider
-    term of an unmeasured angle (its next step's noise takes f - 1 times that too), and of a
+    term of an unmeasured angle (its next step's noise takes f - 1 times that too), of a
     gyro bias learnt only through its drift (kernels.pf_unknowns), which the particles do
-    not hold."""
+    not hold, and the payload's (mcfg[MC_PAYLOAD_VAR])."""
     f = mismatch_widening(fs[FS_MON:FS_MON + 2], mcfg, nis, mask, dt)
     if f > 1.0:
         for a in range(4):
@@ -354,12 +366,14 @@ def doubt(model, out_x, out_p, out_aug, k, fs, na, u, p, qa, mcfg, bnd, nis, mas
         v1, v2 = report_consider(out_x, out_p, k, fs, na, u, p, mcfg, bnd, f, dt)
         if na > 0:
             report_unresolved_biases(out_p, out_aug, k, fs, qa, v1, v2, dt)
+    if na > 0:
+        out_aug[k, 1, A_MP] += mcfg[MC_PAYLOAD_VAR]
     return FLAG_MISMATCH if f > 0.0 else 0
 
 
 @standalone_kernel
 def component_range(blk, nb, c):
-    """max - min of component c (the crane's 4 states, then the unknowns) over the offspring
+    """max - min of component c (the crane's 4 states, then the payload) over the offspring
     of all blocks."""
     lo, hi = math.inf, -math.inf
     for b in range(nb):

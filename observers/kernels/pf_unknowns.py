@@ -45,16 +45,16 @@ QA_JUMP, QA_SD, NQA = NA, NA + 1, 2 * NA + 1
 BIAS_BOUND = 4.0
 # fs: [lwc, last estimate (4), pending roughening (4), 1 / total], then for the unknowns
 FS_AUG = 10        # NA: their last estimate
-FS_AUGR = 15       # NA: their pending roughening jitter
-FS_PB = 20         # 2: the gyro biases' conditional variance (shared: see the note above)
-FS_GAIN = 22       # 2: this step's Kalman gain of each gyro bias (0: not updated)
-FS_UT = 24         # 2: seconds each gyro bias has been learnt with its angle unmeasured
-FS_UI = 26         # 2: the integral of its angle's consider variance over those (rad^2 s)
+FS_PAYR = 15       # the payload's pending roughening jitter (pf_run.set_roughening)
+FS_PB = 16         # 2: the gyro biases' conditional variance (shared: see the note above)
+FS_GAIN = 18       # 2: this step's Kalman gain of each gyro bias (0: not updated)
+FS_UT = 20         # 2: seconds each gyro bias has been learnt with its angle unmeasured
+FS_UI = 22         # 2: the integral of its angle's consider variance over those (rad^2 s)
 # and then for the whole filter
-FS_MON = 28        # 2: the consistency monitor's state (kernels.mismatch)
-FS_WIDEN = 30      # 4: the variance the next step adds to the crane's states (mismatch raised)
-FS_CV = 34         # 2: each unmeasured angle's consider variance as last reported (rad^2)
-NFS = 36
+FS_MON = 24        # 2: the consistency monitor's state (kernels.mismatch)
+FS_WIDEN = 26      # 4: the variance the next step adds to the crane's states (mismatch raised)
+FS_CV = 30         # 2: each unmeasured angle's consider variance as last reported (rad^2)
+NFS = 32
 #: how long (s) an unmeasured angle's consider variance takes to fall by e where the balance
 #: steepens (report_consider)
 CONSIDER_MEMORY_S = 5.0
@@ -84,16 +84,19 @@ def payload_inertia(fs):
 @inline_kernel
 def advance_unknowns(i, A, qa, sd, fs, dt, p, seed, step):
     """The sampled unknowns of particle i over a step (the forces, the payload): random walks
-    with the roughening jitter (sd[4:7], kernels.pf.process_sd: 0 for one not estimated); the
-    payload kept above the gravity floor, where its value no longer matters.
+    (sd[4:7], kernels.pf.process_sd, the payload's with its roughening jitter: 0 for one not
+    estimated); the payload kept above the gravity floor, where its value no longer matters.
 
     The payload and the forces also jump: with probability qa[QA_JUMP] dt a step each, a
-    particle's payload (or its pair of forces) is drawn afresh around the last estimate with
-    the prior's sigma (qa[QA_SD:]). A log gripped or let go changes the payload in an
-    instant, and a worn seal's friction flips with the motion; a random walk takes seconds
-    to follow such a step, and by then the particles' rates have been flung to their bounds
-    by the model's wrong load. A few fresh particles a step are there when it comes. The
-    walk's draw has a word to spare, which decides the jump; only a jump draws again."""
+    particle's payload is drawn afresh around the last estimate, or its pair of forces from
+    their prior, with the prior's sigma (qa[QA_SD:]). A log gripped or let go changes the
+    payload in an instant, and a worn seal's friction flips with the motion; a random walk
+    takes seconds to follow such a step, and by then the particles' rates have been flung to
+    their bounds by the model's wrong load. A few fresh particles a step are there when it
+    comes. The forces' jumps come from their prior, not from the estimate: a lumped force
+    stays within the model-error budget (pressure biases, a worn seal), and jumps around a
+    drifting estimate carried it along the balance's ridge with a wrong payload (10 kN off).
+    The walk's draw has a word to spare, which decides the jump; only a jump draws again."""
     jump = qa[QA_JUMP] * dt
     jmp, jf = qa[QA_SD + A_MP] > 0.0, qa[QA_SD + A_F1] > 0.0 or qa[QA_SD + A_F2] > 0.0
     if not (sd[4 + A_F1] > 0.0 or sd[4 + A_F2] > 0.0 or sd[4 + A_MP] > 0.0
@@ -110,8 +113,8 @@ def advance_unknowns(i, A, qa, sd, fs, dt, p, seed, step):
                 draw(seed, step, i, STREAM_AUG_JUMP)[0])
         elif jf and jump <= u < 2.0 * jump:
             j = draw(seed, step, i, STREAM_AUG_JUMP)
-            A[i, A_F1] = fs[FS_AUG + A_F1] + qa[QA_SD + A_F1] * normal(j[0])
-            A[i, A_F2] = fs[FS_AUG + A_F2] + qa[QA_SD + A_F2] * normal(j[1])
+            A[i, A_F1] = qa[QA_SD + A_F1] * normal(j[0])
+            A[i, A_F2] = qa[QA_SD + A_F2] * normal(j[1])
     A[i, A_MP] = max(A[i, A_MP], PAYLOAD_FLOOR * p[L.M2])
 
 

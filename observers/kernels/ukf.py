@@ -39,6 +39,7 @@ from observers.kernels.mismatch import (  # noqa: F401
     FLAG_MISMATCH,
     MC_FLOOR1,
     MC_FLOOR2,
+    MC_PAYLOAD_VAR,
     MC_TAU1,
     MC_TAU2,
 )
@@ -59,6 +60,7 @@ from observers.kernels.ukf_sigma import (
 )
 from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for callers)
     A_B1,
+    A_MP,
     AUG_UNIT,
     FLAG_DIVERGED,
     FLAG_PREDICT_ONLY,
@@ -326,7 +328,8 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
     k (for derived outputs); dt[k] (s); outputs per step: the crane's state (k, 4) and its
     covariance (k, 4, 4), the augmented unknowns' estimates and variances (k, 2, NA, in SI;
     NaN where not estimated), innovation, NIS, derived outputs (crane model only) and flags;
-    mon, mcfg: the consistency monitor's state and settings (see monitor). The covariance
+    mon, mcfg: the consistency monitor's state and settings (see monitor; the payload's
+    reported variance adds mcfg[MC_PAYLOAD_VAR]). The covariance
     out_p reports adds consider_variance (at the step's held inputs, as ukf_sample). The geometry
     computed for step k's derived outputs is step k + 1's centre sigma point's.
     """
@@ -346,6 +349,8 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
             j = aug[a]
             out_aug[k, 0, a] = x[j] * AUG_UNIT[a] if j >= 0 else math.nan
             out_aug[k, 1, a] = P[j, j] * AUG_UNIT[a] ** 2 if j >= 0 else math.nan
+        if aug[A_MP] >= 0:  # the payload's consider term (observers.augment)
+            out_aug[k, 1, A_MP] += mcfg[MC_PAYLOAD_VAR]
         if model == CRANE:
             centre_geometry(x, p, vecs)
             derived_centre(x, u_now[k], p, vecs, out_derived[k])

@@ -2,6 +2,7 @@
 user: a payload that converges after a step, sigmas that cover the errors, a mismatch flag."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -281,3 +282,34 @@ def test_a_boom_driven_into_its_end_stop_keeps_its_payload_and_forces():
     after = slice(28_500, None)
     assert np.abs(payload[after] - 400.0).max() < 10.0, np.abs(payload[after] - 400.0).max()
     assert np.abs(force1[24_000:]).max() < 1000.0
+
+
+def test_the_payloads_sigma_holds_its_consider_term():
+    """The payload's reported variance adds the jib's torque budget as a mass at the tip's
+    reach: (200 N m / (g 2.126 m))^2, 9.59 kg squared."""
+    p = load_params().vector()
+    assert math.sqrt(A.payload_consider_variance(p, 200.0)) == pytest.approx(9.59, abs=0.01)
+    assert A.payload_consider_variance(p, 0.0) == 0.0
+
+
+def test_a_jib_heavier_than_the_model_reads_as_payload_and_the_sigma_says_so():
+    """The plant's jib 10 % heavier than the observer's (one sigma of its stated
+    uncertainty), no payload: to the data a torque error of the jib is a mass at the tip, and
+    the payload reads some 10 kg. Its sigma covers that (the consider term, 9.6 kg) where
+    the filter's own (about 4 kg) did not: the error within 1.96 sigma on every step after
+    the first 3 s, in the whole run's report and in the live call's alike. (At 20 %, two
+    sigmas, it reads 17 to 22 kg, 1.7 to 1.9 sigma: still honest.)"""
+    params = load_params()
+    plant = params.with_values(bodies__jib_mass=1.1 * params["bodies.jib_mass"])
+    sensors, _ = simulate(TwinSettings(seed=31, duration_s=12.0), plant)
+    ukf = Ukf(params, load_tuning())
+    run = estimate(ukf, sensors, parse_sensor_set("all"))
+    kg, sigma = run.unknown("payload_kg")
+    late = slice(3000, None)
+    assert np.median(np.abs(kg[late])) > 5.0  # read as a payload
+    assert np.mean(np.abs(kg[late]) <= 1.959964 * sigma[late]) > 0.99
+    assert sigma.min() >= math.sqrt(A.payload_consider_variance(ukf.p, 200.0))
+    out = np.zeros(2)
+    ukf.payload_into(out)  # the live call's report: the whole run's last step, to the bit
+    assert out[1] == run.augmented[-1, 1, A.NAMES.index("payload_kg")]
+    assert ukf.augmented()["payload_kg"][1] == pytest.approx(sigma[-1], rel=1e-15)

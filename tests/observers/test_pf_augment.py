@@ -152,11 +152,11 @@ def test_a_filter_takes_its_biases_walk_from_each_sensor_set():
 
 
 def test_payload_is_found_after_a_log_is_gripped():
-    """A 250 kg log gripped at 3 s, all four sensors, over four seeds of the filter (one run
-    is the luck of its draws: measured 92, 36, 25 and 16 kg): 3 s after the step the payload's
-    median error is within a quarter of the log (the UKF's within 10 kg: sampled payloads
-    are coarser than a Kalman gain) in at least three, its sigma mostly covering the error,
-    and omega2 held in every run."""
+    """A 250 kg log gripped at 3 s, all four sensors, over four seeds of the filter: 3 s after
+    the step the payload's median error is within a tenth of the log in every run (measured
+    14, 10, 10 and 8 kg; 92, 36, 25 and 16 while the forces' and the payload's roughening let
+    them drift along the balance's ridge), its sigma covering the error (3 sigma) on nearly
+    every step, and omega2 held in every run."""
     st = TwinSettings(seed=22, duration_s=9.0, payload_schedule=((3.0, 250.0),))
     sensors, truth = simulate(st)
     t = (truth["t_ns"] - truth["t_ns"][0]) * 1e-9
@@ -168,11 +168,11 @@ def test_payload_is_found_after_a_log_is_gripped():
         run = estimate(_pf(n=1024, seed=seed), sensors, ALL)
         kg, sd = run.unknown("payload_kg")
         err = np.abs(kg - true_kg)[settled]
-        found += np.median(err) <= 60.0
+        found += np.median(err) <= 25.0
         covered.append(np.mean(err <= 3 * sd[settled]))
         assert np.sqrt(np.mean((run.x[:, 3] - x_true[:, 3]) ** 2)) < 0.01  # omega2 held
-    assert found >= 3, found
-    assert np.median(covered) > 0.8, covered
+    assert found == 4, found
+    assert min(covered) > 0.95, covered
 
 
 def test_switching_sensors_keeps_shared_unknowns_and_drops_the_rest(twin_6s):
@@ -360,7 +360,7 @@ def test_a_raised_mismatch_widens_the_report_and_the_next_steps_noise():
     K.process_sd(qsd, np.zeros(K.NQA), fs, 1e-3, sd)
     np.testing.assert_allclose(sd[:4] ** 2, qsd ** 2 * 1e-3 + (f - 1) * np.diag(cov),
                                rtol=1e-12)
-    spend_jitter(fs, 0)
+    spend_jitter(fs)
     assert not fs[K.FS_WIDEN:K.FS_WIDEN + 4].any()
 
 
