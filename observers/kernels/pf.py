@@ -159,9 +159,8 @@ def process_sd(qsd, qa, fs, dt, sd):
     """This step's noise sigmas, the same for every particle: sd[0:4] for the crane's states
     (process noise qsd sqrt(dt), the pending roughening jitter fs[5:9], the monitor's widening
     fs[FS_WIDEN:], a variance: one draw of their summed variance), sd[4:7] for the sampled
-    unknowns (random walks; the payload's with its pending jitter fs[FS_PAYR], the forces
-    never roughened: pf_run.set_roughening). One normal per component a particle-step: the
-    generator is most of what a particle costs beyond the model."""
+    unknowns (random walks, the payload's jitter fs[FS_PAYR]). One normal per component a
+    particle-step: the generator is most of what a particle costs beyond the model."""
     for a in range(4):
         sd[a] = math.sqrt(qsd[a] * qsd[a] * dt + fs[5 + a] * fs[5 + a] + fs[FS_WIDEN + a])
     for a in range(A_B1):
@@ -341,9 +340,8 @@ def copy_particle(i, j, X, G, A, Xn, Gn, An, lw, ew, blk, b):
     for c in range(A.shape[1]):
         An[j, c] = A[i, c]
     if A.shape[1] > 0:
-        v = A[i, A_MP]
-        blk[b, B_MIN + N] = min(blk[b, B_MIN + N], v)
-        blk[b, B_MAXX + N] = max(blk[b, B_MAXX + N], v)
+        blk[b, B_MIN + N] = min(blk[b, B_MIN + N], A[i, A_MP])
+        blk[b, B_MAXX + N] = max(blk[b, B_MAXX + N], A[i, A_MP])
     for c in range(NG):
         Gn[j, c] = G[i, c]
     lw[j] = 0.0

@@ -80,7 +80,9 @@ def test_use_sensors_resizes_and_keeps_the_crane_estimate():
     assert ukf.names == ("force_1", "force_2", "payload_kg", "bias_gyro1")
     assert ukf.xa.shape == (8,) and ukf.Pa.shape == (8, 8)
     np.testing.assert_array_equal(ukf.xa[:4], [0.2, 0.01, -1.5, 0.0])
-    assert ukf.augmented()["payload_kg"] == (0.0, 200.0)
+    # the prior, and the payload's consider term (observers.augment) in its sigma
+    c = A.payload_consider_variance(ukf.p, load_tuning().torque_error[1])
+    assert ukf.augmented()["payload_kg"] == (0.0, pytest.approx(math.sqrt(200.0 ** 2 + c)))
     off = Ukf(load_params(), dataclasses.replace(load_tuning(), augment="off"))
     off.use_sensors(parse_sensor_set("all"))
     assert off.names == ()

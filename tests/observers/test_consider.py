@@ -10,6 +10,7 @@ import pytest
 
 from appliance.core.channels import parse_sensor_set
 from drivers.twin.source import TwinSettings, simulate
+from observers.augment import NAMES, payload_consider_variance
 from observers.estimate import estimate, prepare
 from observers.kernels import mismatch as M
 from observers.kernels import ukf_consistency as C
@@ -69,12 +70,18 @@ def test_reported_variance_adds_torque_error_over_the_balance_slope(twin_4s, sen
 
 def test_consider_term_changes_no_estimate(twin_4s):
     """The term is only reported: the estimates, augmented unknowns and the filter's own
-    covariance are bit for bit those of a filter without it."""
+    covariance are bit for bit those of a filter without it (whose payload's reported
+    variance lacks the payload's consider term, from the same torque budget)."""
     sensors, _ = twin_4s
     a_ukf, a = _run(sensors, "gyro1,s2", TORQUE, augment="auto")
     b_ukf, b = _run(sensors, "gyro1,s2", (0.0, 0.0), augment="auto")
     np.testing.assert_array_equal(a.x, b.x)
-    np.testing.assert_array_equal(a.augmented, b.augmented)
+    np.testing.assert_array_equal(a.augmented[:, 0], b.augmented[:, 0])
+    j = NAMES.index("payload_kg")
+    others = [i for i in range(len(NAMES)) if i != j]
+    np.testing.assert_array_equal(a.augmented[:, 1, others], b.augmented[:, 1, others])
+    np.testing.assert_allclose(a.augmented[:, 1, j] - b.augmented[:, 1, j],
+                               payload_consider_variance(a_ukf.p, TORQUE[1]), rtol=1e-9)
     np.testing.assert_array_equal(a_ukf.Pa, b_ukf.Pa)
     assert (a.P[:, 0, 0] > b.P[:, 0, 0]).all()
     np.testing.assert_array_equal(a.P[:, 1:, 1:], b.P[:, 1:, 1:])
