@@ -36,8 +36,6 @@ from observers.kernels.mismatch import (
 )
 from observers.kernels.pf import (
     A_B1,
-    A_F1,
-    A_F2,
     A_MP,
     B_AX,
     B_AXX,
@@ -74,7 +72,11 @@ from observers.kernels.pf import (
     tri,
     weigh_block,
 )
-from observers.kernels.pf_unknowns import QA_SD, report_consider, report_unresolved_biases
+from observers.kernels.pf_unknowns import (
+    forces_carried,
+    report_consider,
+    report_unresolved_biases,
+)
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
 from observers.kernels.resample import (
     B_SCALE,
@@ -314,7 +316,7 @@ def spend_jitter(fs):
 @standalone_kernel
 def set_roughening(blk, nb, fs, na, qa, scale):
     """The next step's jitter of the crane's states, and of the payload where the forces are
-    not carried (their priors' sigmas 0: an angle unmeasured): scale (max - min) of each over the
+    not carried (forces_carried: an angle unmeasured): scale (max - min) of each over the
     offspring. The forces and the payload balance each other along a ridge (a lighter
     payload and a pulling lift cylinder hold the crane alike), and a jitter that scales with
     the cloud's spread (the jumps keep it kN and hundreds of kg wide) made them a random walk
@@ -325,7 +327,7 @@ def set_roughening(blk, nb, fs, na, qa, scale):
     cloud's angle follow the balance (gyro1,s2 unroughened: theta1 0.111 rad against 0.086)."""
     for a in range(4):
         fs[5 + a] = scale * component_range(blk, nb, a)
-    if na > 0 and qa[QA_SD + A_F1] == 0.0 and qa[QA_SD + A_F2] == 0.0:
+    if na > 0 and not forces_carried(qa):
         fs[FS_PAYR] = scale * component_range(blk, nb, 4)
 
 

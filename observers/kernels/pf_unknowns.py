@@ -82,6 +82,13 @@ def payload_inertia(fs):
 
 
 @inline_kernel
+def forces_carried(qa):
+    """Whether the filter samples the lumped forces (their priors' sigmas; none where an angle
+    is unmeasured: observers.augment.choose_sampled)."""
+    return qa[QA_SD + A_F1] > 0.0 or qa[QA_SD + A_F2] > 0.0
+
+
+@inline_kernel
 def advance_unknowns(i, A, qa, sd, fs, dt, p, seed, step):
     """The sampled unknowns of particle i over a step (the forces, the payload): random walks
     (sd[4:7], kernels.pf.process_sd, the payload's with its roughening jitter: 0 for one not
@@ -98,7 +105,7 @@ def advance_unknowns(i, A, qa, sd, fs, dt, p, seed, step):
     drifting estimate carried it along the balance's ridge with a wrong payload (10 kN off).
     The walk's draw has a word to spare, which decides the jump; only a jump draws again."""
     jump = qa[QA_JUMP] * dt
-    jmp, jf = qa[QA_SD + A_MP] > 0.0, qa[QA_SD + A_F1] > 0.0 or qa[QA_SD + A_F2] > 0.0
+    jmp, jf = qa[QA_SD + A_MP] > 0.0, forces_carried(qa)
     if not (sd[4 + A_F1] > 0.0 or sd[4 + A_F2] > 0.0 or sd[4 + A_MP] > 0.0
             or (jump > 0.0 and (jmp or jf))):
         return
