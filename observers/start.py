@@ -2,7 +2,7 @@
 
 The first sample gives the angles from the cylinder lengths where they are measured, else from
 the static torque balance of the measured pressures, and the rates from the gyros. The joint
-bounds are the cylinders' stroke ends (end stops both filters apply).
+bounds are the cylinders' stroke ends (end stops both filters apply), with a slack.
 
 A crane may start holding a log. Where one joint's angle is measured and the other's is not,
 the two joints' balances then give both the other angle and the payload: each joint's torque
@@ -48,13 +48,37 @@ THETA2_RANGE = (math.radians(-170.0), math.radians(-2.0))
 PAYLOAD_RANGE = (-100.0, 1000.0)
 
 
-def joint_bounds(p: np.ndarray, tuning) -> np.ndarray:
-    """[theta1 lo, hi, theta2 lo, hi, largest |omega|]: the lift stroke's ends, the tilt
-    stroke's retracted end and the jib touching the boom (THETA2_RANGE), the tuning's rate."""
-    t1a = lift_angle(p[L.L1MIN], p)
-    t1b = lift_angle(p[L.L1MIN] + p[L.H1], p)
-    t2_hi = tilt_angle(p[L.L2MIN], p)
-    return np.array([min(t1a, t1b), max(t1a, t1b), THETA2_RANGE[0], t2_hi, tuning.max_rate])
+#: how far past a stroke's nominal end (m) a cylinder's reading may go, for both filters' end
+#: stops: an end stop gives under load (the twin's, 1e7 N/m, let a lowered boom with a 400 kg
+#: log on it and the lift cylinder still retracting 17 mm past its end), and a real cylinder's
+#: reading passes it by the mounting's play and the sensor's zero. A filter stopped at the
+#: nominal end cannot follow such a reading: its error there was 0.08 rad with a sigma of 2e-6
+#: (UKF), the particle filter's weights collapsed on every step.
+STROKE_SLACK_M = 0.025
+
+
+def joint_bounds(p: np.ndarray, tuning, mask: np.ndarray | None = None,
+                 slack: float = STROKE_SLACK_M) -> np.ndarray:
+    """[theta1 lo, hi, theta2 lo, hi, largest |omega|, then the four nominal ends]: the end
+    stops both filters clamp to, the lift stroke's ends and the tilt stroke's retracted end
+    each ``slack`` past its nominal end where the sensor set ``mask`` measures that cylinder's
+    position (None: both, as the CUDA library's filter is made; without the reading nothing
+    tells a filter that the crane passed the nominal end, and the slack only gave a cloud on
+    a wrong pose more room), and the jib touching the boom (THETA2_RANGE); the tuning's rate;
+    the nominal ends, where a crane at its stop is held by a force the model does not have
+    (dynamics.solve_held, ukf_work.at_stop)."""
+    s1 = slack if mask is None or mask[L.S1] else 0.0
+    s2 = slack if mask is None or mask[L.S2] else 0.0
+
+    def lift_ends(s):
+        a, b = lift_angle(p[L.L1MIN] - s, p), lift_angle(p[L.L1MIN] + p[L.H1] + s, p)
+        return min(a, b), max(a, b)
+
+    lo1, hi1 = lift_ends(s1)
+    nlo1, nhi1 = lift_ends(0.0)
+    t2_hi, nt2_hi = tilt_angle(p[L.L2MIN] - s2, p), tilt_angle(p[L.L2MIN], p)
+    return np.array([lo1, hi1, THETA2_RANGE[0], t2_hi, tuning.max_rate,
+                     nlo1, nhi1, THETA2_RANGE[0], nt2_hi])
 
 
 def _balance_root(fn, lo: float, hi: float) -> float:

@@ -81,11 +81,14 @@ class Ukf:
     def use_sensors(self, mask: np.ndarray) -> None:
         """Estimate what the sensor set ``mask`` can observe (the tuning's augment mode
         "auto"). An unknown both sets estimate keeps its estimate (a payload stays known
-        when a sensor is switched off); one new to the set starts from its prior."""
+        when a sensor is switched off); one new to the set starts from its prior. The end
+        stops lie a slack past a stroke's nominal end where the set measures that cylinder
+        (start.joint_bounds)."""
         names = A.choose(mask) if self.tuning.augment == "auto" else ()
         if names != self.names:  # both in the order of A.NAMES
             self._augment(names, keep=True)
         consider_for(self.mcfg, mask, self.tuning)
+        self.bounds = joint_bounds(self.p, self.tuning, mask)
 
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803
         self.x[:] = x0

@@ -94,6 +94,9 @@ class Engine:
     def __init__(self, n: int, p: np.ndarray, qsd: np.ndarray, rinv: np.ndarray,
                  bnd: np.ndarray, method: int, threshold: float, rough: float,
                  seeds: list[int], library: str | Path | None = None):
+        if np.size(bnd) != 9:  # the library reads nine (start.joint_bounds)
+            raise ObserverError(f"the joint bounds must be the 9 of start.joint_bounds, "
+                                f"got {np.size(bnd)}")
         self.lib = load(library)
         self.kind = self.lib.bs_pf_backend().decode()
         if self.kind == "cuda" and self.lib.bs_pf_device_count() < 1:

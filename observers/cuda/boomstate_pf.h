@@ -30,7 +30,7 @@ const char* bs_pf_device_name(void);
 const char* bs_pf_last_error(void);
 
 bs_pf* bs_pf_create(int n, int filters, const double* p, int np, const double* qsd4,
-                    const double* rinv4, const double* bnd5, int method, double threshold,
+                    const double* rinv4, const double* bnd9, int method, double threshold,
                     double rough, const uint64_t* seeds);
 /* draw each filter's prior N(x0, diag(sd0^2)) (x0, sd0: (filters, 4)) and restart its steps */
 int bs_pf_reset(bs_pf* pf, const double* x0, const double* sd0);

@@ -122,9 +122,12 @@ HD double friction_nominal(double v, const double* p) {
     return p[FC] * tanh(4.0 * v / p[VS]) + p[SIGMA2] * v;
 }
 
-// derivative of the 4-state model from the angles' cos, sin and moment arms
+// derivative of the 4-state model from the angles' cos, sin and moment arms; with the joint
+// bounds b (9, start.joint_bounds) a joint at angle th1 (th2) on its stop is held there
+// (dynamics.solve_held)
 HD V4 deriv_cs(double c1, double s1, double j1, double c2, double s2, double j2, double om1,
-               double om2, double pa1, double pb1, double pa2, double pb2, const double* p) {
+               double om2, double pa1, double pb1, double pa2, double pb2, const double* p,
+               double th1 = 0.0, double th2 = 0.0, const double* b = nullptr) {
     double aa = p[AREA_A], ab = p[AREA_B];
     double f1 = pa1 * aa - pb1 * ab - friction_nominal(j1 * om1, p);
     double f2 = pa2 * aa - pb2 * ab - friction_nominal(j2 * om2, p);
@@ -148,6 +151,16 @@ HD V4 deriv_cs(double c1, double s1, double j1, double c2, double s2, double j2,
     double r1 = j1 * f1 - k1 - g1, r2 = j2 * f2 - k2 - g2;
     double det = m11 * m22 - m12 * m12;
     V4 out = {om1, (m22 * r1 - m12 * r2) / det, om2, (m11 * r2 - m12 * r1) / det};
+    if (b) {
+        bool held1 = (b[0] < th1 && th1 <= b[5] && out.b < 0.0)
+                     || (b[6] <= th1 && th1 < b[1] && out.b > 0.0);
+        if (held1) { out.b = 0.0; out.d = r2 / m22; }
+        if ((b[2] < th2 && th2 <= b[7] && out.d < 0.0)
+            || (b[8] <= th2 && th2 < b[3] && out.d > 0.0)) {
+            out.b = held1 ? 0.0 : r1 / m11;
+            out.d = 0.0;
+        }
+    }
     return out;
 }
 

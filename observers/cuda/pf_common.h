@@ -53,7 +53,7 @@ inline PfModel make_model(const double* p, int n, const double* qsd, const doubl
         m.qsd[a] = qsd[a];
         m.rinv[a] = rinv[a];
     }
-    for (int a = 0; a < 5; ++a) m.bnd[a] = bnd[a];
+    for (int a = 0; a < 9; ++a) m.bnd[a] = bnd[a];
     return m;
 }
 

@@ -32,7 +32,7 @@ const double RECOVER_RATE_SPREAD = 0.05;  // pf.RECOVER_RATE_SPREAD
 // what does not change from step to step
 struct PfModel {
     const double* p;
-    double qsd[4], rinv[4], bnd[5];
+    double qsd[4], rinv[4], bnd[9];  // start.joint_bounds
     int method, n;
     double threshold, rough;
 };
@@ -61,6 +61,15 @@ HD V4 end_stops(V4 x, const double* b) {
     else if (x.a > b[1]) { x.a = b[1]; x.b = fmin(x.b, 0.0); }
     if (x.c < b[2]) { x.c = b[2]; x.d = fmax(x.d, 0.0); }
     else if (x.c > b[3]) { x.c = b[3]; x.d = fmin(x.d, 0.0); }
+    return x;
+}
+
+// Heun's or RK4's push past a stroke's nominal end taken out of the rates (dynamics.stop_hold)
+HD V4 stop_hold(V4 old, V4 x, const double* b) {
+    if ((b[0] < old.a && old.a <= b[5] && x.b < old.b)
+        || (b[6] <= old.a && old.a < b[1] && x.b > old.b)) x.b = old.b;
+    if ((b[2] < old.c && old.c <= b[7] && x.d < old.d)
+        || (b[8] <= old.c && old.c < b[3] && x.d > old.d)) x.d = old.d;
     return x;
 }
 
@@ -104,10 +113,10 @@ HD void advance(const PfModel& m, const PfState& s, double* x, double* g, uint32
     V4 old = load4(x), v;
     if (m.method == EULER) {
         V4 d = deriv_cs(g[G_C1], g[G_S1], g[G_J1], g[G_C2], g[G_S2], g[G_J2], old.b, old.d,
-                        u[0], u[1], u[2], u[3], m.p);
+                        u[0], u[1], u[2], u[3], m.p, old.a, old.c, m.bnd);
         v = axpy(old, dt, d);
     } else {
-        v = step(old, u, dt, m.p, m.method);
+        v = stop_hold(old, step(old, u, dt, m.p, m.method), m.bnd);
     }
     uint64_t stepno = (uint64_t)s.st[0];
     U4 r = draw(s.seed, stepno, i, STREAM_PROCESS);

@@ -10,7 +10,7 @@ this step's measurement; the cosines and sines are carried from step to step by 
 rotations, see rotate), lw (N,) log weights up to a common offset lwc (the log weight of
 particle i is lw[i] - lwc), e (N,) = exp(lw - max lw) the unnormalised weights, qsd (4,) process
 noise as sqrt of a spectral density (the per-step standard deviation is qsd sqrt(dt)), sd
-this step's noise standard deviations (process_sd), rinv (4,)
+this step's noise standard deviations (pf_unknowns.process_sd), rinv (4,)
 inverse measurement variances, bnd the joint bounds (as for the UKF).
 
 One step: propagate every particle (model step + Gaussian process noise + end stops); add the
@@ -57,6 +57,7 @@ from observers.kernels.pf_unknowns import (  # noqa: F401 (the unknowns' layout,
     learn_biases,
     loads,
     payload_inertia,
+    process_sd,
     rb_finish,
     rb_prepare,
 )
@@ -76,7 +77,15 @@ from observers.kernels.resample import (
     systematic_start,
 )
 from observers.model import layout as L
-from observers.model.dynamics import CRANE, EULER, deriv_folded, end_stops, observe, propagate
+from observers.model.dynamics import (
+    CRANE,
+    EULER,
+    deriv_folded,
+    end_stops,
+    observe,
+    propagate,
+    stop_hold,
+)
 from observers.model.geometry import lift_angle, lift_length_cs, tilt_angle, tilt_length_cs
 
 N = 4
@@ -155,34 +164,24 @@ def rotate(c, s, d, theta):
 
 
 @inline_kernel
-def process_sd(qsd, qa, fs, dt, sd):
-    """This step's noise sigmas, the same for every particle: sd[0:4] for the crane's states
-    (process noise qsd sqrt(dt), the pending roughening jitter fs[5:9], the monitor's widening
-    fs[FS_WIDEN:], a variance: one draw of their summed variance), sd[4:7] for the sampled
-    unknowns (random walks, the payload's jitter fs[FS_PAYR]). One normal per component a
-    particle-step: the generator is most of what a particle costs beyond the model."""
-    for a in range(4):
-        sd[a] = math.sqrt(qsd[a] * qsd[a] * dt + fs[5 + a] * fs[5 + a] + fs[FS_WIDEN + a])
-    for a in range(A_B1):
-        r = fs[FS_PAYR] if a == A_MP else 0.0
-        sd[4 + a] = math.sqrt(qa[a] * qa[a] * dt + r * r)
-
-
-@inline_kernel
 def advance(model, i, X, G, A, u, dt, p, sd, fs, bnd, method, seed, step, qa, fold):
     """Propagate particle i over dt: model step (with its unknowns, if any; fold: the jib
-    folded with the payload's last estimate, dynamics.fold_payload), process noise
-    with the roughening jitter left by the last resampling (sd: see process_sd), end stops
-    and rate bounds (crane); then its unknowns' random walks and jumps."""
+    folded with the payload's last estimate, dynamics.fold_payload; a joint on its stop held:
+    dynamics.solve_held, stop_hold), process noise with the roughening jitter left
+    by the last resampling (sd: see pf_unknowns.process_sd), end stops and rate bounds
+    (crane); then its unknowns' random walks and jumps."""
     th1, om1, th2, om2 = X[i, 0], X[i, 1], X[i, 2], X[i, 3]
     d1, d2, mp, mpi = loads(i, A, fs, p)
     if model == CRANE and method == EULER:
         d = deriv_folded(G[i, G_C1], G[i, G_S1], G[i, G_J1], G[i, G_C2], G[i, G_S2],
-                         G[i, G_J2], om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, mp, mpi, fold)
+                         G[i, G_J2], om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, mp, mpi, fold,
+                         th1, th2, bnd)
         th1, om1, th2, om2 = th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3]
     else:
         th1, om1, th2, om2 = propagate(model, th1, om1, th2, om2, u, dt, p, method, d1, d2,
                                        mp, mpi)
+        if model == CRANE:
+            om1, om2 = stop_hold(X[i, 0], X[i, 1], X[i, 2], X[i, 3], om1, om2, bnd)
     r = draw(seed, step, i, STREAM_PROCESS)
     # one word per state component; a component without noise costs nothing
     if sd[0] > 0.0:
@@ -195,7 +194,6 @@ def advance(model, i, X, G, A, u, dt, p, sd, fs, bnd, method, seed, step, qa, fo
         om2 += sd[3] * normal(r[3])
     if model == CRANE:
         th1, om1, th2, om2 = constrain(th1, om1, th2, om2, bnd)
-    if model == CRANE:
         # the geometry at the new angles, from the old by a small rotation: no cos or sin
         c1, s1 = rotate(G[i, G_C1], G[i, G_S1], th1 - X[i, 0], th1)
         c2, s2 = rotate(G[i, G_C2], G[i, G_S2], th2 - X[i, 2], th2)

@@ -11,7 +11,7 @@ two buffers of particle states, augmented unknowns and geometry (resampling copi
 into the other; st[4] says which holds the set), lw, ew, cs (N,), idx (N,) int64, blk
 (nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the last row holds the combined sums), wk (29,)
 scratch (wk[18:22] the readings' effective inverse variances, wk[22:29] the step's noise:
-kernels.pf.process_sd), st (5,) int64 = [step, resamples,
+kernels.pf_unknowns.process_sd), st (5,) int64 = [step, resamples,
 recoveries, divergences, current buffer], fs (NFS,) = [lwc, last estimate (4), pending
 roughening jitter (4), 1 / the last total weight, the unknowns' last estimate (NA), the
 payload's pending jitter, the gyro biases' conditional variances (2) and gains (2), the seconds
@@ -294,8 +294,9 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
 
 @standalone_kernel
 def step_terms(model, na, qsd, qa, fs, dt, p, wk):
-    """What every particle of a step shares: its noise (sd = wk[22:29], kernels.pf.process_sd)
-    and the jib folded with the payload's last estimate (dynamics.fold_payload)."""
+    """What every particle of a step shares: its noise (sd = wk[22:29],
+    kernels.pf_unknowns.process_sd) and the jib folded with the payload's last estimate
+    (dynamics.fold_payload)."""
     sd = wk[22:29]
     process_sd(qsd, qa, fs, dt, sd)
     if model == CRANE and na > 0:
@@ -353,7 +354,7 @@ def doubt(model, out_x, out_p, out_aug, k, fs, na, u, p, qa, mcfg, bnd, nis, mas
     the consistency monitor (kernels.mismatch, on this step's NIS) has it raised, else 0.
     While raised the reported covariance of the crane's states is widened by the monitor's
     factor f, and the cloud with it: the next step's noise adds (f - 1) times each state's
-    variance (fs[FS_WIDEN:], kernels.pf.process_sd). A cloud whose model has lost the data
+    variance (fs[FS_WIDEN:], kernels.pf_unknowns.process_sd). A cloud whose model has lost the data
     keeps its spread otherwise, and resampling makes it narrower still. Then the consider
     term of an unmeasured angle (its next step's noise takes f - 1 times that too), of a
     gyro bias learnt only through its drift (kernels.pf_unknowns), which the particles do

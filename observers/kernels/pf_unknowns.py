@@ -64,6 +64,20 @@ PAYLOAD_FLOOR = -0.5
 
 
 @inline_kernel
+def process_sd(qsd, qa, fs, dt, sd):
+    """This step's noise sigmas, the same for every particle: sd[0:4] for the crane's states
+    (process noise qsd sqrt(dt), the pending roughening jitter fs[5:9], the monitor's widening
+    fs[FS_WIDEN:], a variance: one draw of their summed variance), sd[4:7] for the sampled
+    unknowns (random walks, the payload's jitter fs[FS_PAYR]). One normal per component a
+    particle-step: the generator is most of what a particle costs beyond the model."""
+    for a in range(4):
+        sd[a] = math.sqrt(qsd[a] * qsd[a] * dt + fs[5 + a] * fs[5 + a] + fs[FS_WIDEN + a])
+    for a in range(A_B1):
+        r = fs[FS_PAYR] if a == A_MP else 0.0
+        sd[4 + a] = math.sqrt(qa[a] * qa[a] * dt + r * r)
+
+
+@inline_kernel
 def loads(i, A, fs, p):
     """(d1, d2, mp, mpi) of particle i for deriv_cs: its lumped forces, its payload in the
     gravity torques and the last estimate's in the inertia, never below zero there (as the
@@ -91,7 +105,7 @@ def forces_carried(qa):
 @inline_kernel
 def advance_unknowns(i, A, qa, sd, fs, dt, p, seed, step):
     """The sampled unknowns of particle i over a step (the forces, the payload): random walks
-    (sd[4:7], kernels.pf.process_sd, the payload's with its roughening jitter: 0 for one not
+    (sd[4:7], process_sd, the payload's with its roughening jitter: 0 for one not
     estimated); the payload kept above the gravity floor, where its value no longer matters.
 
     The payload and the forces also jump: with probability qa[QA_JUMP] dt a step each, a

@@ -14,12 +14,14 @@ A failed Cholesky is repaired by adding a growing multiple of the identity (1e-9
 diagonal, x10 up to 8 times) and counted; what cannot be repaired, or a non-finite result,
 leaves the last finite estimate in place and sets FLAG_DIVERGED.
 
-Bounds (bnd, 5 values: theta1 lo/hi, theta2 lo/hi, largest |omega|): the cylinders' stroke ends
+Bounds (bnd, 9 values, start.joint_bounds: theta1 lo/hi, theta2 lo/hi, largest |omega|,
+then the nominal ends the first four pass by a slack): the cylinders' stroke ends
 are end stops, applied to every propagated sigma point and to the estimate, and each variance
 is capped at that of a uniform spread over its range (P <- D P D with D diagonal keeps it SPD),
-so that a long spell without measurements leaves a wide but sane estimate. Against a stop
-(within ukf_work.STOP_REACH of it) the crane is held by a force the model does not have, and
-the update holds the augmented unknowns (ukf_work.correct, Schmidt's consider update).
+so that a long spell without measurements leaves a wide but sane estimate. At or past a
+nominal stroke end (within ukf_work.STOP_REACH) the crane is held by a force the model does
+not have: the step's push further is taken out of the rates (dynamics.stop_hold), and the
+update holds the augmented unknowns (ukf_work.correct, Schmidt's consider update).
 
 Speed: the per-sigma-point functions take and return scalars, and the work arrays are indexed
 in place rather than sliced, because each array view handed to a kernel costs an atomic
@@ -88,7 +90,7 @@ from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for 
     at_stop,
     correct,
 )
-from observers.model.dynamics import CRANE, EULER, end_stops, observe, propagate
+from observers.model.dynamics import CRANE, EULER, end_stops, observe, propagate, stop_hold
 
 
 # compiled on its own, not inlined: the shared Euler step (ukf_sigma) is the shipped one; the
@@ -102,7 +104,9 @@ def _predict_each(model, u, dt, p, bnd, method, aug, sig, nsig, n):
             r = propagate(model, sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3], u,
                           dt, p, method, d1, d2, mp, mpi)
             if model == CRANE:
-                r = end_stops(r[0], r[1], r[2], r[3], bnd)
+                r1, r3 = stop_hold(sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3],
+                                   r[1], r[3], bnd)
+                r = end_stops(r[0], r1, r[2], r3, bnd)
             sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
             for j in range(N, n):
                 sig[SXF, s, j] = sig[SX, s, j]

@@ -32,7 +32,7 @@ from observers.kernels.ukf_work import (
 )
 from observers.model import layout as L
 from observers.model.dynamics import (
-    accelerate_with,
+    accelerate_held,
     derived_from,
     end_stops,
     fold_payload,
@@ -108,16 +108,17 @@ def turn(c, s, d):
 
 @kernel
 def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n, fold, fr):
-    """Sigma point s: XF = end_stops(X + dt f(X)) from the geometry at its angles (fold: the
-    jib folded with the centre's payload, the same for every point: dynamics.fold_payload;
-    fr: the centre's j1, omega1, j2, omega2 and nominal friction forces, which a point whose
-    arm and rate equal the centre's shares)."""
+    """Sigma point s: XF = end_stops(X + dt f(X)) from the geometry at its angles, a joint on
+    its stop held (dynamics.solve_held; fold: the jib folded with the centre's payload, the
+    same for every point: dynamics.fold_payload; fr: the centre's j1, omega1, j2, omega2 and
+    nominal friction forces, which a point whose arm and rate equal the centre's shares)."""
     th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
     d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
     f1 = fr[2] if j1 == fr[0] and om1 == fr[1] else friction_nominal(j1 * om1, p)
     f2 = fr[5] if j2 == fr[3] and om2 == fr[4] else friction_nominal(j2 * om2, p)
     rb = rigid_body_folded(c1, s1, c2, s2, om1, om2, p, mp, mpi, fold)
-    d = accelerate_with(om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, rb, j1, j2, f1, f2)
+    d = accelerate_held(om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, rb, j1, j2, f1, f2, th1,
+                        th2, bnd)
     r = end_stops(th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3], bnd)
     sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
     for j in range(N, n):

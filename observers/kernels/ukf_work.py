@@ -98,12 +98,13 @@ def _solve(mats, lo, vecs, v, n):
 
 @kernel
 def at_stop(x, bnd):
-    """Whether x's angles are at an end of their range (within STOP_REACH, bnd: the joint
-    bounds): against a stop the crane is held by a force the model does not have (a
-    cylinder driven into its end, the boom's weight on it: the twin's boom chattered there
-    at 15 Hz with a 400 kg log), so the data there tell nothing of the unknowns."""
-    return (x[0] <= bnd[0] + STOP_REACH or x[0] >= bnd[1] - STOP_REACH
-            or x[2] <= bnd[2] + STOP_REACH or x[2] >= bnd[3] - STOP_REACH)
+    """Whether x's angles are at or past a stroke's nominal end (within STOP_REACH; bnd: the
+    joint bounds, start.joint_bounds, the nominal ends from bnd[5]): against a stop the crane
+    is held by a force the model does not have (a cylinder driven into its end, the boom's
+    weight on it: the twin's boom chattered there at 15 Hz with a 400 kg log), so the data
+    there tell nothing of the unknowns."""
+    return (x[0] <= bnd[5] + STOP_REACH or x[0] >= bnd[6] - STOP_REACH
+            or x[2] <= bnd[7] + STOP_REACH or x[2] >= bnd[8] - STOP_REACH)
 
 
 @kernel

@@ -154,11 +154,14 @@ def deriv_cs(c1, s1, j1, c2, s2, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1=0.0, d2
 
 @kernel
 def deriv_folded(c1, s1, j1, c2, s2, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1, d2, mp, mpi,
-                 fold):
+                 fold, th1, th2, b):
     """:func:`deriv_cs` with the jib folded with mpi once by the caller (see
-    rigid_body_folded), to the bit the same."""
-    return accelerate(j1, j2, om1, om2, pa1, pb1, pa2, pb2, p, d1, d2,
-                      rigid_body_folded(c1, s1, c2, s2, om1, om2, p, mp, mpi, fold))
+    rigid_body_folded), at angles th1, th2 with a joint on its stop held (solve_held; b: the
+    joint bounds): the particle filter's step."""
+    return accelerate_held(om1, om2, pa1, pb1, pa2, pb2, p, d1, d2,
+                           rigid_body_folded(c1, s1, c2, s2, om1, om2, p, mp, mpi, fold), j1, j2,
+                           friction_nominal(j1 * om1, p), friction_nominal(j2 * om2, p), th1,
+                           th2, b)
 
 
 @kernel
@@ -173,12 +176,50 @@ def accelerate_with(om1, om2, pa1, pb1, pa2, pb2, p, d1, d2, rb, j1, j2, fr1, fr
     """:func:`accelerate` with the cylinders' nominal friction forces given (fr1 =
     friction_nominal(j1 om1), fr2 likewise), for a caller whose points share them (its
     tanh is the costliest term): to the bit the same."""
+    r1, r2 = joint_torques(pa1, pb1, pa2, pb2, p, d1, d2, rb, j1, j2, fr1, fr2)
+    a1, a2 = solve_mass(rb[0], rb[1], rb[2], r1, r2)
+    return om1, a1, om2, a2
+
+
+@kernel
+def accelerate_held(om1, om2, pa1, pb1, pa2, pb2, p, d1, d2, rb, j1, j2, fr1, fr2, th1, th2,
+                    b):
+    """:func:`accelerate_with` at angles th1, th2 with a joint on its stop held there
+    (:func:`solve_held`; b: the joint bounds)."""
+    r1, r2 = joint_torques(pa1, pb1, pa2, pb2, p, d1, d2, rb, j1, j2, fr1, fr2)
+    a1, a2 = solve_held(rb[0], rb[1], rb[2], r1, r2, th1, th2, b)
+    return om1, a1, om2, a2
+
+
+@kernel
+def joint_torques(pa1, pb1, pa2, pb2, p, d1, d2, rb, j1, j2, fr1, fr2):
+    """The right-hand side of M qdd = r: the cylinders' torques less the rigid-body terms."""
     aa, ab = p[L.AREA_A], p[L.AREA_B]
     f1 = pa1 * aa - pb1 * ab - fr1 + d1
     f2 = pa2 * aa - pb2 * ab - fr2 + d2
-    m11, m12, m22, k1, k2, g1, g2 = rb
-    a1, a2 = solve_mass(m11, m12, m22, j1 * f1 - k1 - g1, j2 * f2 - k2 - g2)
-    return om1, a1, om2, a2
+    _, _, _, k1, k2, g1, g2 = rb
+    return j1 * f1 - k1 - g1, j2 * f2 - k2 - g2
+
+
+@kernel
+def solve_held(m11, m12, m22, r1, r2, th1, th2, b):
+    """qdd = M^-1 r, but a joint on its stop that would be pushed further is held (qdd = 0
+    there, the other joint on its own row of M r): the stop carries the push with a force the
+    model does not have. On its stop: from the stroke's nominal end (b[5:9], see
+    start.joint_bounds) to the filters' end stop (b[0:4]), which lies a slack beyond where
+    the cylinder's position is measured, so that a reading past the nominal end moves the
+    estimate (without the hold the model's push drove the rates there 0.04 to 0.1 rad/s off
+    with the gyros measuring them). At the end stop itself the step's clamp does what it did
+    (dynamics.end_stops), and where there is no slack nothing is held: a sigma point drawn
+    beyond the stop is no crane on it (held, the UKF's theta1 with gyro1,s2 went from 0.032
+    to 0.044 rad on the suite: its start's wide points moved the jib as held)."""
+    a1, a2 = solve_mass(m11, m12, m22, r1, r2)
+    held1 = (b[0] < th1 <= b[5] and a1 < 0.0) or (b[6] <= th1 < b[1] and a1 > 0.0)
+    if held1:
+        a1, a2 = 0.0, r2 / m22
+    if (b[2] < th2 <= b[7] and a2 < 0.0) or (b[8] <= th2 < b[3] and a2 > 0.0):
+        a1, a2 = (0.0 if held1 else r1 / m11), 0.0
+    return a1, a2
 
 
 @kernel
@@ -316,6 +357,19 @@ def end_stops(th1, om1, th2, om2, b):
     elif th2 > b[3]:
         th2, om2 = b[3], min(om2, 0.0)
     return th1, min(max(om1, -b[4]), b[4]), th2, min(max(om2, -b[4]), b[4])
+
+
+@kernel
+def stop_hold(th1, om1, th2, om2, r1, r3, b):
+    """The rates at the end of a step of Heun or RK4 (r1, r3; om1, om2, th1, th2 at its start)
+    with what the step added to push a joint on its stop further taken out: :func:`solve_held`
+    for those integrators, on the whole step's change and without the other joint's own row
+    (the Euler step, as shipped, holds in the acceleration itself)."""
+    if (b[0] < th1 <= b[5] and r1 < om1) or (b[6] <= th1 < b[1] and r1 > om1):
+        r1 = om1
+    if (b[2] < th2 <= b[7] and r3 < om2) or (b[8] <= th2 < b[3] and r3 > om2):
+        r3 = om2
+    return r1, r3
 
 
 @kernel

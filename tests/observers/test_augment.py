@@ -138,7 +138,7 @@ def test_augmented_ukf_equals_filterpy(method):
     sig, mats, vecs = (np.zeros((3, W.NSIG, W.NMAX)), np.zeros((6, W.NMAX, W.NMAX)),
                        np.zeros((W.NV, W.NMAX)))
     innov = np.zeros((1, 4))
-    bounds = np.array([-0.42, 1.59, -2.96, -0.024, 1.0])
+    bounds = np.array([-0.42, 1.59, -2.96, -0.024, 1.0, -0.42, 1.59, -2.96, -0.024])
     aug = A.index_map(names)
     truth = x0[:4].copy()
     worst = 0.0
@@ -279,8 +279,8 @@ def test_a_boom_driven_into_its_end_stop_keeps_its_payload_and_forces():
     payload, force1 = run.unknown("payload_kg")[0], run.unknown("force_1")[0]
     stop = slice(24_300, 27_500)  # against the stop: held
     assert np.ptp(payload[stop]) < 1.0 and np.ptp(force1[stop]) < 10.0
-    # off it again (the twin's stop gives way 80 mrad under this load, and the estimate,
-    # held at the stroke's end, meets the crane again at 27.7 s): back within 10 kg in 1 s
+    # off it again (the twin's stop gives way 80 mrad under this load, which the estimate
+    # follows within the stroke's slack: test_end_stops): within 10 kg 1 s after
     after = slice(28_500, None)
     assert np.abs(payload[after] - 400.0).max() < 10.0, np.abs(payload[after] - 400.0).max()
     assert np.abs(force1[24_000:]).max() < 1000.0

@@ -13,6 +13,7 @@ import pytest
 from appliance.core.channels import parse_sensor_set
 from appliance.core.errors import ConfigError, ObserverError
 from appliance.recording.files import load
+from drivers.twin.source import TwinSettings, simulate
 from observers.cuda import binding
 from observers.estimate import prepare
 from observers.kernels.philox import draw, normal, philox4x32
@@ -255,6 +256,8 @@ def test_bad_arguments_are_named(host_lib, params):
         binding.Engine(64, *args[:5], 1.5, 0.1, [0], library=binding.HOST_LIBRARY)
     with pytest.raises(ObserverError, match="not built"):
         binding.load(CUDA_DIR / "build" / "no-such-library.so")
+    with pytest.raises(ObserverError, match="9 of start.joint_bounds, got 5"):
+        binding.Engine(64, *args[:3], probe.bounds[:5], *args[4:], library=binding.HOST_LIBRARY)
 
 
 def test_backends_are_picked_and_refused_clearly(params, monkeypatch):
@@ -344,3 +347,23 @@ def test_weight_collapse_is_recovered_the_same_way(host_backend, host_lib, param
                                                                      other.resamples)
     assert np.array_equal(a.flags, b.flags)
     np.testing.assert_allclose(b.x, a.x, rtol=1e-9, atol=1e-9)
+
+
+def test_a_joint_on_its_stop_is_held_as_in_the_numba_filter(host_backend, params):
+    """A boom lowered onto its stop and 17 mm past the stroke's nominal end (seed 1003, a
+    400 kg log: test_end_stops), the crane's four states as the GPU runs them, from 1.5 s
+    before: the very same bits, flags and counters (one block of 256)."""
+    sensors, _ = simulate(TwinSettings(seed=1003, payload_kg=400.0, duration_s=28.0))
+    window = sensors[22_900:27_900]
+    tuning = load_pf_tuning().as_the_gpu_runs()
+    arrays = prepare(window, parse_sensor_set("all"))
+    cpu = ParticleFilter(params, tuning, particles=256, backend="serial")
+    lib = ParticleFilter(params, tuning, particles=256, backend="cuda")
+    assert lib.engine.kind == "host"
+    a, b = run_both((cpu, lib), arrays)
+    assert np.array_equal(a.flags, b.flags)
+    assert (cpu.steps, cpu.resamples, cpu.recoveries) == (lib.steps, lib.resamples,
+                                                          lib.recoveries)
+    for name in ("x", "P", "nis", "ess"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert np.any(a.x[:, 0] < cpu.bounds[5] - 0.05)  # past the nominal end
