@@ -172,8 +172,7 @@ class ParticleFilter:
         "auto", CPU backends; observers.augment.choose_sampled). One both sets estimate keeps
         every particle's value; one new to the set is drawn from its prior; one the set cannot
         see is dropped. The end stops lie a slack past a stroke's nominal end where the set
-        measures that cylinder (start.joint_bounds; on the CPU backends: the CUDA library's
-        filter keeps the bounds it was made with, both slacks)."""
+        measures that cylinder (start.joint_bounds)."""
         auto = self.tuning.augment == "auto" and self.engine is None
         names = AUG.choose_sampled(mask) if auto else ()
         if names != self.names:
@@ -181,7 +180,9 @@ class ParticleFilter:
         self.qa = self.tuning.aug_noise(self.names, mask)[0]  # a bias's walk: its angle seen?
         if self.engine is None:  # the CUDA backend reports no consider term
             consider_for(self.mcfg, mask, self.tuning)
-            self.bounds = joint_bounds(self.p, self.tuning, mask)
+        self.bounds = joint_bounds(self.p, self.tuning, mask)
+        if self.engine is not None:
+            self.engine.set_bounds(self.bounds)
 
     def _augment(self, names: tuple[str, ...]) -> None:
         new = [n for n in names if n not in self.names]

@@ -18,7 +18,7 @@ from appliance.core.errors import ObserverError
 BUILD = Path(__file__).resolve().parent / "build"
 CUDA_LIBRARY = BUILD / "libboomstate_pf.so"
 HOST_LIBRARY = BUILD / "libboomstate_pf_host.so"
-API_VERSION = 1
+API_VERSION = 2
 
 _D = ctypes.POINTER(ctypes.c_double)
 _U8 = ctypes.POINTER(ctypes.c_uint8)
@@ -60,6 +60,7 @@ def load(path: str | Path | None = None) -> ctypes.CDLL:
                               _D, _D, _D, _U8]
     lib.bs_pf_state.argtypes = [ctypes.c_void_p, ctypes.c_int, _I64, _D]
     lib.bs_pf_particles.argtypes = [ctypes.c_void_p, ctypes.c_int, _D, _D]
+    lib.bs_pf_set_bounds.argtypes = [ctypes.c_void_p, _D]
     lib.bs_pf_set_path.argtypes = [ctypes.c_void_p, ctypes.c_int]
     lib.bs_pf_path.argtypes = [ctypes.c_void_p]
     lib.bs_pf_destroy.argtypes = [ctypes.c_void_p]
@@ -129,6 +130,14 @@ class Engine:
         if self.kind == "host":
             return "the host build (one CPU thread)"
         return self.lib.bs_pf_device_name().decode(errors="replace")
+
+    def set_bounds(self, bnd: np.ndarray) -> None:
+        """The joint bounds (9, start.joint_bounds) from the next run on."""
+        if np.size(bnd) != 9:
+            raise ObserverError(f"the joint bounds must be the 9 of start.joint_bounds, "
+                                f"got {np.size(bnd)}")
+        self._keep[3] = _c(bnd, np.float64)
+        self._check(self.lib.bs_pf_set_bounds(self.handle, _ptr(self._keep[3], _D)))
 
     def set_path(self, path: str) -> None:
         self._check(self.lib.bs_pf_set_path(self.handle, PATHS[path]))

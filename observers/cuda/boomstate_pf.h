@@ -16,7 +16,7 @@
 extern "C" {
 #endif
 
-#define BS_PF_API_VERSION 1
+#define BS_PF_API_VERSION 2
 
 typedef struct bs_pf bs_pf;
 
@@ -43,6 +43,9 @@ int bs_pf_state(bs_pf* pf, int filter, int64_t* st5, double* fs10);
 int bs_pf_particles(bs_pf* pf, int filter, double* X, double* lw);
 /* how steps run: 0 auto, 1 one thread block per filter with the time loop inside the kernel,
  * 2 per-step kernels over the whole GPU replayed as a CUDA graph (one filter, large n) */
+/* the joint bounds (9, start.joint_bounds: end stops, rate bound, nominal ends) from the next
+   run on, as the sensor set gives them */
+int bs_pf_set_bounds(bs_pf* pf, const double* bnd9);
 int bs_pf_set_path(bs_pf* pf, int path);
 int bs_pf_path(bs_pf* pf);
 void bs_pf_destroy(bs_pf* pf);

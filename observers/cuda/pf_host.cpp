@@ -224,6 +224,11 @@ int bs_pf_particles(bs_pf* pf, int filter, double* X, double* lw) {
     return 0;
 }
 
+int bs_pf_set_bounds(bs_pf* pf, const double* bnd) {
+    for (int a = 0; a < 9; ++a) pf->model.bnd[a] = bnd[a];
+    return 0;
+}
+
 int bs_pf_set_path(bs_pf* pf, int path) {
     if (path < 0 || path > 2) return fail("unknown path %d", path);
     if (path == 2 && pf->filters > 1) return fail("the graph path runs one filter, not a fleet");

@@ -349,21 +349,28 @@ def test_weight_collapse_is_recovered_the_same_way(host_backend, host_lib, param
     np.testing.assert_allclose(b.x, a.x, rtol=1e-9, atol=1e-9)
 
 
-def test_a_joint_on_its_stop_is_held_as_in_the_numba_filter(host_backend, params):
+@pytest.mark.parametrize("sensor_set", ["all", "gyro1,s2"])
+def test_a_joint_on_its_stop_is_held_as_in_the_numba_filter(host_backend, params, sensor_set):
     """A boom lowered onto its stop and 17 mm past the stroke's nominal end (seed 1003, a
     400 kg log: test_end_stops), the crane's four states as the GPU runs them, from 1.5 s
-    before: the very same bits, flags and counters (one block of 256)."""
+    before: the very same bits, flags and counters (one block of 256); with the lift's slack
+    (s1 measured) and without it (the library takes the sensor set's bounds)."""
     sensors, _ = simulate(TwinSettings(seed=1003, payload_kg=400.0, duration_s=28.0))
     window = sensors[22_900:27_900]
     tuning = load_pf_tuning().as_the_gpu_runs()
-    arrays = prepare(window, parse_sensor_set("all"))
+    mask = parse_sensor_set(sensor_set)
+    arrays = prepare(window, mask)
     cpu = ParticleFilter(params, tuning, particles=256, backend="serial")
     lib = ParticleFilter(params, tuning, particles=256, backend="cuda")
     assert lib.engine.kind == "host"
+    for f in (cpu, lib):
+        f.use_sensors(mask)
+    assert cpu.bounds[0] < cpu.bounds[5] if mask[0] else cpu.bounds[0] == cpu.bounds[5]
     a, b = run_both((cpu, lib), arrays)
     assert np.array_equal(a.flags, b.flags)
     assert (cpu.steps, cpu.resamples, cpu.recoveries) == (lib.steps, lib.resamples,
                                                           lib.recoveries)
     for name in ("x", "P", "nis", "ess"):
         assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
-    assert np.any(a.x[:, 0] < cpu.bounds[5] - 0.05)  # past the nominal end
+    if mask[0]:
+        assert np.any(a.x[:, 0] < cpu.bounds[5] - 0.05)  # past the nominal end
