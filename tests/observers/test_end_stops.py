@@ -114,3 +114,20 @@ def test_the_particle_filter_keeps_its_weights_past_the_nominal_stroke_end(on_th
     err = (run.x - truth)[past]
     assert np.abs(err[:, [0, 2]]).max() < 5e-4, np.abs(err).max(axis=0)
     assert np.abs(err[:, [1, 3]]).max() < 0.02, np.abs(err).max(axis=0)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: Ukf(load_params(), load_tuning()),
+    lambda: ParticleFilter(load_params(), load_pf_tuning(), particles=256, backend="serial"),
+])
+def test_switching_a_cylinder_sensor_moves_its_end_stops(make):
+    """The TUI's and the control channel's sensor toggles reach the bounds: s1 switched off,
+    the lift's end stops go back to the nominal ends; on again, the slack."""
+    f = make()
+    f.use_sensors(parse_sensor_set("all"))
+    slack = f.bounds.copy()
+    f.use_sensors(parse_sensor_set("s2,gyro1,gyro2"))
+    assert f.bounds[0] == f.bounds[5] and f.bounds[1] == f.bounds[6]
+    assert f.bounds[3] == slack[3] > f.bounds[8]  # the tilt's slack stays with s2
+    f.use_sensors(parse_sensor_set("all"))
+    np.testing.assert_array_equal(f.bounds, slack)
