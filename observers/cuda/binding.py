@@ -89,15 +89,20 @@ def _c(a, dtype) -> np.ndarray:
 PATHS = {"auto": 0, "block": 1, "graph": 2}
 
 
+def _check_bounds(bnd: np.ndarray) -> None:
+    """The library reads nine joint bounds (start.joint_bounds)."""
+    if np.size(bnd) != 9:
+        raise ObserverError(f"the joint bounds must be the 9 of start.joint_bounds, got "
+                            f"{np.size(bnd)}")
+
+
 class Engine:
     """One handle of the C API: ``filters`` filters of n particles each (a fleet when > 1)."""
 
     def __init__(self, n: int, p: np.ndarray, qsd: np.ndarray, rinv: np.ndarray,
                  bnd: np.ndarray, method: int, threshold: float, rough: float,
                  seeds: list[int], library: str | Path | None = None):
-        if np.size(bnd) != 9:  # the library reads nine (start.joint_bounds)
-            raise ObserverError(f"the joint bounds must be the 9 of start.joint_bounds, "
-                                f"got {np.size(bnd)}")
+        _check_bounds(bnd)
         self.lib = load(library)
         self.kind = self.lib.bs_pf_backend().decode()
         if self.kind == "cuda" and self.lib.bs_pf_device_count() < 1:
@@ -133,9 +138,7 @@ class Engine:
 
     def set_bounds(self, bnd: np.ndarray) -> None:
         """The joint bounds (9, start.joint_bounds) from the next run on."""
-        if np.size(bnd) != 9:
-            raise ObserverError(f"the joint bounds must be the 9 of start.joint_bounds, "
-                                f"got {np.size(bnd)}")
+        _check_bounds(bnd)
         self._keep[3] = _c(bnd, np.float64)
         self._check(self.lib.bs_pf_set_bounds(self.handle, _ptr(self._keep[3], _D)))
 

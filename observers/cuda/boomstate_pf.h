@@ -41,11 +41,11 @@ int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const
 int bs_pf_state(bs_pf* pf, int filter, int64_t* st5, double* fs10);
 /* the current particle set of one filter: X (n, 4), log weights lw (n) */
 int bs_pf_particles(bs_pf* pf, int filter, double* X, double* lw);
+/* the joint bounds (9, start.joint_bounds: end stops, rate bound, nominal ends) from the next
+ * run on, as the sensor set gives them */
+int bs_pf_set_bounds(bs_pf* pf, const double* bnd9);
 /* how steps run: 0 auto, 1 one thread block per filter with the time loop inside the kernel,
  * 2 per-step kernels over the whole GPU replayed as a CUDA graph (one filter, large n) */
-/* the joint bounds (9, start.joint_bounds: end stops, rate bound, nominal ends) from the next
-   run on, as the sensor set gives them */
-int bs_pf_set_bounds(bs_pf* pf, const double* bnd9);
 int bs_pf_set_path(bs_pf* pf, int path);
 int bs_pf_path(bs_pf* pf);
 void bs_pf_destroy(bs_pf* pf);

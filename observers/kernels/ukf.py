@@ -20,8 +20,9 @@ are end stops, applied to every propagated sigma point and to the estimate, and 
 is capped at that of a uniform spread over its range (P <- D P D with D diagonal keeps it SPD),
 so that a long spell without measurements leaves a wide but sane estimate. At or past a
 nominal stroke end (within ukf_work.STOP_REACH) the crane is held by a force the model does
-not have: the step's push further is taken out of the rates (dynamics.stop_hold), and the
-update holds the augmented unknowns (ukf_work.correct, Schmidt's consider update).
+not have: a joint on its stop is held against the push (dynamics.solve_held; stop_hold for
+Heun and RK4), and the update holds the augmented unknowns (ukf_work.correct, Schmidt's
+consider update).
 
 Speed: the per-sigma-point functions take and return scalars, and the work arrays are indexed
 in place rather than sliced, because each array view handed to a kernel costs an atomic
