@@ -59,9 +59,11 @@ STROKE_SLACK_M = 0.025
 
 def joint_bounds(p: np.ndarray, tuning, mask: np.ndarray | None = None,
                  slack: float = STROKE_SLACK_M) -> np.ndarray:
-    """[theta1 lo, hi, theta2 lo, hi, largest |omega|, then the four nominal ends]: the end
-    stops both filters clamp to, the lift stroke's ends and the tilt stroke's retracted end
-    each ``slack`` past its nominal end where the sensor set ``mask`` measures that cylinder's
+    """[theta1 lo, hi, theta2 lo, hi, largest |omega|, the four nominal ends, then the UKF's
+    end stops while its estimate is on a stop (ukf_work.on_stop_bounds: the slack also where
+    only the joint's gyro is measured)]: the end stops both filters clamp to, the lift
+    stroke's ends and the tilt stroke's retracted end each ``slack`` past its nominal end
+    where the sensor set ``mask`` measures that cylinder's
     position (None: both, as the CUDA library's filter is made; without the reading nothing
     tells a filter that the crane passed the nominal end, and the slack only gave a cloud on
     a wrong pose more room), and the jib touching the boom (THETA2_RANGE); the tuning's rate;
@@ -69,6 +71,9 @@ def joint_bounds(p: np.ndarray, tuning, mask: np.ndarray | None = None,
     (dynamics.solve_held, ukf_work.at_stop)."""
     s1 = slack if mask is None or mask[L.S1] else 0.0
     s2 = slack if mask is None or mask[L.S2] else 0.0
+    # on the stop (ukf_work.on_stop_bounds): the slack a gyro's reading also tells
+    g1 = slack if mask is None or mask[L.S1] or mask[L.GYRO1] else 0.0
+    g2 = slack if mask is None or mask[L.S2] or mask[L.GYRO2] else 0.0
 
     def lift_ends(s):
         a, b = lift_angle(p[L.L1MIN] - s, p), lift_angle(p[L.L1MIN] + p[L.H1] + s, p)
@@ -77,8 +82,10 @@ def joint_bounds(p: np.ndarray, tuning, mask: np.ndarray | None = None,
     lo1, hi1 = lift_ends(s1)
     nlo1, nhi1 = lift_ends(0.0)
     t2_hi, nt2_hi = tilt_angle(p[L.L2MIN] - s2, p), tilt_angle(p[L.L2MIN], p)
+    glo1, ghi1 = lift_ends(g1)
     return np.array([lo1, hi1, THETA2_RANGE[0], t2_hi, tuning.max_rate,
-                     nlo1, nhi1, THETA2_RANGE[0], nt2_hi])
+                     nlo1, nhi1, THETA2_RANGE[0], nt2_hi,
+                     glo1, ghi1, THETA2_RANGE[0], tilt_angle(p[L.L2MIN] - g2, p)])
 
 
 def _balance_root(fn, lo: float, hi: float) -> float:

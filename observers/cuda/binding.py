@@ -89,11 +89,13 @@ def _c(a, dtype) -> np.ndarray:
 PATHS = {"auto": 0, "block": 1, "graph": 2}
 
 
-def _check_bounds(bnd: np.ndarray) -> None:
-    """The library reads nine joint bounds (start.joint_bounds)."""
-    if np.size(bnd) != 9:
-        raise ObserverError(f"the joint bounds must be the 9 of start.joint_bounds, got "
+def _bounds(bnd: np.ndarray) -> np.ndarray:
+    """The nine joint bounds the library reads (start.joint_bounds: the UKF's on-stop ones
+    after them are not the particle filter's)."""
+    if np.size(bnd) < 9:
+        raise ObserverError(f"the joint bounds must hold the 9 of start.joint_bounds, got "
                             f"{np.size(bnd)}")
+    return _c(np.ravel(bnd)[:9], np.float64)
 
 
 class Engine:
@@ -102,7 +104,7 @@ class Engine:
     def __init__(self, n: int, p: np.ndarray, qsd: np.ndarray, rinv: np.ndarray,
                  bnd: np.ndarray, method: int, threshold: float, rough: float,
                  seeds: list[int], library: str | Path | None = None):
-        _check_bounds(bnd)
+        bnd = _bounds(bnd)
         self.lib = load(library)
         self.kind = self.lib.bs_pf_backend().decode()
         if self.kind == "cuda" and self.lib.bs_pf_device_count() < 1:
@@ -138,8 +140,7 @@ class Engine:
 
     def set_bounds(self, bnd: np.ndarray) -> None:
         """The joint bounds (9, start.joint_bounds) from the next run on."""
-        _check_bounds(bnd)
-        self._keep[3] = _c(bnd, np.float64)
+        self._keep[3] = _bounds(bnd)
         self._check(self.lib.bs_pf_set_bounds(self.handle, _ptr(self._keep[3], _D)))
 
     def set_path(self, path: str) -> None:

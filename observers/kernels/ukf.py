@@ -14,8 +14,9 @@ A failed Cholesky is repaired by adding a growing multiple of the identity (1e-9
 diagonal, x10 up to 8 times) and counted; what cannot be repaired, or a non-finite result,
 leaves the last finite estimate in place and sets FLAG_DIVERGED.
 
-Bounds (bnd, 9 values, start.joint_bounds: theta1 lo/hi, theta2 lo/hi, largest |omega|,
-then the nominal ends the first four pass by a slack): the cylinders' stroke ends
+Bounds (bnd, 13 values, start.joint_bounds: theta1 lo/hi, theta2 lo/hi, largest |omega|,
+the nominal ends the first four pass by a slack, the end stops of an estimate on its stop:
+ukf_work.on_stop_bounds): the cylinders' stroke ends
 are end stops, applied to every propagated sigma point and to the estimate, and each variance
 is capped at that of a uniform spread over its range (P <- D P D with D diagonal keeps it SPD),
 so that a long spell without measurements leaves a wide but sane estimate. At or past a
@@ -78,6 +79,7 @@ from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for 
     SX,
     SXF,
     SZ,
+    VB,
     VG1,
     VG2,
     VIDX,
@@ -90,6 +92,7 @@ from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for 
     _solve,
     at_stop,
     correct,
+    on_stop_bounds,
 )
 from observers.model.dynamics import CRANE, EULER, end_stops, observe, propagate, stop_hold
 
@@ -174,8 +177,8 @@ def _diverged(x, P, vecs, mats, flags):
 # one session): every inlined call still counts references to the half-dozen arrays it is
 # handed. The phases are marked by comments instead; the rare exits share _diverged.
 @kernel
-def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mats, vecs, innov,
-             k, geometry_known=False):
+def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bounds, method, aug, sig, mats, vecs,
+             innov, k, geometry_known=False):
     """One predict (if dt > 0) + update step, in place on x and P; returns (flags, nis).
 
     u: inputs held over the step (4,); z: measurements (4,); mask: channels present (4,) bool;
@@ -185,6 +188,7 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mat
     vecs[VG2] already hold centre_geometry(x) (a run's previous step computed it).
     """
     wm0, wc0, wi, gamma = w[0], w[1], w[2], w[3]
+    bnd = vecs[VB] if model == CRANE and on_stop_bounds(x, P, bounds, vecs) else bounds
     n = x.shape[0]
     nsig = 2 * n + 1
     flags = 0

@@ -34,7 +34,9 @@ VX0, VZHAT, VY, VSY, VROW, VIDX = 0, 1, 2, 3, 4, 5
 #: the geometry at the estimate's angles, [cos, sin, cylinder length, moment arm] of theta1
 #: (row VG1) and theta2 (row VG2), see centre_geometry
 VG1, VG2 = 6, 7
-NV = 8
+#: the joint bounds of a step whose estimate is on a stop (on_stop_bounds)
+VB = 8
+NV = 9
 #: an angle within this of its range's end (rad) is at a stroke's end stop (at_stop): a boom
 #: chattering against a stiff stop (1e9 N/m, the twin's is 1e7) moved 2 mrad in and out
 #: about it, and with 2 mrad taught the unknowns its impacts; the approach at 0.18 rad/s
@@ -105,6 +107,35 @@ def at_stop(x, bnd):
     there tell nothing of the unknowns."""
     return (x[0] <= bnd[5] + STOP_REACH or x[0] >= bnd[6] - STOP_REACH
             or x[2] <= bnd[7] + STOP_REACH or x[2] >= bnd[8] - STOP_REACH)
+
+
+#: an estimate whose angle's own variance is below this (rad^2) knows it is on its stop: the
+#: end stops' slack a gyro's evidence allows is taken then (on_stop_bounds), not while the
+#: angle is as wide as at a start from the torque balance (0.3 rad)
+ON_STOP_VAR = 0.03 ** 2
+
+
+@kernel
+def on_stop_bounds(x, P, bnd, vecs):
+    """Whether this step takes the end stops for an estimate on its stop (bnd[9:13], see
+    start.joint_bounds: the slack where the joint's gyro is measured though its cylinder is
+    not), written with the rest of bnd into vecs[VB]: a gyro sees a boom go on past the
+    nominal end (a stop that gives under load), which an estimate held at the nominal end
+    puts into the other states."""
+    if bnd.shape[0] < 13:
+        return False
+    lift = ((x[0] <= bnd[5] + STOP_REACH or x[0] >= bnd[6] - STOP_REACH)
+            and P[0, 0] < ON_STOP_VAR and (bnd[9] != bnd[0] or bnd[10] != bnd[1]))
+    tilt = x[2] >= bnd[8] - STOP_REACH and P[2, 2] < ON_STOP_VAR and bnd[12] != bnd[3]
+    if not (lift or tilt):
+        return False
+    for i in range(9):
+        vecs[VB, i] = bnd[i]
+    if lift:
+        vecs[VB, 0], vecs[VB, 1] = bnd[9], bnd[10]
+    if tilt:
+        vecs[VB, 3] = bnd[12]
+    return True
 
 
 @kernel

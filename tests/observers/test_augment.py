@@ -138,7 +138,7 @@ def test_augmented_ukf_equals_filterpy(method):
     sig, mats, vecs = (np.zeros((3, W.NSIG, W.NMAX)), np.zeros((6, W.NMAX, W.NMAX)),
                        np.zeros((W.NV, W.NMAX)))
     innov = np.zeros((1, 4))
-    bounds = np.array([-0.42, 1.59, -2.96, -0.024, 1.0, -0.42, 1.59, -2.96, -0.024])
+    bounds = np.array([-0.42, 1.59, -2.96, -0.024, 1.0] + [-0.42, 1.59, -2.96, -0.024] * 2)
     aug = A.index_map(names)
     truth = x0[:4].copy()
     worst = 0.0

@@ -256,7 +256,7 @@ def test_bad_arguments_are_named(host_lib, params):
         binding.Engine(64, *args[:5], 1.5, 0.1, [0], library=binding.HOST_LIBRARY)
     with pytest.raises(ObserverError, match="not built"):
         binding.load(CUDA_DIR / "build" / "no-such-library.so")
-    with pytest.raises(ObserverError, match="9 of start.joint_bounds, got 5"):
+    with pytest.raises(ObserverError, match="the 9 of start.joint_bounds, got 5"):
         binding.Engine(64, *args[:3], probe.bounds[:5], *args[4:], library=binding.HOST_LIBRARY)
 
 

@@ -42,7 +42,7 @@ def test_the_slack_is_given_where_the_cylinder_is_measured():
     nominal = [lift_angle(p[L.L1MIN], p), lift_angle(p[L.L1MIN] + p[L.H1], p),
                THETA2_RANGE[0], tilt_angle(p[L.L2MIN], p)]
     b = joint_bounds(p, tuning, parse_sensor_set("s1,s2"))
-    np.testing.assert_allclose(b[5:], nominal, rtol=1e-8)
+    np.testing.assert_allclose(b[5:9], nominal, rtol=1e-8)
     s = STROKE_SLACK_M
     np.testing.assert_allclose(b[:4], [lift_angle(p[L.L1MIN] - s, p),
                                        lift_angle(p[L.L1MIN] + p[L.H1] + s, p), nominal[2],
@@ -50,7 +50,7 @@ def test_the_slack_is_given_where_the_cylinder_is_measured():
     assert b[0] < nominal[0] - 0.1 and b[1] > nominal[1] and b[3] > nominal[3] + 0.05
     assert b[4] == tuning.max_rate
     gyros = joint_bounds(p, tuning, parse_sensor_set("gyro1,gyro2"))
-    np.testing.assert_array_equal(gyros[:4], gyros[5:])
+    np.testing.assert_array_equal(gyros[:4], gyros[5:9])
     tilt_only = joint_bounds(p, tuning, parse_sensor_set("gyro1,s2"))
     assert tilt_only[0] == tilt_only[5] and tilt_only[3] == b[3]
 
@@ -131,3 +131,25 @@ def test_switching_a_cylinder_sensor_moves_its_end_stops(make):
     assert f.bounds[3] == slack[3] > f.bounds[8]  # the tilt's slack stays with s2
     f.use_sensors(parse_sensor_set("all"))
     np.testing.assert_array_equal(f.bounds, slack)
+
+
+def test_without_s1_the_ukf_follows_a_boom_its_gyro_sees_past_the_end():
+    """gyro1,s2, seed 7: a 400 kg log gripped at 5 s, the boom lowered onto its stop and 60
+    mrad past the nominal end (24.5 to 27.5 s), the log let go at 25 s. Held at the nominal
+    end, the estimate put gyro 1's reading of the boom going on into the other states: as
+    the boom bounced out of the hold's reach the lift's lumped force took 45 kN and the
+    payload -1,200 kg, then theta1 was 0.29 rad off with omega1's z at -17 for 10 s. On its
+    stop with gyro 1 measured the estimate takes the slack (ukf_work.on_stop_bounds): the
+    forces stay within 3 kN, the payload is the empty hook's from 29 s, theta1 within 0.1 rad
+    and its sigma says so."""
+    sched = ((5.0, 400.0), (25.0, 0.0))
+    sensors, truth = simulate(TwinSettings(seed=7, duration_s=40.0, payload_schedule=sched))
+    assert truth["theta1"].min() < -0.47  # the nominal end: -0.425 rad
+    run = estimate(Ukf(load_params(), load_tuning()), sensors, parse_sensor_set("gyro1,s2"))
+    for name in ("force_1", "force_2"):
+        assert np.abs(run.unknown(name)[0]).max() < 3000.0, name
+    after = slice(29_000, None)
+    assert np.abs(run.unknown("payload_kg")[0][after]).max() < 25.0
+    err = run.x[after, 0] - truth["theta1"][after]
+    assert np.abs(err).max() < 0.1
+    assert np.sqrt(np.mean((err / run.sigma[after, 0]) ** 2)) < 2.0

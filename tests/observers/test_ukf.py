@@ -18,7 +18,7 @@ from observers.ukf import Ukf
 from tests.reference import ukf_step_numpy
 
 REFERENCE = Path(__file__).resolve().parents[2] / "recordings" / "cycle-40s.mcap"
-BOUNDS = np.array([-0.42, 1.59, -2.96, -0.024, 1.0, -0.42, 1.59, -2.96, -0.024])
+BOUNDS = np.array([-0.42, 1.59, -2.96, -0.024, 1.0] + [-0.42, 1.59, -2.96, -0.024] * 2)
 START = np.array([math.radians(15), 0.0, math.radians(-100), 0.0])
 
 
