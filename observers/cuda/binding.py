@@ -139,7 +139,7 @@ class Engine:
         return self.lib.bs_pf_device_name().decode(errors="replace")
 
     def set_bounds(self, bnd: np.ndarray) -> None:
-        """The joint bounds (9, start.joint_bounds) from the next run on."""
+        """The joint bounds (the first nine of start.joint_bounds) from the next run on."""
         self._keep[3] = _bounds(bnd)
         self._check(self.lib.bs_pf_set_bounds(self.handle, _ptr(self._keep[3], _D)))
 
