@@ -33,6 +33,7 @@ from observers.kernels.ukf_work import (
 from observers.model import layout as L
 from observers.model.dynamics import (
     accelerate_held,
+    accelerate_with,
     derived_from,
     end_stops,
     fold_payload,
@@ -107,18 +108,22 @@ def turn(c, s, d):
 
 
 @kernel
-def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n, fold, fr):
+def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n, fold, fr, hold):
     """Sigma point s: XF = end_stops(X + dt f(X)) from the geometry at its angles, a joint on
     its stop held (dynamics.solve_held; fold: the jib folded with the centre's payload, the
     same for every point: dynamics.fold_payload; fr: the centre's j1, omega1, j2, omega2 and
-    nominal friction forces, which a point whose arm and rate equal the centre's shares)."""
+    nominal friction forces, which a point whose arm and rate equal the centre's shares;
+    hold: whether any point of the step can be on a stop, see _may_hold)."""
     th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
     d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
     f1 = fr[2] if j1 == fr[0] and om1 == fr[1] else friction_nominal(j1 * om1, p)
     f2 = fr[5] if j2 == fr[3] and om2 == fr[4] else friction_nominal(j2 * om2, p)
     rb = rigid_body_folded(c1, s1, c2, s2, om1, om2, p, mp, mpi, fold)
-    d = accelerate_held(om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, rb, j1, j2, f1, f2, th1,
-                        th2, bnd)
+    if hold:
+        d = accelerate_held(om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, rb, j1, j2, f1, f2,
+                            th1, th2, bnd)
+    else:  # the same bits where nothing is held, without its tests at every point
+        d = accelerate_with(om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, rb, j1, j2, f1, f2)
     r = end_stops(th1 + dt * d[0], om1 + dt * d[1], th2 + dt * d[2], om2 + dt * d[3], bnd)
     sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
     for j in range(N, n):
@@ -150,6 +155,19 @@ def _copy_centre_step(sig, s, n):
 
 
 @kernel
+def _may_hold(sig, mats, gamma, bnd):
+    """Whether a sigma point of this step can be on a stop (dynamics.solve_held): the points'
+    theta1 lie within gamma |L[0, 0]| of the centre's and theta2 within gamma times the
+    largest of |L[2, 0:3]| (L lower triangular), and a stop without slack holds nothing."""
+    r1 = gamma * abs(mats[ML, 0, 0])
+    r2 = gamma * max(abs(mats[ML, 2, 0]), abs(mats[ML, 2, 1]), abs(mats[ML, 2, 2]))
+    t1, t2 = sig[SX, 0, 0], sig[SX, 0, 2]
+    return ((bnd[0] < bnd[5] and t1 - r1 <= bnd[5]) or (bnd[6] < bnd[1] and t1 + r1 >= bnd[6])
+            or (bnd[2] < bnd[7] and t2 - r2 <= bnd[7])
+            or (bnd[8] < bnd[3] and t2 + r2 >= bnd[8]))
+
+
+@kernel
 def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
     """Euler step of every sigma point of the crane (X = x +- gamma L[:, i], L = mats[ML]),
     from the centre's geometry in vecs[VG1], vecs[VG2]: the cos and sin of a point's angles by
@@ -162,7 +180,8 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
     fold = fold_payload(p, loads(sig, SX, 0, aug, p)[3])
     om1c, om2c = sig[SX, 0, 1], sig[SX, 0, 3]
     fr = (j1c, om1c, friction_nominal(j1c * om1c, p), j2c, om2c, friction_nominal(j2c * om2c, p))
-    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd, aug, n, fold, fr)
+    hold = _may_hold(sig, mats, gamma, bnd)
+    _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd, aug, n, fold, fr, hold)
     for i in range(n):
         if not _moves_the_crane(mats, i, aug):
             _copy_centre_step(sig, 1 + i, n)
@@ -177,9 +196,9 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
         if d2 != 0.0:
             j2p, j2m = tilt_length_cs(c2p, s2p, p)[1], tilt_length_cs(c2m, s2m, p)[1]
         _euler_point(sig, 1 + i, c1p, s1p, j1p, c2p, s2p, j2p, u, dt, p, bnd, aug, n, fold,
-                     fr)
+                     fr, hold)
         _euler_point(sig, 1 + n + i, c1m, s1m, j1m, c2m, s2m, j2m, u, dt, p, bnd, aug, n,
-                     fold, fr)
+                     fold, fr, hold)
 
 
 @kernel
