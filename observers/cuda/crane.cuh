@@ -122,6 +122,13 @@ HD double friction_nominal(double v, const double* p) {
     return p[FC] * tanh(4.0 * v / p[VS]) + p[SIGMA2] * v;
 }
 
+// whether joint angle th (j = 0: theta1, 2: theta2) is on its stop and push drives it further
+// (dynamics.pushed_into_stop)
+HD bool pushed_into_stop(double th, double push, const double* b, int j) {
+    return (b[j] < th && th <= b[5 + j] && push < 0.0)
+           || (b[6 + j] <= th && th < b[j + 1] && push > 0.0);
+}
+
 // derivative of the 4-state model from the angles' cos, sin and moment arms; with the joint
 // bounds b (9, start.joint_bounds) a joint at angle th1 (th2) on its stop is held there
 // (dynamics.solve_held)
@@ -152,11 +159,9 @@ HD V4 deriv_cs(double c1, double s1, double j1, double c2, double s2, double j2,
     double det = m11 * m22 - m12 * m12;
     V4 out = {om1, (m22 * r1 - m12 * r2) / det, om2, (m11 * r2 - m12 * r1) / det};
     if (b) {
-        bool held1 = (b[0] < th1 && th1 <= b[5] && out.b < 0.0)
-                     || (b[6] <= th1 && th1 < b[1] && out.b > 0.0);
+        bool held1 = pushed_into_stop(th1, out.b, b, 0);
         if (held1) { out.b = 0.0; out.d = r2 / m22; }
-        if ((b[2] < th2 && th2 <= b[7] && out.d < 0.0)
-            || (b[8] <= th2 && th2 < b[3] && out.d > 0.0)) {
+        if (pushed_into_stop(th2, out.d, b, 2)) {
             out.b = held1 ? 0.0 : r1 / m11;
             out.d = 0.0;
         }

@@ -66,10 +66,8 @@ HD V4 end_stops(V4 x, const double* b) {
 
 // Heun's or RK4's push past a stroke's nominal end taken out of the rates (dynamics.stop_hold)
 HD V4 stop_hold(V4 old, V4 x, const double* b) {
-    if ((b[0] < old.a && old.a <= b[5] && x.b < old.b)
-        || (b[6] <= old.a && old.a < b[1] && x.b > old.b)) x.b = old.b;
-    if ((b[2] < old.c && old.c <= b[7] && x.d < old.d)
-        || (b[8] <= old.c && old.c < b[3] && x.d > old.d)) x.d = old.d;
+    if (pushed_into_stop(old.a, x.b - old.b, b, 0)) x.b = old.b;
+    if (pushed_into_stop(old.c, x.d - old.d, b, 2)) x.d = old.d;
     return x;
 }
 

@@ -105,8 +105,12 @@ def at_stop(x, bnd):
     is held by a force the model does not have (a cylinder driven into its end, the boom's
     weight on it: the twin's boom chattered there at 15 Hz with a 400 kg log), so the data
     there tell nothing of the unknowns."""
-    return (x[0] <= bnd[5] + STOP_REACH or x[0] >= bnd[6] - STOP_REACH
-            or x[2] <= bnd[7] + STOP_REACH or x[2] >= bnd[8] - STOP_REACH)
+    return _lift_at_stop(x, bnd) or x[2] <= bnd[7] + STOP_REACH or x[2] >= bnd[8] - STOP_REACH
+
+
+@kernel
+def _lift_at_stop(x, bnd):
+    return x[0] <= bnd[5] + STOP_REACH or x[0] >= bnd[6] - STOP_REACH
 
 
 #: an estimate whose angle's own variance is below this (rad^2) knows it is on its stop: the
@@ -124,8 +128,8 @@ def on_stop_bounds(x, P, bnd, vecs):
     puts into the other states."""
     if bnd.shape[0] < 13:
         return False
-    lift = ((x[0] <= bnd[5] + STOP_REACH or x[0] >= bnd[6] - STOP_REACH)
-            and P[0, 0] < ON_STOP_VAR and (bnd[9] != bnd[0] or bnd[10] != bnd[1]))
+    lift = (_lift_at_stop(x, bnd) and P[0, 0] < ON_STOP_VAR
+            and (bnd[9] != bnd[0] or bnd[10] != bnd[1]))
     tilt = x[2] >= bnd[8] - STOP_REACH and P[2, 2] < ON_STOP_VAR and bnd[12] != bnd[3]
     if not (lift or tilt):
         return False

@@ -214,12 +214,21 @@ def solve_held(m11, m12, m22, r1, r2, th1, th2, b):
     beyond the stop is no crane on it (held, the UKF's theta1 with gyro1,s2 went from 0.032
     to 0.044 rad on the suite: its start's wide points moved the jib as held)."""
     a1, a2 = solve_mass(m11, m12, m22, r1, r2)
-    held1 = (b[0] < th1 <= b[5] and a1 < 0.0) or (b[6] <= th1 < b[1] and a1 > 0.0)
+    held1 = pushed_into_stop(th1, a1, b, 0)
     if held1:
         a1, a2 = 0.0, r2 / m22
-    if (b[2] < th2 <= b[7] and a2 < 0.0) or (b[8] <= th2 < b[3] and a2 > 0.0):
+    if pushed_into_stop(th2, a2, b, 2):
         a1, a2 = (0.0 if held1 else r1 / m11), 0.0
     return a1, a2
+
+
+@kernel
+def pushed_into_stop(th, push, b, j):
+    """Whether joint angle th (j = 0: theta1, 2: theta2) is on its stop, from the stroke's
+    nominal end (b[5 + j], b[6 + j]) to the end stop (b[j], b[j + 1]), and ``push`` (its
+    acceleration, or a step's change of its rate) drives it further."""
+    return ((b[j] < th <= b[5 + j] and push < 0.0)
+            or (b[6 + j] <= th < b[j + 1] and push > 0.0))
 
 
 @kernel
@@ -365,9 +374,9 @@ def stop_hold(th1, om1, th2, om2, r1, r3, b):
     with what the step added to push a joint on its stop further taken out: :func:`solve_held`
     for those integrators, on the whole step's change and without the other joint's own row
     (the Euler step, as shipped, holds in the acceleration itself)."""
-    if (b[0] < th1 <= b[5] and r1 < om1) or (b[6] <= th1 < b[1] and r1 > om1):
+    if pushed_into_stop(th1, r1 - om1, b, 0):
         r1 = om1
-    if (b[2] < th2 <= b[7] and r3 < om2) or (b[8] <= th2 < b[3] and r3 > om2):
+    if pushed_into_stop(th2, r3 - om2, b, 2):
         r3 = om2
     return r1, r3
 
