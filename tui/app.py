@@ -15,6 +15,7 @@ from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.css.query import NoMatches
+from textual.geometry import Region
 from textual.screen import Screen
 from textual.strip import Strip
 from textual.widget import Widget
@@ -66,9 +67,18 @@ class Crane(Widget):
         w, h = self.content_size.width, self.content_size.height
         if w <= 0 or h <= 0:
             return
-        self._strips = crane_canvas(snap.pose, (snap.unknowns or {}).get("payload_kg"),
-                                    w, h).strips()
-        self.refresh()
+        strips = crane_canvas(snap.pose, (snap.unknowns or {}).get("payload_kg"),
+                              w, h).strips()
+        old, self._strips = self._strips, strips
+        if len(old) != len(strips):
+            self.refresh()
+            return
+        # only the rows that changed: a boom moving slowly changes a few, and every row
+        # repainted costs the compositor as much as drawing the picture
+        changed = [Region(0, y, w, 1) for y, (a, b) in enumerate(zip(old, strips, strict=True))
+                   if a != b]
+        if changed:
+            self.refresh(*changed)
 
     def render_line(self, y: int) -> Strip:
         if 0 <= y < len(self._strips):
@@ -123,6 +133,7 @@ class BoomstateTui(App):
         self._id = 0
         self._loop: asyncio.AbstractEventLoop | None = None  # the app's, once it runs
         self._stop_asked = False
+        self._shown: dict = {}  # what each panel shows now (_put)
 
     def stop_soon(self) -> None:
         """Quit at the event loop's next turn, or as soon as the app is up. Safe from a signal
@@ -256,11 +267,23 @@ class BoomstateTui(App):
         except NoMatches:  # the screen is being torn down (quitting)
             pass
 
+    def _put(self, widget: Widget, attr: str, value) -> None:
+        """Set a panel's content (``attr`` "content") or border title only when it changed:
+        either repaints the whole panel, and most of a frame's cost is repainting."""
+        key = (widget.id, attr)
+        if key in self._shown and self._shown[key] == value:
+            return
+        self._shown[key] = value
+        if attr == "content":
+            widget.update(value, layout=False)
+        else:
+            setattr(widget, attr, value)
+
     def _redraw(self) -> None:
         s = self.snap
         # every panel has a fixed size: no layout pass per redraw (it re-renders the screen)
-        self.query_one("#top", Static).update(fmt.header(s, self.socket_path, self.connected,
-                                                         self.message), layout=False)
+        self._put(self.query_one("#top", Static), "content",
+                  fmt.header(s, self.socket_path, self.connected, self.message))
         if not s:
             return
         self.redraws += 1
@@ -269,25 +292,28 @@ class BoomstateTui(App):
         numbers = self.redraws % 2 == 1
         if numbers:
             st = self.query_one("#states", Static)
-            st.update(fmt.state_table(s, self.hist, st.content_size.width), layout=False)
+            self._put(st, "content", fmt.state_table(s, self.hist, st.content_size.width))
         crane = self.query_one("#crane", Crane)
-        crane.border_subtitle = legend(s.pose)
+        self._put(crane, "border_subtitle", legend(s.pose))
         crane.show(s)
         tall = self.screen_stack[0].has_class("tall")
         for pid, state in (("#plot1", self.state), ("#plot2", PARTNER[self.state])):
             p = self.query_one(pid, StatePlot)
             if pid == "#plot2" and not tall:
                 continue
-            p.border_title = title(self.hist, state, self.window_s)
-            p.border_subtitle = plot_legend(s.sensors, state)
+            # the title's numbers at 5 Hz too, but at once for another state or window
+            if numbers or self._shown.get((pid[1:], "what")) != (state, self.window_s):
+                self._shown[(pid[1:], "what")] = (state, self.window_s)
+                self._put(p, "border_title", title(self.hist, state, self.window_s))
+            self._put(p, "border_subtitle", plot_legend(s.sensors, state))
             p.show(self.hist, state, self.window_s, s.sensors)
         if numbers:
             d = self.query_one("#doubt", Static)
-            d.update(doubt.doubt_panel(s, self.hist, max(d.content_size.width, 20)),
-                     layout=False)
-            self.query_one("#timing", Static).update(fmt.timing(s), layout=False)
-        self.query_one("#controls", Static).update(fmt.controls(s, self.particles),
-                                                   layout=False)
+            self._put(d, "content",
+                      doubt.doubt_panel(s, self.hist, max(d.content_size.width, 20)))
+            self._put(self.query_one("#timing", Static), "content", fmt.timing(s))
+        self._put(self.query_one("#controls", Static), "content",
+                  fmt.controls(s, self.particles))
 
     # ---- actions ----------------------------------------------------------------------
 

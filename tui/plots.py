@@ -11,16 +11,17 @@ plotext wrapper).
 from __future__ import annotations
 
 import math
-from contextlib import ExitStack
 
 import numpy as np
 import textual.filter
 from rich.style import Style
 from rich.text import Text
+from textual.geometry import Region
 from textual_hires_canvas import Canvas
 from textual_plot import HiResMode, NumericAxisFormatter, PlotWidget
 
 from tui.history import History
+from tui.plot_lines import draw_lines
 
 #: per state: axis label, and which sensors measure it (omega2 needs both gyros)
 UNIT = {"theta1": "θ1 rad", "omega1": "ω1 rad/s", "theta2": "θ2 rad", "omega2": "ω2 rad/s"}
@@ -88,6 +89,7 @@ class StatePlot(PlotWidget):
     can_focus = False
 
     def __init__(self, **kw):
+        self._in_show = False
         super().__init__(allow_pan_and_zoom=False, **kw)
         self.state = "theta1"
 
@@ -99,12 +101,20 @@ class StatePlot(PlotWidget):
         self.set_x_formatter(SecondsFormatter())
 
     def _render_plot(self) -> None:
-        """textual-plot's drawing, with each canvas refreshed once at the end instead of at
-        every pixel and label it writes (a thousand refreshes a second at 10 Hz)."""
-        with ExitStack() as stack:
-            for c in self.query(Canvas):
-                stack.enter_context(c.batch_refresh())
+        """textual-plot's drawing, with each canvas refreshed once at the end, and only in the
+        rows that changed (the margins mostly not at all), instead of at every pixel and label
+        it writes: a row repainted costs the compositor as much as drawing it."""
+        canvases = list(self.query(Canvas))
+        before = [([r[:] for r in c._buffer], [r[:] for r in c._styles]) for c in canvases]
+        for c in canvases:
+            c._refreshes_pending += 1
+        try:
             super()._render_plot()
+        finally:
+            for c, (buf, sty) in zip(canvases, before, strict=True):
+                c._refreshes_pending -= 1
+                if not c._refreshes_pending:
+                    _refresh_changed_rows(c, buf, sty)
 
     def _render_line_plot(self, dataset) -> None:
         """textual-plot's line, the same segments to the same canvas, with the data mapped to
@@ -118,11 +128,31 @@ class StatePlot(PlotWidget):
             / (self._x_max - self._x_min)
         y = r.bottom + (np.asarray(dataset.y, dtype=float) - self._y_min) * (r.y - r.bottom) \
             / (self._y_max - self._y_min)
+        if dataset.hires_mode == HiResMode.BRAILLE:
+            draw_lines(self.query_one("#plot", Canvas), x, y, dataset.line_style)
+            return
         segments = np.column_stack((x[:-1], y[:-1], x[1:], y[1:])).tolist()
         self.query_one("#plot", Canvas).draw_hires_lines(
             segments, style=dataset.line_style, hires_mode=dataset.hires_mode)
 
+    def _rerender(self) -> None:
+        """The library's: a refresh of the whole widget for each change of data or limits.
+        Within ``show``, which draws the canvases itself, only the mark: the refresh would
+        repaint the widget's every row (its border and background) every frame."""
+        self._needs_rerender = True
+        if not self._in_show:
+            self.refresh()
+
     def show(self, hist: History, state: str, window_s: float, sensors: dict) -> None:
+        self._in_show = True
+        try:
+            self._show(hist, state, window_s, sensors)
+        finally:
+            self._in_show = False
+        if self._needs_rerender:  # not drawn yet (the canvases not sized): at the next update
+            self.refresh()
+
+    def _show(self, hist: History, state: str, window_s: float, sensors: dict) -> None:
         self.state = state
         self.clear()
         self.set_ylabel(UNIT[state])
@@ -146,6 +176,20 @@ class StatePlot(PlotWidget):
             # and costs a second update of the whole screen every frame
             self._render_plot()
             self._needs_rerender = False
+
+
+def _refresh_changed_rows(c: Canvas, buf: list, sty: list) -> None:
+    """Refresh the rows of canvas c whose characters or styles differ from (buf, sty)."""
+    if len(buf) != len(c._buffer) or any(len(a) != len(b) for a, b in zip(buf, c._buffer,
+                                                                           strict=True)):
+        c.refresh()
+        return
+    w = c._canvas_size.width
+    rows = [Region(0, y, w, 1)
+            for y, (a, b, s0, s1) in enumerate(zip(buf, c._buffer, sty, c._styles, strict=True))
+            if a != b or s0 != s1]
+    if rows:
+        c.refresh(*rows)
 
 
 def title(hist: History, state: str, window_s: float) -> str:
