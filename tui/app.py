@@ -1,6 +1,6 @@
 """`boomstate tui`: a Textual client of a running appliance, over its control socket.
 
-It never runs a filter: it subscribes to snapshots (20 Hz), redraws from the latest one (15
+It never runs a filter: it subscribes to snapshots (20 Hz), redraws from the latest one (10
 Hz), and sends commands for its keys. When the appliance goes away it says so on screen and
 reconnects by itself.
 """
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import time
 
 from textual import work
 from textual.app import App, ComposeResult, SystemCommand
@@ -37,6 +38,7 @@ from tui import format as fmt
 from tui.crane import crane_canvas, legend
 from tui.help import KEYS, HelpScreen
 from tui.history import STATES, WINDOWS_S, History
+from tui.panel import TextPanel
 from tui.plots import StatePlot, title
 from tui.plots import legend as plot_legend
 
@@ -130,6 +132,7 @@ class BoomstateTui(App):
         self.state = STATES[0]  # the plotted state
         self.window_s = WINDOWS_S[0]
         self.redraws = 0  # screens drawn from a snapshot (the bench's redraw rate)
+        self.redrawn_s = (0.0, 0.0)  # when the first and the last of them were drawn
         self._id = 0
         self._loop: asyncio.AbstractEventLoop | None = None  # the app's, once it runs
         self._stop_asked = False
@@ -153,18 +156,18 @@ class BoomstateTui(App):
         return super().run(*args, **kw)
 
     def compose(self) -> ComposeResult:
-        yield Static(id="top")
+        yield TextPanel(id="top")
         with Vertical(id="main"):
             with Horizontal(id="body"):
                 with Vertical(id="left"):
-                    yield Static(id="states")
+                    yield TextPanel(id="states")
                     yield StatePlot(id="plot1")
                     yield StatePlot(id="plot2")
                 with Vertical(id="right"):
                     yield Crane(id="crane")
-                    yield Static(id="doubt")
-            yield Static(id="timing")
-            yield Static(id="controls")
+                    yield TextPanel(id="doubt")
+            yield TextPanel(id="timing")
+            yield TextPanel(id="controls")
         yield Static(id="small")
         yield Footer()
 
@@ -275,23 +278,24 @@ class BoomstateTui(App):
             return
         self._shown[key] = value
         if attr == "content":
-            widget.update(value, layout=False)
+            widget.update(value)
         else:
             setattr(widget, attr, value)
 
     def _redraw(self) -> None:
         s = self.snap
         # every panel has a fixed size: no layout pass per redraw (it re-renders the screen)
-        self._put(self.query_one("#top", Static), "content",
+        self._put(self.query_one("#top", TextPanel), "content",
                   fmt.header(s, self.socket_path, self.connected, self.message))
         if not s:
             return
         self.redraws += 1
+        self.redrawn_s = (self.redrawn_s[0] or time.monotonic(), time.monotonic())
         # the numbers every other frame (5 Hz, faster than they can be read); the plots and
         # the crane, which move, every frame
         numbers = self.redraws % 2 == 1
         if numbers:
-            st = self.query_one("#states", Static)
+            st = self.query_one("#states", TextPanel)
             self._put(st, "content", fmt.state_table(s, self.hist, st.content_size.width))
         crane = self.query_one("#crane", Crane)
         self._put(crane, "border_subtitle", legend(s.pose))
@@ -301,18 +305,15 @@ class BoomstateTui(App):
             p = self.query_one(pid, StatePlot)
             if pid == "#plot2" and not tall:
                 continue
-            # the title's numbers at 5 Hz too, but at once for another state or window
-            if numbers or self._shown.get((pid[1:], "what")) != (state, self.window_s):
-                self._shown[(pid[1:], "what")] = (state, self.window_s)
-                self._put(p, "border_title", title(self.hist, state, self.window_s))
+            self._put(p, "border_title", title(state, self.window_s))
             self._put(p, "border_subtitle", plot_legend(s.sensors, state))
             p.show(self.hist, state, self.window_s, s.sensors)
         if numbers:
-            d = self.query_one("#doubt", Static)
+            d = self.query_one("#doubt", TextPanel)
             self._put(d, "content",
                       doubt.doubt_panel(s, self.hist, max(d.content_size.width, 20)))
-            self._put(self.query_one("#timing", Static), "content", fmt.timing(s))
-        self._put(self.query_one("#controls", Static), "content",
+            self._put(self.query_one("#timing", TextPanel), "content", fmt.timing(s))
+        self._put(self.query_one("#controls", TextPanel), "content",
                   fmt.controls(s, self.particles))
 
     # ---- actions ----------------------------------------------------------------------

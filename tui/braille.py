@@ -10,6 +10,7 @@ redraws this ten times a second, and a dot at a time in Python took 15 ms a fram
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 
 import numpy as np
@@ -87,20 +88,17 @@ class BrailleCanvas:
 
     def rows(self):
         """Per row, its runs of one style: [(text, style)]."""
-        chars = (self.bits + BLANK).tolist()
-        styles = self.style_of.tolist()
+        codes = self.bits + BLANK
+        style_of = self.style_of.copy()
+        for (c, r), (ch, st) in self.text.items():
+            codes[r, c], style_of[r, c] = ord(ch), self._style(st)
+        styles = [*self.styles, None]  # index -1: no style
+        text = codes.astype("<u4").tobytes().decode("utf-32-le")
+        w = self.width
         for r in range(self.height):
-            row = [chr(v) for v in chars[r]]
-            st = [self.styles[k] if k >= 0 else None for k in styles[r]]
-            for (c, rr), (ch, s) in self.text.items():
-                if rr == r:
-                    row[c], st[c] = ch, s
-            runs, start = [], 0
-            for c in range(1, self.width + 1):
-                if c == self.width or st[c] != st[start]:
-                    runs.append(("".join(row[start:c]), st[start]))
-                    start = c
-            yield runs
+            line = text[r * w:(r + 1) * w]
+            cuts = [0, *(np.flatnonzero(np.diff(style_of[r])) + 1).tolist(), w]
+            yield [(line[a:b], styles[style_of[r, a]]) for a, b in itertools.pairwise(cuts)]
 
     def render(self) -> Text:
         out = Text()

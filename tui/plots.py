@@ -10,15 +10,15 @@ plotext wrapper).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import textual.filter
 from rich.style import Style
 from rich.text import Text
+from textual.containers import Grid
 from textual.geometry import Region
 from textual_hires_canvas import Canvas
 from textual_plot import HiResMode, NumericAxisFormatter, PlotWidget
+from textual_plot.plot_widget import Legend, LinePlot
 
 from tui.history import History
 from tui.plot_lines import draw_lines
@@ -72,6 +72,26 @@ def y_limits(e, lo, hi, m) -> tuple[float, float]:
     return a - pad, b + pad
 
 
+#: the value axis stays while what it must show fits and fills at least this share of it
+#: (ticks that move every frame cannot be read, and each move redraws the labels)
+KEEP_SHARE = 0.5
+#: a new axis leaves this share of what it shows free on each side, for what comes next
+AXIS_SLACK = 0.1
+
+
+def steady_limits(last: tuple[float, float] | None, want: tuple[float, float]):
+    """The value axis for ``want`` (y_limits) given the one shown: kept while ``want`` lies
+    inside it and fills KEEP_SHARE of it, else ``want`` with AXIS_SLACK either side."""
+    a, b = want
+    if last is not None:
+        la, lb = last
+        if la <= a and b <= lb and b - a >= KEEP_SHARE * (lb - la):
+            return last
+        pad = AXIS_SLACK * (b - a)
+        return a - pad, b + pad
+    return want
+
+
 class SecondsFormatter(NumericAxisFormatter):
     """The time axis' ticks, the last (now) with its unit: "-30 -20 -10 0 s"."""
 
@@ -82,6 +102,29 @@ class SecondsFormatter(NumericAxisFormatter):
         return labels
 
 
+class PlotCanvas(Canvas):
+    """The library's canvas, its rows rendered as it renders them, but with its base style
+    looked up once per change instead of once per row (Textual derives it from every
+    ancestor's style: two thirds of a row's cost)."""
+
+    _base_style: Style | None = None
+
+    def notify_style_update(self) -> None:
+        self._base_style = None
+        super().notify_style_update()
+
+    def refresh(self, *regions, **kw):
+        if not self._refreshes_pending:
+            self._base_style = None
+        return super().refresh(*regions, **kw)
+
+    @property
+    def rich_style(self) -> Style:
+        if self._base_style is None:
+            self._base_style = super().rich_style
+        return self._base_style
+
+
 class StatePlot(PlotWidget):
     """One state's plot; ``show`` redraws it from the history. It takes no focus: its own
     keys (pan, zoom, r) would shadow the screen's."""
@@ -90,8 +133,17 @@ class StatePlot(PlotWidget):
 
     def __init__(self, **kw):
         self._in_show = False
+        self._axes_key, self._axes_cells = None, []  # the axes drawn last (_draw)
+        self._ylim, self._ylim_of = None, None  # the value axis shown, and for what
         super().__init__(allow_pan_and_zoom=False, **kw)
         self.state = "theta1"
+
+    def compose(self):
+        """The library's widgets (PlotWidget.compose), with PlotCanvas for its canvases."""
+        with Grid():
+            for part in ("margin-top", "margin-left", "plot", "margin-bottom"):
+                yield PlotCanvas(1, 1, id=part)
+        yield Legend(id="legend")
 
     def on_mount(self) -> None:
         super().on_mount()
@@ -109,12 +161,47 @@ class StatePlot(PlotWidget):
         for c in canvases:
             c._refreshes_pending += 1
         try:
-            super()._render_plot()
+            self._draw()
         finally:
             for c, (buf, sty) in zip(canvases, before, strict=True):
                 c._refreshes_pending -= 1
                 if not c._refreshes_pending:
                     _refresh_changed_rows(c, buf, sty)
+
+    def _draw(self) -> None:
+        """The library's drawing (its _render_plot) where the limits are set and the data are
+        lines; but the axes' box, ticks and labels drawn only when they change: with the
+        same limits, sizes and styles, the box's cells come from the last drawing and the
+        margins stay as they are (the labels were a third of a plot's drawing)."""
+        if (self._auto_x_min or self._auto_x_max or self._auto_y_min or self._auto_y_max
+                or self._v_lines or not all(type(d) is LinePlot for d in self._datasets)):
+            super()._render_plot()
+            return
+        canvas = self.query_one("#plot", Canvas)
+        canvas.reset()
+        for dataset in self._datasets:
+            self._render_line_plot(dataset)
+        margins = [self.query_one(f"#margin-{m}", Canvas)._canvas_size
+                   for m in ("top", "left", "bottom")]
+        key = (self._x_min, self._x_max, self._y_min, self._y_max, self._scale_rectangle,
+               canvas._canvas_size, *margins, self._x_label, self._y_label,
+               *(str(self.get_component_rich_style(f"plot--{c}"))
+                 for c in ("axis", "tick", "label")))
+        w, h = canvas._canvas_size.width, canvas._canvas_size.height
+        if key == self._axes_key:
+            for x, y, ch, st in self._axes_cells:
+                canvas._buffer[y][x], canvas._styles[y][x] = ch, st
+            return
+        canvas.draw_rectangle_box(0, 0, self._scale_rectangle.width + 1,
+                                  self._scale_rectangle.height + 1, thickness=2,
+                                  style=key[-3])
+        self._render_x_ticks()
+        self._render_y_ticks()
+        self._render_x_label()
+        self._render_y_label()
+        edge = [(x, y) for y in range(h) for x in range(w) if y in (0, h - 1) or x in (0, w - 1)]
+        self._axes_cells = [(x, y, canvas._buffer[y][x], canvas._styles[y][x]) for x, y in edge]
+        self._axes_key = key
 
     def _render_line_plot(self, dataset) -> None:
         """textual-plot's line, the same segments to the same canvas, with the data mapped to
@@ -169,7 +256,9 @@ class StatePlot(PlotWidget):
                       hires_mode=HiResMode.BRAILLE,
                       label="measured" if used else "meas. (off)")
         self.plot(t, e, line_style=EST, hires_mode=HiResMode.BRAILLE, label="estimate")
-        self.set_ylimits(*y_limits(e, lo, hi, m))
+        last = self._ylim if self._ylim_of == (state, window_s) else None
+        self._ylim, self._ylim_of = steady_limits(last, y_limits(e, lo, hi, m)), (state, window_s)
+        self.set_ylimits(*self._ylim)
         self.show_legend(is_visible=False)  # in the border (legend()): it would hide data
         if not self._needs_canvas_resize:
             # drawn now, not in the next screen update: drawing there dirties the canvases
@@ -192,13 +281,10 @@ def _refresh_changed_rows(c: Canvas, buf: list, sty: list) -> None:
         c.refresh(*rows)
 
 
-def title(hist: History, state: str, window_s: float) -> str:
-    """The plot's border title: the state, its latest estimate and sigma, the window."""
-    t, est, sig, _ = hist.series(state, window_s)
-    e = est[-1] if est else math.nan
-    s = sig[-1] if sig else math.nan
-    val = f"{e:+.4f} ± {s:.4f}" if math.isfinite(e) and math.isfinite(s) else "—"
-    return f"{UNIT[state]} {val}   last {window_s:.0f} s"
+def title(state: str, window_s: float) -> str:
+    """The plot's border title: the state and the window. Its latest value and sigma are in
+    the state table beside it (in the title they repainted the whole plot at every change)."""
+    return f"{UNIT[state]}   last {window_s:.0f} s"
 
 
 def legend(sensors: dict, state: str) -> Text:

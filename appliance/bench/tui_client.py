@@ -1,7 +1,8 @@
 """The terminal UI for `boomstate bench --live --tui`: the real screen (tui.app) on a running
 appliance, headless at 120x40 (Textual's headless driver lays out and renders every frame as
 a terminal would, and writes nothing). On SIGTERM it prints one JSON line: the redraws it
-made and the seconds it ran, for the redraw rate; the bench takes its CPU time from /proc."""
+made after the first from a snapshot and the seconds from that one to the last, for the
+redraw rate; the bench takes its CPU time from /proc."""
 
 from __future__ import annotations
 
@@ -22,8 +23,11 @@ def main(sock: str) -> None:
     sys.stdout.write("started\n")
     sys.stdout.flush()
     app.run(headless=True, size=SIZE)
-    sys.stdout.write(json.dumps({"redraws": app.redraws, "seconds": time.monotonic() - t0})
-                     + "\n")
+    first, last = app.redrawn_s
+    # the rate between the first screen drawn from a snapshot and the last
+    sys.stdout.write(json.dumps({"redraws": max(app.redraws - 1, 0),
+                                 "seconds": last - first if app.redraws > 1
+                                 else time.monotonic() - t0}) + "\n")
     sys.stdout.flush()
 
 
