@@ -33,6 +33,7 @@ class BrailleCanvas:
         self.style_of = np.full((height, width), -1, dtype=np.int32)  # index into styles
         self.styles: list[str | None] = []
         self.text: dict[tuple[int, int], tuple[str, str | None]] = {}
+        self._pending: tuple | None = None  # (style, xs, ys) not yet set (dots_at)
 
     @property
     def dots(self) -> tuple[int, int]:
@@ -44,7 +45,24 @@ class BrailleCanvas:
         return self.styles.index(style)
 
     def dots_at(self, x: np.ndarray, y: np.ndarray, style: str | None = None) -> None:
-        """Set the dots nearest the points (x, y) in dot units; those outside, nothing."""
+        """Set the dots nearest the points (x, y) in dot units; those outside, nothing.
+        Calls of one style in a row are set together (the same dots and styles: a cell
+        takes the last style that set a dot in it), when the picture is read."""
+        if self._pending and self._pending[0] != style:
+            self._flush()
+        if not self._pending:
+            self._pending = (style, [], [])
+        self._pending[1].append(x)
+        self._pending[2].append(y)
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        style, xs, ys = self._pending
+        self._pending = None
+        self._set_dots(np.concatenate(xs), np.concatenate(ys), style)
+
+    def _set_dots(self, x: np.ndarray, y: np.ndarray, style: str | None) -> None:
         ok = np.isfinite(x) & np.isfinite(y)
         i, j = np.rint(x[ok]).astype(np.int64), np.rint(y[ok]).astype(np.int64)
         inside = (i >= 0) & (i < 2 * self.width) & (j >= 0) & (j < 4 * self.height)
@@ -88,6 +106,7 @@ class BrailleCanvas:
 
     def rows(self):
         """Per row, its runs of one style: [(text, style)]."""
+        self._flush()
         codes = self.bits + BLANK
         style_of = self.style_of.copy()
         for (c, r), (ch, st) in self.text.items():
