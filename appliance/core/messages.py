@@ -61,7 +61,10 @@ class Snapshot:
     seen: dict[str, int] = field(default_factory=dict)
 
     def to_wire(self) -> dict:
-        out = {"type": "snapshot", **asdict(self)}
+        """The map sent on the socket: the fields as they are (a snapshot is built afresh for
+        each publication and never changed; asdict's deep copy was two thirds of its cost,
+        paid on the control thread while the estimator waits for the interpreter)."""
+        out = {"type": "snapshot", **{f.name: getattr(self, f.name) for f in fields(self)}}
         if self.replay is None:
             del out["replay"]
         return out

@@ -2,9 +2,32 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 DEADLINE_NS = 1_000_000  # a sample must be estimated within 1 ms of its arrival
+
+
+def percentiles(a: np.ndarray, q: tuple[float, ...]) -> list[float]:
+    """np.percentile(a, q) of a non-empty array (its default, linear method, by its own
+    formulas: the same values) from one partition and scalar arithmetic, without its general
+    machinery: the summary is built for every snapshot (20 a second to a screen) on the
+    control thread, while the estimator waits for the interpreter, and np.percentile took
+    most of the snapshot's time."""
+    n = a.size
+    at = []
+    for p in q:
+        v = (n - 1) * (p / 100.0)
+        lo = n - 1 if v >= n - 1 else max(math.floor(v), 0)
+        at.append((v, lo, min(lo + 1, n - 1)))
+    part = np.partition(a, sorted({0, n - 1, *(i for _, lo, hi in at for i in (lo, hi))}))
+    out = []
+    for v, lo, hi in at:
+        below, above = part[lo].item(), part[hi].item()
+        t, diff = v - lo, above - below
+        out.append(float(above - diff * (1 - t) if t >= 0.5 else below + diff * t))
+    return out
 
 
 class StepTimes:
@@ -43,7 +66,7 @@ class StepTimes:
         for name, arr in (("compute", self.compute), ("latency", self.latency)):
             r = self.recent(arr, last)
             if r.size:
-                p50, p99 = np.percentile(r, (50, 99))
+                p50, p99 = percentiles(r, (50.0, 99.0))
                 out.update({f"{name}_p50_us": p50 / 1e3, f"{name}_p99_us": p99 / 1e3,
                             f"{name}_max_us": float(r.max()) / 1e3})
             else:
