@@ -64,13 +64,15 @@ class Crane(Widget):
     def __init__(self, **kw):
         super().__init__(**kw)
         self._strips: list[Strip] = []
+        self._box: tuple | None = None  # the picture's world box (crane.steady_box)
 
     def show(self, snap: Snapshot) -> None:
         w, h = self.content_size.width, self.content_size.height
         if w <= 0 or h <= 0:
             return
-        strips = crane_canvas(snap.pose, (snap.unknowns or {}).get("payload_kg"),
-                              w, h).strips()
+        cv = crane_canvas(snap.pose, (snap.unknowns or {}).get("payload_kg"), w, h,
+                          self._box)
+        self._box, strips = cv.box, cv.strips()
         old, self._strips = self._strips, strips
         if len(old) != len(strips):
             self.refresh()

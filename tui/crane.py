@@ -24,12 +24,37 @@ PAYLOAD_STYLE = "red"
 PAYLOAD_R_M, PAYLOAD_REF_KG = 0.28, 250.0
 
 
+#: the picture's box stays while the crane fits in it and spans this share of it both ways
+#: (a box refitted every frame rescales the whole picture, pillar and ground with it: each
+#: frame repainted every row, and a picture that breathes is harder to read)
+KEEP_SHARE = 0.75
+#: a new box leaves this share of the crane's span free to each side (below: the ground)
+BOX_SLACK = 0.08
+
+
+def steady_box(last: tuple | None, want: tuple) -> tuple:
+    """The world box (x_lo, x_hi, y_lo, y_hi) for ``want`` given the one shown: kept while
+    ``want`` lies in it and spans KEEP_SHARE of it on both axes, else ``want`` widened by
+    BOX_SLACK across and upwards (the ground stays on the bottom)."""
+    x_lo, x_hi, y_lo, y_hi = want
+    if last is None:
+        return want
+    lx0, lx1, ly0, ly1 = last
+    if (lx0 <= x_lo and x_hi <= lx1 and ly0 <= y_lo and y_hi <= ly1
+            and x_hi - x_lo >= KEEP_SHARE * (lx1 - lx0)
+            and y_hi - y_lo >= KEEP_SHARE * (ly1 - ly0)):
+        return last
+    dx, dy = BOX_SLACK * (x_hi - x_lo), BOX_SLACK * (y_hi - y_lo)
+    return x_lo - dx, x_hi + dx, y_lo, y_hi + dy
+
+
 class _Frame:
     """World (m) to dots: one scale for both axes (braille dots are about square), fitted to
     the points (the crane in both poses, the ground under the pillar), centred across and
     standing on the box's bottom."""
 
-    def __init__(self, cv: BrailleCanvas, pts: list):
+    def __init__(self, cv: BrailleCanvas, pts: list, last: tuple | None = None):
+        """last: the box (x_lo, x_hi, y_lo, y_hi, m) the picture had (steady_box)."""
         w, h = cv.dots
         xs, ys = [p[0] for p in pts], [p[1] for p in pts]
         x_lo, x_hi = min(xs) - MARGIN_M, max(xs) + MARGIN_M
@@ -42,6 +67,7 @@ class _Frame:
                 x_lo, x_hi = lo, hi
             else:
                 y_lo, y_hi = lo, hi
+        self.box = x_lo, x_hi, y_lo, y_hi = steady_box(last, (x_lo, x_hi, y_lo, y_hi))
         self.k = min((w - 1) / (x_hi - x_lo), (h - 1) / (y_hi - y_lo))
         self.x_lo = x_lo - ((w - 1) / self.k - (x_hi - x_lo)) / 2
         self.y_hi = y_lo + (h - 1) / self.k  # the ground low in the box, the sky above
@@ -82,11 +108,13 @@ def draw_crane(pose: dict | None, payload: list | None, width: int, height: int)
 
 
 def crane_canvas(pose: dict | None, payload: list | None, width: int,
-                 height: int) -> BrailleCanvas:
+                 height: int, last_box: tuple | None = None) -> BrailleCanvas:
     """The crane picture in width x height cells, fitted to the crane (a bar of one metre
     at the top left gives the scale). pose: the snapshot's; payload: its [kg, sigma]
-    estimate or None."""
+    estimate or None; last_box: the world box of the picture before (steady_box), which
+    the canvas's ``box`` gives."""
     cv = BrailleCanvas(max(width, 4), max(height, 2))
+    cv.box = None
     measured, estimated = _parts(pose, "measured"), _parts(pose, "estimate")
     pts = _points(measured, estimated)
     if not estimated or not pts:
@@ -98,7 +126,8 @@ def crane_canvas(pose: dict | None, payload: list | None, width: int,
     if tip is not None:
         pts = [*pts, (tip[0], tip[1] - 2 * r_m)]
     pts.append((pts[0][0], 0.0))
-    f = _Frame(cv, pts)
+    f = _Frame(cv, pts, last_box)
+    cv.box = f.box
     w, h = cv.dots
     _, gy = f((0.0, 0.0))
     cv.line(0, gy, w - 1, gy, GROUND_STYLE)

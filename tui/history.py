@@ -31,6 +31,7 @@ class History:
         self.doubt: deque = deque()  # (t, nis, channels measured)
         self.seen: deque = deque()  # (t, {channel: samples with its value})
         self.last_seq = None
+        self.added = 0  # rows added since the last clear: a row's place in the stream
 
     def add(self, snap: Snapshot) -> None:
         if snap.seq == self.last_seq or not snap.started:
@@ -41,10 +42,12 @@ class History:
             self.rows.clear()
             self.doubt.clear()
             self.seen.clear()
+            self.added = 0
         est, sig, meas = snap.state, snap.sigma, snap.measured_state
         self.rows.append((t, tuple(_num(est[s]) for s in STATES),
                           tuple(_num(sig[s]) for s in STATES),
                           tuple(_num(meas[s]) for s in STATES)))
+        self.added += 1
         m = sum(1 for c, on in snap.sensors.items() if on and c not in snap.stale)
         self.doubt.append((t, _num(snap.nis), m))
         if snap.seen:

@@ -10,6 +10,8 @@ plotext wrapper).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import textual.filter
 from rich.style import Style
@@ -42,18 +44,26 @@ def _monochrome_or_null(style: Style | None) -> Style:
 textual.filter.monochrome_style = _monochrome_or_null
 
 
-def plot_data(hist: History, state: str, window_s: float, points: int | None = None):
-    """(t before the latest, estimate, lower and upper edge of the ±sigma band, measurement)
-    as arrays over the window, at most ``points`` of them (every k-th snapshot: more than
-    two a braille dot column only costs drawing time); None with no rows."""
+def plot_data(hist: History, state: str, window_s: float, points: int | None = None,
+              dot_s: float | None = None):
+    """(t before now, estimate, lower and upper edge of the ±sigma band, measurement) as
+    arrays over the window; None with no rows. ``points``: at most about so many (every k-th
+    snapshot, counted from the stream's start so that the same ones stay as the window
+    moves, and the latest: more than two a braille dot column only costs drawing time).
+    ``dot_s``: now is the latest estimate's time rounded up to a whole dot of the time axis,
+    so that a frame moves the older points by a whole dot or not at all (a frame that only
+    adds the newest repaints only the rows they are in), else the latest estimate's time."""
     t, est, sig, meas = hist.series(state, window_s)
     if not t:
         return None
     step = max(1, len(t) // points) if points else 1
-    keep = slice(len(t) - 1 - (len(t) - 1) // step * step, None, step)  # the latest kept
-    ta = (np.asarray(t) - t[-1])[keep]
+    first = hist.added - len(t)  # the window's first row's place in the stream
+    keep = np.flatnonzero((np.arange(first, first + len(t)) % step == 0)
+                          | (np.arange(len(t)) == len(t) - 1))
+    ta = np.asarray(t)
+    now = math.ceil(ta[-1] / dot_s) * dot_s if dot_s else ta[-1]
     e, s = np.asarray(est)[keep], np.asarray(sig)[keep]
-    return ta, e, e - s, e + s, np.asarray(meas, dtype=float)[keep]
+    return (ta - now)[keep], e, e - s, e + s, np.asarray(meas, dtype=float)[keep]
 
 
 def y_limits(e, lo, hi, m) -> tuple[float, float]:
@@ -243,7 +253,9 @@ class StatePlot(PlotWidget):
         self.state = state
         self.clear()
         self.set_ylabel(UNIT[state])
-        data = plot_data(hist, state, window_s, points=4 * max(self.size.width, 10))
+        cells = max(self._scale_rectangle.width, 1)  # the time axis' width
+        data = plot_data(hist, state, window_s, points=4 * max(self.size.width, 10),
+                         dot_s=window_s / (2 * cells))
         self.set_xlimits(-window_s, 0.0)
         if data is None:
             return

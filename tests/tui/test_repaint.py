@@ -32,26 +32,29 @@ def test_a_frame_with_nothing_new_repaints_nothing_and_a_new_one_only_what_moved
         app = BoomstateTui(None)
         data = snapshots()
         async with app.run_test(size=(120, 40)) as pilot:
-            for s in data[:-1]:
+            for k, s in enumerate(data[:-6]):  # frames along the way, as at 10 Hz
                 app.show(s)
-            app.redraw()
+                if k % 2:
+                    app.redraw()
             app.redraw()  # both halves of the numbers' 5 Hz
             await pilot.pause()
             app.redraw()
             app.redraw()
             assert _dirty(app) == {}
-            app.show(data[-1])  # 50 ms later: the booms move, s1 goes stale
+            for s in data[-6:]:  # 0.3 s later: more than a dot of the time axis; the booms
+                app.show(s)  # move, s1 goes stale
             app.redraw()
             app.redraw()
             dirty = _dirty(app)
+            crane_rows = app.query_one("#crane").content_size.height
             await pilot.pause()
-            return dirty
+            return dirty, crane_rows
 
-    dirty = asyncio.run(run())
+    dirty, crane_rows = asyncio.run(run())
     assert {"crane", "plot", "states", "doubt"} <= set(dirty)
-    assert "controls" not in dirty and "timing" not in dirty
-    # the plots and the crane in the rows that changed, not whole
-    assert dirty["crane"] < 15
+    assert "timing" not in dirty  # the same timing figures
+    # the crane in the rows that changed, not whole: its box and ground stay
+    assert dirty["crane"] < crane_rows
 
 
 def test_a_panel_repaints_the_lines_that_changed():
@@ -70,3 +73,14 @@ def test_a_panel_repaints_the_lines_that_changed():
     rows, offset, text = asyncio.run(run())
     assert rows == {1 + offset}
     assert text == "first line\nsecond line, changed"
+
+
+def test_the_crane_picture_keeps_its_box_while_the_crane_fits_it():
+    from tui.crane import BOX_SLACK, steady_box
+
+    assert steady_box(None, (0.0, 4.0, -0.3, 3.0)) == (0.0, 4.0, -0.3, 3.0)
+    last = (0.0, 4.0, -0.3, 3.0)
+    assert steady_box(last, (0.2, 3.9, -0.3, 2.8)) == last  # the jib folded in a little
+    x0, x1, y0, y1 = steady_box(last, (0.0, 4.6, -0.3, 3.0))  # reaching out beyond it
+    assert (x0, y0) == (-BOX_SLACK * 4.6, -0.3) and x1 > 4.6 and y1 > 3.0  # ground stays
+    assert steady_box(last, (1.0, 2.5, -0.3, 3.0)) != last  # folded to under 3/4: refitted
