@@ -1,6 +1,6 @@
 """`boomstate tui`: a Textual client of a running appliance, over its control socket.
 
-It never runs a filter: it subscribes to snapshots (20 Hz), redraws from the latest one (10
+It never runs a filter: it subscribes to snapshots (10 Hz), redraws from the latest one (10
 Hz), and sends commands for its keys. When the appliance goes away it says so on screen and
 reconnects by itself.
 """
@@ -43,7 +43,9 @@ from tui.plots import StatePlot, title
 from tui.plots import legend as plot_legend
 
 PARTICLES = (256, 1024, 4096, 16384)
-SNAPSHOT_HZ = 20.0
+#: as often as it redraws: a snapshot it never draws costs the appliance its building on the
+#: control thread, where the estimator waits for the interpreter meanwhile
+SNAPSHOT_HZ = 10.0
 REDRAW_HZ = 10.0
 #: the screen's niceness: on a small edge computer it shares the cores with the estimator, and
 #: a late frame costs nothing where a late estimate does (Linux: the calling thread's, so an
