@@ -108,7 +108,10 @@ def _fleet(params, tuning, arrays_by_set, filters: int, n: int = 1024) -> dict:
            np.empty((filters, steps)), np.empty((filters, steps, 8)),
            np.empty((filters, steps), np.uint8)]
     engine.reset(x0, sd0)
-    engine.run(*[a[:, :50] for a in stack], *[o[:, :50] for o in out])  # warm
+    warm = min(50, steps)  # the library takes C-contiguous arrays only: a slice of each
+    # filter's first steps is not one, so the warm-up has arrays of its own
+    engine.run(*[np.ascontiguousarray(a[:, :warm]) for a in stack],
+               *[np.empty_like(o[:, :warm], order="C") for o in out])
     engine.reset(x0, sd0)
     t = time.perf_counter()
     engine.run(*stack, *out)

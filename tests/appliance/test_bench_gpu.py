@@ -29,7 +29,7 @@ def test_device_check_runs_end_to_end_on_the_host_build(short_recording, monkeyp
     monkeypatch.setattr(bench_gpu, "ROWS", ((256, "block"), (512, "graph")))
     monkeypatch.setattr(bench_gpu, "FLEETS", (3,))
     monkeypatch.setattr(bench_gpu, "LIVE", ((64, 50),))
-    monkeypatch.setattr(bench_gpu, "FLEET_STEPS", 40)
+    monkeypatch.setattr(bench_gpu, "FLEET_STEPS", 80)  # past the 50 warm-up steps
     monkeypatch.setattr(bench_gpu, "GRAPH_PARITY_STEPS", 60)
     monkeypatch.setattr(bench_gpu, "ROW_BUDGET_S", 1e-3)  # every row times a stretch
     monkeypatch.setattr(bench_gpu, "REPLAY_PARTICLES", 64)
