@@ -2,7 +2,8 @@
 
 On a machine with an NVIDIA GPU and nvcc it builds the library (observers/cuda), checks the
 GPU's estimates against the numba filter's on the reference recording (same seed and streams:
-the trajectories must agree to a small fraction of the filter's own sigma), and times:
+the trajectories must agree to 1e-6 of the filter's own sigma, with the same flags and
+resamplings), and times:
 N = 1024, 16,384 and 1,048,576 per step and over the whole recording, fleets of 100 and 1,000
 filters of 1024 particles (each its own crane: own seed and sensor set), the live
 per-sample call, and `boomstate replay --speed max` of the recording with 1024 particles on
@@ -31,8 +32,12 @@ from observers.pf import ParticleFilter
 from observers.tuning import load_pf_tuning
 
 CUDA_DIR = Path(__file__).resolve().parents[2] / "observers" / "cuda"
-#: the parity bound: the largest |x_gpu - x_cpu| / sigma_cpu over the run and the states
-PARITY_SIGMA = 0.05
+#: the parity bound: the largest |x_gpu - x_cpu| / sigma_cpu over the run and the states.
+#: The host build reaches 1e-12 and below; on a device FMA contraction, the shuffle-tree sums
+#: and CUDA's maths library leave about 1e-13 a step. A looser bound (it was 0.05) let a
+#: device-only race or an off-by-one resampling range pass: with the flags and the resample
+#: counts it must also equal, a run that resampled differently once fails
+PARITY_SIGMA = 1e-6
 FLEET_STEPS = 2000
 GRAPH_PARITY_STEPS = 4000
 #: the seconds a single timed row may take; longer rows time a stretch
@@ -189,7 +194,11 @@ def bench_gpu(recording: Path, sensors: str = "gyro1,s2", build: bool = True) ->
     big = np.abs(gpu_big.x - cpu_big.x) / np.maximum(cpu_big.sigma, 1e-12)
     parity["graph_path_max_diff_over_sigma"] = float(big.max())
     parity["graph_path_steps"] = steps
-    parity["ok"] = max(*parity["max_diff_over_sigma"].values(), float(big.max())) <= PARITY_SIGMA
+    parity["flags_equal"] = bool(np.array_equal(gpu_run.flags, cpu_run.flags)
+                                 and np.array_equal(gpu_big.flags, cpu_big.flags))
+    parity["resamples_equal"] = cpu.resamples == gpu.resamples
+    parity["ok"] = (max(*parity["max_diff_over_sigma"].values(), float(big.max()))
+                    <= PARITY_SIGMA and parity["flags_equal"] and parity["resamples_equal"])
 
     rows = [_row(params, tuning, arrays, n, path) for n, path in ROWS]
     by_set = [prepare(rec.sensors[:FLEET_STEPS], parse_sensor_set(s)) for s in SENSOR_SETS]
@@ -231,6 +240,8 @@ def format_gpu(r: dict) -> str:
               f"resampled {p['resamples_cpu']} / {p['resamples_gpu']} times",
               f"  the graph path, N = 16,384 over {p['graph_path_steps']} steps: max "
               f"{p['graph_path_max_diff_over_sigma']:.3e} sigma",
+              f"  flags step by step: {'the same' if p['flags_equal'] else 'DIFFERENT'}; "
+              f"resample counts: {'the same' if p['resamples_equal'] else 'DIFFERENT'}",
               "",
               "  particles   path    steps timed   us/step   40 s recording   x real time"]
     for row in r["rows"]:

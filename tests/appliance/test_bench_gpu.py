@@ -38,6 +38,7 @@ def test_device_check_runs_end_to_end_on_the_host_build(short_recording, monkeyp
     assert r["parity"]["ok"]  # the host build is the numba filter to rounding
     assert max(r["parity"]["max_diff_over_sigma"].values()) < 1e-6
     assert r["parity"]["graph_path_max_diff_over_sigma"] < 1e-6
+    assert r["parity"]["flags_equal"] and r["parity"]["resamples_equal"]
     assert [row["particles"] for row in r["rows"]] == [256, 512]
     assert all(0 < row["steps_timed"] <= 300 and row["us_per_step"] > 0 for row in r["rows"])
     assert r["fleets"][0]["filters"] == 3 and r["fleets"][0]["diverged"] == 0
