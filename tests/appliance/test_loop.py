@@ -2,6 +2,7 @@
 agreement with the whole-run estimate of the same data."""
 
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -364,8 +365,11 @@ def test_a_view_from_another_thread_is_never_half_of_one_step():
         th = threading.Thread(target=writer)
         th.start()
         torn_plain, views = 0, []
+        deadline = time.monotonic() + 20.0
         try:
-            for _ in range(3000):
+            # 3000 views at least, and on until a plain copy was caught torn: how soon one
+            # is depends on how the scheduler interleaves the threads on a busy machine
+            while len(views) < 3000 or (torn_plain == 0 and time.monotonic() < deadline):
                 plain = np.concatenate([lp.z, lp.x, lp.sigma])
                 torn_plain += int(np.ptp(plain) > 0)
                 v = consistent_view(loop)
