@@ -16,9 +16,7 @@ from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.css.query import NoMatches
-from textual.geometry import Region
 from textual.screen import Screen
-from textual.strip import Strip
 from textual.widget import Widget
 from textual.widgets import Footer, Static
 
@@ -38,7 +36,7 @@ from tui import format as fmt
 from tui.crane import crane_canvas, legend
 from tui.help import KEYS, HelpScreen
 from tui.history import STATES, WINDOWS_S, History
-from tui.panel import TextPanel
+from tui.panel import StripLines, TextPanel
 from tui.plots import StatePlot, title
 from tui.plots import legend as plot_legend
 
@@ -59,13 +57,12 @@ TWO_PLOTS_HEIGHT = 34
 PARTNER = {"theta1": "theta2", "theta2": "theta1", "omega1": "omega2", "omega2": "omega1"}
 
 
-class Crane(Widget):
+class Crane(StripLines):
     """The crane picture, drawn once per snapshot shown (``show``) and handed to Textual as
     strips, line by line."""
 
     def __init__(self, **kw):
         super().__init__(**kw)
-        self._strips: list[Strip] = []
         self._box: tuple | None = None  # the picture's world box (crane.steady_box)
 
     def show(self, snap: Snapshot) -> None:
@@ -74,22 +71,8 @@ class Crane(Widget):
             return
         cv = crane_canvas(snap.pose, (snap.unknowns or {}).get("payload_kg"), w, h,
                           self._box)
-        self._box, strips = cv.box, cv.strips()
-        old, self._strips = self._strips, strips
-        if len(old) != len(strips):
-            self.refresh()
-            return
-        # only the rows that changed: a boom moving slowly changes a few, and every row
-        # repainted costs the compositor as much as drawing the picture
-        changed = [Region(0, y, w, 1) for y, (a, b) in enumerate(zip(old, strips, strict=True))
-                   if a != b]
-        if changed:
-            self.refresh(*changed)
-
-    def render_line(self, y: int) -> Strip:
-        if 0 <= y < len(self._strips):
-            return self._strips[y]
-        return Strip.blank(self.content_size.width, self.rich_style)
+        self._box = cv.box
+        self.show_strips(cv.strips(), w)
 
 
 class BoomstateTui(App):
