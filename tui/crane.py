@@ -54,7 +54,7 @@ class _Frame:
     standing on the box's bottom."""
 
     def __init__(self, cv: BrailleCanvas, pts: list, last: tuple | None = None):
-        """last: the box (x_lo, x_hi, y_lo, y_hi, m) the picture had (steady_box)."""
+        """last: the world box (x_lo, x_hi, y_lo, y_hi), m, the picture had (steady_box)."""
         w, h = cv.dots
         xs, ys = [p[0] for p in pts], [p[1] for p in pts]
         x_lo, x_hi = min(xs) - MARGIN_M, max(xs) + MARGIN_M
