@@ -14,6 +14,7 @@ stretch of the recording and says so.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import subprocess
@@ -156,10 +157,38 @@ def _replay(recording: Path, sensors: str, backend: str) -> dict:
             "realtime_factor": r["realtime_factor"]}
 
 
-def bench_gpu(recording: Path, sensors: str = "gyro1,s2", build: bool = True) -> dict:
-    """The device check; raises ObserverError where there is no GPU or no library."""
+class _Lines:
+    """Each part of the check as one JSON line, written and flushed the moment it is done:
+    a check cut short (a stage that hangs, a machine taken back) keeps what it found."""
+
+    def __init__(self, path: Path | None):
+        self.f = open(path, "a") if path else None  # held open for the whole check
+
+    def __call__(self, part: str, result):
+        if self.f:
+            self.f.write(json.dumps({"part": part, "result": result}, default=str) + "\n")
+            self.f.flush()
+        return result
+
+    def close(self) -> None:
+        if self.f:
+            self.f.close()
+
+
+def bench_gpu(recording: Path, sensors: str = "gyro1,s2", build: bool = True,
+              lines: Path | None = None) -> dict:
+    """The device check; raises ObserverError where there is no GPU or no library.
+    ``lines``: a file each part's result is appended to as a JSON line when it is done."""
+    emit = _Lines(lines)
+    try:
+        return _bench_gpu(recording, sensors, build, emit)
+    finally:
+        emit.close()
+
+
+def _bench_gpu(recording: Path, sensors: str, build: bool, emit: _Lines) -> dict:
     t_start = time.perf_counter()
-    build_s = build_library() if build else 0.0
+    build_s = emit("build_s", build_library() if build else 0.0)
     if not binding.gpu_available():
         built = "built" if binding.library_path().exists() else "not built"
         raise ObserverError(f"bench --gpu: no NVIDIA GPU is usable here (the library "
@@ -199,12 +228,13 @@ def bench_gpu(recording: Path, sensors: str = "gyro1,s2", build: bool = True) ->
     parity["resamples_equal"] = cpu.resamples == gpu.resamples
     parity["ok"] = (max(*parity["max_diff_over_sigma"].values(), float(big.max()))
                     <= PARITY_SIGMA and parity["flags_equal"] and parity["resamples_equal"])
+    emit("parity", parity)
 
-    rows = [_row(params, tuning, arrays, n, path) for n, path in ROWS]
+    rows = [emit("row", _row(params, tuning, arrays, n, path)) for n, path in ROWS]
     by_set = [prepare(rec.sensors[:FLEET_STEPS], parse_sensor_set(s)) for s in SENSOR_SETS]
-    fleets = [_fleet(params, tuning, by_set, b) for b in FLEETS]
-    live = [_live(params, tuning, arrays, n, calls) for n, calls in LIVE]
-    replays = [_replay(recording, sensors, b) for b in ("cuda", "cpu")]
+    fleets = [emit("fleet", _fleet(params, tuning, by_set, b)) for b in FLEETS]
+    live = [emit("live", _live(params, tuning, arrays, n, calls)) for n, calls in LIVE]
+    replays = [emit("replay", _replay(recording, sensors, b)) for b in ("cuda", "cpu")]
     return {
         "device": binding.load().bs_pf_device_name().decode() or binding.load().bs_pf_backend()
         .decode(),

@@ -33,7 +33,8 @@ def cmd_bench(a: argparse.Namespace) -> int:
         from appliance.bench.gpu import bench_gpu, format_gpu
         from appliance.recording.reference import reference_recording
 
-        r = bench_gpu(a.recording or reference_recording(), a.sensors, build=not a.no_build)
+        r = bench_gpu(a.recording or reference_recording(), a.sensors, build=not a.no_build,
+                      lines=a.lines)
         print(json.dumps(r, indent=2) if a.json else format_gpu(r))
         return 0 if r["parity"]["ok"] else 1
     from appliance.bench.ukf import bench_ukf, format_bench
@@ -96,6 +97,9 @@ def register(sub) -> None:
                          "the CPU filter, timings (needs nvcc and an NVIDIA GPU)")
     sp.add_argument("--no-build", action="store_true",
                     help="--gpu: use the library as built (no make)")
+    sp.add_argument("--lines", type=Path, metavar="FILE",
+                    help="--gpu: append each part's result to FILE as a JSON line the moment "
+                         "it is done (a check cut short keeps what it found)")
     sp.add_argument("--path", choices=["all", "udp", "can", "slcan"], default="all",
                     help="--live: which runs (default all: UDP, CAN on the virtual bus and on "
                          "slcan over a pseudo-terminal with the UKF, UDP with the PF)")

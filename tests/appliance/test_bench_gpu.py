@@ -2,6 +2,7 @@
 on one CPU thread) with small sizes: every row, fleet and live call is made and reported.
 Its figures mean something only on a GPU (`boomstate bench --gpu`)."""
 
+import json
 from pathlib import Path
 
 import pytest
@@ -33,8 +34,14 @@ def test_device_check_runs_end_to_end_on_the_host_build(short_recording, monkeyp
     monkeypatch.setattr(bench_gpu, "GRAPH_PARITY_STEPS", 60)
     monkeypatch.setattr(bench_gpu, "ROW_BUDGET_S", 1e-3)  # every row times a stretch
     monkeypatch.setattr(bench_gpu, "REPLAY_PARTICLES", 64)
-    r = bench_gpu.bench_gpu(short_recording, build=False)
+    lines = short_recording.parent / "check.jsonl"
+    r = bench_gpu.bench_gpu(short_recording, build=False, lines=lines)
     assert r["device"] == "host" and r["steps"] == 300
+    # each part written as it was done, in order, as the report has it
+    parts = [json.loads(line) for line in lines.read_text().splitlines()]
+    assert [p["part"] for p in parts] == ["build_s", "parity", "row", "row", "fleet", "live",
+                                          "replay", "replay"]
+    assert parts[1]["result"]["ok"] and parts[4]["result"] == r["fleets"][0]
     assert r["parity"]["ok"]  # the host build is the numba filter to rounding
     assert max(r["parity"]["max_diff_over_sigma"].values()) < 1e-6
     assert r["parity"]["graph_path_max_diff_over_sigma"] < 1e-6
