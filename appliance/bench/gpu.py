@@ -1,15 +1,16 @@
 """``boomstate bench --gpu``: the device check of the CUDA particle filter, in one run.
 
-On a machine with an NVIDIA GPU and nvcc it builds the library (observers/cuda), checks the
-GPU's estimates against the numba filter's on the reference recording (same seed and streams:
-the trajectories must agree to 1e-6 of the filter's own sigma, with the same flags and
-resamplings), and times:
-N = 1024, 16,384 and 1,048,576 per step and over the whole recording, fleets of 100 and 1,000
-filters of 1024 particles (each its own crane: own seed and sensor set), the live
-per-sample call, and `boomstate replay --speed max` of the recording with 1024 particles on
-the GPU and on the CPU (the replay target: >= 50x real time). Sized to finish in a few
-minutes, the build included; a row that would not (N = 1,048,576 on a slow GPU) times a
-stretch of the recording and says so.
+On a machine with an NVIDIA GPU and nvcc it builds the library (observers/cuda), makes a
+first launch of a few steps (before the numba reference's compile, so that a device that cannot
+run the filter says so within seconds), checks the GPU's estimates against the numba filter's
+on the reference recording (same seed and streams: the trajectories must agree to 1e-6 of the
+filter's own sigma, with the same flags and resamplings), and times: N = 1024, 16,384 and
+1,048,576 per step and over the whole recording, fleets of 100 and 1,000 filters of 1024
+particles (each its own crane: own seed and sensor set), the live per-sample call, and
+`boomstate replay --speed max` of the recording with 1024 particles on the GPU and on the CPU
+(the replay target: >= 50x real time). Sized to finish in a few minutes, the build included;
+a row that would not (N = 1,048,576 on a slow GPU) times a stretch of the recording and says
+so.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ CUDA_DIR = Path(__file__).resolve().parents[2] / "observers" / "cuda"
 #: counts it must also equal, a run that resampled differently once fails
 PARITY_SIGMA = 1e-6
 FLEET_STEPS = 2000
+#: the first launch's steps, before the reference run (see _bench_gpu)
+SMOKE_STEPS = 20
 GRAPH_PARITY_STEPS = 4000
 #: the seconds a single timed row may take; longer rows time a stretch
 ROW_BUDGET_S = 45.0
@@ -197,6 +200,12 @@ def _bench_gpu(recording: Path, sensors: str, build: bool, emit: _Lines) -> dict
     rec = load(recording)
     arrays = prepare(rec.sensors, parse_sensor_set(sensors))
     k = arrays[2].shape[0]
+    # the first kernel launch before anything else takes time (the numba reference's cold
+    # compile takes minutes): a device that cannot run the filter says so within seconds
+    smoke_s, smoke = _timed_run(_gpu_filter(params, tuning, 1024), arrays, SMOKE_STEPS)
+    first = emit("smoke", {"steps": SMOKE_STEPS, "seconds": smoke_s,
+                           "finite": bool(np.isfinite(smoke.x).all()
+                                          and np.isfinite(smoke.sigma).all())})
 
     cpu = ParticleFilter(params, tuning, particles=1024, backend="cpu")
     cpu_s, cpu_run = _timed_run(cpu, arrays, k)
@@ -240,8 +249,8 @@ def _bench_gpu(recording: Path, sensors: str, build: bool, emit: _Lines) -> dict
         .decode(),
         "host": platform.processor() or platform.machine(), "cpu_cores": os.cpu_count(),
         "recording": str(recording), "sensors": sensors, "steps": k,
-        "build_s": build_s, "parity": parity, "rows": rows, "fleets": fleets, "live": live,
-        "replays": replays,
+        "build_s": build_s, "smoke": first, "parity": parity, "rows": rows, "fleets": fleets,
+        "live": live, "replays": replays,
         "targets": {
             "n1024_recording_le_0_25_s": rows[0]["recording_s"] <= 0.25,
             "n1m_step_le_1_ms": rows[-1]["us_per_step"] <= 1000.0,
@@ -257,6 +266,8 @@ def format_gpu(r: dict) -> str:
     lines = [f"boomstate bench --gpu on {r['device']} (host {r['cpu_cores']} cores), "
              f"{r['recording']}, sensors {r['sensors']}, {r['steps']} steps; library built in "
              f"{r['build_s']:.1f} s",
+             f"first launch: {r['smoke']['steps']} steps in {r['smoke']['seconds']:.3f} s, "
+             f"estimates {'finite' if r['smoke']['finite'] else 'NOT FINITE'}",
              "",
              f"Parity with the numba filter (N = 1024, same seed, {p['cpu_backend']} CPU "
              f"backend): {'OK' if p['ok'] else 'FAILED'} (bound {PARITY_SIGMA} sigma)",

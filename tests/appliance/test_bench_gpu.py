@@ -39,9 +39,10 @@ def test_device_check_runs_end_to_end_on_the_host_build(short_recording, monkeyp
     assert r["device"] == "host" and r["steps"] == 300
     # each part written as it was done, in order, as the report has it
     parts = [json.loads(line) for line in lines.read_text().splitlines()]
-    assert [p["part"] for p in parts] == ["build_s", "parity", "row", "row", "fleet", "live",
-                                          "replay", "replay"]
-    assert parts[1]["result"]["ok"] and parts[4]["result"] == r["fleets"][0]
+    assert [p["part"] for p in parts] == ["build_s", "smoke", "parity", "row", "row", "fleet",
+                                          "live", "replay", "replay"]
+    assert parts[1]["result"]["finite"] and parts[1]["result"]["steps"] == 20
+    assert parts[2]["result"]["ok"] and parts[5]["result"] == r["fleets"][0]
     assert r["parity"]["ok"]  # the host build is the numba filter to rounding
     assert max(r["parity"]["max_diff_over_sigma"].values()) < 1e-6
     assert r["parity"]["graph_path_max_diff_over_sigma"] < 1e-6
@@ -55,6 +56,7 @@ def test_device_check_runs_end_to_end_on_the_host_build(short_recording, monkeyp
     text = bench_gpu.format_gpu(r)
     assert "Parity with the numba filter" in text and "OK" in text and "fleet" in text
     assert "replay --speed max" in text and "real time: " in text
+    assert "first launch: 20 steps" in text and "finite" in text
 
 
 def test_without_a_gpu_it_says_so(short_recording, monkeypatch):
