@@ -22,7 +22,7 @@ Values = dict[str, float | None]
 
 @dataclass
 class Snapshot:
-    """What a running appliance is and knows, published on the control socket (20 Hz to the
+    """What a running appliance is and knows, published on the control socket (10 Hz to the
     terminal UI; once for ``boomstate status``)."""
 
     wall_ns: int  # the appliance's wall clock when the snapshot was made

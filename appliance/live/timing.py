@@ -12,7 +12,7 @@ DEADLINE_NS = 1_000_000  # a sample must be estimated within 1 ms of its arrival
 def percentiles(a: np.ndarray, q: tuple[float, ...]) -> list[float]:
     """np.percentile(a, q) of a non-empty array (its default, linear method, by its own
     formulas: the same values) from one partition and scalar arithmetic, without its general
-    machinery: the summary is built for every snapshot (20 a second to a screen) on the
+    machinery: the summary is built for every snapshot (10 a second to each screen) on the
     control thread, while the estimator waits for the interpreter, and np.percentile took
     most of the snapshot's time."""
     n = a.size
