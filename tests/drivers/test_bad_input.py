@@ -20,7 +20,10 @@ VALS = [1.0, 1.5, 0.1, -0.2, 9e6, 3e6, 3e6, 4e6]
 
 garbage = st.one_of(
     st.binary(max_size=200),
-    st.binary(min_size=8193, max_size=9000),
+    # an oversized datagram, built from a few drawn bytes: drawn whole, 8 KB of them in a
+    # list of eight ran past Hypothesis's data budget now and then and failed its health check
+    st.builds(lambda n, head: (head * (n // len(head) + 1))[:n], st.integers(8193, 9000),
+              st.binary(min_size=1, max_size=16)),
     st.builds(msgpack.packb, st.dictionaries(st.sampled_from(["seq", "t_ns", "s1", "gyro2"]),
                                              st.one_of(st.none(), st.text(max_size=4),
                                                        st.floats(), st.booleans(),
