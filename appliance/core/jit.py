@@ -12,6 +12,8 @@ import os
 from pathlib import Path
 
 import numba
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 _ROOT = Path(__file__).resolve().parents[2]
 #: every module that defines kernels (their callers' binaries depend on them); a test checks
@@ -41,6 +43,7 @@ def cache_base() -> Path:
 
 def _cache_dir() -> str:
     h = hashlib.sha256(numba.__version__.encode())
+    h.update(Path(__file__).read_bytes())  # the flags and ``borrow`` below are in every binary
     for f in _KERNEL_SOURCES:
         if f.exists():
             h.update(f.name.encode())
@@ -73,3 +76,37 @@ standalone_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fast
 #: the same flags with numba's parallel loops (prange): the particle filter's block-parallel run
 parallel_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False,
                              parallel=True)
+
+
+def _borrowed(context, builder, ty, value):
+    """The array value of type ty with a null meminfo and parent (see borrow)."""
+    src = context.make_array(ty)(context, builder, value=value)
+    out = context.make_array(ty)(context, builder)
+    for name in ("nitems", "itemsize", "data", "shape", "strides"):
+        setattr(out, name, getattr(src, name))
+    out.meminfo = cgutils.get_null_value(out.meminfo.type)
+    out.parent = cgutils.get_null_value(out.parent.type)
+    return out._getvalue()
+
+
+@intrinsic
+def borrow(typingctx, arrays):
+    """The arrays of the tuple ``arrays`` without their reference counts: the same data,
+    shapes and strides, no meminfo. Every array a kernel hands to another, and every view it
+    takes, costs an atomic increment and decrement of the owner's count (a locked
+    instruction, which also stalls the arithmetic around it; across threads the count's cache
+    line moves between cores), and numba's pruning leaves most of them where the callee
+    branches: the UKF's step made 170 such pairs, 45% of its time. A borrowed array's views
+    and calls skip them. Only for arrays that outlive the kernel's use of them (an entry
+    point's arguments, which its caller holds), never returned, stored or kept past the
+    call."""
+    if not (isinstance(arrays, types.BaseTuple)
+            and all(isinstance(t, types.Array) for t in arrays.types)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        items = [_borrowed(context, builder, t, builder.extract_value(args[0], i))
+                 for i, t in enumerate(arrays.types)]
+        return context.make_tuple(builder, signature.return_type, items)
+
+    return arrays(arrays), codegen

@@ -26,7 +26,7 @@ import math
 import numba
 import numpy as np
 
-from appliance.core.jit import parallel_kernel, standalone_kernel
+from appliance.core.jit import borrow, parallel_kernel, standalone_kernel
 from observers.kernels.mismatch import (
     FLAG_MISMATCH,
     MC_PAYLOAD_VAR,
@@ -205,7 +205,7 @@ def write_unknowns(blk, nb, total, fs, na, out_aug, k):
             fs[FS_AUG + a] = out_aug[k, 0, a]
 
 
-# Flat on purpose: with the work arrays, the model and the outputs as three named tuples
+# Flat and long on purpose: with the work arrays, the model and the outputs as three named tuples
 # (17 parameters instead of 32) the per-sample call took 85 instead of 81 us at N = 1024, as
 # numba's dispatcher types a tuple argument in Python on every call. The parameters come in
 # groups: the model code, the work arrays, the inputs, the model's vectors, the tuning, outputs.
@@ -219,6 +219,13 @@ def pf_run(model, XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z
     (k, 2, NA) their means and variances, written only where AA has columns. mcfg (MC_SIZE,):
     the consistency monitor's settings and the torque errors whose consider term the reported
     angle variances add (kernels.mismatch; 0: none)."""
+    # every array without its reference count (jit.borrow: the caller holds them for the
+    # call), so that the blocks' threads and the per-particle code never touch a count
+    (XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, mask, dt, p, qsd, qa, mcfg,
+     rinv, bnd, out_x, out_p, out_aug, out_innov, out_nis, out_ess, out_derived,
+     out_flags) = borrow((XX, AA, GG, lw, ew, cs, idx, blk, wk, st, fs, u_hold, u_now, z, mask,
+                          dt, p, qsd, qa, mcfg, rinv, bnd, out_x, out_p, out_aug, out_innov,
+                          out_nis, out_ess, out_derived, out_flags))
     n = XX.shape[1]
     na = AA.shape[2]
     nb = block_count(n)

@@ -38,7 +38,7 @@ The angle sums round differently from cos and sin of the summed angle, by an ulp
 
 import math
 
-from appliance.core.jit import kernel, standalone_kernel
+from appliance.core.jit import borrow, kernel, standalone_kernel
 from observers.kernels.mismatch import (  # noqa: F401
     FLAG_MISMATCH,
     MC_FLOOR1,
@@ -342,6 +342,12 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
     out_p reports adds consider_variance (at the step's held inputs, as ukf_sample). The geometry
     computed for step k's derived outputs is step k + 1's centre sigma point's.
     """
+    # every array the steps take, and every row view of them, without its reference count
+    # (jit.borrow: the caller holds them for the call)
+    (x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, aug, sig, mats, vecs, mon, mcfg, out_x,
+     out_p, out_aug, out_innov, out_nis, out_derived, out_flags) = borrow((
+        x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, aug, sig, mats, vecs, mon, mcfg, out_x,
+        out_p, out_aug, out_innov, out_nis, out_derived, out_flags))
     for k in range(z.shape[0]):
         flags, nis = ukf_step(model, x, P, u_hold[k], z[k], mask[k], dt[k], p, Q, R, w, bnd,
                               method, aug, sig, mats, vecs, out_innov, k,
@@ -375,6 +381,9 @@ def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, m
     """ukf_step and the consistency monitor on the whole (augmented) state x, P, as ukf_run
     steps, then the crane's part copied into x4 (4,) and p4 (4, 4): the live per-sample call,
     whose estimate the loop reads from x4 and p4."""
+    (x, P, u, z, mask, p, Q, R, w, bnd, aug, sig, mats, vecs, innov, mon, mcfg, x4,
+     p4) = borrow((x, P, u, z, mask, p, Q, R, w, bnd, aug, sig, mats, vecs, innov, mon, mcfg,
+                   x4, p4))  # see ukf_run
     flags, nis = ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mats,
                           vecs, innov, 0)
     if flags & FLAG_DIVERGED == 0:
