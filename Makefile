@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: all venv cuda test lint demo bench recording clean install
+.PHONY: all venv cuda device-kit test lint demo bench recording clean install
 
 # `make`: the venv and the particle filter's C libraries (the CUDA one where nvcc is installed)
 all: venv cuda
@@ -31,6 +31,12 @@ cuda:
 	fi
 
 # the kernels compiled first, side by side (`boomstate warm`): minutes saved on a cold cache
+# the device kit (observers/cuda/kit.py): the references it carries to a GPU host, with the
+# libraries, in observers/cuda/build (send that folder along; README, "The device kit")
+device-kit: venv cuda
+	$(BIN)/python -m appliance.bench.device_kit
+	@du -sh observers/cuda/build
+
 test: lint cuda
 	$(BIN)/boomstate warm
 	$(BIN)/python -m pytest -q

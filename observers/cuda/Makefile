@@ -7,6 +7,8 @@ BUILD    := build
 # that any other GPU from sm_75 up compiles when the library loads
 CUDA_ARCH ?= -gencode arch=compute_80,code=sm_80 -gencode arch=compute_87,code=sm_87 \
              -gencode arch=compute_90,code=sm_90 -gencode arch=compute_75,code=compute_75
+# more nvcc flags (the device kit adds -Xptxas -v for the registers and spills report)
+NVCC_EXTRA ?=
 HEADERS  := crane.cuh philox.cuh pf_filter.cuh pf_common.h boomstate_pf.h
 # no contraction into FMA on the host: the numba kernels do not contract either
 HOST_FLAGS := -std=c++20 -O2 -fPIC -shared -pthread -Wall -Wextra -ffp-contract=off -fno-fast-math
@@ -25,7 +27,8 @@ $(BUILD)/libboomstate_pf_host.so: pf_host.cpp pf_graph.cuh $(HEADERS)
 
 $(BUILD)/libboomstate_pf.so: pf_cuda.cu team.cuh pf_graph.cuh $(HEADERS)
 	mkdir -p $(BUILD)
-	$(NVCC) -std=c++17 -O3 -shared -Xcompiler -fPIC -cudart static $(CUDA_ARCH) -o $@ pf_cuda.cu
+	$(NVCC) -std=c++17 -O3 -shared -Xcompiler -fPIC -cudart static $(CUDA_ARCH) $(NVCC_EXTRA) \
+	    -o $@ pf_cuda.cu
 
 clean:
 	rm -rf $(BUILD)
