@@ -18,7 +18,7 @@ from appliance.core.errors import ObserverError
 BUILD = Path(__file__).resolve().parent / "build"
 CUDA_LIBRARY = BUILD / "libboomstate_pf.so"
 HOST_LIBRARY = BUILD / "libboomstate_pf_host.so"
-API_VERSION = 2
+API_VERSION = 3
 
 _D = ctypes.POINTER(ctypes.c_double)
 _U8 = ctypes.POINTER(ctypes.c_uint8)
@@ -59,6 +59,7 @@ def load(path: str | Path | None = None) -> ctypes.CDLL:
     lib.bs_pf_run.argtypes = [ctypes.c_void_p, ctypes.c_int, _D, _D, _D, _U8, _D, _D, _D, _D,
                               _D, _D, _D, _U8]
     lib.bs_pf_state.argtypes = [ctypes.c_void_p, ctypes.c_int, _I64, _D]
+    lib.bs_pf_states.argtypes = [ctypes.c_void_p, _I64, _D]
     lib.bs_pf_particles.argtypes = [ctypes.c_void_p, ctypes.c_int, _D, _D]
     lib.bs_pf_set_bounds.argtypes = [ctypes.c_void_p, _D]
     lib.bs_pf_set_path.argtypes = [ctypes.c_void_p, ctypes.c_int]
@@ -178,9 +179,8 @@ class Engine:
         self.sync_state()
 
     def sync_state(self) -> None:
-        for f in range(self.filters):
-            self._check(self.lib.bs_pf_state(self.handle, f, _ptr(self.st[f], _I64),
-                                             _ptr(self.fs[f], _D)))
+        """Every filter's counters and scalars, in one call (one copy from a GPU)."""
+        self._check(self.lib.bs_pf_states(self.handle, _ptr(self.st, _I64), _ptr(self.fs, _D)))
 
     def particles(self, filter_index: int = 0) -> tuple[np.ndarray, np.ndarray]:
         X, lw = np.empty((self.n, 4)), np.empty(self.n)  # noqa: N806

@@ -6,7 +6,9 @@
  * run of k steps: u_hold, u_now, z (filters, k, 4), mask (filters, k, 4) bytes 0/1, dt
  * (filters, k); outputs x (filters, k, 4), P (filters, k, 4, 4), innov (filters, k, 4), nis,
  * ess (filters, k), derived (filters, k, 8), flags (filters, k) bytes. Every call returns 0 on
- * success, else -1 with bs_pf_last_error() saying why. */
+ * success, else -1 with bs_pf_last_error() saying why. A handle's calls are serialised by a
+ * lock of its own (a caller may release its interpreter lock around them); its work on a GPU
+ * runs on the handle's one stream. */
 #ifndef BOOMSTATE_PF_H
 #define BOOMSTATE_PF_H
 
@@ -16,14 +18,15 @@
 extern "C" {
 #endif
 
-#define BS_PF_API_VERSION 2
+#define BS_PF_API_VERSION 3
 
 typedef struct bs_pf bs_pf;
 
 int bs_pf_api_version(void);
 /* "cuda" or "host" */
 const char* bs_pf_backend(void);
-/* GPUs this library can use (0: none, or no driver); the host build: 0 */
+/* GPUs this library can use (0: none, or no driver, bs_pf_last_error() saying why); the host
+ * build: 0 */
 int bs_pf_device_count(void);
 /* name of device 0 (empty without one) */
 const char* bs_pf_device_name(void);
@@ -39,6 +42,9 @@ int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const
               double* nis, double* ess, double* derived, uint8_t* flags);
 /* st: step, resamples, recoveries, divergences, current buffer; fs: see pf_filter.cuh */
 int bs_pf_state(bs_pf* pf, int filter, int64_t* st5, double* fs10);
+/* the same for every filter at once, in one copy from the GPU: st (filters, 5), fs (filters,
+ * 10) */
+int bs_pf_states(bs_pf* pf, int64_t* st, double* fs);
 /* the current particle set of one filter: X (n, 4), log weights lw (n) */
 int bs_pf_particles(bs_pf* pf, int filter, double* X, double* lw);
 /* the joint bounds (9, start.joint_bounds: end stops, rate bound, nominal ends) from the next

@@ -10,7 +10,7 @@
 
 namespace bs {
 
-// a thread's last error (the library is called from one thread per handle)
+// a thread's last error (each calling thread reads its own)
 inline char* error_buffer() {
     static thread_local char buf[512];
     return buf;

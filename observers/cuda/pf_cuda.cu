@@ -13,6 +13,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include <mutex>
 #include <vector>
 
 #include "pf_common.h"
@@ -32,6 +33,18 @@ const int BLOCK_PATH_MAX_N = 4096;  // auto: the block path up to here (and for 
     do {                                                                                    \
         cudaError_t e_ = (call);                                                            \
         if (e_ != cudaSuccess) return fail("%s: %s", #call, cudaGetErrorString(e_));       \
+    } while (0)
+
+// CUDA_TRY once copies are queued on the handle's stream: the stream is drained before the
+// error returns, so that no copy still reads or writes the pinned buffers the next call fills
+#define STREAM_TRY(pf, call)                                                                \
+    do {                                                                                    \
+        cudaError_t e_ = (call);                                                            \
+        if (e_ != cudaSuccess) {                                                            \
+            fail("%s: %s", #call, cudaGetErrorString(e_));                                  \
+            cudaStreamSynchronize((pf)->stream);                                            \
+            return -1;                                                                      \
+        }                                                                                   \
     } while (0)
 
 // ---- block path ----
@@ -115,13 +128,16 @@ COMBINE_KERNEL g_finish(PfModel m, PfState* s, Ctl* ctl, RunIO io, const double*
 // (an architecture older than the build's PTX): then `auto` stays on the CPU
 int device_count() {
     int n = 0;
-    if (cudaGetDeviceCount(&n) != cudaSuccess) {
-        cudaGetLastError();  // no driver or no device: clear the error
+    cudaError_t e = cudaGetDeviceCount(&n);
+    if (e != cudaSuccess) {
+        cudaGetLastError();  // no driver or no device: cleared, and said
+        fail("no usable CUDA device: %s", cudaGetErrorString(e));
         return 0;
     }
     cudaFuncAttributes attr;
-    if (n > 0 && cudaFuncGetAttributes(&attr, block_run_kernel) != cudaSuccess) {
+    if (n > 0 && (e = cudaFuncGetAttributes(&attr, block_run_kernel)) != cudaSuccess) {
         cudaGetLastError();
+        fail("this build holds no code the GPU can run: %s", cudaGetErrorString(e));
         return 0;
     }
     return n;
@@ -130,11 +146,13 @@ int device_count() {
 }  // namespace
 
 struct bs_pf {
+    std::mutex mu;        // one call on the handle at a time
     int n, filters, path;
     PfModel model;        // model.p points to device memory
     double* d_p = nullptr;
     PfState* d_states = nullptr;
     std::vector<PfState> states;  // host copies of the device pointers
+    std::vector<PfState> read;    // the filters' states as last read back (bs_pf_states)
     double* d_particles = nullptr;
     cudaStream_t stream = nullptr;
     // run buffers (device and pinned), for up to cap steps per filter
@@ -225,7 +243,13 @@ int build_graph(bs_pf* pf, size_t k) {
     g_resample<<<nb, GRAPH_THREADS, 0, st>>>(m, s, pf->d_ctl, pf->d_blk, pf->d_tscan,
                                              pf->d_boff);
     g_finish<<<1, COMBINE_THREADS, 0, st>>>(m, s, pf->d_ctl, io, pf->d_blk, nb);
-    CUDA_TRY(cudaStreamEndCapture(pf->stream, &g));
+    cudaError_t launched = cudaGetLastError();  // a launch the capture refused
+    cudaError_t ended = cudaStreamEndCapture(pf->stream, &g);  // ends it in any case
+    if (launched != cudaSuccess || ended != cudaSuccess) {
+        if (ended == cudaSuccess) cudaGraphDestroy(g);
+        return fail("capturing the graph path: %s",
+                    cudaGetErrorString(launched != cudaSuccess ? launched : ended));
+    }
     cudaError_t e = cudaGraphInstantiate(&pf->graph, g, 0);
     cudaGraphDestroy(g);
     if (e != cudaSuccess) return fail("cudaGraphInstantiate: %s", cudaGetErrorString(e));
@@ -258,6 +282,8 @@ const char* bs_pf_last_error(void) { return error_buffer(); }
 
 void bs_pf_destroy(bs_pf* pf) {
     if (!pf) return;
+    { std::lock_guard<std::mutex> hold(pf->mu); }  // a call still running on it ends first
+    if (pf->stream) cudaStreamSynchronize(pf->stream);
     if (pf->graph) cudaGraphExecDestroy(pf->graph);
     free_run_buffers(pf);
     cudaFree(pf->d_p);
@@ -281,12 +307,15 @@ static int create_device(bs_pf* pf, const double* p, int np, const uint64_t* see
     if (device_count() < 1) return fail("no CUDA device (or no driver) on this machine");
     CUDA_TRY(cudaStreamCreateWithFlags(&pf->stream, cudaStreamNonBlocking));
     CUDA_TRY(cudaMalloc(&pf->d_p, np * sizeof(double)));
-    CUDA_TRY(cudaMemcpy(pf->d_p, p, np * sizeof(double), cudaMemcpyHostToDevice));
+    CUDA_TRY(cudaMemcpyAsync(pf->d_p, p, np * sizeof(double), cudaMemcpyHostToDevice,
+                             pf->stream));
     pf->model.p = pf->d_p;
     const size_t n = pf->n, per_filter = n * PARTICLE_DOUBLES;
     CUDA_TRY(cudaMalloc(&pf->d_particles, per_filter * pf->filters * sizeof(double)));
-    CUDA_TRY(cudaMemset(pf->d_particles, 0, per_filter * pf->filters * sizeof(double)));
+    CUDA_TRY(cudaMemsetAsync(pf->d_particles, 0, per_filter * pf->filters * sizeof(double),
+                             pf->stream));
     pf->states.resize(pf->filters);
+    pf->read.resize(pf->filters);
     for (int f = 0; f < pf->filters; ++f) {
         PfState& s = pf->states[f];
         lay_out(s, pf->d_particles + per_filter * f, n);
@@ -295,8 +324,8 @@ static int create_device(bs_pf* pf, const double* p, int np, const uint64_t* see
         reset_scalars(s, zero, pf->n);
     }
     CUDA_TRY(cudaMalloc(&pf->d_states, sizeof(PfState) * pf->filters));
-    CUDA_TRY(cudaMemcpy(pf->d_states, pf->states.data(), sizeof(PfState) * pf->filters,
-                        cudaMemcpyHostToDevice));
+    CUDA_TRY(cudaMemcpyAsync(pf->d_states, pf->states.data(), sizeof(PfState) * pf->filters,
+                             cudaMemcpyHostToDevice, pf->stream));
     if (pf->filters == 1) {  // the graph path's work arrays
         pf->nb = graph_teams(pf->n);
         CUDA_TRY(cudaMalloc(&pf->d_blk, sizeof(double) * NCOLS * pf->nb));
@@ -304,6 +333,7 @@ static int create_device(bs_pf* pf, const double* p, int np, const uint64_t* see
         CUDA_TRY(cudaMalloc(&pf->d_boff, sizeof(double) * (pf->nb + 1)));
         CUDA_TRY(cudaMalloc(&pf->d_ctl, sizeof(Ctl)));
     }
+    CUDA_TRY(cudaStreamSynchronize(pf->stream));  // before the host's states may change
     return ensure_capacity(pf, 64);
 }
 
@@ -320,12 +350,13 @@ bs_pf* bs_pf_create(int n, int filters, const double* p, int np, const double* q
 }
 
 int bs_pf_reset(bs_pf* pf, const double* x0, const double* sd0) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     double* d = nullptr;
     const size_t bytes = sizeof(double) * 4 * pf->filters;
     CUDA_TRY(cudaMalloc(&d, 2 * bytes));
-    CUDA_TRY(cudaMemcpyAsync(d, x0, bytes, cudaMemcpyHostToDevice, pf->stream));
-    CUDA_TRY(cudaMemcpyAsync(d + 4 * pf->filters, sd0, bytes, cudaMemcpyHostToDevice,
-                             pf->stream));
+    STREAM_TRY(pf, cudaMemcpyAsync(d, x0, bytes, cudaMemcpyHostToDevice, pf->stream));
+    STREAM_TRY(pf, cudaMemcpyAsync(d + 4 * pf->filters, sd0, bytes, cudaMemcpyHostToDevice,
+                                   pf->stream));
     prior_kernel<<<pf->filters, BLOCK_THREADS, 0, pf->stream>>>(pf->model, pf->d_states, d,
                                                                 d + 4 * pf->filters);
     cudaError_t e = cudaStreamSynchronize(pf->stream);
@@ -338,6 +369,7 @@ int bs_pf_reset(bs_pf* pf, const double* x0, const double* sd0) {
 int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const double* z,
               const uint8_t* mask, const double* dt, double* x, double* P, double* innov,
               double* nis, double* ess, double* derived_out, uint8_t* flags) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     if (k < 0) return fail("negative step count %d", k);
     if (k == 0) return 0;
     if (ensure_capacity(pf, k)) return -1;
@@ -348,23 +380,26 @@ int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const
     memcpy(pf->h_in + 8 * rows, z, rows * 4 * sizeof(double));
     memcpy(pf->h_in + 12 * rows, dt, rows * sizeof(double));
     memcpy(pf->h_bytes, mask, rows * 4);
-    CUDA_TRY(cudaMemcpyAsync(pf->d_in, pf->h_in, rows * IN_DOUBLES * sizeof(double),
+    STREAM_TRY(pf, cudaMemcpyAsync(pf->d_in, pf->h_in, rows * IN_DOUBLES * sizeof(double),
                              cudaMemcpyHostToDevice, pf->stream));
-    CUDA_TRY(cudaMemcpyAsync(pf->d_bytes, pf->h_bytes, rows * 4, cudaMemcpyHostToDevice,
+    STREAM_TRY(pf, cudaMemcpyAsync(pf->d_bytes, pf->h_bytes, rows * 4, cudaMemcpyHostToDevice,
                              pf->stream));
     RunIO io = device_io(pf, k);
     if (resolve_path(pf) == 1) {
         block_run_kernel<<<pf->filters, BLOCK_THREADS, 0, pf->stream>>>(pf->model,
                                                                         pf->d_states, k, io);
-        CUDA_TRY(cudaGetLastError());
+        STREAM_TRY(pf, cudaGetLastError());
     } else {
-        if (build_graph(pf, k)) return -1;
-        CUDA_TRY(cudaMemsetAsync(&pf->d_ctl->t, 0, sizeof(int), pf->stream));
-        for (int t = 0; t < k; ++t) CUDA_TRY(cudaGraphLaunch(pf->graph, pf->stream));
+        if (build_graph(pf, k)) {
+            cudaStreamSynchronize(pf->stream);
+            return -1;
+        }
+        STREAM_TRY(pf, cudaMemsetAsync(&pf->d_ctl->t, 0, sizeof(int), pf->stream));
+        for (int t = 0; t < k; ++t) STREAM_TRY(pf, cudaGraphLaunch(pf->graph, pf->stream));
     }
-    CUDA_TRY(cudaMemcpyAsync(pf->h_out, pf->d_out, rows * OUT_DOUBLES * sizeof(double),
+    STREAM_TRY(pf, cudaMemcpyAsync(pf->h_out, pf->d_out, rows * OUT_DOUBLES * sizeof(double),
                              cudaMemcpyDeviceToHost, pf->stream));
-    CUDA_TRY(cudaMemcpyAsync(pf->h_bytes + 4 * rows, pf->d_bytes + 4 * rows, rows,
+    STREAM_TRY(pf, cudaMemcpyAsync(pf->h_bytes + 4 * rows, pf->d_bytes + 4 * rows, rows,
                              cudaMemcpyDeviceToHost, pf->stream));
     CUDA_TRY(cudaStreamSynchronize(pf->stream));
     const double* o = pf->h_out;
@@ -379,24 +414,47 @@ int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const
 }
 
 int bs_pf_state(bs_pf* pf, int filter, int64_t* st, double* fs) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     if (filter < 0 || filter >= pf->filters) return fail("no filter %d", filter);
     PfState s;
-    CUDA_TRY(cudaMemcpy(&s, pf->d_states + filter, sizeof(PfState), cudaMemcpyDeviceToHost));
+    STREAM_TRY(pf, cudaMemcpyAsync(&s, pf->d_states + filter, sizeof(PfState),
+                                   cudaMemcpyDeviceToHost, pf->stream));
+    CUDA_TRY(cudaStreamSynchronize(pf->stream));
     memcpy(st, s.st, sizeof(s.st));
     memcpy(fs, s.fs, sizeof(s.fs));
     return 0;
 }
 
+int bs_pf_states(bs_pf* pf, int64_t* st, double* fs) {
+    std::lock_guard<std::mutex> hold(pf->mu);
+    STREAM_TRY(pf, cudaMemcpyAsync(pf->read.data(), pf->d_states,
+                                   sizeof(PfState) * pf->filters, cudaMemcpyDeviceToHost,
+                                   pf->stream));
+    CUDA_TRY(cudaStreamSynchronize(pf->stream));
+    for (int f = 0; f < pf->filters; ++f) {
+        memcpy(&st[5 * f], pf->read[f].st, sizeof(pf->read[f].st));
+        memcpy(&fs[10 * f], pf->read[f].fs, sizeof(pf->read[f].fs));
+    }
+    return 0;
+}
+
 int bs_pf_particles(bs_pf* pf, int filter, double* X, double* lw) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     if (filter < 0 || filter >= pf->filters) return fail("no filter %d", filter);
     PfState s;
-    CUDA_TRY(cudaMemcpy(&s, pf->d_states + filter, sizeof(PfState), cudaMemcpyDeviceToHost));
-    CUDA_TRY(cudaMemcpy(X, s.X[s.st[4]], sizeof(double) * 4 * pf->n, cudaMemcpyDeviceToHost));
-    CUDA_TRY(cudaMemcpy(lw, s.lw, sizeof(double) * pf->n, cudaMemcpyDeviceToHost));
+    STREAM_TRY(pf, cudaMemcpyAsync(&s, pf->d_states + filter, sizeof(PfState),
+                                   cudaMemcpyDeviceToHost, pf->stream));
+    CUDA_TRY(cudaStreamSynchronize(pf->stream));
+    STREAM_TRY(pf, cudaMemcpyAsync(X, s.X[s.st[4]], sizeof(double) * 4 * pf->n,
+                                   cudaMemcpyDeviceToHost, pf->stream));
+    STREAM_TRY(pf, cudaMemcpyAsync(lw, s.lw, sizeof(double) * pf->n, cudaMemcpyDeviceToHost,
+                                   pf->stream));
+    CUDA_TRY(cudaStreamSynchronize(pf->stream));
     return 0;
 }
 
 int bs_pf_set_bounds(bs_pf* pf, const double* bnd) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     // the kernels take the model by value at each launch; the graph captured it, so it goes
     for (int a = 0; a < 9; ++a) pf->model.bnd[a] = bnd[a];
     if (pf->graph) {
@@ -408,12 +466,16 @@ int bs_pf_set_bounds(bs_pf* pf, const double* bnd) {
 }
 
 int bs_pf_set_path(bs_pf* pf, int path) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     if (path < 0 || path > 2) return fail("unknown path %d", path);
     if (path == 2 && pf->filters > 1) return fail("the graph path runs one filter, not a fleet");
     pf->path = path;
     return 0;
 }
 
-int bs_pf_path(bs_pf* pf) { return resolve_path(pf); }
+int bs_pf_path(bs_pf* pf) {
+    std::lock_guard<std::mutex> hold(pf->mu);
+    return resolve_path(pf);
+}
 
 }  // extern "C"

@@ -6,6 +6,7 @@
 #include <string.h>
 
 #include <barrier>
+#include <mutex>
 #include <thread>
 #include <vector>
 
@@ -78,6 +79,7 @@ struct ThreadTeam {
 }  // namespace
 
 struct bs_pf {
+    std::mutex mu;  // one call on the handle at a time
     int n, filters, path;
     int team = 1;  // host threads per filter (bsh_set_team)
     std::vector<double> p;
@@ -176,6 +178,7 @@ bs_pf* bs_pf_create(int n, int filters, const double* p, int np, const double* q
 }
 
 int bs_pf_reset(bs_pf* pf, const double* x0, const double* sd0) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     for (int f = 0; f < pf->filters; ++f) {
         PfState& s = pf->states[f];
         reset_scalars(s, &x0[4 * f], pf->n);
@@ -187,6 +190,7 @@ int bs_pf_reset(bs_pf* pf, const double* x0, const double* sd0) {
 int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const double* z,
               const uint8_t* mask, const double* dt, double* x, double* P, double* innov,
               double* nis, double* ess, double* derived_out, uint8_t* flags) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     for (int f = 0; f < pf->filters; ++f) {
         PfState& s = pf->states[f];
         auto steps = [&](auto& team) {
@@ -210,13 +214,24 @@ int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const
 }
 
 int bs_pf_state(bs_pf* pf, int filter, int64_t* st, double* fs) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     if (filter < 0 || filter >= pf->filters) return fail("no filter %d", filter);
     memcpy(st, pf->states[filter].st, sizeof(int64_t) * 5);
     memcpy(fs, pf->states[filter].fs, sizeof(double) * 10);
     return 0;
 }
 
+int bs_pf_states(bs_pf* pf, int64_t* st, double* fs) {
+    std::lock_guard<std::mutex> hold(pf->mu);
+    for (int f = 0; f < pf->filters; ++f) {
+        memcpy(&st[5 * f], pf->states[f].st, sizeof(int64_t) * 5);
+        memcpy(&fs[10 * f], pf->states[f].fs, sizeof(double) * 10);
+    }
+    return 0;
+}
+
 int bs_pf_particles(bs_pf* pf, int filter, double* X, double* lw) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     if (filter < 0 || filter >= pf->filters) return fail("no filter %d", filter);
     const PfState& s = pf->states[filter];
     memcpy(X, s.X[s.st[4]], sizeof(double) * 4 * pf->n);
@@ -225,20 +240,29 @@ int bs_pf_particles(bs_pf* pf, int filter, double* X, double* lw) {
 }
 
 int bs_pf_set_bounds(bs_pf* pf, const double* bnd) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     for (int a = 0; a < 9; ++a) pf->model.bnd[a] = bnd[a];
     return 0;
 }
 
 int bs_pf_set_path(bs_pf* pf, int path) {
+    std::lock_guard<std::mutex> hold(pf->mu);
     if (path < 0 || path > 2) return fail("unknown path %d", path);
     if (path == 2 && pf->filters > 1) return fail("the graph path runs one filter, not a fleet");
     pf->path = path == 0 ? 1 : path;  // auto: the block path (the host has no large-N path)
     return 0;
 }
 
-int bs_pf_path(bs_pf* pf) { return pf->path; }
+int bs_pf_path(bs_pf* pf) {
+    std::lock_guard<std::mutex> hold(pf->mu);
+    return pf->path;
+}
 
-void bs_pf_destroy(bs_pf* pf) { delete pf; }
+void bs_pf_destroy(bs_pf* pf) {
+    if (!pf) return;
+    { std::lock_guard<std::mutex> hold(pf->mu); }  // a call still running on it ends first
+    delete pf;
+}
 
 // ---- for the tests ----
 

@@ -374,3 +374,28 @@ def test_a_joint_on_its_stop_is_held_as_in_the_numba_filter(host_backend, params
         assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
     if mask[0]:
         assert np.any(a.x[:, 0] < cpu.bounds[5] - 0.05)  # past the nominal end
+
+
+def test_every_filter_s_state_in_one_call_is_each_one_s(host_lib, params, reference_arrays):
+    """bs_pf_states (one copy from a GPU for a whole fleet) gives what bs_pf_state gives
+    filter by filter."""
+    tuning = load_pf_tuning().as_the_gpu_runs()
+    probe = ParticleFilter(params, tuning, particles=64, backend="serial")
+    arrays = prepare(reference_arrays[:50], parse_sensor_set("gyro1,s2"))
+    fleet = binding.Engine(64, probe.p, probe.qsd, probe.rinv, probe.bounds, tuning.method,
+                           tuning.resample_threshold, tuning.roughening, [1, 2, 3, 4],
+                           library=binding.HOST_LIBRARY)
+    fleet.reset(np.tile([0.3, 0.0, -1.7, 0.0], (4, 1)), np.full((4, 4), 0.05))
+    k = 50
+    stack = [np.ascontiguousarray(np.stack([a] * 4)) for a in arrays]
+    stack[4][2] *= 0.5  # one filter's steps differ: its scalars do
+    out = [np.empty((4, k, 4)), np.empty((4, k, 4, 4)), np.empty((4, k, 4)), np.empty((4, k)),
+           np.empty((4, k)), np.empty((4, k, 8)), np.empty((4, k), np.uint8)]
+    fleet.run(*stack, *out)
+    st, fs = np.zeros(5, np.int64), np.zeros(10)
+    for f in range(4):
+        assert host_lib.bs_pf_state(fleet.handle, f, binding._ptr(st, binding._I64),
+                                    binding._ptr(fs, binding._D)) == 0
+        assert np.array_equal(fleet.st[f], st) and np.array_equal(fleet.fs[f], fs)
+    assert not np.array_equal(fleet.fs[2], fleet.fs[0])
+    fleet.close()
