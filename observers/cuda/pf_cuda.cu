@@ -157,9 +157,10 @@ struct bs_pf {
     cudaStream_t stream = nullptr;
     // run buffers (device and pinned), for up to cap steps per filter
     size_t cap = 0;
-    double *d_in = nullptr, *h_in = nullptr;      // u_hold, u_now, z, dt
-    double *d_out = nullptr, *h_out = nullptr;    // x, P, innov, nis, ess, derived
-    uint8_t *d_bytes = nullptr, *h_bytes = nullptr;  // mask, flags
+    // packed so that a run makes one copy each way (up_bytes, down_bytes): up, u_hold, u_now,
+    // z, dt and then the mask's bytes; down, x, P, innov, nis, ess, derived and the flags
+    double *d_in = nullptr, *h_in = nullptr;
+    double *d_out = nullptr, *h_out = nullptr;
     // graph path
     int nb = 0;
     double *d_blk = nullptr, *d_tscan = nullptr, *d_boff = nullptr;
@@ -170,17 +171,20 @@ struct bs_pf {
 
 namespace {
 
-const int IN_DOUBLES = 4 + 4 + 4 + 1, OUT_DOUBLES = 4 + 16 + 4 + 1 + 1 + ND, BYTES = 4 + 1;
+const int IN_DOUBLES = 4 + 4 + 4 + 1, OUT_DOUBLES = 4 + 16 + 4 + 1 + 1 + ND;
+
+size_t up_bytes(size_t rows) { return rows * (IN_DOUBLES * sizeof(double) + 4); }
+size_t down_bytes(size_t rows) { return rows * (OUT_DOUBLES * sizeof(double) + 1); }
+// the mask after a run's doubles going up, the flags after those coming down
+uint8_t* mask_of(double* in, size_t rows) { return (uint8_t*)(in + rows * IN_DOUBLES); }
+uint8_t* flags_of(double* out, size_t rows) { return (uint8_t*)(out + rows * OUT_DOUBLES); }
 
 void free_run_buffers(bs_pf* pf) {
     cudaFree(pf->d_in);
     cudaFree(pf->d_out);
-    cudaFree(pf->d_bytes);
     cudaFreeHost(pf->h_in);
     cudaFreeHost(pf->h_out);
-    cudaFreeHost(pf->h_bytes);
     pf->d_in = pf->d_out = pf->h_in = pf->h_out = nullptr;
-    pf->d_bytes = pf->h_bytes = nullptr;
     pf->cap = 0;
 }
 
@@ -188,12 +192,10 @@ int ensure_capacity(bs_pf* pf, size_t k) {
     if (k <= pf->cap) return 0;
     free_run_buffers(pf);
     size_t rows = k * pf->filters;
-    CUDA_TRY(cudaMalloc(&pf->d_in, rows * IN_DOUBLES * sizeof(double)));
-    CUDA_TRY(cudaMalloc(&pf->d_out, rows * OUT_DOUBLES * sizeof(double)));
-    CUDA_TRY(cudaMalloc(&pf->d_bytes, rows * BYTES));
-    CUDA_TRY(cudaMallocHost(&pf->h_in, rows * IN_DOUBLES * sizeof(double)));
-    CUDA_TRY(cudaMallocHost(&pf->h_out, rows * OUT_DOUBLES * sizeof(double)));
-    CUDA_TRY(cudaMallocHost(&pf->h_bytes, rows * BYTES));
+    CUDA_TRY(cudaMalloc(&pf->d_in, up_bytes(rows)));
+    CUDA_TRY(cudaMalloc(&pf->d_out, down_bytes(rows)));
+    CUDA_TRY(cudaMallocHost(&pf->h_in, up_bytes(rows)));
+    CUDA_TRY(cudaMallocHost(&pf->h_out, down_bytes(rows)));
     pf->cap = k;
     if (pf->graph) {  // captured with the old buffers
         cudaGraphExecDestroy(pf->graph);
@@ -218,8 +220,8 @@ RunIO device_io(bs_pf* pf, size_t k) {
     io.nis = out + 24 * rows;
     io.ess = out + 25 * rows;
     io.derived = out + 26 * rows;
-    io.mask = pf->d_bytes;
-    io.flags = pf->d_bytes + 4 * rows;
+    io.mask = mask_of(pf->d_in, rows);
+    io.flags = flags_of(pf->d_out, rows);
     return io;
 }
 
@@ -374,16 +376,14 @@ int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const
     if (k == 0) return 0;
     if (ensure_capacity(pf, k)) return -1;
     const size_t rows = (size_t)k * pf->filters;
-    // inputs into the pinned buffer, one copy up
+    // inputs into the pinned buffer, one copy up and one down (up_bytes, down_bytes)
     memcpy(pf->h_in, u_hold, rows * 4 * sizeof(double));
     memcpy(pf->h_in + 4 * rows, u_now, rows * 4 * sizeof(double));
     memcpy(pf->h_in + 8 * rows, z, rows * 4 * sizeof(double));
     memcpy(pf->h_in + 12 * rows, dt, rows * sizeof(double));
-    memcpy(pf->h_bytes, mask, rows * 4);
-    STREAM_TRY(pf, cudaMemcpyAsync(pf->d_in, pf->h_in, rows * IN_DOUBLES * sizeof(double),
-                             cudaMemcpyHostToDevice, pf->stream));
-    STREAM_TRY(pf, cudaMemcpyAsync(pf->d_bytes, pf->h_bytes, rows * 4, cudaMemcpyHostToDevice,
-                             pf->stream));
+    memcpy(mask_of(pf->h_in, rows), mask, rows * 4);
+    STREAM_TRY(pf, cudaMemcpyAsync(pf->d_in, pf->h_in, up_bytes(rows), cudaMemcpyHostToDevice,
+                                   pf->stream));
     RunIO io = device_io(pf, k);
     if (resolve_path(pf) == 1) {
         block_run_kernel<<<pf->filters, BLOCK_THREADS, 0, pf->stream>>>(pf->model,
@@ -397,10 +397,8 @@ int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const
         STREAM_TRY(pf, cudaMemsetAsync(&pf->d_ctl->t, 0, sizeof(int), pf->stream));
         for (int t = 0; t < k; ++t) STREAM_TRY(pf, cudaGraphLaunch(pf->graph, pf->stream));
     }
-    STREAM_TRY(pf, cudaMemcpyAsync(pf->h_out, pf->d_out, rows * OUT_DOUBLES * sizeof(double),
-                             cudaMemcpyDeviceToHost, pf->stream));
-    STREAM_TRY(pf, cudaMemcpyAsync(pf->h_bytes + 4 * rows, pf->d_bytes + 4 * rows, rows,
-                             cudaMemcpyDeviceToHost, pf->stream));
+    STREAM_TRY(pf, cudaMemcpyAsync(pf->h_out, pf->d_out, down_bytes(rows),
+                                   cudaMemcpyDeviceToHost, pf->stream));
     CUDA_TRY(cudaStreamSynchronize(pf->stream));
     const double* o = pf->h_out;
     memcpy(x, o, rows * 4 * sizeof(double));
@@ -409,7 +407,7 @@ int bs_pf_run(bs_pf* pf, int k, const double* u_hold, const double* u_now, const
     memcpy(nis, o + 24 * rows, rows * sizeof(double));
     memcpy(ess, o + 25 * rows, rows * sizeof(double));
     memcpy(derived_out, o + 26 * rows, rows * ND * sizeof(double));
-    memcpy(flags, pf->h_bytes + 4 * rows, rows);
+    memcpy(flags, flags_of(pf->h_out, rows), rows);
     return 0;
 }
 
