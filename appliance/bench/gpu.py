@@ -117,10 +117,9 @@ def _fleet(params, tuning, arrays_by_set, filters: int, n: int = 1024) -> dict:
            np.empty((filters, steps)), np.empty((filters, steps, 8)),
            np.empty((filters, steps), np.uint8)]
     engine.reset(x0, sd0)
-    warm = min(50, steps)  # the library takes C-contiguous arrays only: a slice of each
-    # filter's first steps is not one, so the warm-up has arrays of its own
-    engine.run(*[np.ascontiguousarray(a[:, :warm]) for a in stack],
-               *[np.empty_like(o[:, :warm], order="C") for o in out])
+    # the warm-up runs as many steps as the timed run: the library sizes (and pins) its run
+    # buffers for the longest run yet, ~750 MB for 1,000 cranes, which must not be timed
+    engine.run(*stack, *out)
     engine.reset(x0, sd0)
     t = time.perf_counter()
     engine.run(*stack, *out)
