@@ -19,7 +19,13 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope="module")
 def kit_dir(tmp_path_factory):
+    """The kit `make device-kit` prepared, where it is current (CI makes it first); else one
+    prepared here."""
     host_library()
+    manifest = kit.KIT_DIR / "manifest.json"
+    if manifest.exists() and json.loads(manifest.read_text())["source_digest"] == \
+            kit.source_digest():
+        return kit.KIT_DIR
     d = tmp_path_factory.mktemp("kit")
     prepare(d)
     return d
