@@ -66,8 +66,9 @@ ALLOWED = {"numpy", "msgpack", "observers", "observers.cuda", "observers.cuda.bi
 def source_digest() -> str:
     """A digest of the library's and the numba filter's sources and the shipped settings."""
     h = hashlib.sha256()
-    files = [f for d in SOURCES for f in sorted((ROOT / d).iterdir())
-             if f.is_file() and f.suffix in (".cu", ".cuh", ".h", ".cpp", ".py", ".toml")]
+    code = {"observers/cuda": (".cu", ".cuh", ".h", ".cpp")}  # the kit's own Python is not
+    files = [f for d in SOURCES for f in sorted((ROOT / d).iterdir()) if f.is_file()
+             and f.suffix in code.get(d, (".py", ".toml"))]
     for f in files + [ROOT / "observers" / "observers.toml"]:
         h.update(f.name.encode())
         h.update(f.read_bytes())
@@ -206,8 +207,10 @@ def _load(library: Path) -> dict:
         lib = binding.load(library)
     except Exception as e:  # noqa: BLE001
         return {"ok": False, "library": str(library), "error": str(e)}
+    devices = lib.bs_pf_device_count()
+    why = lib.bs_pf_last_error().decode(errors="replace") if devices == 0 else ""
     return {"ok": True, "library": str(library), "backend": lib.bs_pf_backend().decode(),
-            "devices": lib.bs_pf_device_count(),
+            "devices": devices, "why_none": why,
             "device": lib.bs_pf_device_name().decode(errors="replace")}
 
 
@@ -245,7 +248,8 @@ def stage_environment(kit: Kit, emit, out: Path, choice: str) -> bool:
     lib = library_path(choice)
     loaded = emit(0, "library", _load(lib))
     first = emit(0, "first_launch", _smoke(kit, lib) if loaded["ok"] else {"ok": False})
-    if not first["ok"] and choice == "cuda" and shutil.which("nvcc"):
+    gpu = bool((_command(["nvidia-smi", "-L"]) or "").startswith("GPU"))
+    if not first["ok"] and choice == "cuda" and gpu and shutil.which("nvcc"):
         built = emit(0, "built_here", _build_for_this_gpu(out))
         if built["ok"]:  # a fresh process loads the new library: the first launch there
             r = subprocess.run([sys.executable, "-m", "observers.cuda.kit", "--smoke",

@@ -126,3 +126,18 @@ def test_the_device_stages_run_their_rows_at_small_sizes_on_the_host_build(kit_d
                                         "skipped"]
     assert got[0]["steps"] == 1000 and got[3]["calls"] == 40 and got[4]["filters"] == 4
     assert all(g["us_per_step"] > 0 for g in got[:3])
+
+
+def test_without_a_usable_gpu_the_environment_stage_says_why_within_seconds(kit_dir, tmp_path):
+    """Stage 0 on the CUDA library: on a GPU its first launch passes; without one (or without
+    a driver, or the library) the stage fails and its lines say why: the library's own error
+    string, not a bare device count of 0."""
+    r = run_kit(["--stages", "0"], kit_dir, tmp_path, timeout=120)
+    parts = {g["part"]: g for g in lines(tmp_path) if g["stage"] == 0}
+    if parts["first_launch"]["ok"]:
+        assert r.returncode == 0 and parts["library"]["devices"] > 0
+        return
+    assert r.returncode != 0 and not parts["stage"]["ok"]
+    lib = parts["library"]
+    assert (not lib["ok"] and lib["error"]) or (lib["devices"] == 0 and lib["why_none"])
+    assert parts["stage"]["seconds"] < 60
