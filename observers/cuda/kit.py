@@ -214,19 +214,6 @@ def _load(library: Path) -> dict:
             "device": lib.bs_pf_device_name().decode(errors="replace")}
 
 
-def _build_for_this_gpu(out: Path) -> dict:
-    """nvcc on the host itself, for the GPU's own architecture; its ptxas report kept."""
-    cap = (_command(["nvidia-smi", "--query-gpu=compute_cap", "--format=csv,noheader"]) or "")
-    arch = cap.splitlines()[0].replace(".", "").strip() if cap else "90"
-    arch = arch if arch.isdigit() else "90"
-    r = subprocess.run(["make", "--no-print-directory", "-B", "-C", str(CUDA_DIR), "device",
-                        f"CUDA_ARCH=-gencode arch=compute_{arch},code=sm_{arch}",
-                        "NVCC_EXTRA=-Xptxas -v"], capture_output=True, text=True, timeout=180)
-    (out / "ptxas.txt").write_text(r.stdout + r.stderr)
-    return {"ok": r.returncode == 0, "arch": f"sm_{arch}", "report": "ptxas.txt",
-            "tail": (r.stdout + r.stderr)[-1500:] if r.returncode else ""}
-
-
 def stage_environment(kit: Kit, emit, out: Path, choice: str) -> bool:
     import numpy
 
@@ -239,18 +226,20 @@ def stage_environment(kit: Kit, emit, out: Path, choice: str) -> bool:
     digest = source_digest()
     emit(0, "references", {"ok": digest == kit.manifest["source_digest"], "digest": digest,
                            "carried": kit.manifest["source_digest"]})
+    from observers.cuda.kit_device import build, build_for_this_gpu, makefile_flags
+
     host = emit(0, "host_library", _load(library_path("host")))
-    if not host["ok"]:  # carried from another machine's glibc: built here with g++
-        r = subprocess.run(["make", "-B", "-C", str(CUDA_DIR), "host"], capture_output=True,
-                           text=True, timeout=120)
-        host = emit(0, "host_library_built", {"ok": r.returncode == 0,
-                                              "tail": (r.stdout + r.stderr)[-1500:]})
+    if not host["ok"] and shutil.which("g++"):  # from another machine's glibc: built here
+        (CUDA_DIR / "build").mkdir(exist_ok=True)
+        host = emit(0, "host_library_built", build(
+            ["g++", *makefile_flags()[0], "-o", "build/libboomstate_pf_host.so", "pf_host.cpp"],
+            out, "host_build.txt"))
     lib = library_path(choice)
     loaded = emit(0, "library", _load(lib))
     first = emit(0, "first_launch", _smoke(kit, lib) if loaded["ok"] else {"ok": False})
     gpu = bool((_command(["nvidia-smi", "-L"]) or "").startswith("GPU"))
     if not first["ok"] and choice == "cuda" and gpu and shutil.which("nvcc"):
-        built = emit(0, "built_here", _build_for_this_gpu(out))
+        built = emit(0, "built_here", build_for_this_gpu(out))
         if built["ok"]:  # a fresh process loads the new library: the first launch there
             r = subprocess.run([sys.executable, "-m", "observers.cuda.kit", "--smoke",
                                 "--library", str(lib)], capture_output=True, text=True,

@@ -1,5 +1,7 @@
-"""The device kit's stages that need a GPU (observers/cuda/kit.py): compute-sanitizer on a
-cut of the check's paths, and the timings, each row a JSON line as it is measured.
+"""The device kit's stages that need a GPU (observers/cuda/kit.py): the libraries built there
+as observers/cuda/Makefile builds them (where the carried ones cannot run; no make needed),
+compute-sanitizer on a cut of the check's paths, and the timings, each row a JSON line as it
+is measured.
 
 Timings are medians of three after a warm-up run of the same step count (the library sizes
 its buffers and captures its graphs in the first): N = 1024 over the whole recording, 16,384
@@ -13,10 +15,11 @@ import shutil
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from observers.cuda.kit import ROOT, SETS, Kit
+from observers.cuda.kit import CUDA_DIR, ROOT, SETS, Kit, _command
 
 #: (particles, path, steps; 0: the whole recording), fleets, live calls (particles, calls)
 ROWS = ((1024, "block", 0), (16_384, "block", 2000), (16_384, "graph", 2000),
@@ -24,6 +27,39 @@ ROWS = ((1024, "block", 0), (16_384, "block", 2000), (16_384, "graph", 2000),
 FLEETS = ((100, 2000), (1000, 1000))
 LIVE = ((1024, 2000), (1_048_576, 200))
 LIVE_FLEET = (1000, 200)
+
+
+def makefile_flags() -> tuple[list[str], list[str]]:
+    """The g++ flags (HOST_FLAGS) and nvcc flags of observers/cuda/Makefile: the kit builds as
+    make does, on a host that may have no make."""
+    text = (CUDA_DIR / "Makefile").read_text().replace("\\\n", " ")
+    host = nvcc = None
+    for line in text.splitlines():
+        if line.startswith("HOST_FLAGS :="):
+            host = line.split(":=", 1)[1].split()
+        elif "$(NVCC)" in line and "pf_cuda.cu" in line:
+            nvcc = line.split("$(NVCC)", 1)[1].split("$(CUDA_ARCH)")[0].split()
+    if host is None or nvcc is None:
+        raise RuntimeError(f"{CUDA_DIR / 'Makefile'}: no HOST_FLAGS or nvcc rule")
+    return host, nvcc
+
+
+def build(args: list[str], out: Path, report: str) -> dict:
+    r = subprocess.run(args, capture_output=True, text=True, timeout=240, cwd=CUDA_DIR)
+    (out / report).write_text(" ".join(args) + "\n" + r.stdout + r.stderr)
+    return {"ok": r.returncode == 0, "report": report,
+            "tail": (r.stdout + r.stderr)[-1500:] if r.returncode else ""}
+
+
+def build_for_this_gpu(out: Path) -> dict:
+    """nvcc on the host itself, for the GPU's own architecture; its ptxas report kept."""
+    cap = (_command(["nvidia-smi", "--query-gpu=compute_cap", "--format=csv,noheader"]) or "")
+    arch = cap.splitlines()[0].replace(".", "").strip() if cap else "90"
+    arch = arch if arch.isdigit() else "90"
+    (CUDA_DIR / "build").mkdir(exist_ok=True)
+    r = build(["nvcc", *makefile_flags()[1], "-gencode", f"arch=compute_{arch},code=sm_{arch}",
+                "-Xptxas", "-v", "-o", "build/libboomstate_pf.so", "pf_cuda.cu"], out, "ptxas.txt")
+    return {**r, "arch": f"sm_{arch}"}
 
 
 def cut(kit: Kit) -> None:

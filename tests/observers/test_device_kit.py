@@ -141,3 +141,21 @@ def test_without_a_usable_gpu_the_environment_stage_says_why_within_seconds(kit_
     lib = parts["library"]
     assert (not lib["ok"] and lib["error"]) or (lib["devices"] == 0 and lib["why_none"])
     assert parts["stage"]["seconds"] < 60
+
+
+def test_the_kit_builds_the_host_library_as_make_does_without_make(tmp_path):
+    """Where the carried host build does not load (another glibc), stage 0 builds it with g++
+    and the Makefile's own flags, no make needed: the library it builds speaks this API."""
+    import ctypes
+
+    from observers.cuda import kit_device
+
+    host_flags, nvcc_flags = kit_device.makefile_flags()
+    assert "-ffp-contract=off" in host_flags and "-shared" in nvcc_flags
+    target = tmp_path / "libboomstate_pf_host.so"
+    r = kit_device.build(["g++", *host_flags, "-o", str(target), "pf_host.cpp"], tmp_path,
+                         "host_build.txt")
+    assert r["ok"], r["tail"]
+    lib = ctypes.CDLL(str(target))
+    assert lib.bs_pf_api_version() == binding.API_VERSION
+    assert (tmp_path / "host_build.txt").read_text().startswith("g++ -std=c++20")
