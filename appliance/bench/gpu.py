@@ -27,7 +27,7 @@ import numpy as np
 from appliance.core.channels import parse_sensor_set
 from appliance.core.errors import ObserverError
 from appliance.recording.files import load
-from observers.cuda import binding
+from observers.cuda import binding, kit
 from observers.estimate import prepare, rmse
 from observers.model.params import load_params
 from observers.pf import ParticleFilter
@@ -39,14 +39,14 @@ CUDA_DIR = Path(__file__).resolve().parents[2] / "observers" / "cuda"
 #: and CUDA's maths library leave about 1e-13 a step. A looser bound (it was 0.05) let a
 #: device-only race or an off-by-one resampling range pass: with the flags and the resample
 #: counts it must also equal, a run that resampled differently once fails
-PARITY_SIGMA = 1e-6
+PARITY_SIGMA = kit.PARITY_SIGMA  # the device kit's (observers/cuda/kit.py)
 FLEET_STEPS = 2000
 #: the first launch's steps, before the reference run (see _bench_gpu)
 SMOKE_STEPS = 20
 GRAPH_PARITY_STEPS = 4000
 #: the seconds a single timed row may take; longer rows time a stretch
 ROW_BUDGET_S = 45.0
-SENSOR_SETS = ("gyro1,s2", "all", "s1,s2", "gyro1,gyro2", "s2", "none")
+SENSOR_SETS = kit.FLEET_SETS
 #: the timed rows (particles, path), fleets (filters of 1024) and live calls (particles, calls)
 ROWS = ((1024, "block"), (16_384, "block"), (16_384, "graph"), (1_048_576, "graph"))
 FLEETS = (100, 1000)

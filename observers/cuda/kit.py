@@ -54,19 +54,18 @@ STAGES = {0: ("environment", 200), 1: ("parity with the host build", 90),
           2: ("compute-sanitizer", 150), 3: ("parity with the numba filter", 90),
           4: ("timings", 200)}
 DEADLINE_S = 420
-#: the channels (s1, s2, gyro1, gyro2) of the sensor sets a fleet mixes
-SETS = {"gyro1,s2": (0, 1, 1, 0), "all": (1, 1, 1, 1), "s1,s2": (1, 1, 0, 0),
-        "gyro1,gyro2": (0, 0, 1, 1), "s2": (0, 1, 0, 0), "none": (0, 0, 0, 0)}
+#: the sensor sets a fleet's cranes take in turn
+FLEET_SETS = ("gyro1,s2", "all", "s1,s2", "gyro1,gyro2", "s2", "none")
 #: what the kit may import beyond the standard library: what that host's image has
 ALLOWED = {"numpy", "msgpack", "observers", "observers.cuda", "observers.cuda.binding",
            "observers.cuda.kit", "observers.cuda.kit_device", "appliance", "appliance.core",
-           "appliance.core.errors"}
+           "appliance.core.errors", "appliance.core.channels"}
 
 
 def source_digest() -> str:
     """A digest of the library's and the numba filter's sources and the shipped settings."""
     h = hashlib.sha256()
-    code = {"observers/cuda": (".cu", ".cuh", ".h", ".cpp")}  # the kit's own Python is not
+    code = {"observers/cuda": (".cu", ".cuh", ".h", ".cpp")}  # not the kit's own Python
     files = [f for d in SOURCES for f in sorted((ROOT / d).iterdir()) if f.is_file()
              and f.suffix in code.get(d, (".py", ".toml"))]
     for f in files + [ROOT / "observers" / "observers.toml"]:
@@ -122,11 +121,13 @@ class Kit:
         self.method, self.threshold, self.rough, self.seed = int(t[0]), t[1], t[2], int(t[3])
         self.k = int(self.data["z"].shape[0])
 
-    def arrays(self, steps: int, mask=None, every_step: bool = False):
+    def arrays(self, steps: int, sensors: str | None = None, every_step: bool = False):
         """(u_hold, u_now, z, present, dt) of the first steps; present: the finite readings of
-        the channels in mask (default the kit's set), or of all 16 sets in turn."""
+        the sensor set's channels (default the kit's set), or of all 16 sets in turn."""
+        from appliance.core.channels import parse_sensor_set
+
         d = self.data
-        m = np.asarray(d["mask"] if mask is None else mask, bool)
+        m = d["mask"] if sensors is None else parse_sensor_set(sensors)
         present = d["finite"][:steps] & m[None, :]
         if every_step:
             sets = np.array([[(j >> c) & 1 for c in range(4)] for j in range(steps)], bool)
@@ -215,9 +216,7 @@ def _load(library: Path) -> dict:
 
 
 def stage_environment(kit: Kit, emit, out: Path, choice: str) -> bool:
-    import numpy
-
-    emit(0, "python", {"python": sys.version.split()[0], "numpy": numpy.__version__,
+    emit(0, "python", {"python": sys.version.split()[0], "numpy": np.__version__,
                        "machine": platform.machine(), "cpus": os.cpu_count()})
     emit(0, "tools", {"nvidia_smi": _command(["nvidia-smi", "--query-gpu=name,driver_version,"
                                               "memory.total,compute_cap", "--format=csv"]),
@@ -264,13 +263,14 @@ def stage_host_parity(kit: Kit, emit, host: Path) -> bool:
              ("collapse_graph_1500", 1500, "graph", jumped))
     for name, n, path, arrays in cases:
         dev, ref = _pair(kit, n, path, arrays, host)
-        r = emit(1, name, compare(dev, ref, ref["sigma"]))
-        if name.startswith("collapse"):
-            r["ok"] = r["ok"] and int(np.ravel(ref["counts"])[2]) > 0  # it did collapse
-        ok &= r["ok"]
+        r = compare(dev, ref, ref["sigma"])
+        if name.startswith("collapse"):  # it did collapse, and was recovered
+            r["recoveries"] = int(np.ravel(ref["counts"])[2])
+            r["ok"] = r["ok"] and r["recoveries"] > 0
+        ok &= emit(1, name, r)["ok"]
     seeds, sets = [0, 7, 2**63 + 5], ["gyro1,s2", "all", "s1,s2"]
     stack = [np.ascontiguousarray(np.stack(a)) for a in
-             zip(*[kit.arrays(300, SETS[s]) for s in sets], strict=True)]
+             zip(*[kit.arrays(300, s) for s in sets], strict=True)]
     x0, sd0 = (np.tile(v, (3, 1)) for v in kit.start())
     fleet = kit.run(kit.engine(1024, seeds), stack, x0, sd0)
     singles = [kit.run(kit.engine(1024, [s]), [a[f] for a in stack]) for f, s in enumerate(seeds)]

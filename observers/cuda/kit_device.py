@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from observers.cuda.kit import CUDA_DIR, ROOT, SETS, Kit, _command
+from observers.cuda.kit import CUDA_DIR, FLEET_SETS, ROOT, Kit, _command
 
 #: (particles, path, steps; 0: the whole recording), fleets, live calls (particles, calls)
 ROWS = ((1024, "block", 0), (16_384, "block", 2000), (16_384, "graph", 2000),
@@ -109,9 +109,9 @@ def _median_run(kit: Kit, engine, arrays, x0=None, sd0=None) -> float:
 
 
 def _fleet_arrays(kit: Kit, filters: int, steps: int):
-    names = list(SETS)
-    per_set = [kit.arrays(steps, SETS[s]) for s in names]
-    return [np.ascontiguousarray(np.stack([per_set[f % len(names)][i] for f in range(filters)]))
+    per_set = [kit.arrays(steps, s) for s in FLEET_SETS]
+    return [np.ascontiguousarray(np.stack([per_set[f % len(per_set)][i]
+                                           for f in range(filters)]))
             for i in range(5)]
 
 
@@ -121,8 +121,7 @@ def _live(kit: Kit, engine, filters: int, calls: int) -> dict:
     arrays = kit.arrays(calls) if filters == 1 else _fleet_arrays(kit, filters, calls)
     lat = np.empty(calls)
     for k in range(calls):
-        one = [a[..., k:k + 1, :] if a.ndim > (1 if filters == 1 else 2) else a[..., k:k + 1]
-               for a in arrays]
+        one = [a[k:k + 1] if filters == 1 else a[:, k:k + 1] for a in arrays]  # step k
         t = time.perf_counter()
         kit.run(engine, one, reset=False)
         lat[k] = time.perf_counter() - t

@@ -356,15 +356,20 @@ int bs_pf_reset(bs_pf* pf, const double* x0, const double* sd0) {
     double* d = nullptr;
     const size_t bytes = sizeof(double) * 4 * pf->filters;
     CUDA_TRY(cudaMalloc(&d, 2 * bytes));
-    STREAM_TRY(pf, cudaMemcpyAsync(d, x0, bytes, cudaMemcpyHostToDevice, pf->stream));
-    STREAM_TRY(pf, cudaMemcpyAsync(d + 4 * pf->filters, sd0, bytes, cudaMemcpyHostToDevice,
-                                   pf->stream));
-    prior_kernel<<<pf->filters, BLOCK_THREADS, 0, pf->stream>>>(pf->model, pf->d_states, d,
-                                                                d + 4 * pf->filters);
-    cudaError_t e = cudaStreamSynchronize(pf->stream);
+    // whatever fails, the stream is drained and the prior's buffer freed before returning
+    cudaError_t e = cudaMemcpyAsync(d, x0, bytes, cudaMemcpyHostToDevice, pf->stream);
+    if (e == cudaSuccess)
+        e = cudaMemcpyAsync(d + 4 * pf->filters, sd0, bytes, cudaMemcpyHostToDevice,
+                            pf->stream);
+    if (e == cudaSuccess) {
+        prior_kernel<<<pf->filters, BLOCK_THREADS, 0, pf->stream>>>(pf->model, pf->d_states,
+                                                                    d, d + 4 * pf->filters);
+        e = cudaGetLastError();
+    }
+    cudaError_t done = cudaStreamSynchronize(pf->stream);
     cudaFree(d);
-    if (e != cudaSuccess) return fail("prior: %s", cudaGetErrorString(e));
-    CUDA_TRY(cudaGetLastError());
+    if (e != cudaSuccess || done != cudaSuccess)
+        return fail("prior: %s", cudaGetErrorString(e != cudaSuccess ? e : done));
     return 0;
 }
 

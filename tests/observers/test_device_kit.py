@@ -53,6 +53,7 @@ def test_stages_0_1_3_pass_on_the_host_build_with_only_the_devices_packages(kit_
     for case in ("block_1024", "graph_2500_short_last_team", "collapse_block_1500",
                  "collapse_graph_1500", "fleet_of_3_is_3_singles", "200_live_calls_are_one_batch"):
         assert parts[(1, case)]["ok"], case
+    assert parts[(1, "collapse_block_1500")]["recoveries"] > 0  # the weights did collapse
     whole = parts[(3, "long_1024")]  # the host build against the numba filter, 40 s of data
     assert whole["steps"] == 40001 and whole["flags_equal"] and whole["counts_equal"]
     assert whole["max_diff_over_sigma"] <= kit.PARITY_SIGMA and whole["resamples"] > 1000
