@@ -44,7 +44,7 @@ inline int check_create(int n, int filters, int np, int method, double threshold
 inline PfModel make_model(const double* p, int n, const double* qsd, const double* rinv,
                           const double* bnd, int method, double threshold, double rough) {
     PfModel m;
-    m.p = p;
+    for (int a = 0; a < NP_USED; ++a) m.p[a] = p[a];  // np >= NP_USED: check_create
     m.n = n;
     m.method = method;
     m.threshold = threshold;

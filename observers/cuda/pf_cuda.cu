@@ -47,10 +47,15 @@ const int BLOCK_PATH_MAX_N = 4096;  // auto: the block path up to here (and for 
         }                                                                                   \
     } while (0)
 
+// every kernel takes the model by value, read in place in the launch's constant bank (taking
+// its address, as the shared code's references do, makes no copy of it)
+#define MODEL const __grid_constant__ PfModel
+
 // ---- block path ----
 
 __global__ void __launch_bounds__(BLOCK_THREADS)
-prior_kernel(PfModel m, PfState* states, const double* x0, const double* sd0) {
+prior_kernel(MODEL m, PfState* states, const double* __restrict__ x0,
+             const double* __restrict__ sd0) {
     PfState& s = states[blockIdx.x];
     const int per = (m.n + blockDim.x - 1) / blockDim.x;
     const int lo = min(m.n, (int)threadIdx.x * per), hi = min(m.n, lo + per);
@@ -60,7 +65,7 @@ prior_kernel(PfModel m, PfState* states, const double* x0, const double* sd0) {
 
 // two blocks per SM at least (<= 128 registers a thread): a fleet fills the GPU in waves
 __global__ void __launch_bounds__(BLOCK_THREADS, 2)
-block_run_kernel(PfModel m, PfState* states, int k, RunIO io) {
+block_run_kernel(MODEL m, PfState* states, int k, RunIO io) {
     __shared__ TeamShared sh;
     BlockTeam team = {&sh};
     PfState& s = states[blockIdx.x];
@@ -78,47 +83,51 @@ block_run_kernel(PfModel m, PfState* states, int k, RunIO io) {
 #define COMBINE_KERNEL __global__ void __launch_bounds__(COMBINE_THREADS)
 #define TEAM __shared__ TeamShared sh; BlockTeam team = {&sh}
 
-PARTICLE_KERNEL g_weigh(PfModel m, PfState* s, Ctl* ctl, RunIO io, double* blk) {
+// two blocks per SM as well: without the bound ptxas gave it 178 registers, one block of 8
+// warps an SM to hide the latencies of its trigonometry and divisions
+__global__ void __launch_bounds__(GRAPH_THREADS, 2)
+g_weigh(MODEL m, PfState* s, Ctl* ctl, RunIO io, double* blk) {
     TEAM;
     graph_weigh(team, blockIdx.x, m, *s, *ctl, io, blk);
 }
 
-COMBINE_KERNEL g_combine_weights(PfModel m, Ctl* ctl, RunIO io, const double* blk, int nb) {
+COMBINE_KERNEL g_combine_weights(MODEL m, Ctl* ctl, RunIO io, const double* __restrict__ blk,
+                                 int nb) {
     TEAM;
     graph_combine_weights(team, m, *ctl, io, blk, nb);
 }
 
-PARTICLE_KERNEL g_recover(PfModel m, PfState* s, Ctl* ctl, RunIO io, double* blk) {
+PARTICLE_KERNEL g_recover(MODEL m, PfState* s, Ctl* ctl, RunIO io, double* blk) {
     if (!ctl->recover) return;
     TEAM;
     graph_recover(team, blockIdx.x, m, *s, *ctl, io, blk);
 }
 
-COMBINE_KERNEL g_combine_recovered(PfState* s, Ctl* ctl, const double* blk, int nb) {
+COMBINE_KERNEL g_combine_recovered(PfState* s, Ctl* ctl, const double* __restrict__ blk, int nb) {
     if (!ctl->recover) return;
     TEAM;
     graph_combine_recovered(team, *s, *ctl, blk, nb);
 }
 
-PARTICLE_KERNEL g_moments(PfModel m, PfState* s, Ctl* ctl, double* blk, double* tscan) {
+PARTICLE_KERNEL g_moments(MODEL m, PfState* s, Ctl* ctl, double* blk, double* tscan) {
     TEAM;
     graph_moments(team, blockIdx.x, m, *s, *ctl, blk, tscan);
 }
 
-COMBINE_KERNEL g_estimate(PfModel m, PfState* s, Ctl* ctl, RunIO io, const double* blk,
+COMBINE_KERNEL g_estimate(MODEL m, PfState* s, Ctl* ctl, RunIO io, const double* blk,
                           int nb, double* boff) {
     TEAM;
     graph_estimate(team, m, *s, *ctl, io, blk, nb, boff);
 }
 
-PARTICLE_KERNEL g_resample(PfModel m, PfState* s, Ctl* ctl, double* blk, const double* tscan,
+PARTICLE_KERNEL g_resample(MODEL m, PfState* s, Ctl* ctl, double* blk, const double* tscan,
                            const double* boff) {
     if (!ctl->resample) return;
     TEAM;
     graph_resample(team, blockIdx.x, m, *s, *ctl, blk, tscan, boff);
 }
 
-COMBINE_KERNEL g_finish(PfModel m, PfState* s, Ctl* ctl, RunIO io, const double* blk,
+COMBINE_KERNEL g_finish(MODEL m, PfState* s, Ctl* ctl, RunIO io, const double* blk,
                         int nb) {
     TEAM;
     graph_finish(team, m, *s, *ctl, io, blk, nb);
@@ -148,8 +157,7 @@ int device_count() {
 struct bs_pf {
     std::mutex mu;        // one call on the handle at a time
     int n, filters, path;
-    PfModel model;        // model.p points to device memory
-    double* d_p = nullptr;
+    PfModel model;        // the parameters by value: every launch's constant bank
     PfState* d_states = nullptr;
     std::vector<PfState> states;  // host copies of the device pointers
     std::vector<PfState> read;    // the filters' states as last read back (bs_pf_states)
@@ -288,7 +296,6 @@ void bs_pf_destroy(bs_pf* pf) {
     if (pf->stream) cudaStreamSynchronize(pf->stream);
     if (pf->graph) cudaGraphExecDestroy(pf->graph);
     free_run_buffers(pf);
-    cudaFree(pf->d_p);
     cudaFree(pf->d_states);
     cudaFree(pf->d_particles);
     cudaFree(pf->d_blk);
@@ -305,13 +312,9 @@ static bs_pf* create_or_null(bs_pf* pf, int rc) {
     return nullptr;
 }
 
-static int create_device(bs_pf* pf, const double* p, int np, const uint64_t* seeds) {
+static int create_device(bs_pf* pf, const uint64_t* seeds) {
     if (device_count() < 1) return fail("no CUDA device (or no driver) on this machine");
     CUDA_TRY(cudaStreamCreateWithFlags(&pf->stream, cudaStreamNonBlocking));
-    CUDA_TRY(cudaMalloc(&pf->d_p, np * sizeof(double)));
-    CUDA_TRY(cudaMemcpyAsync(pf->d_p, p, np * sizeof(double), cudaMemcpyHostToDevice,
-                             pf->stream));
-    pf->model.p = pf->d_p;
     const size_t n = pf->n, per_filter = n * PARTICLE_DOUBLES;
     CUDA_TRY(cudaMalloc(&pf->d_particles, per_filter * pf->filters * sizeof(double)));
     CUDA_TRY(cudaMemsetAsync(pf->d_particles, 0, per_filter * pf->filters * sizeof(double),
@@ -347,8 +350,8 @@ bs_pf* bs_pf_create(int n, int filters, const double* p, int np, const double* q
     pf->n = n;
     pf->filters = filters;
     pf->path = 0;
-    pf->model = make_model(nullptr, n, qsd, rinv, bnd, method, threshold, rough);
-    return create_or_null(pf, create_device(pf, p, np, seeds));
+    pf->model = make_model(p, n, qsd, rinv, bnd, method, threshold, rough);
+    return create_or_null(pf, create_device(pf, seeds));
 }
 
 int bs_pf_reset(bs_pf* pf, const double* x0, const double* sd0) {

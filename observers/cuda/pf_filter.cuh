@@ -29,9 +29,14 @@ const double LOG_TINY = -745.0;
 const double ROTATE_MAX = 1e-2;
 const double RECOVER_RATE_SPREAD = 0.05;  // pf.RECOVER_RATE_SPREAD
 
-// what does not change from step to step
+// what does not change from step to step. Passed to every kernel by value (as
+// __grid_constant__): the crane's parameters sit in the launch's constant bank, read as
+// operands of the instructions that use them, not loaded from global memory into registers
+// (ptxas, sm_90: g_weigh 178 registers to 128 with no spill, block_run_kernel's spills 290 to
+// 58 bytes). A __constant__ array would be one per process: the handles of cranes with other
+// parameters, on streams of their own, would share it.
 struct PfModel {
-    const double* p;
+    double p[NP_USED];
     double qsd[4], rinv[4], bnd[9];  // start.joint_bounds
     int method, n;
     double threshold, rough;
@@ -378,10 +383,23 @@ HD void after_resampling(const PfModel& m, PfState& s, const double* lo, const d
     }
 }
 
-// One step for the team. Team provides: rank(), size(), sync(), sum(v, k) (all-reduce of k
-// doubles in place), max(v, k), min(v, k), and scan(total, offsets): offsets[0..size] =
-// exclusive prefix of each member's total (offsets[size] = the grand total), visible to all.
-// Only rank 0 writes the outputs and the filter's scalars; every member computes them.
+// v[0..4) the smallest over the team, v[4..8) the largest, in one all-reduce: the smallest is
+// the largest of the negated values (negation is exact, so are both)
+template <class Team>
+HD void bounds_reduce(Team& team, double* v) {
+    for (int a = 0; a < 4; ++a) v[a] = -v[a];
+    team.all_reduce(v, 8, 0);
+    for (int a = 0; a < 4; ++a) v[a] = -v[a];
+}
+
+// One step for the team. Team provides: rank(), size(), sync(), all_reduce(v, k, nsum) (an
+// all-reduce of k doubles in place: the sum of the first nsum, the largest of the rest),
+// scan(total): offsets[0..size] = exclusive prefix of each member's total (offsets[size] =
+// the grand total), visible to all, and scan_sum(total, v, k): scan(total) with the sums of
+// v[0..k) in the same pass. Only rank 0 writes the outputs and the filter's scalars; every
+// member computes them. A CUDA block's reductions cost two barriers each and its scan three:
+// 7 a step, 9 with a resampling, 2 more with a recovery (a sum, a largest, a smallest and a
+// scan apiece, three barriers each, took 14, 20 and 3 more).
 template <class Team>
 HD void pf_step(Team& team, const PfModel& m, PfState& s, const PfIn& in, const PfOut& out) {
     const int n = m.n, rank = team.rank(), size = team.size();
@@ -395,10 +413,11 @@ HD void pf_step(Team& team, const PfModel& m, PfState& s, const PfIn& in, const 
     if (!(in.mask[0] || in.mask[1] || in.mask[2] || in.mask[3])) flags |= FLAG_PREDICT_ONLY;
 
     // propagate and weigh; prior-weighted sums of d and d d^T
-    double acc[15] = {0}, mx = -INFINITY;
-    weigh_range(m, s, X, G, in, lo, hi, acc, &mx);
-    team.sum(acc, 15);
-    team.max(&mx, 1);
+    double acc[16] = {0};  // the sums, then the largest log weight
+    acc[15] = -INFINITY;
+    weigh_range(m, s, X, G, in, lo, hi, acc, &acc[15]);
+    team.all_reduce(acc, 16, 15);
+    double mx = acc[15];
     double innov[4];
     double nis = innovation_nis(acc, m, in, innov);
 
@@ -406,7 +425,7 @@ HD void pf_step(Team& team, const PfModel& m, PfState& s, const PfIn& in, const 
     if (!(mx >= LOG_TINY)) {  // weight collapse: redraw around the measurement
         mx = -INFINITY;
         recover_range(m, s, X, G, in, lo, hi, &mx);
-        team.max(&mx, 1);
+        team.all_reduce(&mx, 1, 0);
         flags |= FLAG_RECOVERED;
         equal = !(mx > -INFINITY);  // nothing finite left: equal weights
         if (equal) mx = 0.0;
@@ -415,8 +434,7 @@ HD void pf_step(Team& team, const PfModel& m, PfState& s, const PfIn& in, const 
     // weights relative to the largest, their moments (shifted by the last estimate)
     double mo[15] = {0};
     double mine = moments_range(s, X, lo, hi, mx, equal, mo);
-    team.sum(mo, 15);
-    const double* off = team.scan(mine);  // off[rank], off[rank + 1]; off[size] = total
+    const double* off = team.scan_sum(mine, mo, 15);  // off[rank], off[rank + 1]
     double total = off[size];
     double ess = total * total / mo[0];
     double xhat[4], P[16];
@@ -451,8 +469,7 @@ HD void pf_step(Team& team, const PfModel& m, PfState& s, const PfIn& in, const 
                         ? n : offspring_bound(off[rank + 1] * scale - u0, 0, n);
         double rng[8];
         resample_range(s, cur, lo, hi, off[rank], j_lo, j_end, scale, u0, rng);
-        team.min(rng, 4);
-        team.max(rng + 4, 4);
+        bounds_reduce(team, rng);
         if (rank == 0) after_resampling(m, s, rng, rng + 4);
         flags |= FLAG_RESAMPLED;
     }

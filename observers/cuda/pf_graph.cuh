@@ -17,8 +17,9 @@ namespace bs {
 
 const int GRAPH_BLOCK_PARTICLES = 1024;
 // columns of a team's row of partial sums
+// (C_ACC's sums, then C_MAX: one all-reduce; C_RANGE holds the smallest values negated, then
+// the largest: one all-reduce of the largest)
 enum { C_ACC = 0, C_MAX = 15, C_MO = 16, C_TOTAL = 31, C_RANGE = 32, NCOLS = 40 };
-enum { OP_SUM, OP_MAX, OP_MIN };
 
 struct Ctl {
     int t;  // step within the run
@@ -58,24 +59,17 @@ HD void member_segment(const Team& team, int n, int b, int* lo, int* hi) {
 
 HD int graph_teams(int n) { return (n + GRAPH_BLOCK_PARTICLES - 1) / GRAPH_BLOCK_PARTICLES; }
 
+// v[a] over the nb rows of column c0 + a (a < k), on one team, in one all-reduce: the sum for
+// a < nsum, the largest after
 template <class Team>
-HD void team_op(Team& team, double* v, int k, int op) {
-    if (op == OP_SUM) team.sum(v, k);
-    else if (op == OP_MAX) team.max(v, k);
-    else team.min(v, k);
-}
-
-// v = op over the nb rows of columns c0..c0+k-1, on one team
-template <class Team>
-HD void combine_rows(Team& team, const double* blk, int nb, int c0, int k, double* v, int op) {
-    const double id = op == OP_SUM ? 0.0 : op == OP_MAX ? -INFINITY : INFINITY;
-    for (int a = 0; a < k; ++a) v[a] = id;
+HD void combine_rows(Team& team, const double* blk, int nb, int c0, int k, int nsum, double* v) {
+    for (int a = 0; a < k; ++a) v[a] = a < nsum ? 0.0 : -INFINITY;
     for (int b = team.rank(); b < nb; b += team.size())
         for (int a = 0; a < k; ++a) {
             double x = blk[NCOLS * b + c0 + a];
-            v[a] = op == OP_SUM ? v[a] + x : op == OP_MAX ? fmax(v[a], x) : fmin(v[a], x);
+            v[a] = a < nsum ? v[a] + x : fmax(v[a], x);
         }
-    team_op(team, v, k, op);
+    team.all_reduce(v, k, nsum);
 }
 
 // 1. propagate and weigh team b's particles; its prior-weighted sums and largest log weight
@@ -87,23 +81,21 @@ HD void graph_weigh(Team& team, int b, const PfModel& m, PfState& s, const Ctl& 
     member_segment(team, m.n, b, &lo, &hi);
     double* X = s.X[s.st[4]];
     double* G = s.G[s.st[4]];
-    double acc[15] = {0}, mx = -INFINITY;
-    weigh_range(m, s, X, G, in, lo, hi, acc, &mx);
-    team.sum(acc, 15);
-    team.max(&mx, 1);
-    if (team.rank() == 0) {
-        for (int c = 0; c < 15; ++c) blk[NCOLS * b + C_ACC + c] = acc[c];
-        blk[NCOLS * b + C_MAX] = mx;
-    }
+    double acc[16] = {0};  // the sums, then the largest log weight (C_ACC .. C_MAX)
+    acc[15] = -INFINITY;
+    weigh_range(m, s, X, G, in, lo, hi, acc, &acc[15]);
+    team.all_reduce(acc, 16, 15);
+    if (team.rank() == 0)
+        for (int c = 0; c < 16; ++c) blk[NCOLS * b + C_ACC + c] = acc[c];
 }
 
 // 2. innovation, NIS, the largest log weight; a collapse to recover from
 template <class Team>
 HD void graph_combine_weights(Team& team, const PfModel& m, Ctl& ctl, const RunIO& io,
                               const double* blk, int nb) {
-    double acc[15], mx;
-    combine_rows(team, blk, nb, C_ACC, 15, acc, OP_SUM);
-    combine_rows(team, blk, nb, C_MAX, 1, &mx, OP_MAX);
+    double acc[16];
+    combine_rows(team, blk, nb, C_ACC, 16, 15, acc);
+    const double mx = acc[15];
     team.sync();  // every member has read ctl.t before rank 0 writes ctl
     if (team.rank() == 0) {
         PfIn in = input_at(io, ctl.t);
@@ -128,7 +120,7 @@ HD void graph_recover(Team& team, int b, const PfModel& m, PfState& s, const Ctl
     double* G = s.G[s.st[4]];
     double mx = -INFINITY;
     recover_range(m, s, X, G, in, lo, hi, &mx);
-    team.max(&mx, 1);
+    team.all_reduce(&mx, 1, 0);
     if (team.rank() == 0) blk[NCOLS * b + C_MAX] = mx;
 }
 
@@ -137,7 +129,7 @@ template <class Team>
 HD void graph_combine_recovered(Team& team, PfState& s, Ctl& ctl, const double* blk, int nb) {
     if (!ctl.recover) return;
     double mx;
-    combine_rows(team, blk, nb, C_MAX, 1, &mx, OP_MAX);
+    combine_rows(team, blk, nb, C_MAX, 1, 0, &mx);
     if (team.rank() == 0) {
         ctl.flags |= FLAG_RECOVERED;
         s.st[2] += 1;
@@ -155,8 +147,7 @@ HD void graph_moments(Team& team, int b, const PfModel& m, PfState& s, const Ctl
     const double* X = s.X[s.st[4]];
     double mo[15] = {0};
     double mine = moments_range(s, X, lo, hi, ctl.mx, ctl.equal, mo);
-    team.sum(mo, 15);
-    const double* off = team.scan(mine);
+    const double* off = team.scan_sum(mine, mo, 15);
     const int size = team.size();
     double* ts = &tscan[(size_t)(size + 1) * b];
     ts[team.rank()] = off[team.rank()];
@@ -172,7 +163,7 @@ template <class Team>
 HD void graph_estimate(Team& team, const PfModel& m, PfState& s, Ctl& ctl, const RunIO& io,
                        const double* blk, int nb, double* boff) {
     double mo[15];
-    combine_rows(team, blk, nb, C_MO, 15, mo, OP_SUM);
+    combine_rows(team, blk, nb, C_MO, 15, 15, mo);
     const int per = (nb + team.size() - 1) / team.size();
     const int b0 = team.rank() * per < nb ? team.rank() * per : nb;
     const int b1 = b0 + per < nb ? b0 + per : nb;
@@ -226,8 +217,8 @@ HD void graph_resample(Team& team, int b, const PfModel& m, PfState& s, const Ct
     const int j_end = hi >= n ? n : offspring_bound(end * scale - u0, 0, n);
     double rng[8];
     resample_range(s, cur, lo, hi, start, j_lo, j_end, scale, u0, rng);
-    team.min(rng, 4);
-    team.max(rng + 4, 4);
+    for (int a = 0; a < 4; ++a) rng[a] = -rng[a];  // the smallest as the largest negated
+    team.all_reduce(rng, 8, 0);
     if (rank == 0)
         for (int a = 0; a < 8; ++a) blk[NCOLS * b + C_RANGE + a] = rng[a];
 }
@@ -236,15 +227,15 @@ HD void graph_resample(Team& team, int b, const PfModel& m, PfState& s, const Ct
 template <class Team>
 HD void graph_finish(Team& team, const PfModel& m, PfState& s, Ctl& ctl, const RunIO& io,
                      const double* blk, int nb) {
-    double lo[4], hi[4];
+    double rng[8];  // -lo, hi
     if (ctl.resample) {
-        combine_rows(team, blk, nb, C_RANGE, 4, lo, OP_MIN);
-        combine_rows(team, blk, nb, C_RANGE + 4, 4, hi, OP_MAX);
+        combine_rows(team, blk, nb, C_RANGE, 8, 0, rng);
+        for (int a = 0; a < 4; ++a) rng[a] = -rng[a];
     }
     team.sync();  // every member has read ctl before rank 0 changes it
     if (team.rank() != 0) return;
     if (ctl.resample) {
-        after_resampling(m, s, lo, hi);
+        after_resampling(m, s, rng, rng + 4);
         ctl.flags |= FLAG_RESAMPLED;
     }
     io.flags[ctl.t] = ctl.flags;

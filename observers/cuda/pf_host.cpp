@@ -22,14 +22,13 @@ struct HostTeam {
     int rank() const { return 0; }
     int size() const { return 1; }
     void sync() {}
-    void sum(double*, int) {}
-    void max(double*, int) {}
-    void min(double*, int) {}
+    void all_reduce(double*, int, int) {}
     const double* scan(double mine) {
         off[0] = 0.0;
         off[1] = mine;
         return off;
     }
+    const double* scan_sum(double mine, double*, int) { return scan(mine); }
 };
 
 // a team of host threads, as a CUDA block is one: the tests run it to check the team logic
@@ -50,26 +49,34 @@ struct ThreadTeam {
     int size() const { return hub->size; }
     void sync() { hub->bar.arrive_and_wait(); }
 
-    template <class Op>
-    void reduce(double* v, int k, Op op) {
+    // the sum of v[a] for a < nsum, the largest after
+    void all_reduce(double* v, int k, int nsum) {
         for (int a = 0; a < k; ++a) hub->red[16 * r + a] = v[a];
         sync();
         for (int a = 0; a < k; ++a) {  // every member adds in the same order: the same sum
             double acc = hub->red[a];
-            for (int m = 1; m < hub->size; ++m) acc = op(acc, hub->red[16 * m + a]);
+            for (int m = 1; m < hub->size; ++m) {
+                double x = hub->red[16 * m + a];
+                acc = a < nsum ? acc + x : fmax(acc, x);
+            }
             v[a] = acc;
         }
         sync();  // all have read the rows before they are written again
     }
-    void sum(double* v, int k) { reduce(v, k, [](double a, double b) { return a + b; }); }
-    void max(double* v, int k) { reduce(v, k, [](double a, double b) { return fmax(a, b); }); }
-    void min(double* v, int k) { reduce(v, k, [](double a, double b) { return fmin(a, b); }); }
-    const double* scan(double mine) {
+    const double* scan(double mine) { return scan_sum(mine, nullptr, 0); }
+    // scan(mine) and the sums of v[0..k) (k <= 15) over the members
+    const double* scan_sum(double mine, double* v, int k) {
         hub->red[16 * r] = mine;
+        for (int a = 0; a < k; ++a) hub->red[16 * r + 1 + a] = v[a];
         sync();
         if (r == 0) {
             hub->off[0] = 0.0;
             for (int m = 0; m < hub->size; ++m) hub->off[m + 1] = hub->off[m] + hub->red[16 * m];
+        }
+        for (int a = 0; a < k; ++a) {
+            double acc = hub->red[1 + a];
+            for (int m = 1; m < hub->size; ++m) acc += hub->red[16 * m + 1 + a];
+            v[a] = acc;
         }
         sync();
         return hub->off.data();
@@ -310,7 +317,7 @@ void bsh_geometry(const double* x, int count, const double* p, double* out) {
 void bsh_loglik(const double* x, int count, const double* z, const uint8_t* mask,
                 const double* p, const double* rinv, double* out) {
     PfModel m;
-    m.p = p;
+    for (int a = 0; a < NP_USED; ++a) m.p[a] = p[a];
     for (int a = 0; a < 4; ++a) m.rinv[a] = rinv[a];
     PfIn in = {nullptr, z, mask, 0.0};
     for (int i = 0; i < count; ++i) {
