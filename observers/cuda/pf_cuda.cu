@@ -91,8 +91,8 @@ g_weigh(MODEL m, PfState* s, Ctl* ctl, RunIO io, double* blk) {
     graph_weigh(team, blockIdx.x, m, *s, *ctl, io, blk);
 }
 
-COMBINE_KERNEL g_combine_weights(MODEL m, Ctl* ctl, RunIO io, const double* __restrict__ blk,
-                                 int nb) {
+COMBINE_KERNEL g_combine_weights(MODEL m, Ctl* ctl, RunIO io,
+                                 const double* __restrict__ blk, int nb) {
     TEAM;
     graph_combine_weights(team, m, *ctl, io, blk, nb);
 }
@@ -103,7 +103,8 @@ PARTICLE_KERNEL g_recover(MODEL m, PfState* s, Ctl* ctl, RunIO io, double* blk) 
     graph_recover(team, blockIdx.x, m, *s, *ctl, io, blk);
 }
 
-COMBINE_KERNEL g_combine_recovered(PfState* s, Ctl* ctl, const double* __restrict__ blk, int nb) {
+COMBINE_KERNEL g_combine_recovered(PfState* s, Ctl* ctl, const double* __restrict__ blk,
+                                   int nb) {
     if (!ctl->recover) return;
     TEAM;
     graph_combine_recovered(team, *s, *ctl, blk, nb);
