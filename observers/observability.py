@@ -21,8 +21,10 @@ import numpy as np
 
 from appliance.core.channels import MEASUREMENT_CHANNELS
 from appliance.core.jit import standalone_kernel
+from observers.kernels.ukf_sigma import worn
 from observers.model import layout as L
-from observers.model.dynamics import CRANE, observe, propagate
+from observers.model.dynamics import CRANE, friction_nominal, observe, propagate
+from observers.model.geometry import lift_length_cs, tilt_length_cs
 from observers.model.params import CraneParams
 
 STATES = ("theta1", "omega1", "theta2", "omega2")
@@ -34,10 +36,12 @@ EXTRA = {
     # (N): what pressure biases (0.5 bar on 7.85e-3 m^2 is 390 N) and worn seals add up to
     "payload_kg": (1.0, 200.0),        # an unknown log: up to a few hundred kg
     "bias_gyro1": (1e-4, 3.5e-3), "bias_gyro2": (1e-4, 3.5e-3),  # 0.2 deg/s
+    "wear_1": (1e-2, 2.0), "wear_2": (1e-2, 2.0),  # a cylinder's friction x (1 + wear)
 }
 #: the unknowns ``analyse`` tries by default: the separate pressure biases act on a cylinder
 #: only through their sum as a force, so they are tried lumped (force_1, force_2)
-DEFAULT_EXTRA = ("force_1", "force_2", "payload_kg", "bias_gyro1", "bias_gyro2")
+DEFAULT_EXTRA = ("force_1", "force_2", "payload_kg", "bias_gyro1", "bias_gyro2", "wear_1",
+                 "wear_2")
 #: perturbation and prior of the initial state (rad, rad/s): the prior is loose on purpose
 STATE_STEP = (1e-5, 1e-5, 1e-5, 1e-5)
 STATE_PRIOR = (1.0, 1.0, 1.0, 1.0)
@@ -84,11 +88,13 @@ class Bound:
 def window_bound(x0: np.ndarray, u: np.ndarray, dt: float, p: np.ndarray,
                  mask: np.ndarray, noise: np.ndarray, extra: tuple[str, ...] = (),
                  model: int = CRANE, method: int = 0,
-                 payload_p: tuple[np.ndarray, np.ndarray] | None = None) -> Bound:
+                 payload_p: tuple[np.ndarray, np.ndarray] | None = None,
+                 worn: np.ndarray | None = None) -> Bound:
     """The Cramer-Rao bound of one window: initial state x0 (4,), inputs u (T, 4) held over
     each step, measured channels ``mask`` (4,) with noise sigma ``noise`` (4,), and the unknowns
     ``extra`` (names of EXTRA). ``payload_p``: the parameter vectors with the payload moved
-    by -/+ its step (needed when "payload_kg" is unknown)."""
+    by -/+ its step (needed when "payload_kg" is unknown); ``worn`` (T, 2): the friction a
+    unit of each cylinder's wear adds along the window (wear_friction; needed for "wear_")."""
     chans = np.flatnonzero(mask).astype(np.int64)
     area_a = p[L.AREA_A] if model == CRANE else 1.0
     if chans.size == 0:
@@ -123,6 +129,14 @@ def window_bound(x0: np.ndarray, u: np.ndarray, dt: float, p: np.ndarray,
             up[:, j] += step / area_a
             dn[:, j] -= step / area_a
             col = (outputs(x0, up, p) - outputs(x0, dn, p)) / (2 * step)
+        elif name.startswith("wear_"):  # its friction along the window, as a pressure
+            if worn is None:
+                raise ValueError(f"{name} needs the window's friction per unit of wear")
+            j = 0 if name == "wear_1" else 1
+            up, dn = u.copy(), u.copy()
+            up[:, 2 * j] -= step * worn[:, j] / area_a
+            dn[:, 2 * j] += step * worn[:, j] / area_a
+            col = (outputs(x0, up, p) - outputs(x0, dn, p)) / (2 * step)
         elif name == "payload_kg":
             if payload_p is None:
                 raise ValueError("payload_kg needs the payload's parameter vectors")
@@ -141,6 +155,19 @@ def window_bound(x0: np.ndarray, u: np.ndarray, dt: float, p: np.ndarray,
     prior_arr = np.array(prior)
     C = np.linalg.inv(W + np.diag(1.0 / prior_arr**2))
     return Bound(tuple(names), W, C, prior_arr)
+
+
+def wear_friction(x: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(T, 2): the friction (N) one unit of each cylinder's wear adds at the states x (T, 4),
+    as the UKF models it (kernels.ukf_sigma.worn): the nominal friction's sliding share. Along
+    a twin run's truth it stands for the filter's trajectory to first order in the wear."""
+    out = np.empty((x.shape[0], 2))
+    for k in range(x.shape[0]):
+        j1 = lift_length_cs(np.cos(x[k, 0]), np.sin(x[k, 0]), p)[1]
+        j2 = tilt_length_cs(np.cos(x[k, 2]), np.sin(x[k, 2]), p)[1]
+        for c, v in enumerate((j1 * x[k, 1], j2 * x[k, 3])):
+            out[k, c] = worn(friction_nominal(v, p), 1.0, v, p) - friction_nominal(v, p)
+    return out
 
 
 def payload_vectors(params: CraneParams, kg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -171,7 +198,8 @@ def analyse(truth: np.ndarray, sensors: np.ndarray, params: CraneParams, mask: n
         if not np.all(np.isfinite(uu)):
             continue
         alone.append(window_bound(x[k0], uu, dt, p, mask, noise).sigma)
-        full.append(window_bound(x[k0], uu, dt, p, mask, noise, extra, payload_p=pp))
+        full.append(window_bound(x[k0], uu, dt, p, mask, noise, extra, payload_p=pp,
+                                 worn=wear_friction(x[k0:k0 + n], p)))
     if not full:
         raise ValueError("the run is shorter than one window")
     return {

@@ -58,6 +58,9 @@ def choose_backend(tuning: PfTuning, n: int, backend: str | None = None) -> str:
 
 #: the payload's place among the unknowns (observers.augment.NAMES)
 A_PAYLOAD = AUG.NAMES.index("payload_kg")
+#: the unknowns a particle can carry, in the order of its columns: all but the cylinders'
+#: wear (augment.choose_sampled)
+CARRIED = AUG.NAMES[:K.NA]
 
 
 class ParticleFilter:
@@ -196,20 +199,20 @@ class ParticleFilter:
         if self.AA.shape[2] == 0:
             self.AA = np.zeros((2, self.n, K.NA))
         cur = self.AA[self.st[4]]
-        for i, n in enumerate(AUG.NAMES):
+        for i, n in enumerate(CARRIED):
             if n not in names or n in new:  # dropped, or to be drawn from its prior
                 cur[:, i] = 0.0
                 self.fs[K.FS_AUG + i] = 0.0
                 if i >= K.A_B1:  # a gyro bias: its shared conditional variance
                     self.fs[K.FS_PB + i - K.A_B1] = 0.0
-        sd_new = np.array([self.sda[i] if n in new else 0.0 for i, n in enumerate(AUG.NAMES)])
+        sd_new = np.array([self.sda[i] if n in new else 0.0 for i, n in enumerate(CARRIED)])
         K.draw_unknowns(cur, sd_new, self.fs, self.p, np.uint64(self.seed),
                         np.uint64(self.st[0]))
         self._mark(self._aug)
 
     def _mark(self, aug: np.ndarray) -> None:
         """NaN in the columns of the unknowns not estimated (aug (k, 2, NA))."""
-        for i, n in enumerate(AUG.NAMES):
+        for i, n in enumerate(CARRIED):
             if n not in self.names:
                 aug[:, :, i] = np.nan
 
@@ -224,7 +227,7 @@ class ParticleFilter:
     def augmented(self) -> dict[str, tuple[float, float]]:
         """Each carried unknown's (estimate, sigma), by name (observers.augment.NAMES)."""
         out = {}
-        for i, n in enumerate(AUG.NAMES):
+        for i, n in enumerate(CARRIED):
             if n in self.names:
                 m, v = self._aug[0, 0, i], self._aug[0, 1, i]
                 if not np.isfinite(m):  # before the first step: the prior

@@ -25,7 +25,7 @@ class Run:
     """Per-step outputs of a run: state (n, 4), covariance (n, 4, 4), innovation (n, 4; NaN for
     absent channels), NIS (n; NaN when nothing was measured), derived outputs (n, ND), flags
     (n,), the effective sample size (n,) where the observer has particles (else None), and
-    the augmented unknowns' estimates and variances (n, 2, 5 in the order of
+    the augmented unknowns' estimates and variances (n, 2, <= 7 in the order of
     observers.augment.NAMES; NaN where not estimated) where the observer has them."""
 
     x: np.ndarray
@@ -45,7 +45,8 @@ class Run:
         """An augmented unknown's (estimate, sigma) per step (observers.augment.NAMES), or
         None where the observer did not estimate it."""
         i = NAMES.index(name)
-        if self.augmented is None or not np.isfinite(self.augmented[:, 0, i]).any():
+        if (self.augmented is None or i >= self.augmented.shape[2]
+                or not np.isfinite(self.augmented[:, 0, i]).any()):
             return None
         return self.augmented[:, 0, i], np.sqrt(self.augmented[:, 1, i])
 

@@ -20,6 +20,8 @@ P0_KEYS = ("theta1_rad", "omega1_rad_per_s", "theta2_rad", "omega2_rad_per_s")
 #: the augmented unknowns' keys (observers.augment.NAMES: forces, payload, gyro biases)
 AUG_Q_KEYS = ("force_n2_per_s", "payload_kg2_per_s", "gyro_bias_rad2_per_s3")
 AUG_P0_KEYS = ("force_n", "payload_kg", "gyro_bias_rad_per_s")
+#: the UKF's keys of a cylinder's wear (the particle filter does not carry it)
+WEAR_Q_KEY, WEAR_P0_KEY = "wear_per_s", "wear"
 AUGMENT_MODES = ("auto", "off")
 MONITOR_KEYS = ("window_s", "raise_nis", "clear_nis", "widen_per_step")
 
@@ -38,9 +40,12 @@ class UkfTuning:
     max_rate: float = 1.0  # rad/s; bounds the rate variance (far above the crane's 0.3 rad/s)
     #: "auto": augment what the sensor set can observe (observers.augment); "off": never
     augment: str = "off"
-    #: random-walk densities and prior sigmas of a lumped force, the payload, a gyro bias
-    aug_q: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    aug_p0_sigma: tuple[float, float, float] = (1000.0, 200.0, 3.5e-3)
+    #: random-walk densities and prior sigmas of a lumped force, the payload, a gyro bias and
+    #: a cylinder's wear (its friction's scale beyond the nominal, so 0 for a new one)
+    aug_q: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    aug_p0_sigma: tuple[float, float, float, float] = (1000.0, 200.0, 3.5e-3, 2.0)
+    #: whether "auto" takes the cylinders' wear where the sensor set can tell it
+    estimate_wear: bool = True
     #: the consistency monitor: window (s), NIS per channel that raises and clears the
     #: mismatch, the largest covariance widening per step (observers.kernels.ukf.monitor)
     consistency: tuple[float, float, float, float] = (0.5, 3.0, 1.5, 1.01)
@@ -72,8 +77,9 @@ class UkfTuning:
 
 
 def _aug_kind(name: str) -> int:
-    """0: a lumped force, 1: the payload, 2: a gyro bias (observers.augment.NAMES)."""
-    return 0 if name.startswith("force") else 1 if name.startswith("payload") else 2
+    """0: a lumped force, 1: the payload, 2: a gyro bias, 3: a cylinder's wear
+    (observers.augment.NAMES)."""
+    return {"force": 0, "paylo": 1, "bias_": 2, "wear_": 3}[name[:5]]
 
 
 RESAMPLING = {"systematic": 0, "stratified": 1, "residual": 2}
@@ -134,7 +140,7 @@ class PfTuning:
         qa[QA_JUMP] = self.aug_jump
         seen = mask is not None and bool(mask[L.S1])
         angle_measured = (seen, seen and bool(mask[L.S2]))  # gyro1's angle, gyro2's
-        for i, n in enumerate(NAMES):
+        for i, n in enumerate(NAMES[:NA]):  # what a particle carries: not the wear
             if n in names:
                 kind = _aug_kind(n)
                 q = self.aug_q[kind]
@@ -207,17 +213,25 @@ class _Reader:
         t = self.sub(table)
         return tuple(t.num(k) if positive else t.nonneg(k) for k in keys)
 
-    def unknowns(self) -> dict:
-        """The [<filter>.augment] table: mode, random walks and prior sigmas."""
+    def unknowns(self, wear: bool = False) -> dict:
+        """The [<filter>.augment] table: mode, random walks and prior sigmas (with wear: a
+        cylinder's wear's too)."""
         a = self.sub("augment")
+        q_keys = AUG_Q_KEYS + ((WEAR_Q_KEY,) if wear else ())
+        p0_keys = AUG_P0_KEYS + ((WEAR_P0_KEY,) if wear else ())
         return {"augment": a.choice("mode", AUGMENT_MODES),
-                "aug_q": a.four("process_noise", AUG_Q_KEYS, positive=False),
-                "aug_p0_sigma": a.four("initial_sigma", AUG_P0_KEYS)}
+                "aug_q": a.four("process_noise", q_keys, positive=False),
+                "aug_p0_sigma": a.four("initial_sigma", p0_keys)}
 
     def augment(self) -> dict:
         """The [ukf.augment] table, the consistency monitor and the model error."""
-        return {"torque_error": self.torque_error(), **self.unknowns(),
-                "consistency": self.consistency()}
+        a = self.sub("augment")
+        wear = a.table.get("estimate_wear")
+        if not isinstance(wear, bool):
+            raise ConfigError(f"{self.origin}: '{a.name}.estimate_wear' must be true or false, "
+                              f"got {wear!r}")
+        return {"torque_error": self.torque_error(), **self.unknowns(wear=True),
+                "estimate_wear": wear, "consistency": self.consistency()}
 
     def consistency(self) -> tuple[float, float, float, float]:
         """The [<filter>.consistency] table: the monitor's window (s), raising and clearing

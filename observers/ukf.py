@@ -85,6 +85,8 @@ class Ukf:
         stops lie a slack past a stroke's nominal end where the set measures that cylinder
         (start.joint_bounds)."""
         names = A.choose(mask) if self.tuning.augment == "auto" else ()
+        if not self.tuning.estimate_wear:
+            names = tuple(n for n in names if not n.startswith("wear_"))
         if names != self.names:  # both in the order of A.NAMES
             self._augment(names, keep=True)
         consider_for(self.mcfg, mask, self.tuning)

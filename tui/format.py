@@ -21,7 +21,8 @@ SENSOR_KEYS = (("1", "s1"), ("2", "s2"), ("3", "gyro1"), ("4", "gyro2"))
 #: the augmented unknowns' labels and number formats
 UNKNOWN_LABEL = {"payload_kg": ("payload kg", ".1f"), "force_1": ("F1 lumped N", ".0f"),
                  "force_2": ("F2 lumped N", ".0f"), "bias_gyro1": ("gyro1 bias", ".5f"),
-                 "bias_gyro2": ("gyro2 bias", ".5f")}
+                 "bias_gyro2": ("gyro2 bias", ".5f"), "wear_1": ("lift wear", ".2f"),
+                 "wear_2": ("tilt wear", ".2f")}
 
 
 def _f(v, fmt: str = "+.4f") -> str:

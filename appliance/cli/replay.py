@@ -27,7 +27,8 @@ def cmd_replay(a: argparse.Namespace) -> int:
         raise BoomstateError("--particles, --seed and --backend choose a particle filter: "
                              "give --observer pf with them")
     opts = ReplayOptions(speed=speed, observer=a.observer, particles=a.particles, seed=a.seed,
-                         backend=a.backend, sensors=a.sensors, t_from=a.t_from, t_to=a.t_to)
+                         backend=a.backend, sensors=a.sensors, t_from=a.t_from, t_to=a.t_to,
+                         tuning=str(a.tuning) if a.tuning else None)
     if a.tui:
         from appliance.replay.tui import replay_with_tui
 
@@ -56,6 +57,7 @@ def register(sub) -> None:
                     help="the particle filter's (default: as configured; auto = the GPU "
                          "where there is one)")
     sp.add_argument("--sensors", help="default: as recorded, with its toggles")
+    sp.add_argument("--tuning", type=Path, help="observers.toml to run (default: as recorded)")
     sp.add_argument("--from", dest="t_from", type=nonneg, help="seconds from the start")
     sp.add_argument("--to", dest="t_to", type=nonneg, help="seconds from the start")
     sp.add_argument("--out", type=Path, help="write the estimates: OUT.csv or OUT.mcap")

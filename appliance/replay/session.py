@@ -58,6 +58,7 @@ class ReplayOptions:
     sensors: str | None = None     # None: as recorded (with its toggles)
     t_from: float | None = None    # seconds from the first frame
     t_to: float | None = None
+    tuning: str | None = None      # None: as recorded; else this observers.toml
 
     @property
     def as_recorded(self) -> bool:
@@ -134,7 +135,8 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions(),
     def build(kind_, particles=None, seed=None, backend=None):
         pf = kind_ == "pf"
         return make_observer(kind_, cfg.observer.params or None,
-                             cfg.observer.tuning or None, particles if pf else None,
+                             opts.tuning or cfg.observer.tuning or None,
+                             particles if pf else None,
                              seed if pf else None, backend if pf else None)
 
     if opts.observer is None:

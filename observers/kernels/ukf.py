@@ -38,7 +38,7 @@ The angle sums round differently from cos and sin of the summed angle, by an ulp
 
 import math
 
-from appliance.core.jit import borrow, kernel, standalone_kernel
+from appliance.core.jit import borrow, kernel
 from observers.kernels.mismatch import (  # noqa: F401
     FLAG_MISMATCH,
     MC_FLOOR1,
@@ -56,11 +56,11 @@ from observers.kernels.ukf_consistency import (
 )
 from observers.kernels.ukf_sigma import (
     _observe_crane,
+    _predict_each,
     _predict_euler_shared,
     _sigma_points,
     centre_geometry,
     derived_centre,
-    loads,
 )
 from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for callers)
     A_B1,
@@ -94,29 +94,7 @@ from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for 
     correct,
     on_stop_bounds,
 )
-from observers.model.dynamics import CRANE, EULER, end_stops, observe, propagate, stop_hold
-
-
-# compiled on its own, not inlined: the shared Euler step (ukf_sigma) is the shipped one; the
-# other integrators inlined into every caller of ukf_step doubled its compile time
-@standalone_kernel
-def _predict_each(model, u, dt, p, bnd, method, aug, sig, nsig, n):
-    """Each sigma point stepped on its own (the linear model, Heun, RK4, or dt = 0)."""
-    for s in range(nsig):
-        if dt > 0.0:
-            d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
-            r = propagate(model, sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3], u,
-                          dt, p, method, d1, d2, mp, mpi)
-            if model == CRANE:
-                r1, r3 = stop_hold(sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3],
-                                   r[1], r[3], bnd)
-                r = end_stops(r[0], r1, r[2], r3, bnd)
-            sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
-            for j in range(N, n):
-                sig[SXF, s, j] = sig[SX, s, j]
-        else:
-            for j in range(n):
-                sig[SXF, s, j] = sig[SX, s, j]
+from observers.model.dynamics import CRANE, EULER, end_stops, observe
 
 
 @kernel

@@ -13,13 +13,15 @@ and the payload enter the dynamics (deriv_cs), the gyro biases their gyro's meas
 
 import math
 
-from appliance.core.jit import kernel
+from appliance.core.jit import kernel, standalone_kernel
 from observers.kernels.ukf_work import (
     A_B1,
     A_B2,
     A_F1,
     A_F2,
     A_MP,
+    A_W1,
+    A_W2,
     AUG_UNIT,
     ML,
     SX,
@@ -32,13 +34,16 @@ from observers.kernels.ukf_work import (
 )
 from observers.model import layout as L
 from observers.model.dynamics import (
+    CRANE,
     accelerate_held,
     accelerate_with,
     derived_from,
     end_stops,
     fold_payload,
     friction_nominal,
+    propagate,
     rigid_body_folded,
+    stop_hold,
 )
 from observers.model.geometry import lift_length_cs, tilt_length_cs, tip_position_cs
 
@@ -79,6 +84,23 @@ def loads(sig, dst, s, aug, p):
 
 
 @kernel
+def wear(sig, dst, s, aug):
+    """The wear of sigma point s's cylinders (0 where not estimated)."""
+    return aug_value(sig, dst, s, aug, A_W1), aug_value(sig, dst, s, aug, A_W2)
+
+
+@kernel
+def worn(f, w, v, p):
+    """A cylinder's friction f (friction_nominal at rod speed v) with its wear w: f (1 + w g),
+    g = 1 - exp(-(v / vs)^2) the share of the sliding friction, 0 at rest: there the model's
+    friction is a stiff damper standing for stiction, which wear does not scale."""
+    if w == 0.0:
+        return f
+    r = v / p[L.VS]
+    return f * (1.0 + w * (1.0 - math.exp(-r * r)))
+
+
+@kernel
 def centre_geometry(x, p, vecs):
     """vecs[VG1], vecs[VG2] = the geometry at x's angles (the centre sigma point's)."""
     c1, s1 = math.cos(x[0]), math.sin(x[0])
@@ -116,8 +138,11 @@ def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n, fold, fr
     hold: whether any point of the step can be on a stop, see _may_hold)."""
     th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
     d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
-    f1 = fr[2] if j1 == fr[0] and om1 == fr[1] else friction_nominal(j1 * om1, p)
-    f2 = fr[5] if j2 == fr[3] and om2 == fr[4] else friction_nominal(j2 * om2, p)
+    w1, w2 = wear(sig, SX, s, aug)
+    f1 = worn(fr[2] if j1 == fr[0] and om1 == fr[1] else friction_nominal(j1 * om1, p), w1,
+              j1 * om1, p)
+    f2 = worn(fr[5] if j2 == fr[3] and om2 == fr[4] else friction_nominal(j2 * om2, p), w2,
+              j2 * om2, p)
     rb = rigid_body_folded(c1, s1, c2, s2, om1, om2, p, mp, mpi, fold)
     if hold:
         d = accelerate_held(om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, rb, j1, j2, f1, f2,
@@ -133,12 +158,12 @@ def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n, fold, fr
 @kernel
 def _moves_the_crane(mats, i, aug):
     """Whether column i of L = mats[ML] moves a point's crane state or what enters its
-    dynamics (the lumped forces, the payload). A gyro bias's column does neither: its points
-    step exactly as the centre does."""
+    dynamics (the lumped forces, the payload, the wear). A gyro bias's column does neither:
+    its points step exactly as the centre does."""
     for j in range(N):
         if mats[ML, j, i] != 0.0:
             return True
-    for a in (A_F1, A_F2, A_MP):
+    for a in (A_F1, A_F2, A_MP, A_W1, A_W2):
         if aug[a] >= 0 and mats[ML, aug[a], i] != 0.0:
             return True
     return False
@@ -246,3 +271,34 @@ def _observe_crane(x, mats, sig, vecs, m, gamma, p, aug):
                 gb = gamma * mats[ML, jb, i] if jb >= 0 else 0.0
                 sig[SZ, 1 + i, a] = _gyro_reading(x[1] + g1, x[3] + g3, b + gb, jib, unit)
                 sig[SZ, 1 + n + i, a] = _gyro_reading(x[1] - g1, x[3] - g3, b - gb, jib, unit)
+
+
+# compiled on its own, not inlined: the shared Euler step (above) is the shipped one; the
+# other integrators inlined into every caller of ukf_step doubled its compile time
+@standalone_kernel
+def _predict_each(model, u, dt, p, bnd, method, aug, sig, nsig, n):
+    """Each sigma point stepped on its own (the linear model, Heun, RK4, or dt = 0)."""
+    for s in range(nsig):
+        if dt > 0.0:
+            d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
+            w1, w2 = wear(sig, SX, s, aug)
+            if model == CRANE and (w1 != 0.0 or w2 != 0.0):  # the wear's share of the
+                # friction held over the step as a force, at its start (Euler's own step)
+                th1, th2 = sig[SX, s, 0], sig[SX, s, 2]
+                v1 = lift_length_cs(math.cos(th1), math.sin(th1), p)[1] * sig[SX, s, 1]
+                v2 = tilt_length_cs(math.cos(th2), math.sin(th2), p)[1] * sig[SX, s, 3]
+                f1, f2 = friction_nominal(v1, p), friction_nominal(v2, p)
+                d1 -= worn(f1, w1, v1, p) - f1
+                d2 -= worn(f2, w2, v2, p) - f2
+            r = propagate(model, sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3], u,
+                          dt, p, method, d1, d2, mp, mpi)
+            if model == CRANE:
+                r1, r3 = stop_hold(sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3],
+                                   r[1], r[3], bnd)
+                r = end_stops(r[0], r1, r[2], r3, bnd)
+            sig[SXF, s, 0], sig[SXF, s, 1], sig[SXF, s, 2], sig[SXF, s, 3] = r
+            for j in range(N, n):
+                sig[SXF, s, j] = sig[SX, s, j]
+        else:
+            for j in range(n):
+                sig[SXF, s, j] = sig[SX, s, j]

@@ -6,8 +6,9 @@ Work arrays (caller-owned, no allocation per step), sized for the largest state:
 (6, NMAX, NMAX) = L, S, L_S, Pxz, K, P backup; vecs (NV, NMAX) = x backup, zhat, y, S^-1 y, a
 row of K, the present channels' indices, and the geometry at the estimate's angles.
 
-The state is the crane's 4 (theta1, omega1, theta2, omega2) and, augmented, up to 5 unknowns
-after them: the lumped forces on the cylinders, the payload and the gyro biases. ``aug`` (NA,)
+The state is the crane's 4 (theta1, omega1, theta2, omega2) and, augmented, up to 7 unknowns
+after them: the lumped forces on the cylinders, the payload, the gyro biases and the
+cylinders' wear (their friction's scale beyond the nominal). ``aug`` (NA,)
 holds each one's index in the state, -1 where it is not estimated.
 """
 
@@ -17,13 +18,14 @@ from appliance.core.jit import kernel
 
 N = 4
 #: the augmented unknowns, in the order of ``aug``: lumped force on cylinder 1 and 2 (N),
-#: payload at the tip (kg), gyro1 and gyro2 bias (rad/s)
-A_F1, A_F2, A_MP, A_B1, A_B2 = range(5)
-NA = 5
+#: payload at the tip (kg), gyro1 and gyro2 bias (rad/s), the wear of cylinder 1 and 2 (its
+#: friction is the nominal times 1 + wear)
+A_F1, A_F2, A_MP, A_B1, A_B2, A_W1, A_W2 = range(7)
+NA = 7
 #: the unit each is estimated in (kN, 100 kg, mrad/s): variances of order one beside the
 #: angles', so that the covariance's small entries survive its updates in float64 (in SI,
 #: a force's 1e6 N^2 beside a bias's 1e-10 rad^2/s^2 loses them)
-AUG_UNIT = (1e3, 1e3, 1e2, 1e-3, 1e-3)
+AUG_UNIT = (1e3, 1e3, 1e2, 1e-3, 1e-3, 1.0, 1.0)
 NMAX = N + NA
 NSIG = 2 * NMAX + 1
 FLAG_REPAIRED, FLAG_DIVERGED, FLAG_PREDICT_ONLY = 1, 2, 4

@@ -50,7 +50,8 @@ def test_run_estimates_every_sample_obeys_commands_and_finishes_its_file(tmp_pat
                 "sigma_payload_kg", "bias_gyro1"} <= set(est)  # from the gyro1,s2 part
         assert 0 < est["sigma_payload_kg"] <= 200
         assert set(snap["unknowns"]) == {"force_1", "force_2", "payload_kg", "bias_gyro1",
-                                         "bias_gyro2"} and snap["mismatch"] is False
+                                         "bias_gyro2", "wear_1", "wear_2"}
+        assert snap["mismatch"] is False
     finally:
         rc = app.stop()
         out.close()

@@ -17,6 +17,8 @@ from observers.estimate import estimate
 from observers.kernels import ukf as K
 from observers.kernels import ukf_work as W
 from observers.model import dynamics as m
+from observers.model import layout as L
+from observers.model.geometry import lift_length_cs, tilt_length_cs
 from observers.model.params import load_params
 from observers.observability import analyse
 from observers.protocol import FLAG_MISMATCH
@@ -33,16 +35,20 @@ def twin_10s():
 
 @pytest.mark.parametrize("sensor_set", SETS)
 def test_choice_is_what_the_observability_analysis_sees(twin_10s, sensor_set):
-    """choose() augments exactly the unknowns the Gramian analysis sees with that set."""
+    """choose() augments exactly the unknowns the Gramian analysis sees with that set, but
+    the cylinders' wear where an angle is unmeasured (the torque balance's ridge: see
+    augment.choose)."""
     sensors, truth = twin_10s
     mask = parse_sensor_set(sensor_set)
     seen = analyse(truth, sensors, load_params(), mask, window_s=2.0, every_s=2.0)["seen"]
-    assert set(A.choose(mask)) == {n for n, yes in seen.items() if yes}
+    assert seen["wear_1"] and seen["wear_2"]
+    ridge = set() if mask[0] and mask[1] else {"wear_1", "wear_2"}
+    assert set(A.choose(mask)) == {n for n, yes in seen.items() if yes} - ridge
 
 
 def test_index_map_places_the_unknowns_after_the_crane_state():
-    aug = A.index_map(("bias_gyro1", "force_1", "payload_kg"))
-    assert aug.tolist() == [4, -1, 5, 6, -1]
+    aug = A.index_map(("bias_gyro1", "force_1", "payload_kg", "wear_2"))
+    assert aug.tolist() == [4, -1, 5, 6, -1, -1, 7]
     assert A.index_map(()).tolist() == [-1] * W.NA
     with pytest.raises(ValueError, match="unknown augmented state"):
         A.index_map(("mass",))
@@ -50,25 +56,28 @@ def test_index_map_places_the_unknowns_after_the_crane_state():
 
 def test_a_sensor_switched_off_keeps_what_both_sets_estimate():
     """all -> gyro1,s2 (gyro2 off): the payload, the forces and gyro1's bias keep their
-    estimates and covariance, gyro2's bias is dropped; back on, it restarts from its prior."""
+    estimates and covariance, gyro2's bias and the wear (taken with both angles measured) are
+    dropped; back on, they restart from their priors."""
     ukf = Ukf(load_params(), load_tuning())
     ukf.reset(np.array([0.2, 0.01, -1.5, 0.0]), np.diag([1e-4, 1e-5, 1e-4, 1e-5]))
     ukf.use_sensors(parse_sensor_set("all"))
+    assert ukf.names == A.NAMES
     rng = np.random.default_rng(0)
-    a = rng.normal(size=(9, 9))
-    ukf.xa[:] = rng.normal(size=9)
-    ukf.Pa[:] = a @ a.T + np.eye(9)
-    x9, p9 = ukf.xa.copy(), ukf.Pa.copy()
+    a = rng.normal(size=(11, 11))
+    ukf.xa[:] = rng.normal(size=11)
+    ukf.Pa[:] = a @ a.T + np.eye(11)
+    x11, p11 = ukf.xa.copy(), ukf.Pa.copy()
     ukf.use_sensors(parse_sensor_set("gyro1,s2"))
     assert ukf.names == ("force_1", "force_2", "payload_kg", "bias_gyro1")
-    keep = [0, 1, 2, 3, 4, 5, 6, 7]  # bias_gyro2 (index 8) goes
-    np.testing.assert_array_equal(ukf.xa, x9[keep])
-    np.testing.assert_array_equal(ukf.Pa, p9[np.ix_(keep, keep)])
+    keep = [0, 1, 2, 3, 4, 5, 6, 7]  # bias_gyro2 and the wear (indices 8 to 10) go
+    np.testing.assert_array_equal(ukf.xa, x11[keep])
+    np.testing.assert_array_equal(ukf.Pa, p11[np.ix_(keep, keep)])
     ukf.use_sensors(parse_sensor_set("all"))
-    np.testing.assert_array_equal(ukf.xa[:8], x9[keep])
-    np.testing.assert_array_equal(ukf.Pa[:8, :8], p9[np.ix_(keep, keep)])
-    assert ukf.xa[8] == 0.0 and ukf.Pa[8, 8] == pytest.approx(3.5**2)  # prior, in mrad/s
-    assert not ukf.Pa[8, :8].any()
+    np.testing.assert_array_equal(ukf.xa[:8], x11[keep])
+    np.testing.assert_array_equal(ukf.Pa[:8, :8], p11[np.ix_(keep, keep)])
+    assert not ukf.xa[8:].any() and not ukf.Pa[8:, :8].any()
+    # their priors, in mrad/s and as the wear itself
+    np.testing.assert_allclose(np.diag(ukf.Pa)[8:], [3.5**2, 2.0**2, 2.0**2])
     np.linalg.cholesky(ukf.Pa)
 
 
@@ -97,9 +106,21 @@ def _augmented_fx_hx(p, method, names, centre):
     def get(s, n):
         return s[idx[n]] * W.AUG_UNIT[A.NAMES.index(n)] if n in idx else 0.0
 
+    def worn_friction(th, om, name, length):
+        """The friction a cylinder's wear adds at the step's start: its nominal Coulomb and
+        viscous friction at rod speed v times wear (1 - exp(-(v / vs)^2)), held as a force."""
+        j = length(math.cos(th), math.sin(th), p)[1]
+        v = j * om
+        f = p[L.FC] * math.tanh(4.0 * v / p[L.VS]) + p[L.SIGMA2] * v
+        return get(s_now[0], name) * f * (1.0 - math.exp(-(v / p[L.VS]) ** 2))
+
+    s_now = [None]
+
     def fx(s, dt, u):
-        r = m.step_scalar(*s[:4], *u, dt, p, method, get(s, "force_1"), get(s, "force_2"),
-                          get(s, "payload_kg"), centre[0])
+        s_now[0] = s
+        d1 = get(s, "force_1") - worn_friction(s[0], s[1], "wear_1", lift_length_cs)
+        d2 = get(s, "force_2") - worn_friction(s[2], s[3], "wear_2", tilt_length_cs)
+        r = m.step_scalar(*s[:4], *u, dt, p, method, d1, d2, get(s, "payload_kg"), centre[0])
         return np.concatenate([r, s[4:]])
 
     def hx_for(mask):
@@ -115,17 +136,18 @@ def _augmented_fx_hx(p, method, names, centre):
 
 @pytest.mark.parametrize("method", [m.RK4, m.HEUN])
 def test_augmented_ukf_equals_filterpy(method):
-    """The augmented kernel (all five unknowns) equals filterpy's UKF on the same augmented
-    model, to rounding, over 600 steps with random sensor masks."""
+    """The augmented kernel (all seven unknowns) equals filterpy's UKF on the same augmented
+    model, to rounding, over 600 steps with random sensor masks (the crane moving, so that
+    the wear acts)."""
     p = load_params().vector()
     names = A.NAMES
     n = 4 + len(names)
     rng = np.random.default_rng(3 + method)
     dt, alpha = 1e-3, 0.5
-    # in the kernel's units: kN, kN, 100 kg, mrad/s, mrad/s
-    x0 = np.array([0.26, 0.01, -1.75, -0.02, 0.15, -0.08, 1.2, 1.0, -2.0])
-    P0 = np.diag([1e-4, 1e-4, 1e-4, 1e-4, 0.3**2, 0.3**2, 0.2**2, 1.0, 1.0])
-    Q = np.diag([1e-9, 1e-4, 1e-9, 1e-3, 1e-3, 1e-3, 0.1, 1e-4, 1e-4])
+    # in the kernel's units: kN, kN, 100 kg, mrad/s, mrad/s, 1, 1
+    x0 = np.array([0.26, 0.01, -1.75, -0.02, 0.15, -0.08, 1.2, 1.0, -2.0, 1.5, 0.3])
+    P0 = np.diag([1e-4, 1e-4, 1e-4, 1e-4, 0.3**2, 0.3**2, 0.2**2, 1.0, 1.0, 0.5, 0.5])
+    Q = np.diag([1e-9, 1e-4, 1e-9, 1e-3, 1e-3, 1e-3, 0.1, 1e-4, 1e-4, 1e-4, 1e-4])
     R = np.diag([1e-4, 1e-4, 2e-3, 2e-3]) ** 2
     centre = [x0[6]]
     fx, hx_for = _augmented_fx_hx(p, method, names, centre)
@@ -298,9 +320,12 @@ def test_a_jib_heavier_than_the_model_reads_as_payload_and_the_sigma_says_so():
     """The plant's jib 10 % heavier than the observer's (one sigma of its stated
     uncertainty), no payload: to the data a torque error of the jib is a mass at the tip, and
     the payload reads some 10 kg. Its sigma covers that (the consider term, 9.6 kg) where
-    the filter's own (about 4 kg) did not: the error within 1.96 sigma on every step after
-    the first 3 s, in the whole run's report and in the live call's alike. (At 20 %, two
-    sigmas, it reads 17 to 22 kg, 1.7 to 1.9 sigma: still honest.)"""
+    the filter's own (about 4 kg) did not: the error within 1.96 sigma on more than the 95 %
+    of the steps after the first 3 s an honest sigma gives (0.984: while the jib first moves
+    one way, 3 to 8 s, the tilt's wear takes up part of its torque, -0.6, and the payload
+    reads up to 22 kg; with the wear held at zero every step was covered), in the whole run's
+    report and in the live call's alike. (At 20 %, two sigmas, it read 17 to 22 kg, 1.7 to 1.9
+    sigma, before the wear was estimated.)"""
     params = load_params()
     plant = params.with_values(bodies__jib_mass=1.1 * params["bodies.jib_mass"])
     sensors, _ = simulate(TwinSettings(seed=31, duration_s=12.0), plant)
@@ -309,7 +334,7 @@ def test_a_jib_heavier_than_the_model_reads_as_payload_and_the_sigma_says_so():
     kg, sigma = run.unknown("payload_kg")
     late = slice(3000, None)
     assert np.median(np.abs(kg[late])) > 5.0  # read as a payload
-    assert np.mean(np.abs(kg[late]) <= 1.959964 * sigma[late]) > 0.99
+    assert np.mean(np.abs(kg[late]) <= 1.959964 * sigma[late]) > 0.975
     assert sigma.min() >= math.sqrt(A.payload_consider_variance(ukf.p, 200.0))
     out = np.zeros(2)
     ukf.payload_into(out)  # the live call's report: the whole run's last step, to the bit

@@ -29,6 +29,9 @@ def test_shipped_tuning_loads():
      r"'ukf\.measurement_noise\.sigma_s1_m' must be a number"),
     ("[ukf.initial_sigma]", "[ukf.initial]", r"missing table \[ukf\.initial_sigma\]"),
     ("[ukf]", "[ukf", "not valid TOML"),
+    ("estimate_wear = true", "estimate_wear = 1", r"'ukf\.augment\.estimate_wear' must be true"),
+    ("wear_per_s = 1.0e-4", "wear_per_s = -1.0",
+     r"'ukf\.augment\.process_noise\.wear_per_s' must be >= 0"),
 ])
 def test_bad_tuning_names_the_key(tmp_path, old, new, message):
     with pytest.raises(ConfigError, match=message):
