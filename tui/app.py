@@ -257,6 +257,18 @@ class BoomstateTui(App):
         except NoMatches:  # the screen is being torn down (quitting)
             pass
 
+    def _fit_states(self, panel: Widget, lines: int) -> None:
+        """The state table's panel as tall as its lines (the crane's 4 states and up to 7
+        unknowns with all four sensors), within what leaves the plots their least height:
+        at its stylesheet's 9 rows (11 tall) the unknowns past the fourth were cut off."""
+        tall = self.screen_stack[0].has_class("tall")
+        least = 11 if tall else 9
+        room = self.size.height - 4 - 7 * (2 if tall else 1)  # top, timing, controls; plots
+        rows = max(least, min(lines + 2, room))
+        if self._shown.get((panel.id, "height")) != rows:
+            self._shown[(panel.id, "height")] = rows
+            panel.styles.height = rows
+
     def _put(self, widget: Widget, attr: str, value) -> None:
         """Set a panel's content (``attr`` "content") or border title only when it changed:
         either repaints the whole panel, and most of a frame's cost is repainting."""
@@ -283,7 +295,9 @@ class BoomstateTui(App):
         numbers = self.redraws % 2 == 1
         if numbers:
             st = self.query_one("#states", TextPanel)
-            self._put(st, "content", fmt.state_table(s, self.hist, st.content_size.width))
+            table = fmt.state_table(s, self.hist, st.content_size.width)
+            self._fit_states(st, table.plain.count("\n") + 1)
+            self._put(st, "content", table)
         crane = self.query_one("#crane", Crane)
         self._put(crane, "border_subtitle", legend(s.pose))
         crane.show(s)
