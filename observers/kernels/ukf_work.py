@@ -22,7 +22,7 @@ N = 4
 #: friction is the nominal times 1 + wear)
 A_F1, A_F2, A_MP, A_B1, A_B2, A_W1, A_W2 = range(7)
 NA = 7
-#: the unit each is estimated in (kN, 100 kg, mrad/s): variances of order one beside the
+#: the unit each is estimated in (kN, 100 kg, mrad/s, 1): variances of order one beside the
 #: angles', so that the covariance's small entries survive its updates in float64 (in SI,
 #: a force's 1e6 N^2 beside a bias's 1e-10 rad^2/s^2 loses them)
 AUG_UNIT = (1e3, 1e3, 1e2, 1e-3, 1e-3, 1.0, 1.0)
