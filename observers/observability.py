@@ -89,12 +89,12 @@ def window_bound(x0: np.ndarray, u: np.ndarray, dt: float, p: np.ndarray,
                  mask: np.ndarray, noise: np.ndarray, extra: tuple[str, ...] = (),
                  model: int = CRANE, method: int = 0,
                  payload_p: tuple[np.ndarray, np.ndarray] | None = None,
-                 worn: np.ndarray | None = None) -> Bound:
+                 wear_force: np.ndarray | None = None) -> Bound:
     """The Cramer-Rao bound of one window: initial state x0 (4,), inputs u (T, 4) held over
     each step, measured channels ``mask`` (4,) with noise sigma ``noise`` (4,), and the unknowns
     ``extra`` (names of EXTRA). ``payload_p``: the parameter vectors with the payload moved
-    by -/+ its step (needed when "payload_kg" is unknown); ``worn`` (T, 2): the friction a
-    unit of each cylinder's wear adds along the window (wear_friction; needed for "wear_")."""
+    by -/+ its step (needed when "payload_kg" is unknown); ``wear_force`` (T, 2): the friction
+    a unit of each cylinder's wear adds along the window (wear_friction; needed for "wear_")."""
     chans = np.flatnonzero(mask).astype(np.int64)
     area_a = p[L.AREA_A] if model == CRANE else 1.0
     if chans.size == 0:
@@ -130,12 +130,12 @@ def window_bound(x0: np.ndarray, u: np.ndarray, dt: float, p: np.ndarray,
             dn[:, j] -= step / area_a
             col = (outputs(x0, up, p) - outputs(x0, dn, p)) / (2 * step)
         elif name.startswith("wear_"):  # its friction along the window, as a pressure
-            if worn is None:
+            if wear_force is None:
                 raise ValueError(f"{name} needs the window's friction per unit of wear")
             j = 0 if name == "wear_1" else 1
             up, dn = u.copy(), u.copy()
-            up[:, 2 * j] -= step * worn[:, j] / area_a
-            dn[:, 2 * j] += step * worn[:, j] / area_a
+            up[:, 2 * j] -= step * wear_force[:, j] / area_a
+            dn[:, 2 * j] += step * wear_force[:, j] / area_a
             col = (outputs(x0, up, p) - outputs(x0, dn, p)) / (2 * step)
         elif name == "payload_kg":
             if payload_p is None:
@@ -166,7 +166,8 @@ def wear_friction(x: np.ndarray, p: np.ndarray) -> np.ndarray:
         j1 = lift_length_cs(np.cos(x[k, 0]), np.sin(x[k, 0]), p)[1]
         j2 = tilt_length_cs(np.cos(x[k, 2]), np.sin(x[k, 2]), p)[1]
         for c, v in enumerate((j1 * x[k, 1], j2 * x[k, 3])):
-            out[k, c] = worn(friction_nominal(v, p), 1.0, v, p) - friction_nominal(v, p)
+            f = friction_nominal(v, p)
+            out[k, c] = worn(f, 1.0, v, p) - f
     return out
 
 
@@ -199,7 +200,7 @@ def analyse(truth: np.ndarray, sensors: np.ndarray, params: CraneParams, mask: n
             continue
         alone.append(window_bound(x[k0], uu, dt, p, mask, noise).sigma)
         full.append(window_bound(x[k0], uu, dt, p, mask, noise, extra, payload_p=pp,
-                                 worn=wear_friction(x[k0:k0 + n], p)))
+                                 wear_force=wear_friction(x[k0:k0 + n], p)))
     if not full:
         raise ValueError("the run is shorter than one window")
     return {
