@@ -314,6 +314,33 @@ def test_shared_geometry_predict_equals_stepping_each_point(p):
             np.testing.assert_allclose(sig[K.SXF, s, :4], one, rtol=1e-14, atol=1e-14)
 
 
+def test_shared_geometry_predict_with_every_unknown_equals_stepping_each_point(p):
+    """The same with all seven unknowns (the lumped forces, the payload, the gyro biases and
+    the wear, the rods sliding so that the wear acts): the shared Euler step equals each
+    point stepped on its own (_predict_each, which holds the wear's friction as a force over
+    the step), to rounding."""
+    from observers import augment as A
+    rng = np.random.default_rng(5)
+    aug = A.index_map(A.NAMES)
+    n = W.N + len(A.NAMES)
+    for _ in range(20):
+        x = np.concatenate([START + rng.normal(0, [0.05, 0.02, 0.05, 0.02]),
+                            np.array([0.15, -0.08, 1.2, 1.0, -2.0, 1.5, 0.3])
+                            + rng.normal(0, 0.1, 7)])
+        a = rng.normal(size=(n, n)) * 0.01
+        sig, mats, vecs, _ = work()
+        mats[K.MS, :n, :n] = a @ a.T + np.diag([1e-4] * 4 + [1e-2] * 7)
+        assert W._chol(mats, W.MS, W.ML, n)
+        K._sigma_points(x, mats, sig, K.SX, 1.7)
+        u = np.array([48e5, 30e5, 30e5, 47e5]) + rng.normal(0, 2e5, 4)
+        K.centre_geometry(x, p, vecs)
+        K._predict_euler_shared(u, 1e-3, p, BOUNDS, sig, mats, 1.7, vecs, aug, n)
+        shared = sig[K.SXF, :2 * n + 1, :n].copy()
+        K._predict_each(m.CRANE, u, 1e-3, p, BOUNDS, m.EULER, aug, sig, 2 * n + 1, n)
+        np.testing.assert_allclose(shared, sig[K.SXF, :2 * n + 1, :n], rtol=1e-12, atol=1e-12)
+        assert np.abs(shared[0, [1, 3]] - x[[1, 3]]).max() > 0.0  # the rates moved
+
+
 def test_shared_geometry_measurements_equal_h_of_each_point(p):
     rng = np.random.default_rng(4)
     for _ in range(50):
