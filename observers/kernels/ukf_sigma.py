@@ -90,21 +90,14 @@ def wear(sig, dst, s, aug):
 
 
 @kernel
-def sliding(v, p):
-    """The share g = 1 - exp(-(v / vs)^2) of a cylinder's friction at rod speed v that its
-    wear scales: 0 at rest, where the model's friction is a stiff damper standing for
-    stiction, which wear does not scale."""
-    r = v / p[L.VS]
-    return 1.0 - math.exp(-r * r)
-
-
-@kernel
 def worn(f, w, v, p):
     """A cylinder's friction f (friction_nominal at rod speed v) with its wear w: f (1 + w g),
-    g = sliding(v)."""
+    g = 1 - exp(-(v / vs)^2) the share of the sliding friction, 0 at rest: there the model's
+    friction is a stiff damper standing for stiction, which wear does not scale."""
     if w == 0.0:
         return f
-    return f * (1.0 + w * sliding(v, p))
+    r = v / p[L.VS]
+    return f * (1.0 + w * (1.0 - math.exp(-r * r)))
 
 
 @kernel
@@ -140,20 +133,16 @@ def turn(c, s, d):
 def _euler_point(sig, s, c1, s1, j1, c2, s2, j2, u, dt, p, bnd, aug, n, fold, fr, hold):
     """Sigma point s: XF = end_stops(X + dt f(X)) from the geometry at its angles, a joint on
     its stop held (dynamics.solve_held; fold: the jib folded with the centre's payload, the
-    same for every point: dynamics.fold_payload; fr: the centre's j1, omega1, nominal
-    friction, j2, omega2, nominal friction, and the sliding shares of its friction (0 without
-    the wear), which a point whose arm and rate equal the centre's shares; hold: whether any
-    point of the step can be on a stop, see _may_hold)."""
+    same for every point: dynamics.fold_payload; fr: the centre's j1, omega1, j2, omega2 and
+    nominal friction forces, which a point whose arm and rate equal the centre's shares;
+    hold: whether any point of the step can be on a stop, see _may_hold)."""
     th1, om1, th2, om2 = sig[SX, s, 0], sig[SX, s, 1], sig[SX, s, 2], sig[SX, s, 3]
     d1, d2, mp, mpi = loads(sig, SX, s, aug, p)
     w1, w2 = wear(sig, SX, s, aug)
-    at1, at2 = j1 == fr[0] and om1 == fr[1], j2 == fr[3] and om2 == fr[4]  # the centre's rod
-    f1 = fr[2] if at1 else friction_nominal(j1 * om1, p)  # speed: its friction and sliding
-    f2 = fr[5] if at2 else friction_nominal(j2 * om2, p)  # share (as worn: the same bits)
-    if w1 != 0.0:
-        f1 *= 1.0 + w1 * (fr[6] if at1 else sliding(j1 * om1, p))
-    if w2 != 0.0:
-        f2 *= 1.0 + w2 * (fr[7] if at2 else sliding(j2 * om2, p))
+    f1 = worn(fr[2] if j1 == fr[0] and om1 == fr[1] else friction_nominal(j1 * om1, p), w1,
+              j1 * om1, p)
+    f2 = worn(fr[5] if j2 == fr[3] and om2 == fr[4] else friction_nominal(j2 * om2, p), w2,
+              j2 * om2, p)
     rb = rigid_body_folded(c1, s1, c2, s2, om1, om2, p, mp, mpi, fold)
     if hold:
         d = accelerate_held(om1, om2, u[0], u[1], u[2], u[3], p, d1, d2, rb, j1, j2, f1, f2,
@@ -215,9 +204,7 @@ def _predict_euler_shared(u, dt, p, bnd, sig, mats, gamma, vecs, aug, n):
     c2c, s2c, j2c = vecs[VG2, 0], vecs[VG2, 1], vecs[VG2, 3]
     fold = fold_payload(p, loads(sig, SX, 0, aug, p)[3])
     om1c, om2c = sig[SX, 0, 1], sig[SX, 0, 3]
-    worn1, worn2 = aug[A_W1] >= 0, aug[A_W2] >= 0  # the sliding shares only with the wear
-    fr = (j1c, om1c, friction_nominal(j1c * om1c, p), j2c, om2c, friction_nominal(j2c * om2c, p),
-          sliding(j1c * om1c, p) if worn1 else 0.0, sliding(j2c * om2c, p) if worn2 else 0.0)
+    fr = (j1c, om1c, friction_nominal(j1c * om1c, p), j2c, om2c, friction_nominal(j2c * om2c, p))
     hold = _may_hold(sig, mats, gamma, bnd)
     _euler_point(sig, 0, c1c, s1c, j1c, c2c, s2c, j2c, u, dt, p, bnd, aug, n, fold, fr, hold)
     for i in range(n):
