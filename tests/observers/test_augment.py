@@ -106,20 +106,16 @@ def _augmented_fx_hx(p, method, names, centre):
     def get(s, n):
         return s[idx[n]] * W.AUG_UNIT[A.NAMES.index(n)] if n in idx else 0.0
 
-    def worn_friction(th, om, name, length):
+    def worn_friction(wear, th, om, length):
         """The friction a cylinder's wear adds at the step's start: its nominal Coulomb and
         viscous friction at rod speed v times wear (1 - exp(-(v / vs)^2)), held as a force."""
-        j = length(math.cos(th), math.sin(th), p)[1]
-        v = j * om
+        v = length(math.cos(th), math.sin(th), p)[1] * om
         f = p[L.FC] * math.tanh(4.0 * v / p[L.VS]) + p[L.SIGMA2] * v
-        return get(s_now[0], name) * f * (1.0 - math.exp(-(v / p[L.VS]) ** 2))
-
-    s_now = [None]
+        return wear * f * (1.0 - math.exp(-(v / p[L.VS]) ** 2))
 
     def fx(s, dt, u):
-        s_now[0] = s
-        d1 = get(s, "force_1") - worn_friction(s[0], s[1], "wear_1", lift_length_cs)
-        d2 = get(s, "force_2") - worn_friction(s[2], s[3], "wear_2", tilt_length_cs)
+        d1 = get(s, "force_1") - worn_friction(get(s, "wear_1"), s[0], s[1], lift_length_cs)
+        d2 = get(s, "force_2") - worn_friction(get(s, "wear_2"), s[2], s[3], tilt_length_cs)
         r = m.step_scalar(*s[:4], *u, dt, p, method, d1, d2, get(s, "payload_kg"), centre[0])
         return np.concatenate([r, s[4:]])
 
