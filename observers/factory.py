@@ -11,7 +11,7 @@ from appliance.core.channels import MEASUREMENT_CHANNELS, PRESSURE_CHANNELS, SEN
 from appliance.core.errors import ConfigError
 from observers.estimate import prepare
 from observers.kernels.consider import pose_posterior
-from observers.model.params import load_params
+from observers.model.params import CraneParams, load_params
 from observers.pf import ParticleFilter
 from observers.protocol import Observer
 from observers.tuning import load_pf_tuning, load_tuning
@@ -22,10 +22,14 @@ KINDS = ("ukf", "pf")
 
 def make_observer(kind: str, params_path: Path | str | None = None,
                   tuning_path: Path | str | None = None, particles: int | None = None,
-                  seed: int | None = None, backend: str | None = None) -> Observer:
+                  seed: int | None = None, backend: str | None = None,
+                  params: CraneParams | None = None) -> Observer:
     """The UKF ('ukf') or the particle filter ('pf'), from the parameter and tuning files (the
-    shipped ones when None); particles, seed and backend are the particle filter's."""
-    params = load_params(params_path)
+    shipped ones when None); particles, seed and backend are the particle filter's. ``params``
+    (loaded already, e.g. a crane tared in memory) stands for ``params_path``."""
+    if params is not None and params_path is not None:
+        raise ConfigError("make_observer takes a parameter file or loaded parameters, not both")
+    params = params if params is not None else load_params(params_path)
     if kind == "ukf":
         if particles is not None or seed is not None or backend is not None:
             raise ConfigError("--particles, --seed and --backend are particle filter options "

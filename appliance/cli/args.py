@@ -114,6 +114,9 @@ def twin_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--perturb", type=nonneg, metavar="K",
                     help="draw the plant's masses, inertias and hydraulic constants K stated "
                          "uncertainties away from the observer's nominal crane (default 0)")
+    ap.add_argument("--plant-seed", type=int, metavar="N",
+                    help="the perturbed plant's draw, apart from the sensors' (default: "
+                         "--seed): the same crane with other sensor biases and noise")
     ap.add_argument("--noise-scale", type=nonneg, help="scale of sensor noise (default 1)")
     ap.add_argument("--bias-scale", type=nonneg,
                     help="scale of the per-run sensor biases (0: off; default 1)")
@@ -132,6 +135,7 @@ def twin_settings(a: argparse.Namespace):
     values = read_condition(a.condition) if a.condition else {}
     flags = {"seed": a.seed, "duration_s": a.duration, "payload_kg": a.payload_kg,
              "friction_scale": a.friction_scale, "perturbation": a.perturb,
+             "plant_seed": a.plant_seed,
              "noise_scale": a.noise_scale, "bias_scale": a.bias_scale, "dropout": a.dropout,
              "spool_lag": a.spool_lag,
              "payload_schedule": (parse_schedule(a.payload_schedule)

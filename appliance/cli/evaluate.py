@@ -22,21 +22,23 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     with Progress("evaluate", len(runs), "runs", delay_s=0.0) as bar:
         rows = evaluate_suite(runs, observers, sets, a.particles, a.workers, bar.update,
-                              a.scheduler)
+                              a.scheduler, tare=not a.no_tare)
     wall = time.perf_counter() - t0
     summary = summarise(rows)
     plural = "s" if len(seeds) > 1 else ""
     header = (f"boomstate evaluate: {len(runs)} runs ({len(seeds)} seed{plural} x "
               f"{len(PAYLOADS)} payloads x {len(WEAR)} wear x {len(PLANTS)} plants), "
               f"{a.duration:g} s each; {', '.join(observers)}; {len(sets)} sensor sets; "
-              f"{wall:.0f} s")
+              + ("untared" if a.no_tare else "each crane tared at commissioning")
+              + f"; {wall:.0f} s")
     print(format_table(summary, header))
     if a.json is not None:
         a.json.write_text(json.dumps({"suite": {"runs": len(runs), "seeds": list(seeds),
                                                 "duration_s": a.duration,
                                                 "observers": list(observers),
                                                 "sensor_sets": list(sets),
-                                                "particles": a.particles, "wall_s": wall},
+                                                "particles": a.particles, "wall_s": wall,
+                                                "tare": not a.no_tare},
                                       "summary": summary, "runs": rows}, indent=1))
         print(f"  written to {a.json}")
     return 0
@@ -57,5 +59,8 @@ def register(sub) -> None:
                     help="run on this dask cluster (default: a LocalCluster of --workers "
                          "processes; --workers 1: in this process)")
     sp.add_argument("--workers", type=count, help="processes (default: one per core)")
+    sp.add_argument("--no-tare", action="store_true",
+                    help="judge the observers on the cranes untared (default: each tared at "
+                         "its commissioning, an empty work cycle on other sensors' draws)")
     sp.add_argument("--json", type=Path, metavar="FILE", help="write every run's figures")
     sp.set_defaults(func=cmd_evaluate)

@@ -19,13 +19,14 @@ from appliance.cli import (
     replay,
     run,
     sim,
+    tare,
     warm,
 )
 from appliance.core.errors import BoomstateError
 
 #: the commands, in the order ``boomstate --help`` lists them
-COMMANDS = (sim, run, recordings, estimate, evaluate, fleet, observability, bench, demo, replay,
-            warm)
+COMMANDS = (sim, run, recordings, estimate, tare, evaluate, fleet, observability, bench, demo,
+            replay, warm)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,7 +51,7 @@ def _note_cold_cache() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command in ("sim", "estimate", "evaluate", "bench", "demo", "run"):
+    if args.command in ("sim", "estimate", "tare", "evaluate", "bench", "demo", "run"):
         _note_cold_cache()
     try:
         return args.func(args)

@@ -3,6 +3,7 @@ observer with every sensor set on it), a progress line, and the summary table.""
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -12,42 +13,65 @@ import numpy as np
 from appliance.core.channels import STATE_NAMES, parse_sensor_set
 from appliance.evaluate.metrics import PAYLOAD_AFTER_S, run_metrics
 from appliance.evaluate.suite import PAPER, SuiteRun
-from drivers.twin.source import simulate
+from appliance.tare import measure_tare
+from drivers.twin.source import TwinSettings, simulate
 from observers.estimate import estimate
 from observers.factory import make_observer
+from observers.model.params import CraneParams, load_params
 
 #: the payload target: within this of the truth PAYLOAD_AFTER_S after each change
 PAYLOAD_TOLERANCE_KG = 10.0
+#: the commissioning cycle's sensors are drawn from the run's seed plus this: the same crane
+#: (its plant's draw) on another day, with other sensor biases and noise
+COMMISSION_SEED_OFFSET = 1000
+#: the commissioning cycle: the work cycle once, the grapple empty
+COMMISSION_S = 40.0
+
+
+@functools.lru_cache(maxsize=16)
+def commissioning_tare(seed: int, perturbation: float) -> float:
+    """The tare (kg) an installer measures on the suite's crane ``seed`` (``perturbation``: its
+    plant), new, with the grapple empty, as ``boomstate tare`` does (appliance.tare): its
+    cylinders' wear and the run's sensor biases come later and stay unknown."""
+    settings = TwinSettings(seed=seed + COMMISSION_SEED_OFFSET, plant_seed=seed,
+                            duration_s=COMMISSION_S, perturbation=perturbation)
+    sensors, _ = simulate(settings)
+    return measure_tare(sensors, load_params()).tare_kg
 
 
 def run_observer(kind: str, sensors: np.ndarray, sensor_set: str, particles: int | None,
-                 seed: int):
+                 seed: int, params: CraneParams | None = None):
     """One observer over sensor rows with one sensor set: (its Run, the observer, seconds
     of calculation). The particle filter on one core (a task's share of the machine), from
-    ``seed``."""
+    ``seed``; ``params`` the crane as the observer knows it (None: the shipped one)."""
     pf = kind == "pf"
     obs = make_observer(kind, particles=particles if pf else None, seed=seed if pf else None,
-                        backend="serial" if pf else None)
+                        backend="serial" if pf else None, params=params)
     t0 = time.perf_counter()
     result = estimate(obs, sensors, parse_sensor_set(sensor_set))
     return result, obs, time.perf_counter() - t0
 
 
 def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[str, ...],
-                 particles: int) -> list[dict]:
-    """Every observer with every sensor set on one crane of the suite: a row each."""
+                 particles: int, tare: bool = True) -> list[dict]:
+    """Every observer with every sensor set on one crane of the suite: a row each. With
+    ``tare``, the observers know the crane as tared at its commissioning."""
     sensors, truth = simulate(run.settings)
     true_kg = run.settings.payload((truth["t_ns"] - truth["t_ns"][0]) * 1e-9)
+    st = run.settings
+    tare_kg = commissioning_tare(st.seed, st.perturbation) if tare else 0.0
+    params = load_params().with_tare(tare_kg, "boomstate evaluate: commissioning") if tare \
+        else None
     rows = []
     for kind in observers:
         for sensor_set in sensor_sets:
             result, obs, calc = run_observer(kind, sensors, sensor_set, particles,
-                                             run.settings.seed)
+                                             run.settings.seed, params)
             mask = parse_sensor_set(sensor_set)
             m = run_metrics(result, truth, int(mask.sum()), run.payload_steps,
                             obs.counters()["divergences"], true_kg)
             rows.append({"run": run.name, "seed": run.settings.seed, "observer": kind,
-                         "sensors": sensor_set, "calc_s": calc,
+                         "sensors": sensor_set, "calc_s": calc, "tare_kg": tare_kg,
                          "twin": run.settings.as_metadata(), **m})
     return rows
 
@@ -56,17 +80,18 @@ def evaluate_suite(runs: list[SuiteRun], observers: tuple[str, ...],
                    sensor_sets: tuple[str, ...], particles: int = 1024,
                    workers: int | None = None,
                    progress: Callable[[int], None] | None = None,
-                   scheduler: str | None = None) -> list[dict]:
+                   scheduler: str | None = None, tare: bool = True) -> list[dict]:
     """Every run of the suite through every observer and sensor set; rows in the suite's
     order, progress(runs done) after each run. On the fleet's engine (dask.distributed:
     the running cluster at ``scheduler``, else a LocalCluster of ``workers`` processes, one
     per core by default, its workers warmed before their first task); in this process with
-    workers=1 and no scheduler."""
+    workers=1 and no scheduler. ``tare``: each crane tared at its commissioning first
+    (:func:`commissioning_tare`)."""
     progress = progress or (lambda done: None)
     results: dict[int, list[dict]] = {}
     if workers == 1 and scheduler is None:
         for i, r in enumerate(runs):
-            results[i] = evaluate_run(r, observers, sensor_sets, particles)
+            results[i] = evaluate_run(r, observers, sensor_sets, particles, tare)
             progress(i + 1)
         return [row for i in range(len(runs)) for row in results[i]]
     from distributed import as_completed
@@ -75,7 +100,7 @@ def evaluate_suite(runs: list[SuiteRun], observers: tuple[str, ...],
 
     with cluster_client(scheduler, workers, ",".join(observers), particles) as client:
         futures = client.map(evaluate_run, runs, observers=observers, sensor_sets=sensor_sets,
-                             particles=particles, pure=False)
+                             particles=particles, tare=tare, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         for f in as_completed(futures):
             results[index[f.key]] = f.result()

@@ -40,7 +40,8 @@ PERTURB_STREAM = 0x9E3779B9
 MAX_PAYLOAD_KG = 2000.0
 #: the [twin] keys a condition file may set (TwinSettings fields)
 CONDITION_KEYS = ("seed", "duration_s", "payload_kg", "payload_schedule", "friction_scale",
-                  "noise_scale", "bias_scale", "dropout", "spool_lag", "perturbation")
+                  "noise_scale", "bias_scale", "dropout", "spool_lag", "perturbation",
+                  "plant_seed")
 
 
 def perturbed_params(params: CraneParams, scale: float, seed: int) -> CraneParams:

@@ -49,6 +49,9 @@ class TwinSettings:
     payload_schedule: tuple[tuple[float, float], ...] = ()
     friction_scale: tuple[float, float] = (1.0, 1.0)  # lift, tilt cylinder: wear (1: as new)
     perturbation: float = 0.0  # plant parameters drawn this many stated uncertainties away
+    #: the perturbation's draw (which crane), apart from the sensors' (None: the seed's): the
+    #: same crane on another day, with other sensor biases and noise
+    plant_seed: int | None = None
 
     def __post_init__(self):
         checks = [
@@ -63,6 +66,9 @@ class TwinSettings:
             ("friction_scale", len(self.friction_scale) == 2
              and all(0 <= f <= 100 for f in self.friction_scale), "two factors in [0, 100]"),
             ("perturbation", 0 <= self.perturbation <= 5, "in [0, 5]"),
+            ("plant_seed", self.plant_seed is None or (isinstance(self.plant_seed, int)
+                                                        and self.plant_seed >= 0),
+             "an integer >= 0"),
         ]
         for name, ok, want in checks:
             if not ok:
@@ -88,12 +94,13 @@ class TwinSettings:
 
 
 #: the settings that make the plant differ from the nominal crane (besides the payload)
-CONDITIONS = ("payload_schedule", "friction_scale", "perturbation")
+CONDITIONS = ("payload_schedule", "friction_scale", "perturbation", "plant_seed")
 
 
 def plant_params(params: CraneParams, settings: TwinSettings) -> CraneParams:
     """The crane the plant is: the nominal parameters, perturbed as the settings say."""
-    return perturbed_params(params, settings.perturbation, settings.seed)
+    seed = settings.seed if settings.plant_seed is None else settings.plant_seed
+    return perturbed_params(params, settings.perturbation, seed)
 
 
 def plant_vector(params: CraneParams, settings: TwinSettings,

@@ -26,7 +26,7 @@ UNITS = {
 }
 
 #: (section, key, kind) for every value the model needs; kind: "pos" > 0, "nonneg" >= 0,
-#: "vec" a 2-vector, "int" a positive integer, "text"
+#: "vec" a 2-vector, "int" a positive integer, "real" any finite number, "text"
 SCHEMA = [
     ("model", "gravity", "pos"),
     *[("geometry", k, "vec") for k in ("O1", "A1", "B1", "C2", "D", "O2", "E", "T")],
@@ -55,6 +55,11 @@ SCHEMA = [
 ]
 
 DEFAULT_FILE = "patu655.toml"
+#: the optional calibration: the mass at the tip T that the empty crane reads as (``boomstate
+#: tare``), folded into the jib as a payload is; may be negative (a jib lighter than its model)
+TARE_KEY = "calibration.tip_mass"
+#: a tare beyond this share of the jib's own mass is no model correction (a load was held)
+MAX_TARE_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -62,7 +67,9 @@ class CraneParams:
     """The crane's parameters in SI units, keyed ``"section.key"``; immutable.
 
     ``payload_kg`` is a mass at the tip point T, folded into the jib by the parallel-axis rule.
-    The observer model always uses the nominal crane (no payload).
+    The observer model always uses the nominal crane (no payload). A tared crane's file adds
+    ``calibration.tip_mass`` (:data:`TARE_KEY`), folded the same way: the observer's model of
+    this crane's own mass error, measured with the grapple empty.
     """
 
     values: dict[str, float | tuple[float, float]]
@@ -79,6 +86,19 @@ class CraneParams:
         if not (payload_kg >= 0 and math.isfinite(payload_kg)):
             raise ConfigError(f"payload must be a finite mass >= 0 kg, got {payload_kg!r}")
         return replace(self, payload_kg=float(payload_kg), _vector=None)
+
+    @property
+    def tare_kg(self) -> float:
+        """The calibration's mass at the tip (kg); 0 for an untared crane."""
+        return float(self.values.get(TARE_KEY, 0.0))
+
+    def with_tare(self, tare_kg: float, source: str) -> CraneParams:
+        """The same crane with its calibration's mass at the tip set to ``tare_kg``."""
+        values, sources = dict(self.values), dict(self.sources)
+        values[TARE_KEY], sources[TARE_KEY] = float(tare_kg), source
+        out = replace(self, values=values, sources=sources, _vector=None)
+        _validate(out)
+        return out
 
     def with_values(self, **changes: float) -> CraneParams:
         """A copy with some values replaced; keys are ``section__key`` (SI units)."""
@@ -131,6 +151,9 @@ def load_params(path: str | Path | None = None) -> CraneParams:
     for section, key, kind in SCHEMA:
         name = f"{section}.{key}"
         values[name], sources[name] = _read_leaf(doc, section, key, kind, origin)
+    section, key = TARE_KEY.split(".")
+    if key in doc.get(section, {}):
+        values[TARE_KEY], sources[TARE_KEY] = _read_leaf(doc, section, key, "real", origin)
     params = CraneParams(values=values, sources=sources, origin=origin)
     _validate(params)
     return params
@@ -172,6 +195,12 @@ def _validate(p: CraneParams) -> None:
     for key in ("bodies.boom_mass", "bodies.jib_mass", "bodies.boom_inertia", "bodies.jib_inertia"):
         if not v[key] > 0:
             raise ConfigError(f"{origin}: '{key}' must be > 0, got {v[key]!r}")
+    limit = MAX_TARE_SHARE * v["bodies.jib_mass"]
+    if not abs(p.tare_kg) <= limit:
+        raise ConfigError(
+            f"{origin}: '{TARE_KEY}' must lie within +-{limit:.1f} kg (half the jib's mass), got "
+            f"{p.tare_kg:.1f} kg: a larger one is no correction of the model (was the grapple "
+            "empty when it was measured?)")
     if v["cylinders.rod"] >= v["cylinders.bore"]:
         raise ConfigError(f"{origin}: 'cylinders.rod' must be smaller than 'cylinders.bore'")
     la = math.dist(v["geometry.A1"], v["geometry.O1"])
@@ -243,6 +272,12 @@ def _build_vector(p: CraneParams) -> np.ndarray:
     m2 = mj + ml
     c2x, c2y = (mj * cjx + ml * tx) / m2, (mj * cjy + ml * ty) / m2
     i2 = ij + mj * ((cjx - c2x) ** 2 + (cjy - c2y) ** 2) + ml * ((tx - c2x) ** 2 + (ty - c2y) ** 2)
+    # the tare: the mass and static moment of a point at T (what the empty crane's torques
+    # read as payload), the jib's own inertia about its centre kept (a negative point mass
+    # there would take it below zero; the tare cannot tell inertia, only the static moment)
+    t = p.tare_kg
+    c2x, c2y = (m2 * c2x + t * tx) / (m2 + t), (m2 * c2y + t * ty) / (m2 + t)
+    m2 += t
     x[L.M2], x[L.CM2X], x[L.CM2Y], x[L.I2] = m2, c2x, c2y, i2
     bore, rod = v["cylinders.bore"], v["cylinders.rod"]
     x[L.AREA_A] = math.pi / 4 * bore**2

@@ -15,7 +15,7 @@ from drivers.twin.conditions import (
     perturbed_params,
     read_condition,
 )
-from drivers.twin.source import TwinSettings, simulate
+from drivers.twin.source import TwinSettings, plant_params, simulate
 
 SHORT = TwinSettings(duration_s=3.0, seed=5)
 
@@ -107,3 +107,19 @@ def test_a_condition_file_is_read_checked_and_overridden_by_flags(tmp_path, caps
     bad.write_text("[twin]\npayload_schedule = [[1.0, -5.0]]\n")
     assert main(["sim", "--condition", str(bad), "--out", str(out)]) == 2
     assert "-5.0 kg is not in" in capsys.readouterr().err
+
+
+def test_a_plant_seed_keeps_the_crane_and_draws_other_sensors(params):
+    """The same perturbed crane on another day: its plant (the perturbation's draw) from
+    plant_seed, its sensors' biases and noise from the seed."""
+    day1 = dataclasses.replace(SHORT, perturbation=1.0)
+    day2 = dataclasses.replace(day1, seed=SHORT.seed + 1, plant_seed=SHORT.seed)
+    assert plant_params(params, day2) == plant_params(params, day1) != params
+    s1, t1 = simulate(day1)
+    s2, t2 = simulate(day2)
+    assert np.array_equal(t1, t2) and not np.array_equal(s1["p1a"], s2["p1a"])
+    other = simulate(dataclasses.replace(day1, plant_seed=SHORT.seed + 1))[1]
+    assert not np.array_equal(other["theta1"], t1["theta1"])
+    assert "plant_seed" not in day1.as_metadata() and day2.as_metadata()["plant_seed"] == "5"
+    with pytest.raises(ConfigError, match="'plant_seed' must be an integer >= 0"):
+        dataclasses.replace(day1, plant_seed=-1)
