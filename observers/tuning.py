@@ -44,6 +44,8 @@ class UkfTuning:
     #: a cylinder's wear (its friction's scale beyond the nominal, so 0 for a new one)
     aug_q: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     aug_p0_sigma: tuple[float, float, float, float] = (1000.0, 200.0, 3.5e-3, 2.0)
+    #: the payload's random walk where both angles are measured (0: aug_q's everywhere)
+    aug_q_payload_angles_measured: float = 0.0
     #: whether "auto" takes the cylinders' wear where the sensor set can tell it
     estimate_wear: bool = True
     #: the consistency monitor: window (s), NIS per channel that raises and clears the
@@ -57,10 +59,16 @@ class UkfTuning:
     def method(self) -> int:
         return INTEGRATORS[self.integrator]
 
-    def Q(self, names: tuple[str, ...] = ()) -> np.ndarray:  # noqa: N802 (the maths name)
-        """Process noise per second of the crane's state and the augmented ``names``."""
-        return np.diag(np.array(self.q + tuple(self.aug_q[_aug_kind(n)] for n in names),
-                                dtype=np.float64))
+    def Q(self, names: tuple[str, ...] = (),  # noqa: N802 (the maths name)
+          angles_measured: bool = False) -> np.ndarray:
+        """Process noise per second of the crane's state and the augmented ``names``; with
+        both angles measured the payload walks as aug_q_payload_angles_measured says (where
+        an angle is unmeasured the payload also takes up that angle's torque error while it
+        settles, and needs the quicker walk)."""
+        q = [self.aug_q[_aug_kind(n)] for n in names]
+        if angles_measured and self.aug_q_payload_angles_measured and "payload_kg" in names:
+            q[names.index("payload_kg")] = self.aug_q_payload_angles_measured
+        return np.diag(np.array(self.q + tuple(q), dtype=np.float64))
 
     def aug_prior(self, names: tuple[str, ...]) -> np.ndarray:
         """The prior sigma of each augmented unknown in ``names``."""
@@ -231,6 +239,8 @@ class _Reader:
             raise ConfigError(f"{self.origin}: '{a.name}.estimate_wear' must be true or false, "
                               f"got {wear!r}")
         return {"torque_error": self.torque_error(), **self.unknowns(wear=True),
+                "aug_q_payload_angles_measured": a.sub("process_noise").nonneg(
+                    "payload_angles_measured_kg2_per_s"),
                 "estimate_wear": wear, "consistency": self.consistency()}
 
     def consistency(self) -> tuple[float, float, float, float]:

@@ -53,6 +53,7 @@ class Ukf:
         self.mcfg[M.MC_PAYLOAD_VAR] = A.payload_consider_variance(self.p, tuning.torque_error[1])
         self.repairs = 0
         self.divergences = 0
+        self.angles_measured = False  # until use_sensors names the set
         self._augment(())
 
     def _augment(self, names: tuple[str, ...], keep: bool = False) -> None:
@@ -66,8 +67,8 @@ class Ukf:
         self.aug = A.index_map(self.names)
         # the augmented unknowns in the kernel's units (ukf_work.AUG_UNIT)
         self.unit = np.array([W.AUG_UNIT[A.NAMES.index(k)] for k in self.names])
-        self.Q, self.w = self.tuning.Q(self.names), self.tuning.weights(n)
-        self.Q[W.N:, W.N:] /= np.outer(self.unit, self.unit)
+        self.w = self.tuning.weights(n)
+        self._process_noise()
         self.xa, self.Pa = np.zeros(n), np.zeros((n, n))
         self.xa[:4], self.Pa[:4, :4] = self.x, self.P
         self.Pa[W.N:, W.N:] = np.diag((self.tuning.aug_prior(self.names) / self.unit) ** 2)
@@ -78,6 +79,12 @@ class Ukf:
             self.xa[dst] = x_old[src]
             self.Pa[np.ix_(dst, dst)] = p_old[np.ix_(src, src)]
 
+    def _process_noise(self) -> None:
+        """Q for the unknowns and the sensor set: the payload's walk depends on whether both
+        angles are measured (UkfTuning.Q)."""
+        self.Q = self.tuning.Q(self.names, self.angles_measured)
+        self.Q[W.N:, W.N:] /= np.outer(self.unit, self.unit)
+
     def use_sensors(self, mask: np.ndarray) -> None:
         """Estimate what the sensor set ``mask`` can observe (the tuning's augment mode
         "auto"). An unknown both sets estimate keeps its estimate (a payload stays known
@@ -87,8 +94,10 @@ class Ukf:
         names = A.choose(mask) if self.tuning.augment == "auto" else ()
         if not self.tuning.estimate_wear:
             names = tuple(n for n in names if not n.startswith("wear_"))
+        self.angles_measured = bool(mask[0] and mask[1])  # s1 and s2
         if names != self.names:  # both in the order of A.NAMES
             self._augment(names, keep=True)
+        self._process_noise()
         consider_for(self.mcfg, mask, self.tuning)
         self.bounds = joint_bounds(self.p, self.tuning, mask)
 

@@ -317,9 +317,11 @@ def test_a_jib_heavier_than_the_model_reads_as_payload_and_the_sigma_says_so():
     uncertainty), no payload: to the data a torque error of the jib is a mass at the tip, and
     the payload reads some 10 kg. Its sigma covers that (the consider term, 9.6 kg) where
     the filter's own (about 4 kg) did not: the error within 1.96 sigma on more than the 95 %
-    of the steps after the first 3 s an honest sigma gives (0.984: while the jib first moves
+    of the steps after the first 3 s an honest sigma gives (0.964: while the jib first moves
     one way, 3 to 8 s, the tilt's wear takes up part of its torque, -0.6, and the payload
-    reads up to 22 kg; with the wear held at zero every step was covered), in the whole run's
+    reads up to 22 kg, and its slower walk where both angles are measured holds that longer;
+    0.984 with the quicker walk, and with the wear held at zero every step was covered; a
+    crane tared at commissioning reads none of it: tests/appliance/test_tare.py), in the whole run's
     report and in the live call's alike. (At 20 %, two sigmas, it read 17 to 22 kg, 1.7 to 1.9
     sigma, before the wear was estimated.)"""
     params = load_params()
@@ -330,7 +332,7 @@ def test_a_jib_heavier_than_the_model_reads_as_payload_and_the_sigma_says_so():
     kg, sigma = run.unknown("payload_kg")
     late = slice(3000, None)
     assert np.median(np.abs(kg[late])) > 5.0  # read as a payload
-    assert np.mean(np.abs(kg[late]) <= 1.959964 * sigma[late]) > 0.975
+    assert np.mean(np.abs(kg[late]) <= 1.959964 * sigma[late]) > 0.95
     assert sigma.min() >= math.sqrt(A.payload_consider_variance(ukf.p, 200.0))
     out = np.zeros(2)
     ukf.payload_into(out)  # the live call's report: the whole run's last step, to the bit

@@ -32,6 +32,8 @@ def test_shipped_tuning_loads():
     ("estimate_wear = true", "estimate_wear = 1", r"'ukf\.augment\.estimate_wear' must be true"),
     ("wear_per_s = 1.0e-4", "wear_per_s = -1.0",
      r"'ukf\.augment\.process_noise\.wear_per_s' must be >= 0"),
+    ("payload_angles_measured_kg2_per_s = 3.0e2", "payload_angles_measured_kg2_per_s = -3",
+     r"'ukf\.augment\.process_noise\.payload_angles_measured_kg2_per_s' must be >= 0"),
 ])
 def test_bad_tuning_names_the_key(tmp_path, old, new, message):
     with pytest.raises(ConfigError, match=message):
@@ -55,3 +57,41 @@ def test_a_gyro_bias_walks_quickly_only_where_its_angle_is_measured():
                          (None, slow, slow)]:
         qa = t.aug_noise(NAMES, None if mask is None else np.array(mask, dtype=bool))[0]
         assert (qa[A_B1], qa[A_B2]) == pytest.approx((b1, b2)), mask
+
+
+def test_the_ukfs_payload_walks_slower_where_both_angles_are_measured():
+    """With s1 and s2 measured the payload takes its slower walk, elsewhere (and before a
+    sensor set is named) the quicker one; switching sets switches the walk, and 0 in the
+    tuning means the quicker one everywhere."""
+    import dataclasses
+
+    import numpy as np
+
+    from observers.model.params import load_params
+    from observers.ukf import Ukf
+
+    t = load_tuning()
+    assert 0 < t.aug_q_payload_angles_measured < t.aug_q[1]
+    ukf = Ukf(load_params(), t)
+
+    def walk(mask):
+        ukf.use_sensors(np.array(mask, dtype=bool))
+        i = 4 + ukf.names.index("payload_kg")
+        return ukf.Q[i, i] * ukf.unit[i - 4] ** 2
+
+    for mask, q in [((1, 1, 1, 1), t.aug_q_payload_angles_measured),
+                    ((1, 1, 0, 0), t.aug_q_payload_angles_measured), ((0, 1, 1, 0), t.aug_q[1]),
+                    ((1, 0, 1, 1), t.aug_q[1]), ((0, 0, 1, 1), t.aug_q[1]),
+                    ((1, 1, 1, 0), t.aug_q_payload_angles_measured)]:
+        assert walk(mask) == pytest.approx(q), mask
+    no_wear = Ukf(load_params(), dataclasses.replace(t, estimate_wear=False))
+    no_wear.use_sensors(np.ones(4, dtype=bool))
+    names = no_wear.names
+    no_wear.use_sensors(np.array([0, 1, 1, 1], dtype=bool))  # the same unknowns, s1 off
+    i = 4 + names.index("payload_kg")
+    assert no_wear.names == names and no_wear.Q[i, i] * no_wear.unit[i - 4] ** 2 == \
+        pytest.approx(t.aug_q[1])
+    alike = Ukf(load_params(), dataclasses.replace(t, aug_q_payload_angles_measured=0.0))
+    alike.use_sensors(np.ones(4, dtype=bool))
+    i = 4 + alike.names.index("payload_kg")
+    assert alike.Q[i, i] * alike.unit[i - 4] ** 2 == pytest.approx(t.aug_q[1])
