@@ -9,21 +9,23 @@ import json
 from pathlib import Path
 
 
-def format_tare(name: str, t, written: Path | None) -> str:
+def format_tare(name: str, t, jib_kg: float, written: Path | None) -> str:
+    """The report; jib_kg: the jib's mass in the parameter file (bodies.jib_mass)."""
     lines = [f"boomstate tare: ukf on {name}, sensors {t.sensors}, {t.seconds:.1f} s read from "
              "3 s after the start",
              f"  the empty crane reads {t.reading_kg:.1f} kg at the tip"
-             + (f" (with its tare before, {t.previous_kg:.2f} kg)" if t.previous_kg else ""),
-             f"  tare {t.tare_kg:.2f} kg: tared, the cycle reads {t.residual_kg:.2f} kg "
-             f"(10-90 %: {t.p10_kg:.1f} to {t.p90_kg:.1f} kg; the filter's sigma "
-             f"{t.sigma_kg:.1f} kg; {t.passes} pass{'es' if t.passes > 1 else ''})"]
+             + (f" (with its tare before, {t.previous_kg:+.2f} kg)" if t.previous_kg else ""),
+             f"  tare {t.tare_kg:+.2f} kg: the jib {jib_kg + t.tare_kg:.2f} kg against its "
+             f"model's {jib_kg:.2f}; tared, the cycle reads {t.residual_kg:.2f} kg (10-90 %: "
+             f"{t.p10_kg:.1f} to {t.p90_kg:.1f} kg; the filter's sigma {t.sigma_kg:.1f} kg; "
+             f"{t.passes} pass{'es' if t.passes > 1 else ''})"]
     if written is not None:
-        lines.append(f"  written to {written} as [calibration] tip_mass; the appliance takes it "
-                     f"with [observer] params = \"{written}\"")
+        lines.append(f"  written to {written} as [calibration] jib_mass_offset; the appliance "
+                     f"takes it with [observer] params = \"{written}\"")
     else:
         lines.append(f"  to keep it: --write FILE, or add to the parameter file:\n"
-                     f"  [calibration]\n  tip_mass = {{ value = {t.tare_kg:.2f}, unit = \"kg\", "
-                     "source = \"boomstate tare\" }")
+                     f"  [calibration]\n  jib_mass_offset = {{ value = {t.tare_kg:.2f}, "
+                     "unit = \"kg\", source = \"boomstate tare\" }")
     return "\n".join(lines)
 
 
@@ -38,7 +40,8 @@ def cmd_tare(a: argparse.Namespace) -> int:
         day = datetime.date.today().isoformat()
         write_tare(a.params, a.write, t, f"boomstate tare {a.input.name}, {day}: "
                    f"{t.reading_kg:.2f} kg read over {t.seconds:.0f} s with {t.sensors}")
-    print(json.dumps(t.as_dict()) if a.json else format_tare(str(a.input), t, a.write))
+    print(json.dumps(t.as_dict()) if a.json
+          else format_tare(str(a.input), t, params["bodies.jib_mass"], a.write))
     return 0
 
 

@@ -55,9 +55,10 @@ SCHEMA = [
 ]
 
 DEFAULT_FILE = "patu655.toml"
-#: the optional calibration: the mass at the tip T that the empty crane reads as (``boomstate
-#: tare``), folded into the jib as a payload is; may be negative (a jib lighter than its model)
-TARE_KEY = "calibration.tip_mass"
+#: the optional calibration (``boomstate tare``): the jib's mass beyond bodies.jib_mass, at its
+#: centre of mass, found from what the empty crane reads as payload; negative for a jib lighter
+#: than its model (the jib's mass is the model's largest stated uncertainty, +-10 %)
+TARE_KEY = "calibration.jib_mass_offset"
 #: a tare beyond this share of the jib's own mass is no model correction (a load was held)
 MAX_TARE_SHARE = 0.5
 
@@ -68,8 +69,8 @@ class CraneParams:
 
     ``payload_kg`` is a mass at the tip point T, folded into the jib by the parallel-axis rule.
     The observer model always uses the nominal crane (no payload). A tared crane's file adds
-    ``calibration.tip_mass`` (:data:`TARE_KEY`), folded the same way: the observer's model of
-    this crane's own mass error, measured with the grapple empty.
+    ``calibration.jib_mass_offset`` (:data:`TARE_KEY`): the jib's mass as this crane has it,
+    measured with the grapple empty.
     """
 
     values: dict[str, float | tuple[float, float]]
@@ -89,11 +90,11 @@ class CraneParams:
 
     @property
     def tare_kg(self) -> float:
-        """The calibration's mass at the tip (kg); 0 for an untared crane."""
+        """The calibration's jib mass offset (kg); 0 for an untared crane."""
         return float(self.values.get(TARE_KEY, 0.0))
 
     def with_tare(self, tare_kg: float, source: str) -> CraneParams:
-        """The same crane with its calibration's mass at the tip set to ``tare_kg``."""
+        """The same crane with its calibration's jib mass offset set to ``tare_kg``."""
         values, sources = dict(self.values), dict(self.sources)
         values[TARE_KEY], sources[TARE_KEY] = float(tare_kg), source
         out = replace(self, values=values, sources=sources, _vector=None)
@@ -266,18 +267,14 @@ def _build_vector(p: CraneParams) -> np.ndarray:
     c1x, c1y = (mb * cbx + mk * dx) / m1, (mb * cby + mk * dy) / m1
     i1 = ib + mb * ((cbx - c1x) ** 2 + (cby - c1y) ** 2) + mk * ((dx - c1x) ** 2 + (dy - c1y) ** 2)
     x[L.M1], x[L.C1X], x[L.C1Y], x[L.I1] = m1, c1x, c1y, i1
-    # link 2: jib plus the payload at T (parallel-axis rule)
-    mj, (cjx, cjy), ij = v["bodies.jib_mass"], v["bodies.jib_com"], v["bodies.jib_inertia"]
+    # link 2: jib (its mass as tared: the tare tells its static moment, not its inertia, which
+    # stays the model's) plus the payload at T (parallel-axis rule)
+    mj, (cjx, cjy), ij = (v["bodies.jib_mass"] + p.tare_kg, v["bodies.jib_com"],
+                          v["bodies.jib_inertia"])
     ml, (tx, ty) = p.payload_kg, v["geometry.T"]
     m2 = mj + ml
     c2x, c2y = (mj * cjx + ml * tx) / m2, (mj * cjy + ml * ty) / m2
     i2 = ij + mj * ((cjx - c2x) ** 2 + (cjy - c2y) ** 2) + ml * ((tx - c2x) ** 2 + (ty - c2y) ** 2)
-    # the tare: the mass and static moment of a point at T (what the empty crane's torques
-    # read as payload), the jib's own inertia about its centre kept (a negative point mass
-    # there would take it below zero; the tare cannot tell inertia, only the static moment)
-    t = p.tare_kg
-    c2x, c2y = (m2 * c2x + t * tx) / (m2 + t), (m2 * c2y + t * ty) / (m2 + t)
-    m2 += t
     x[L.M2], x[L.CM2X], x[L.CM2Y], x[L.I2] = m2, c2x, c2y, i2
     bore, rod = v["cylinders.bore"], v["cylinders.rod"]
     x[L.AREA_A] = math.pi / 4 * bore**2

@@ -30,16 +30,20 @@ def empty_cycle(sensor_seed: int, **kw) -> np.ndarray:
     return sensors
 
 
-def test_a_tare_is_a_point_at_the_tip_in_mass_and_static_moment(params):
+def test_a_tare_is_the_jibs_own_mass_at_its_centre(params):
     p0, pt = params.vector(), params.with_tare(-20.0, "test").vector()
     assert np.array_equal(params.with_tare(0.0, "test").vector(), p0)  # 0: the crane untared
     assert pt[L.M2] == pytest.approx(p0[L.M2] - 20.0)
-    for c, t in ((L.CM2X, L.TX), (L.CM2Y, L.TY)):
-        assert pt[L.M2] * pt[c] == pytest.approx(p0[L.M2] * p0[c] - 20.0 * p0[t])
-    assert pt[L.I2] == p0[L.I2]  # the jib's own inertia kept: a negative point would sink it
+    assert (pt[L.CM2X], pt[L.CM2Y]) == (p0[L.CM2X], p0[L.CM2Y])  # where the jib's mass is
+    assert pt[L.I2] == p0[L.I2]  # its inertia the model's: the tare tells the static moment
+    assert pt[L.M1] == p0[L.M1]
+    # a payload folds onto the tared jib as onto the model's
     both = params.with_payload(100.0).with_tare(-20.0, "test").vector()
-    assert both[L.M2] == pytest.approx(p0[L.M2] + 80.0)
-    with pytest.raises(ConfigError, match=r"'calibration\.tip_mass' must lie within \+-78\.9 kg"):
+    like = params.with_values(bodies__jib_mass=params["bodies.jib_mass"] - 20.0).with_payload(
+        100.0).vector()
+    assert np.array_equal(both, like)
+    with pytest.raises(ConfigError, match=r"'calibration\.jib_mass_offset' must lie within "
+                                          r"\+-78\.9 kg"):
         params.with_tare(80.0, "test")
 
 
@@ -48,26 +52,30 @@ def test_a_parameter_file_carries_its_tare_and_a_bad_one_is_named(tmp_path):
     text = SHIPPED.read_text()
     assert end in text and "[calibration]" not in text
     f = tmp_path / "crane.toml"
-    f.write_text(text + '\n[calibration]\ntip_mass = { value = -12.5, unit = "kg", source = '
-                 '"measured" }\n')
+    f.write_text(text + '\n[calibration]\njib_mass_offset = { value = -12.5, unit = "kg", '
+                 'source = "measured" }\n')
     got = load_params(f)
     assert got.tare_kg == -12.5 and got.sources[TARE_KEY] == "measured"
     assert load_params().tare_kg == 0.0 and TARE_KEY not in load_params().values
-    f.write_text(text + '\n[calibration]\ntip_mass = { value = 250, unit = "kg", source = "x" }\n')
-    with pytest.raises(ConfigError, match=r"crane\.toml: 'calibration\.tip_mass' must lie"):
+    table = '\n[calibration]\njib_mass_offset = {{ value = {}, unit = "kg", source = "x" }}\n'
+    f.write_text(text + table.format(250))
+    with pytest.raises(ConfigError, match=r"crane\.toml: 'calibration\.jib_mass_offset' must lie"):
         load_params(f)
-    f.write_text(text + '\n[calibration]\ntip_mass = { value = "a", unit = "kg", source = "x" }\n')
-    with pytest.raises(ConfigError, match=r"'calibration\.tip_mass' must be a finite number"):
+    f.write_text(text + table.format('"a"'))
+    with pytest.raises(ConfigError, match=r"'calibration\.jib_mass_offset' must be a finite"):
         load_params(f)
 
 
 def test_the_tare_takes_the_cranes_own_mass_error_out_of_the_payload(params):
-    """Commissioned on one day (one sensor draw), the crane reads its tare; tared, an empty
-    cycle on another day reads near nothing, and a 250 kg log reads 250 kg where untared it
-    read 13 kg more."""
+    """Commissioned on one day (one sensor draw), the crane reads its tare, close to its jib's
+    own error (+27 kg: 17 % heavier; its boom is 6.5 % heavier too); tared, an empty cycle on
+    another day reads near nothing, and a 250 kg log reads 250 kg where untared it read
+    13 kg more."""
+    jib = plant_params(params, TwinSettings(seed=CRANE, perturbation=1.0))["bodies.jib_mass"]
+    assert jib - params["bodies.jib_mass"] == pytest.approx(27.1, abs=0.1)
     first = measure_tare(empty_cycle(CRANE + COMMISSION_SEED_OFFSET), params)
     assert 9.0 < first.reading_kg < 17.0 and abs(first.residual_kg) <= 0.2
-    assert 9.0 < first.tare_kg < 19.0 and 1 < first.passes <= 5
+    assert 15.0 < first.tare_kg < 30.0 and 1 < first.passes <= 8
     assert first.p10_kg < first.residual_kg < first.p90_kg and first.sigma_kg > 0
     assert first.sensors == "s1,s2,gyro1,gyro2" and first.seconds == pytest.approx(37.0)
     tared = params.with_tare(first.tare_kg, "test")
@@ -122,7 +130,7 @@ def test_boomstate_tare_reads_a_recording_writes_the_file_and_the_next_reading_i
     out = capsys.readouterr().out
     assert "the empty crane reads" in out and f"written to {crane}" in out
     first = load_params(crane).tare_kg
-    assert 8.0 < first < 18.0
+    assert 15.0 < first < 30.0
     assert main(["tare", str(rec), "--params", str(crane), "--json"]) == 0
     again = json.loads(capsys.readouterr().out)
     assert abs(again["reading_kg"]) <= 0.2 and again["previous_kg"] == first
