@@ -81,6 +81,7 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
         "rmse": rmse(run, rec.truth) if rec.truth is not None else None,
         "rmse_vs_measured": rmse_vs_measured(run, rec.sensors, obs.p, mask),
         "divergences": obs.divergences, "truncated_input": rec.truncated,
+        "tare_kg": obs.params.tare_kg,
     }
     report.update({k: v for k, v in obs.counters().items() if k not in ("divergences", "ess")})
     report["augmented"] = augmented_report(run)

@@ -41,6 +41,9 @@ def format_report(name: str, r: dict) -> str:
     elif r["cholesky_repairs"] or r["divergences"]:
         lines.append(f"  Cholesky repairs {r['cholesky_repairs']}, divergences "
                      f"{r['divergences']}")
+    if r.get("tare_kg"):
+        lines.append(f"  the crane tared: its jib {r['tare_kg']:+.2f} kg against the model's "
+                     "(calibration.jib_mass_offset)")
     if r.get("augmented"):
         lines += ["", "augmented with what this sensor set can observe (boomstate observability)"]
         for name, a in r["augmented"].items():

@@ -135,6 +135,8 @@ def test_boomstate_tare_reads_a_recording_writes_the_file_and_the_next_reading_i
     again = json.loads(capsys.readouterr().out)
     assert abs(again["reading_kg"]) <= 0.2 and again["previous_kg"] == first
     assert again["passes"] == 1
+    assert main(["estimate", str(rec), "--sensors", "all", "--params", str(crane)]) == 0
+    assert f"the crane tared: its jib {first:+.2f} kg" in capsys.readouterr().out
     bad = edited_copy(SHIPPED, tmp_path, 'jib_mass = { value = 157.87', 'jib_mass = { value = -1')
     assert main(["tare", str(rec), "--params", str(bad)]) == 2
     assert "'bodies.jib_mass' must be > 0" in capsys.readouterr().err
