@@ -37,14 +37,20 @@ def cmd_run(a: argparse.Namespace) -> int:
 
 
 def cmd_check_config(a: argparse.Namespace) -> int:
-    """Validate a configuration file (exit 2 naming the key); --warm also builds what it
-    names: the observer (compiling its kernels into the cache), the CAN layout."""
+    """Validate a configuration file (exit 2 naming the key) and the parameter and tuning
+    files it names; --warm also builds what it names: the observer (compiling its kernels
+    into the cache), the CAN layout."""
     from appliance.config import load_config
+    from observers.model.params import load_params
+    from observers.tuning import load_pf_tuning, load_tuning
 
     cfg = load_config(a.file)
+    params = load_params(cfg.observer.params or None)
+    (load_pf_tuning if cfg.observer.kind == "pf" else load_tuning)(cfg.observer.tuning or None)
     src = cfg.input.udp and f"udp {cfg.input.udp}" or f"can {cfg.input.can}"
+    tared = f" (tared: its jib {params.tare_kg:+.2f} kg)" if params.tare_kg else ""
     print(f"{a.file}: valid: {src}, observer {cfg.observer.kind}, sensors "
-          f"{cfg.observer.sensors}, recording "
+          f"{cfg.observer.sensors}, crane {params.origin}{tared}, recording "
           f"{cfg.record.dir or 'off'}, control socket {cfg.control.socket}")
     if a.warm:
         from observers.factory import make_observer, warm_up

@@ -411,3 +411,25 @@ def test_set_observer_is_built_off_the_control_thread(tmp_path, monkeypatch):
         a.close()
         b.close()
         app.stop()
+
+
+def test_check_config_reads_the_crane_and_tuning_files_it_names(tmp_path, capsys):
+    """Without --warm too: a bad parameter or tuning file fails the check, naming the file and
+    the key; a tared crane's file is named with its tare."""
+    shipped = (ROOT / "observers" / "model" / "patu655.toml").read_text()
+    crane = tmp_path / "crane.toml"
+    cfg = tmp_path / "boomstate.toml"
+    cfg.write_text(f'[observer]\nparams = "{crane}"\n')
+    table = '\n[calibration]\njib_mass_offset = {{ value = {}, unit = "kg", source = "x" }}\n'
+    crane.write_text(shipped + table.format(-12.5))
+    assert main(["check-config", str(cfg)]) == 0
+    assert f"crane {crane} (tared: its jib -12.50 kg)" in capsys.readouterr().out
+    crane.write_text(shipped + table.format(120))
+    assert main(["check-config", str(cfg)]) == 2
+    assert f"{crane}: 'calibration.jib_mass_offset' must lie" in capsys.readouterr().err
+    tuning = tmp_path / "observers.toml"
+    tuning.write_text("[ukf\n")
+    crane.write_text(shipped)
+    cfg.write_text(f'[observer]\nparams = "{crane}"\ntuning = "{tuning}"\n')
+    assert main(["check-config", str(cfg)]) == 2
+    assert f"{tuning}: not valid TOML" in capsys.readouterr().err
