@@ -164,9 +164,11 @@ class Appliance:
         # sockets bound, kernels loaded and warmed up, the loop waiting: a sample sent now is
         # estimated
         self.notifier.notify("READY=1", f"STATUS=waiting for samples on {self.source.name}")
-        log.info("ready: %s -> %s, sensors %s, control socket %s", self.source.name,
-                 self.observer.describe()["observer"], self.cfg.observer.sensors,
-                 self.cfg.control.socket)
+        tare = self.observer.params.tare_kg
+        log.info("ready: %s -> %s, sensors %s, crane %s%s, control socket %s",
+                 self.source.name, self.observer.describe()["observer"],
+                 self.cfg.observer.sensors, self.observer.params.origin,
+                 f" (tared: its jib {tare:+.2f} kg)" if tare else "", self.cfg.control.socket)
 
     def _supervise(self) -> None:
         """The threads the watchdog checks are alive (the loop's own is checked by the pings
