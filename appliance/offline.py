@@ -63,7 +63,7 @@ def run_estimate(input_path: Path, sensors: str, out: Path | None,
             tuning = {k: repr(v) for k, v in obs.tuning.__dict__.items()}
             meta = {**rec.metadata, "estimate": {
                 **tuning, **obs.describe(), "sensors": format_sensor_set(mask),
-                "source": str(input_path)}}
+                "source": str(input_path)}, "observer_crane": obs.params.as_metadata()}
             write_recording(out, Recording(rec.sensors, rec.truth, meta),
                             extra=[(ESTIMATE_TOPIC, ESTIMATE_SCHEMA, table)])
     t4 = time.perf_counter()

@@ -87,7 +87,10 @@ class Appliance:
         self.ring = SampleRing(cfg.input.ring)
         self.recorder = None
         if cfg.record.dir:
-            self.recorder = Recorder(cfg.record.dir, {"config": cfg.as_metadata()},
+            # the crane as the observer knows it, its tare with it: a recording says what it
+            # was estimated with even where the parameter file has changed since
+            self.recorder = Recorder(cfg.record.dir, {"config": cfg.as_metadata(),
+                                                      "observer_crane": params.as_metadata()},
                                      rotate_s=cfg.record.rotate_minutes * 60,
                                      rotate_bytes=cfg.record.rotate_mb * 1e6,
                                      flush_s=cfg.record.flush_s, fsync=cfg.record.fsync,

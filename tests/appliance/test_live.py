@@ -67,6 +67,7 @@ def test_run_estimates_every_sample_obeys_commands_and_finishes_its_file(tmp_pat
     assert events[0] == "start" and "sensors" in events and events[-1] == "stop"
     assert rec.diagnostics and "timing" in rec.diagnostics[-1]
     assert rec.metadata["config"]["observer.sensors"] == '"gyro1,s2"'  # JSON
+    assert rec.metadata["observer_crane"] == load_params().as_metadata()  # what it estimated with
     # the same samples estimated from the file give the live estimates, up to the toggle
     offline = estimate(Ukf(load_params(), load_tuning()), load(app.recording()).sensors,
                        parse_sensor_set("gyro1,s2"))

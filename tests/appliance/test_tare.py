@@ -10,6 +10,7 @@ from appliance.cli.main import main
 from appliance.core.errors import ConfigError, RecordingError
 from appliance.evaluate.runner import COMMISSION_SEED_OFFSET, commissioning_tare, evaluate_run
 from appliance.evaluate.suite import SuiteRun
+from appliance.recording.files import load
 from appliance.tare import measure_tare, without_table, write_tare
 from drivers.twin.source import TwinSettings, plant_params, simulate
 from observers.estimate import estimate
@@ -135,8 +136,11 @@ def test_boomstate_tare_reads_a_recording_writes_the_file_and_the_next_reading_i
     again = json.loads(capsys.readouterr().out)
     assert abs(again["reading_kg"]) <= 0.2 and again["previous_kg"] == first
     assert again["passes"] == 1
-    assert main(["estimate", str(rec), "--sensors", "all", "--params", str(crane)]) == 0
+    est = tmp_path / "est.mcap"
+    assert main(["estimate", str(rec), "--sensors", "all", "--params", str(crane),
+                 "--out", str(est)]) == 0
     assert f"the crane tared: its jib {first:+.2f} kg" in capsys.readouterr().out
+    assert load(est).metadata["observer_crane"][TARE_KEY] == repr(first)  # what it ran with
     bad = edited_copy(SHIPPED, tmp_path, 'jib_mass = { value = 157.87', 'jib_mass = { value = -1')
     assert main(["tare", str(rec), "--params", str(bad)]) == 2
     assert "'bodies.jib_mass' must be > 0" in capsys.readouterr().err
