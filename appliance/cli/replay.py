@@ -28,7 +28,8 @@ def cmd_replay(a: argparse.Namespace) -> int:
                              "give --observer pf with them")
     opts = ReplayOptions(speed=speed, observer=a.observer, particles=a.particles, seed=a.seed,
                          backend=a.backend, sensors=a.sensors, t_from=a.t_from, t_to=a.t_to,
-                         tuning=str(a.tuning) if a.tuning else None)
+                         tuning=str(a.tuning) if a.tuning else None,
+                         params=str(a.params) if a.params else None)
     if a.tui:
         from appliance.replay.tui import replay_with_tui
 
@@ -58,6 +59,8 @@ def register(sub) -> None:
                          "where there is one)")
     sp.add_argument("--sensors", help="default: as recorded, with its toggles")
     sp.add_argument("--tuning", type=Path, help="observers.toml to run (default: as recorded)")
+    sp.add_argument("--params", type=Path, help="crane parameter file to run (default: the "
+                                                "crane as recorded, its tare with it)")
     sp.add_argument("--from", dest="t_from", type=nonneg, help="seconds from the start")
     sp.add_argument("--to", dest="t_to", type=nonneg, help="seconds from the start")
     sp.add_argument("--out", type=Path, help="write the estimates: OUT.csv or OUT.mcap")

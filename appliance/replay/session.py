@@ -43,6 +43,7 @@ from drivers.canbus.source import CycleAssembler
 from drivers.replay import SampleFeeder
 from drivers.udp.source import UdpDecoder
 from observers.factory import make_observer, warm_up
+from observers.model.params import CraneParams, load_params, params_from_metadata
 
 #: frames delivered between two polls of a replay as fast as possible
 MAX_CHUNK = 512
@@ -59,6 +60,7 @@ class ReplayOptions:
     t_from: float | None = None    # seconds from the first frame
     t_to: float | None = None
     tuning: str | None = None      # None: as recorded; else this observers.toml
+    params: str | None = None      # None: the crane as recorded; else this parameter file
 
     @property
     def as_recorded(self) -> bool:
@@ -76,6 +78,23 @@ def recorded_config(rec: LiveRecording, origin: str) -> Config:
         return config_from_metadata(meta, origin, ("control", "record", "output"))
     except ConfigError as e:
         raise RecordingError(str(e)) from None
+
+
+def recorded_crane(rec: LiveRecording, cfg: Config, opts: ReplayOptions,
+                   origin: str) -> CraneParams:
+    """The crane the replay's observer knows: the parameter file of --params; else the one the
+    recorded observer ran with (its ``observer_crane`` metadata: to the bit, even where the
+    file has been tared again since or is not on this machine); else, for a recording from
+    before that record, the file its configuration names."""
+    if opts.params is not None:
+        return load_params(opts.params)
+    meta = rec.metadata.get("observer_crane")
+    if meta:
+        try:
+            return params_from_metadata(meta, origin)
+        except ConfigError as e:
+            raise RecordingError(str(e)) from None
+    return load_params(cfg.observer.params or None)
 
 
 def recorded_frames(rec: LiveRecording, opts: ReplayOptions):
@@ -132,12 +151,13 @@ def replay(path: str | Path, opts: ReplayOptions = ReplayOptions(),
     kind, frames = recorded_frames(rec, opts)
     read_s = time.perf_counter() - t_read
 
+    crane = recorded_crane(rec, cfg, opts, str(path))
+
     def build(kind_, particles=None, seed=None, backend=None):
         pf = kind_ == "pf"
-        return make_observer(kind_, cfg.observer.params or None,
-                             opts.tuning or cfg.observer.tuning or None,
+        return make_observer(kind_, None, opts.tuning or cfg.observer.tuning or None,
                              particles if pf else None,
-                             seed if pf else None, backend if pf else None)
+                             seed if pf else None, backend if pf else None, params=crane)
 
     if opts.observer is None:
         obs = build(cfg.observer.kind, cfg.observer.particles, cfg.observer.seed,

@@ -6,6 +6,7 @@ to SI here, once; kernels see only the flat SI vector returned by :meth:`CranePa
 
 from __future__ import annotations
 
+import ast
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -125,6 +126,40 @@ class CraneParams:
         out["payload_kg"] = repr(self.payload_kg)
         out["origin"] = self.origin
         return out
+
+
+def params_from_metadata(meta: dict[str, str], origin: str) -> CraneParams:
+    """The parameters a recording's metadata holds (:meth:`CraneParams.as_metadata`: every value
+    as its repr, so the vector is the recorded one to the bit); ConfigError names a missing or
+    unreadable value."""
+    values: dict[str, float | tuple[float, float]] = {}
+    keys = [f"{sec}.{key}" for sec, key, _ in SCHEMA] + ([TARE_KEY] if TARE_KEY in meta else [])
+    for name in keys:
+        try:
+            v = ast.literal_eval(meta[name])
+        except KeyError:
+            raise ConfigError(f"{origin}: the recorded crane has no '{name}'") from None
+        except (ValueError, SyntaxError):
+            raise ConfigError(f"{origin}: the recorded crane's '{name}' is not a number: "
+                              f"{meta[name]!r}") from None
+        if isinstance(v, tuple):
+            v = (float(v[0]), float(v[1]))
+        elif isinstance(v, int | float) and not isinstance(v, bool):
+            v = float(v)
+        else:
+            raise ConfigError(f"{origin}: the recorded crane's '{name}' is not a number: "
+                              f"{meta[name]!r}")
+        values[name] = v
+    sources = {k: f"recorded ({meta.get('origin', '?')})" for k in values}
+    try:
+        payload = float(meta.get("payload_kg", "0.0"))
+    except ValueError:
+        raise ConfigError(f"{origin}: the recorded crane's payload_kg is not a number") from None
+    params = CraneParams(values=values, sources=sources,
+                         origin=f"{origin} (recorded: {meta.get('origin', '?')})",
+                         payload_kg=payload)
+    _validate(params)
+    return params
 
 
 def read_toml(path: str | Path | None, shipped: str, package: str = __package__

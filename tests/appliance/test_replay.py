@@ -267,3 +267,31 @@ def test_every_message_of_a_live_recording_decodes_with_mcaps_reader(live_ukf):
     span = (rec.samples["t_ns"][0], rec.samples["t_ns"][-1])
     for topic in ("/raw/udp", "/events", "/log", "/diagnostics"):  # by the receive offset
         assert all(span[0] - 2e9 <= t <= span[1] + 2e9 for t, _ in topics[topic]), topic
+
+
+def test_a_run_on_a_tared_crane_replays_as_recorded_after_its_file_is_gone(tmp_path):
+    """The appliance ran with a tared crane's parameter file; the recording's observer_crane
+    record holds what it ran with, so the replay is bit for bit with the file deleted (as on a
+    laptop, or after the crane is tared again), and differs with the shipped crane given."""
+    crane = tmp_path / "crane.toml"
+    crane.write_text((ROOT / "observers" / "model" / "patu655.toml").read_text()
+                     + '\n[calibration]\njib_mass_offset = { value = 21.5, unit = "kg", '
+                       'source = "test" }\n')
+    app = RunningAppliance(tmp_path, "--sensors", "all", "--observer-params", str(crane))
+    s, vals = twin_samples(1500)
+    try:
+        for k in range(1500):
+            app.send(encode(int(s["seq"][k]), int(s["t_ns"][k]), vals[k], True))
+            if k % 50 == 49:
+                time.sleep(0.05)
+        app.wait_processed(1495)
+    finally:
+        assert app.stop() == 0, app.output()
+    rec = open_recording(app.recording()).as_received()
+    assert rec.metadata["observer_crane"]["calibration.jib_mass_offset"] == "21.5"
+    crane.unlink()
+    r = replay(app.recording())
+    assert r["compare"]["identical"], r["compare"]
+    shipped = replay(app.recording(), ReplayOptions(
+        params=str(ROOT / "observers" / "model" / "patu655.toml")))
+    assert not shipped["compare"]["identical"]
