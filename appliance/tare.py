@@ -83,9 +83,10 @@ def measure_tare(sensors: np.ndarray, params: CraneParams,
     """The tare of a crane from sensor rows (SENSOR_DTYPE) of a cycle with the grapple empty:
     the UKF with every measured channel the rows hold (both cylinder positions needed: the
     payload is read from the torque balance of both joints), from SETTLE_S after the start.
-    The jib's mass is moved by the reading's static moment, the cycle read again with it, and
+    The jib's mass is moved by FIRST_STEP times the reading, the cycle read again with it, and
     the offset refined by the secant through the last two passes until the tared model reads
-    the cycle as empty (within RESIDUAL_KG)."""
+    the cycle as empty (within RESIDUAL_KG; after MAX_PASSES the last pass's tare, its residual
+    reported)."""
     have = np.array([bool(np.isfinite(sensors[c]).any()) for c in MEASUREMENT_CHANNELS])
     missing = [c for c in ("s1", "s2") if not have[MEASUREMENT_CHANNELS.index(c)]]
     if missing:
