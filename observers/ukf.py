@@ -95,9 +95,10 @@ class Ukf:
         if not self.tuning.estimate_wear:
             names = tuple(n for n in names if not n.startswith("wear_"))
         self.angles_measured = bool(mask[0] and mask[1])  # s1 and s2
-        if names != self.names:  # both in the order of A.NAMES
+        if names != self.names:  # both in the order of A.NAMES (_augment sets Q too)
             self._augment(names, keep=True)
-        self._process_noise()
+        else:
+            self._process_noise()
         consider_for(self.mcfg, mask, self.tuning)
         self.bounds = joint_bounds(self.p, self.tuning, mask)
 

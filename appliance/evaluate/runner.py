@@ -58,8 +58,7 @@ def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[s
     ``tare``, the observers know the crane as tared at its commissioning."""
     sensors, truth = simulate(run.settings)
     true_kg = run.settings.payload((truth["t_ns"] - truth["t_ns"][0]) * 1e-9)
-    st = run.settings
-    tare_kg = commissioning_tare(st.seed, st.perturbation) if tare else 0.0
+    tare_kg = commissioning_tare(run.settings.seed, run.settings.perturbation) if tare else 0.0
     params = load_params().with_tare(tare_kg, "boomstate evaluate: commissioning") if tare \
         else None
     rows = []
