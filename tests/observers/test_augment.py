@@ -222,6 +222,26 @@ def test_nees_covers_the_errors_on_cranes_it_was_not_tuned_on(payload_step_run):
         assert 0.85 <= share <= 0.99, share
 
 
+def test_with_both_angles_measured_the_rates_sigma_is_near_their_errors():
+    """Monte Carlo with s1,s2 (no gyro): a log gripped, a worn perturbed crane, a perturbed
+    one. Every run's NEES lies in the band on 0.90 to 0.99 of its steps, and the jib's rate's
+    sigma is not far above its errors: the median of its squared normalised error (0.455
+    for an honest sigma) was 0.14 to 0.20 on these runs with the one-angle rate noise, which
+    made their sigma twice their errors (`q_*_angles_measured` in the tuning)."""
+    omega2_z2 = []
+    for st in (TwinSettings(seed=11, duration_s=12.0, payload_schedule=((6.0, 250.0),)),
+               TwinSettings(seed=12, duration_s=12.0, friction_scale=(3.0, 1.0),
+                            perturbation=1.0),
+               TwinSettings(seed=14, duration_s=12.0, perturbation=1.0)):
+        sensors, truth = simulate(st)
+        run = estimate(Ukf(load_params(), load_tuning()), sensors, parse_sensor_set("s1,s2"))
+        x_true = np.column_stack([truth[s] for s in ("theta1", "omega1", "theta2", "omega2")])
+        share = coverage(nees(run.x, run.P, x_true)[1000:], 4)
+        assert 0.90 <= share <= 0.99, (st.seed, share)
+        omega2_z2.append(((run.x[:, 3] - x_true[:, 3]) ** 2 / run.P[:, 3, 3])[1000:])
+    assert np.median(np.concatenate(omega2_z2)) > 0.22
+
+
 def test_mismatch_is_raised_and_widens_the_sigma_where_the_model_is_wrong():
     """A 400 kg log the plain filter cannot explain raises the flag and widens its sigma; the
     augmented filter, which can, stays quiet."""
