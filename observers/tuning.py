@@ -15,7 +15,7 @@ from observers.model.params import read_toml
 INTEGRATORS = {"euler": EULER, "heun": HEUN, "rk4": RK4}
 Q_KEYS = ("q_theta1_rad2_per_s", "q_omega1_rad2_per_s3", "q_theta2_rad2_per_s",
           "q_omega2_rad2_per_s3")
-#: the rates' process noise where both angles are measured (s1 and s2; 0: the q above)
+#: the rates' process noise where s1 and s2 are measured and the rate's gyro is not (0: q)
 Q_ANGLES_MEASURED_KEYS = ("q_omega1_angles_measured_rad2_per_s3",
                           "q_omega2_angles_measured_rad2_per_s3")
 R_KEYS = ("sigma_s1_m", "sigma_s2_m", "sigma_gyro1_rad_per_s", "sigma_gyro2_rad_per_s")
