@@ -15,10 +15,9 @@ from observers.model.params import read_toml
 INTEGRATORS = {"euler": EULER, "heun": HEUN, "rk4": RK4}
 Q_KEYS = ("q_theta1_rad2_per_s", "q_omega1_rad2_per_s3", "q_theta2_rad2_per_s",
           "q_omega2_rad2_per_s3")
-#: a rate's process noise where its joint's angle is measured (s1 for omega1, s2 for omega2)
-#: and its gyro is not (0: q)
-Q_ANGLE_MEASURED_KEYS = ("q_omega1_angle_measured_rad2_per_s3",
-                         "q_omega2_angle_measured_rad2_per_s3")
+#: the rates' process noise where s1 and s2 are measured and the rate's gyro is not (0: q)
+Q_ANGLES_MEASURED_KEYS = ("q_omega1_angles_measured_rad2_per_s3",
+                          "q_omega2_angles_measured_rad2_per_s3")
 R_KEYS = ("sigma_s1_m", "sigma_s2_m", "sigma_gyro1_rad_per_s", "sigma_gyro2_rad_per_s")
 P0_KEYS = ("theta1_rad", "omega1_rad_per_s", "theta2_rad", "omega2_rad_per_s")
 #: the augmented unknowns' keys (observers.augment.NAMES: forces, payload, gyro biases)
@@ -50,9 +49,9 @@ class UkfTuning:
     aug_p0_sigma: tuple[float, float, float, float] = (1000.0, 200.0, 3.5e-3, 2.0)
     #: the payload's random walk where both angles are measured (0: aug_q's everywhere)
     aug_q_payload_angles_measured: float = 0.0
-    #: the rates' (omega1, omega2) process noise where the joint's angle is measured and the
+    #: the rates' (omega1, omega2) process noise where both angles are measured and the
     #: rate's gyro is not (0: q's)
-    q_rates_angle_measured: tuple[float, float] = (0.0, 0.0)
+    q_rates_angles_measured: tuple[float, float] = (0.0, 0.0)
     #: whether "auto" takes the cylinders' wear where the sensor set can tell it
     estimate_wear: bool = True
     #: the consistency monitor: window (s), NIS per channel that raises and clears the
@@ -66,28 +65,25 @@ class UkfTuning:
     def method(self) -> int:
         return INTEGRATORS[self.integrator]
 
-    def Q(self, names: tuple[str, ...] = (), mask=None) -> np.ndarray:  # noqa: N802
-        """Process noise per second of the crane's state and the augmented ``names`` with the
-        sensor set ``mask`` (s1, s2, gyro1, gyro2; None: before one is named). With both
-        angles measured the payload walks as aug_q_payload_angles_measured says (where an
-        angle is unmeasured the payload also takes up that angle's torque error while it
-        settles, and needs the quicker walk). A rate whose joint's angle is measured (s1 for
-        omega1, s2 for omega2) and whose gyro is not takes q_rates_angle_measured: the
-        cylinder's lumped force (and, with both angles, its wear) takes up that joint's
-        torque errors, and at the other value the rate's sigma was about twice its errors
-        (s1,s2 and gyro1,s2 on the suite). A rate its gyro measures has its sigma from the
-        gyro, and a smaller noise there only moved the unexplained acceleration into the
-        payload (with all four sensors its worst stretch 15.1 to 19.0 kg on the suite)."""
+    def Q(self, names: tuple[str, ...] = (),  # noqa: N802 (the maths name)
+          angles_measured: bool = False, gyros: tuple[bool, bool] = (False, False)
+          ) -> np.ndarray:
+        """Process noise per second of the crane's state and the augmented ``names``. With
+        both angles measured the payload walks as aug_q_payload_angles_measured says (where
+        an angle is unmeasured the payload also takes up that angle's torque error while it
+        settles, and needs the quicker walk), and a rate whose gyro is not measured
+        (``gyros``: gyro1, gyro2) takes q_rates_angles_measured: there the lumped forces and
+        the wear take up the model's torque errors, and at the one-angle value the rates'
+        sigma was twice their errors. A rate its gyro measures has its sigma from the gyro,
+        and a smaller noise there only moved the unexplained acceleration into the payload
+        (with all four sensors its worst stretch 15.1 to 19.0 kg on the suite)."""
         crane = list(self.q)
         q = [self.aug_q[_aug_kind(n)] for n in names]
-        if mask is not None:
-            s1, s2, g1, g2 = (bool(v) for v in mask)
-            if s1 and s2 and self.aug_q_payload_angles_measured and "payload_kg" in names:
+        if angles_measured:
+            if self.aug_q_payload_angles_measured and "payload_kg" in names:
                 q[names.index("payload_kg")] = self.aug_q_payload_angles_measured
-            for i, v, angle, gyro in zip((1, 3), self.q_rates_angle_measured, (s1, s2),
-                                         (g1, g2), strict=True):
-                if angle and not gyro and v:
-                    crane[i] = v
+            for i, v, gyro in zip((1, 3), self.q_rates_angles_measured, gyros, strict=True):
+                crane[i] = crane[i] if gyro or not v else v
         return np.diag(np.array(crane + q, dtype=np.float64))
 
     def aug_prior(self, names: tuple[str, ...]) -> np.ndarray:
@@ -293,8 +289,8 @@ def load_tuning(path: str | Path | None = None) -> UkfTuning:
         alpha=alpha, beta=u.num("beta", positive=False), kappa=kappa,
         integrator=u.choice("integrator", INTEGRATORS),
         q=u.four("process_noise", Q_KEYS),
-        q_rates_angle_measured=tuple(u.sub("process_noise").nonneg(k)
-                                     for k in Q_ANGLE_MEASURED_KEYS),
+        q_rates_angles_measured=tuple(u.sub("process_noise").nonneg(k)
+                                      for k in Q_ANGLES_MEASURED_KEYS),
         r_sigma=u.four("measurement_noise", R_KEYS),
         p0_sigma=u.four("initial_sigma", P0_KEYS),
         max_rate=u.num("max_rate_rad_per_s"),

@@ -53,7 +53,8 @@ class Ukf:
         self.mcfg[M.MC_PAYLOAD_VAR] = A.payload_consider_variance(self.p, tuning.torque_error[1])
         self.repairs = 0
         self.divergences = 0
-        self.mask = None  # the sensor set, once use_sensors names it
+        self.angles_measured = False  # until use_sensors names the set
+        self.gyros = (False, False)
         self._augment(())
 
     def _augment(self, names: tuple[str, ...], keep: bool = False) -> None:
@@ -80,9 +81,10 @@ class Ukf:
             self.Pa[np.ix_(dst, dst)] = p_old[np.ix_(src, src)]
 
     def _process_noise(self) -> None:
-        """Q for the unknowns and the sensor set: the payload's walk depends on whether both
-        angles are measured, each rate's noise on its angle and its gyro (UkfTuning.Q)."""
-        self.Q = self.tuning.Q(self.names, self.mask)
+        """Q for the unknowns and the sensor set: the payload's walk and the rates' noise
+        depend on whether both angles are measured, and the rates' on their gyros
+        (UkfTuning.Q)."""
+        self.Q = self.tuning.Q(self.names, self.angles_measured, self.gyros)
         self.Q[W.N:, W.N:] /= np.outer(self.unit, self.unit)
 
     def use_sensors(self, mask: np.ndarray) -> None:
@@ -94,7 +96,8 @@ class Ukf:
         names = A.choose(mask) if self.tuning.augment == "auto" else ()
         if not self.tuning.estimate_wear:
             names = tuple(n for n in names if not n.startswith("wear_"))
-        self.mask = np.array(mask, dtype=bool)
+        self.angles_measured = bool(mask[0] and mask[1])  # s1 and s2
+        self.gyros = (bool(mask[2]), bool(mask[3]))
         if names != self.names:  # both in the order of A.NAMES (_augment sets Q too)
             self._augment(names, keep=True)
         else:

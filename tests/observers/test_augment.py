@@ -227,7 +227,7 @@ def test_with_both_angles_measured_the_rates_sigma_is_near_their_errors():
     one. Every run's NEES lies in the band on 0.90 to 0.99 of its steps, and the jib's rate's
     sigma is not far above its errors: the median of its squared normalised error (0.455
     for an honest sigma) was 0.14 to 0.20 on these runs with the one-angle rate noise, which
-    made their sigma twice their errors (`q_*_angle_measured` in the tuning)."""
+    made their sigma twice their errors (`q_*_angles_measured` in the tuning)."""
     omega2_z2 = []
     for st in (TwinSettings(seed=11, duration_s=12.0, payload_schedule=((6.0, 250.0),)),
                TwinSettings(seed=12, duration_s=12.0, friction_scale=(3.0, 1.0),

@@ -34,9 +34,9 @@ def test_shipped_tuning_loads():
      r"'ukf\.augment\.process_noise\.wear_per_s' must be >= 0"),
     ("payload_angles_measured_kg2_per_s = 3.0e2", "payload_angles_measured_kg2_per_s = -3",
      r"'ukf\.augment\.process_noise\.payload_angles_measured_kg2_per_s' must be >= 0"),
-    ("q_omega2_angle_measured_rad2_per_s3 = 3.0e-4",
-     "q_omega2_angle_measured_rad2_per_s3 = \"low\"",
-     r"'ukf\.process_noise\.q_omega2_angle_measured_rad2_per_s3' must be a number"),
+    ("q_omega2_angles_measured_rad2_per_s3 = 3.0e-4",
+     "q_omega2_angles_measured_rad2_per_s3 = \"low\"",
+     r"'ukf\.process_noise\.q_omega2_angles_measured_rad2_per_s3' must be a number"),
 ])
 def test_bad_tuning_names_the_key(tmp_path, old, new, message):
     with pytest.raises(ConfigError, match=message):
@@ -100,11 +100,11 @@ def test_the_ukfs_payload_walks_slower_where_both_angles_are_measured():
     assert alike.Q[i, i] * alike.unit[i - 4] ** 2 == pytest.approx(t.aug_q[1])
 
 
-def test_a_rate_takes_the_lower_noise_where_its_angle_but_not_its_gyro_is_measured():
-    """omega1 takes q_omega1_angle_measured where s1 is measured and gyro1 is not, omega2
-    q_omega2_angle_measured where s2 is and gyro2 is not; elsewhere, and before a sensor set
-    is named, the other value; switching sets switches it, and 0 in the tuning means the
-    other value everywhere."""
+def test_the_ukfs_rates_take_the_lower_noise_where_both_angles_but_not_their_gyro_are_measured():
+    """With s1 and s2 measured, a rate whose gyro is not measured takes
+    q_*_angles_measured (omega1: gyro1; omega2: gyro2, which reads the jib's absolute rate);
+    elsewhere, and before a sensor set is named, the one-angle value; switching sets
+    switches it, and 0 in the tuning means the one-angle value everywhere."""
     import dataclasses
 
     import numpy as np
@@ -113,17 +113,16 @@ def test_a_rate_takes_the_lower_noise_where_its_angle_but_not_its_gyro_is_measur
     from observers.ukf import Ukf
 
     t = load_tuning()
-    low1, low2 = t.q_rates_angle_measured
+    low1, low2 = t.q_rates_angles_measured
     assert 0 < low1 < t.q[1] and 0 < low2 < t.q[3]
     ukf = Ukf(load_params(), t)
     assert (ukf.Q[1, 1], ukf.Q[3, 3]) == (t.q[1], t.q[3])
     for mask, q in [((1, 1, 0, 0), (low1, low2)), ((1, 1, 1, 1), (t.q[1], t.q[3])),
-                    ((0, 1, 1, 0), (t.q[1], low2)), ((1, 1, 1, 0), (t.q[1], low2)),
-                    ((1, 1, 0, 1), (low1, t.q[3])), ((1, 0, 0, 1), (low1, t.q[3])),
-                    ((0, 1, 1, 1), (t.q[1], t.q[3])), ((0, 0, 1, 1), (t.q[1], t.q[3])),
+                    ((1, 1, 1, 0), (t.q[1], low2)), ((1, 1, 0, 1), (low1, t.q[3])),
+                    ((0, 1, 1, 0), (t.q[1], t.q[3])), ((1, 0, 0, 1), (t.q[1], t.q[3])),
                     ((1, 1, 0, 0), (low1, low2))]:
         ukf.use_sensors(np.array(mask, dtype=bool))
         assert (ukf.Q[1, 1], ukf.Q[3, 3]) == q, mask
-    alike = Ukf(load_params(), dataclasses.replace(t, q_rates_angle_measured=(0.0, 0.0)))
+    alike = Ukf(load_params(), dataclasses.replace(t, q_rates_angles_measured=(0.0, 0.0)))
     alike.use_sensors(np.array([1, 1, 0, 0], dtype=bool))
     assert (alike.Q[1, 1], alike.Q[3, 3]) == (t.q[1], t.q[3])
