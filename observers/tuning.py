@@ -65,25 +65,25 @@ class UkfTuning:
     def method(self) -> int:
         return INTEGRATORS[self.integrator]
 
-    def Q(self, names: tuple[str, ...] = (),  # noqa: N802 (the maths name)
-          angles_measured: bool = False, gyros: tuple[bool, bool] = (False, False)
-          ) -> np.ndarray:
-        """Process noise per second of the crane's state and the augmented ``names``. With
-        both angles measured the payload walks as aug_q_payload_angles_measured says (where
-        an angle is unmeasured the payload also takes up that angle's torque error while it
-        settles, and needs the quicker walk), and a rate whose gyro is not measured
-        (``gyros``: gyro1, gyro2) takes q_rates_angles_measured: there the lumped forces and
-        the wear take up the model's torque errors, and at the one-angle value the rates'
-        sigma was twice their errors. A rate its gyro measures has its sigma from the gyro,
-        and a smaller noise there only moved the unexplained acceleration into the payload
-        (with all four sensors its worst stretch 15.1 to 19.0 kg on the suite)."""
+    def Q(self, names: tuple[str, ...] = (), mask=None) -> np.ndarray:  # noqa: N802
+        """Process noise per second of the crane's state and the augmented ``names`` with the
+        sensor set ``mask`` (s1, s2, gyro1, gyro2; None: before one is named). With both
+        angles measured the payload walks as aug_q_payload_angles_measured says (where an
+        angle is unmeasured the payload also takes up that angle's torque error while it
+        settles, and needs the quicker walk), and a rate whose gyro is not measured takes
+        q_rates_angles_measured: there the lumped forces and the wear take up the model's
+        torque errors, and at the one-angle value the rates' sigma was twice their errors. A
+        rate its gyro measures has its sigma from the gyro, and a smaller noise there only
+        moved the unexplained acceleration into the payload (with all four sensors its worst
+        stretch 15.1 to 19.0 kg on the suite)."""
         crane = list(self.q)
         q = [self.aug_q[_aug_kind(n)] for n in names]
-        if angles_measured:
+        if mask is not None and mask[0] and mask[1]:  # s1 and s2
             if self.aug_q_payload_angles_measured and "payload_kg" in names:
                 q[names.index("payload_kg")] = self.aug_q_payload_angles_measured
-            for i, v, gyro in zip((1, 3), self.q_rates_angles_measured, gyros, strict=True):
-                crane[i] = crane[i] if gyro or not v else v
+            for i, v, gyro in zip((1, 3), self.q_rates_angles_measured, mask[2:], strict=True):
+                if v and not gyro:
+                    crane[i] = v
         return np.diag(np.array(crane + q, dtype=np.float64))
 
     def aug_prior(self, names: tuple[str, ...]) -> np.ndarray:

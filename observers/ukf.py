@@ -53,8 +53,7 @@ class Ukf:
         self.mcfg[M.MC_PAYLOAD_VAR] = A.payload_consider_variance(self.p, tuning.torque_error[1])
         self.repairs = 0
         self.divergences = 0
-        self.angles_measured = False  # until use_sensors names the set
-        self.gyros = (False, False)
+        self.mask = None  # the sensor set, once use_sensors names it
         self._augment(())
 
     def _augment(self, names: tuple[str, ...], keep: bool = False) -> None:
@@ -82,9 +81,9 @@ class Ukf:
 
     def _process_noise(self) -> None:
         """Q for the unknowns and the sensor set: the payload's walk and the rates' noise
-        depend on whether both angles are measured, and the rates' on their gyros
+        depend on whether both angles are measured, the rates' also on their gyros
         (UkfTuning.Q)."""
-        self.Q = self.tuning.Q(self.names, self.angles_measured, self.gyros)
+        self.Q = self.tuning.Q(self.names, self.mask)
         self.Q[W.N:, W.N:] /= np.outer(self.unit, self.unit)
 
     def use_sensors(self, mask: np.ndarray) -> None:
@@ -96,8 +95,7 @@ class Ukf:
         names = A.choose(mask) if self.tuning.augment == "auto" else ()
         if not self.tuning.estimate_wear:
             names = tuple(n for n in names if not n.startswith("wear_"))
-        self.angles_measured = bool(mask[0] and mask[1])  # s1 and s2
-        self.gyros = (bool(mask[2]), bool(mask[3]))
+        self.mask = np.array(mask, dtype=bool)
         if names != self.names:  # both in the order of A.NAMES (_augment sets Q too)
             self._augment(names, keep=True)
         else:
