@@ -27,6 +27,7 @@ AUG_P0_KEYS = ("force_n", "payload_kg", "gyro_bias_rad_per_s")
 WEAR_Q_KEY, WEAR_P0_KEY = "wear_per_s", "wear"
 AUGMENT_MODES = ("auto", "off")
 MONITOR_KEYS = ("window_s", "raise_nis", "clear_nis", "widen_per_step")
+PAYLOAD_STEP_KEYS = ("window_s", "raise_nis", "clear_nis", "payload_kg2_per_s")
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,9 @@ class UkfTuning:
     #: the consistency monitor: window (s), NIS per channel that raises and clears the
     #: mismatch, the largest covariance widening per step (observers.kernels.ukf.monitor)
     consistency: tuple[float, float, float, float] = (0.5, 3.0, 1.5, 1.01)
+    #: the payload-step detector: window (s), NIS per channel that raises and clears it, the
+    #: payload's walk (kg^2/s) while raised, 0: off (kernels.ukf_consistency.follow_payload_step)
+    payload_step: tuple[float, float, float, float] = (0.05, 2.0, 1.2, 0.0)
     #: the torque error (N m) the model may make on joints 1 and 2: it adds to
     #: the reported variance of an angle no sensor measures (ukf_consistency.consider_variance)
     torque_error: tuple[float, float] = (0.0, 0.0)
@@ -257,7 +261,18 @@ class _Reader:
         return {"torque_error": self.torque_error(), **self.unknowns(wear=True),
                 "aug_q_payload_angles_measured": a.sub("process_noise").nonneg(
                     "payload_angles_measured_kg2_per_s"),
-                "estimate_wear": wear, "consistency": self.consistency()}
+                "estimate_wear": wear, "consistency": self.consistency(),
+                "payload_step": self.payload_step()}
+
+    def payload_step(self) -> tuple[float, float, float, float]:
+        """The [ukf.augment.payload_step] table: the detector's window (s), raising and
+        clearing NIS, the payload's walk while raised (kg^2/s; 0: off)."""
+        t = self.sub("augment").sub("payload_step")
+        window, raise_, clear = (t.num(k) for k in PAYLOAD_STEP_KEYS[:3])
+        if not clear < raise_:
+            raise ConfigError(f"{self.origin}: [{t.name}] needs clear_nis < raise_nis, got "
+                              f"{clear}, {raise_}")
+        return window, raise_, clear, t.nonneg(PAYLOAD_STEP_KEYS[3])
 
     def consistency(self) -> tuple[float, float, float, float]:
         """The [<filter>.consistency] table: the monitor's window (s), raising and clearing

@@ -51,6 +51,9 @@ class Ukf:
         self.mcfg[:4] = tuning.consistency
         self.mcfg[M.MC_BIAS_SD] = tuning.aug_prior(("bias_gyro1",))[0]
         self.mcfg[M.MC_PAYLOAD_VAR] = A.payload_consider_variance(self.p, tuning.torque_error[1])
+        window, raise_, clear, q_kg = tuning.payload_step  # the payload in the kernel's unit
+        self.mcfg[M.MC_STEP_WEIGHT:M.MC_STEP_Q + 1] = (window, raise_, clear,
+                                                       q_kg / PAYLOAD_UNIT ** 2)
         self.repairs = 0
         self.divergences = 0
         self.mask = None  # the sensor set, once use_sensors names it
@@ -108,6 +111,7 @@ class Ukf:
         self.P[:] = P0
         self.mon[:] = 0.0
         self.mon[:2] = (1.0, 0.0)
+        self.mon[C.MON_STEP] = 1.0
         self._augment(self.names)
 
     def payload_into(self, out: np.ndarray) -> None:

@@ -10,7 +10,11 @@ reported variance of each angle (rad^2; 0: none) where no cylinder sensor measur
 angle (observers.start.pose_from_pressures: the spread of the poses the pressures allow); then
 the prior sigma of a gyro bias (rad/s; the UKF's report of an unresolved one,
 kernels.ukf_consistency.report_unresolved_biases); then the payload's consider variance
-(kg^2, observers.augment.payload_consider_variance), which every report of the payload adds.
+(kg^2, observers.augment.payload_consider_variance), which every report of the payload adds;
+then the UKF's payload-step detector (kernels.ukf_consistency.follow_payload_step): its window
+(s), the NIS per channel that raises and clears it, and the payload's random walk while it is
+raised (in the kernel's unit squared per second; 0: off, as on the particle filter, whose
+particles jump instead).
 """
 
 import math
@@ -22,7 +26,8 @@ FLAG_MISMATCH = 32
 MON_NIS, MON_RAISED = 0, 1
 MC_WEIGHT, MC_RAISE, MC_CLEAR, MC_WIDEN, MC_TAU1, MC_TAU2 = 0, 1, 2, 3, 4, 5
 MC_FLOOR1, MC_FLOOR2, MC_BIAS_SD, MC_PAYLOAD_VAR = 6, 7, 8, 9
-MC_SIZE = 10
+MC_STEP_WEIGHT, MC_STEP_RAISE, MC_STEP_CLEAR, MC_STEP_Q = 10, 11, 12, 13
+MC_SIZE = 14
 
 
 @kernel

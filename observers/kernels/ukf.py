@@ -49,6 +49,7 @@ from observers.kernels.mismatch import (  # noqa: F401
 )
 from observers.kernels.ukf_consistency import (
     MON_LIFT,
+    follow_payload_step,
     keep_spread_at_stop,
     limit_covariance,
     monitor,
@@ -315,8 +316,9 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
     k (for derived outputs); dt[k] (s); outputs per step: the crane's state (k, 4) and its
     covariance (k, 4, 4), the augmented unknowns' estimates and variances (k, 2, NA, in SI;
     NaN where not estimated), innovation, NIS, derived outputs (crane model only) and flags;
-    mon, mcfg: the consistency monitor's state and settings (see monitor; the payload's
-    reported variance adds mcfg[MC_PAYLOAD_VAR]). The covariance
+    mon, mcfg: the consistency monitor's and the payload-step detector's state and settings
+    (see monitor, follow_payload_step; the payload's reported variance adds
+    mcfg[MC_PAYLOAD_VAR]). The covariance
     out_p reports adds consider_variance (at the step's held inputs, as ukf_sample). The geometry
     computed for step k's derived outputs is step k + 1's centre sigma point's.
     """
@@ -332,6 +334,7 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
                               model == CRANE and k > 0)
         if flags & FLAG_DIVERGED == 0:
             flags |= monitor(mon, mcfg, nis, mask[k], dt[k], P)
+            follow_payload_step(mon, mcfg, nis, mask[k], dt[k], P, aug)
         out_flags[k] = flags
         out_nis[k] = nis
         for i in range(N):
@@ -356,9 +359,9 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
 @kernel
 def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mats, vecs,
                innov, mon, mcfg, x4, p4):
-    """ukf_step and the consistency monitor on the whole (augmented) state x, P, as ukf_run
-    steps, then the crane's part copied into x4 (4,) and p4 (4, 4): the live per-sample call,
-    whose estimate the loop reads from x4 and p4."""
+    """ukf_step, the consistency monitor and the payload-step detector on the whole
+    (augmented) state x, P, as ukf_run steps, then the crane's part copied into x4 (4,) and p4
+    (4, 4): the live per-sample call, whose estimate the loop reads from x4 and p4."""
     (x, P, u, z, mask, p, Q, R, w, bnd, aug, sig, mats, vecs, innov, mon, mcfg, x4,
      p4) = borrow((x, P, u, z, mask, p, Q, R, w, bnd, aug, sig, mats, vecs, innov, mon, mcfg,
                    x4, p4))  # see ukf_run
@@ -366,6 +369,7 @@ def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, m
                           vecs, innov, 0)
     if flags & FLAG_DIVERGED == 0:
         flags |= monitor(mon, mcfg, nis, mask, dt, P)
+        follow_payload_step(mon, mcfg, nis, mask, dt, P, aug)
     for i in range(N):
         x4[i] = x[i]
         for j in range(N):

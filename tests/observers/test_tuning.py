@@ -37,6 +37,12 @@ def test_shipped_tuning_loads():
     ("q_omega2_angles_measured_rad2_per_s3 = 3.0e-4",
      "q_omega2_angles_measured_rad2_per_s3 = \"low\"",
      r"'ukf\.process_noise\.q_omega2_angles_measured_rad2_per_s3' must be a number"),
+    ("payload_kg2_per_s = 9.0e4", "payload_kg2_per_s = -1.0",
+     r"'ukf\.augment\.payload_step\.payload_kg2_per_s' must be >= 0"),
+    ("clear_nis = 1.2", "clear_nis = 2.5",
+     r"\[ukf\.augment\.payload_step\] needs clear_nis < raise_nis"),
+    ("[ukf.augment.payload_step]", "[ukf.augment.step]",
+     r"missing table \[ukf\.augment\.payload_step\]"),
 ])
 def test_bad_tuning_names_the_key(tmp_path, old, new, message):
     with pytest.raises(ConfigError, match=message):

@@ -1,0 +1,97 @@
+"""The UKF's payload-step detector: a log gripped goes into the payload, not into the lumped
+forces and the wear, and the detector stays quiet where the model explains the data."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from appliance.core.channels import parse_sensor_set
+from drivers.twin.conditions import payload_at
+from drivers.twin.source import TwinSettings, simulate
+from observers.estimate import estimate
+from observers.kernels import mismatch as M
+from observers.kernels import ukf_consistency as C
+from observers.kernels import ukf_work as W
+from observers.model.params import load_params
+from observers.tuning import load_tuning
+from observers.ukf import Ukf
+
+
+def _detector(q=4.0):
+    """mon, mcfg and an augmented P (crane + payload at index 4) for the kernel alone."""
+    mon = np.zeros(C.MON_SIZE)
+    mon[C.MON_STEP] = 1.0
+    mcfg = np.zeros(M.MC_SIZE)
+    mcfg[M.MC_STEP_WEIGHT:M.MC_STEP_Q + 1] = (0.05, 2.0, 1.2, q)
+    aug = np.full(W.NA, -1, dtype=np.int64)
+    aug[W.A_MP] = 4
+    P = np.eye(5) * 0.5 + 0.1
+    return mon, mcfg, aug, P
+
+
+ALL = np.ones(4, dtype=bool)
+
+
+def _feed(nis_per_channel, mon, mcfg, aug, P, mask=ALL, dt=1e-3):
+    """Steps with these NIS per channel; whether the detector was raised after each."""
+    raised = []
+    for v in nis_per_channel:
+        C.follow_payload_step(mon, mcfg, v * mask.sum(), mask, dt, P, aug)
+        raised.append(mon[C.MON_STEP + 1] != 0.0)
+    return np.array(raised)
+
+
+def test_the_payload_walks_only_while_the_short_window_is_raised():
+    """NIS about 1 per channel: nothing moves. A burst of 20 per channel raises it within a few
+    steps; while raised the payload's variance (only it) grows by q dt a step; once the
+    innovations are explained again the window falls below clear and the walk ends."""
+    mon, mcfg, aug, P = _detector()
+    before = P.copy()
+    assert not _feed(np.full(500, 1.0), mon, mcfg, aug, P).any()
+    assert np.array_equal(P, before)
+    raised = _feed(np.full(20, 20.0), mon, mcfg, aug, P)
+    assert raised[-1] and raised.argmax() < 10
+    grown = P - before
+    n_raised = raised.sum()
+    assert grown[4, 4] == pytest.approx(4.0 * 1e-3 * n_raised)
+    grown[4, 4] = 0.0
+    assert not grown.any()  # the crane's and the cross terms are untouched
+    after = _feed(np.full(500, 1.0), mon, mcfg, aug, P)
+    assert after[0] and not after[-1]  # hysteresis: it stays raised until below clear
+    walked = P[4, 4] - before[4, 4]
+    assert walked == pytest.approx(4.0 * 1e-3 * (n_raised + after.sum()))
+
+
+@pytest.mark.parametrize("case", ["off", "no payload", "no channel", "nan"])
+def test_the_detector_does_nothing_off_without_a_payload_or_a_measurement(case):
+    mon, mcfg, aug, P = _detector(q=0.0 if case == "off" else 4.0)
+    if case == "no payload":
+        aug[W.A_MP] = -1
+    mask = np.zeros(4, dtype=bool) if case == "no channel" else np.ones(4, dtype=bool)
+    before, mon0 = P.copy(), mon.copy()
+    for _ in range(50):
+        C.follow_payload_step(mon, mcfg, np.nan if case == "nan" else 80.0, mask, 1e-3, P, aug)
+    assert np.array_equal(P, before) and np.array_equal(mon, mon0)
+
+
+def test_a_log_gripped_on_a_worn_crane_goes_into_the_payload():
+    """A worn lift cylinder (friction x3), a 250 kg log gripped at 8 s with the crane at rest,
+    the boom moving again at 11 s; all four sensors. Without the detector the lumped lift
+    force and the wear took a share of the grip (about 1 kN) and gave it back when the boom
+    moved: the payload 12 kg off 3 s after the grip. With it the payload stays within 10 kg
+    from 3 s after the grip."""
+    st = TwinSettings(seed=103, duration_s=16.0, payload_schedule=((8.0, 250.0),),
+                      friction_scale=(3.0, 1.0))
+    sensors, truth = simulate(st)
+    t = (truth["t_ns"] - truth["t_ns"][0]) * 1e-9
+    true_kg = payload_at(0.0, st.payload_schedule, t)
+    shipped = load_tuning()
+    assert shipped.payload_step[3] > 0
+    worst = {}
+    for name, tuning in (("shipped", shipped), ("off", dataclasses.replace(
+            shipped, payload_step=shipped.payload_step[:3] + (0.0,)))):
+        run = estimate(Ukf(load_params(), tuning), sensors, parse_sensor_set("all"))
+        kg = run.unknown("payload_kg")[0]
+        worst[name] = np.abs(kg - true_kg)[t >= 11.0].max()
+    assert worst["shipped"] <= 10.0 < worst["off"], worst
