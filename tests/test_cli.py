@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import subprocess
 import sys
@@ -75,6 +76,40 @@ def test_demo_reports_the_run(tmp_path, capsys):
     assert out.count("paper UKF (gyro1,s2)") == 1
     assert (tmp_path / "demo.mcap").stat().st_size > 0
     assert (tmp_path / "estimate-gyro1-s2.csv").stat().st_size > 0
+
+
+def test_the_live_demo_plays_the_twin_it_was_given(tmp_path):
+    """`boomstate demo --payload-schedule ...` (and every twin flag, a condition file too): the
+    twin's process the live demo starts is that twin, to the bit; without flags, the default
+    one, played until the UI quits."""
+    from appliance.cli.args import twin_flags, twin_settings
+    from appliance.cli.demo import twin_command
+    from appliance.cli.main import build_parser
+
+    condition = tmp_path / "log.toml"
+    condition.write_text("[twin]\nseed = 5\nperturbation = 0.5\n")
+    argv = ["demo", "--condition", str(condition), "--payload-schedule", "8:250,30:0",
+            "--friction-scale", "3,1.1", "--plant-seed", "9", "--bias-scale", "0.3",
+            "--noise-scale", "2", "--dropout", "0.01", "--payload-kg", "40", "--spool-lag"]
+    demo = build_parser().parse_args(argv)
+    cmd = twin_command(4000, twin_flags(demo), None)
+    assert cmd[cmd.index("--duration") + 1] == "1e6" and "--udp" in cmd
+    sim = build_parser().parse_args(cmd[cmd.index("sim"):])
+    played = dataclasses.replace(twin_settings(sim), duration_s=40.0)  # as `sim --udp` plays
+    assert sim.command == "sim" and played == twin_settings(demo)
+    assert twin_settings(sim).payload_schedule == ((8.0, 250.0), (30.0, 0.0))
+    assert twin_settings(sim).friction_scale == (3.0, 1.1) and twin_settings(sim).seed == 5
+    plain = build_parser().parse_args(["demo"])
+    assert twin_flags(plain) == []
+    assert twin_command(4000, [], 60.0)[-2:] == ["--duration", "60.0"]
+
+
+def test_a_bad_twin_flag_stops_the_demo_before_it_starts(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[twin]\npayload_schedule = [[8.0, -5.0]]\n")
+    assert main(["demo", "--condition", str(bad), "--dir", str(tmp_path)]) == 2
+    assert "bad.toml" in capsys.readouterr().err
+    assert not (tmp_path / "appliance.log").exists()  # nothing was started
 
 
 def test_estimate_json_report_and_csv_output(tmp_path, capsys):

@@ -127,6 +127,31 @@ def twin_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--params", type=Path, help="crane parameter file (default: shipped)")
 
 
+#: twin_args' flags that a child `sim` takes as they were given (the duration aside), by their
+#: keys in the namespace
+TWIN_FLAGS = (("condition", "--condition"), ("seed", "--seed"), ("payload_kg", "--payload-kg"),
+              ("payload_schedule", "--payload-schedule"), ("friction_scale", "--friction-scale"),
+              ("perturb", "--perturb"), ("plant_seed", "--plant-seed"),
+              ("noise_scale", "--noise-scale"), ("bias_scale", "--bias-scale"),
+              ("dropout", "--dropout"), ("params", "--params"))
+
+
+def twin_flags(a: argparse.Namespace) -> list[str]:
+    """The twin's flags given on this command line (twin_args), for a child `sim` that is to
+    play the same twin: files as absolute paths, numbers as they parse back to the bit."""
+    out = []
+    for key, flag in TWIN_FLAGS:
+        v = getattr(a, key)
+        if v is None:
+            continue
+        if isinstance(v, Path):
+            v = v.resolve()
+        elif key == "friction_scale":
+            v = f"{v[0]!r},{v[1]!r}"
+        out += [flag, str(v)]
+    return out + (["--spool-lag"] if a.spool_lag else [])
+
+
 def twin_settings(a: argparse.Namespace):
     """TwinSettings from the condition file (if any), then the flags given."""
     from drivers.twin.conditions import parse_schedule, read_condition

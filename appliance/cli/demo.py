@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from appliance import __version__
-from appliance.cli.args import twin_args, twin_settings
+from appliance.cli.args import twin_args, twin_flags, twin_settings
 from appliance.core.errors import BoomstateError
 from appliance.core.framing import ControlClient
 from appliance.replay.player import free_udp_port
@@ -53,7 +53,17 @@ def _exit_later(children: list[subprocess.Popen], code: int) -> None:
     os._exit(code)
 
 
-def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = "ukf") -> int:
+def twin_command(port: int, twin: list[str], duration: float | None) -> list[str]:
+    """The twin's process: the work cycle over UDP to the appliance's port, repeated for
+    ``duration`` s (None: until stopped), with the twin's flags ``twin`` (args.twin_flags)."""
+    return [sys.executable, "-m", "appliance.cli", "sim", "--udp", f"127.0.0.1:{port}",
+            "--duration", repr(float(duration)) if duration else "1e6", *twin]
+
+
+def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = "ukf",
+             twin: list[str] | None = None, duration: float | None = None) -> int:
+    """The appliance, the twin (its flags ``twin``, args.twin_flags; played for ``duration``
+    s, None: until the UI quits) and the UI."""
     from tui.app import BoomstateTui
 
     d = directory or Path(tempfile.mkdtemp(prefix="boomstate-demo-"))
@@ -83,7 +93,7 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
     log = (d / "appliance.log").open("w")
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     py = [sys.executable, "-m", "appliance.cli"]
-    appliance = twin = None
+    twin_flags, appliance, twin = twin, None, None
     try:
         print(f"boomstate demo: starting the appliance (recording into {d / 'recordings'}; "
               "the first start compiles the kernels, a minute or two) ...", flush=True)
@@ -96,9 +106,9 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
             ControlClient.when_up(sock, appliance, timeout=600).close()
         except (ConnectionError, TimeoutError) as e:
             raise BoomstateError(f"{e}: see {d / 'appliance.log'}") from None
-        twin = subprocess.Popen(py + ["sim", "--udp", f"127.0.0.1:{port}", "--duration", "1e6"],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
-                                start_new_session=True)
+        twin = subprocess.Popen(twin_command(port, twin_flags or [], duration),
+                                stdout=subprocess.DEVNULL, stderr=(d / "twin.log").open("w"),
+                                env=env, start_new_session=True)
         children.insert(0, twin)
         ui["running"] = True
         app.run()
@@ -115,9 +125,11 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
 def cmd_demo(a: argparse.Namespace) -> int:
     if a.report:
         return _demo_report(a)
-    from appliance.cli.demo import run_demo
-
-    return run_demo(Path(a.dir) if a.dir else None, a.sensors, a.observer)
+    twin_settings(a)  # a bad condition file or flag is named here, before anything starts
+    flags = twin_flags(a)
+    if flags:
+        print(f"boomstate demo: the twin with {' '.join(flags)}", flush=True)
+    return run_demo(Path(a.dir) if a.dir else None, a.sensors, a.observer, flags, a.duration)
 
 
 def _demo_report(a: argparse.Namespace) -> int:
@@ -132,7 +144,7 @@ def _demo_report(a: argparse.Namespace) -> int:
     out_dir = Path(a.dir) if a.dir else Path(tempfile.mkdtemp(prefix="boomstate-demo-"))
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "demo.mcap"
-    params = load_params()
+    params = load_params(a.params)  # the twin's crane, as `sim --params` takes it
     print(f"boomstate {__version__}: simulating the 40 s work cycle on the digital twin ...")
     t0 = time.perf_counter()
     rec = simulated_recording(twin_settings(a), params)
