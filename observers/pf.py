@@ -97,6 +97,7 @@ class ParticleFilter:
         self.mcfg = np.zeros(M.MC_SIZE)
         self.mcfg[:4] = tuning.consistency or (1.0, math.inf, 1.0, 1.0)
         self.mcfg[M.MC_PAYLOAD_VAR] = AUG.payload_consider_variance(self.p, tuning.torque_error[1])
+        self.mcfg[M.MC_STEP_WEIGHT:M.MC_STEP_CLEAR + 1] = tuning.payload_step[:3]  # its jumps: qa
         self.lw, self.ew, self.cs = np.zeros(m), np.zeros(m), np.zeros(m)
         self.idx = np.zeros(m, dtype=np.int64)
         self.blk = np.zeros((block_count(m) + 1, K.NB_COLS))

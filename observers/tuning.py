@@ -27,7 +27,7 @@ AUG_P0_KEYS = ("force_n", "payload_kg", "gyro_bias_rad_per_s")
 WEAR_Q_KEY, WEAR_P0_KEY = "wear_per_s", "wear"
 AUGMENT_MODES = ("auto", "off")
 MONITOR_KEYS = ("window_s", "raise_nis", "clear_nis", "widen_per_step")
-PAYLOAD_STEP_KEYS = ("window_s", "raise_nis", "clear_nis", "payload_kg2_per_s")
+PAYLOAD_STEP_KEYS = ("window_s", "raise_nis", "clear_nis")
 
 
 @dataclass(frozen=True)
@@ -143,6 +143,9 @@ class PfTuning:
     aug_q_bias_angle_measured: float = 0.0
     #: how often (per second) a particle's payload, and its forces, are drawn afresh
     aug_jump: float = 0.0
+    #: the payload-step detector: window (s), NIS per channel that raises and clears it, how
+    #: often a particle's payload is drawn afresh while it is raised (per second; 0: off)
+    payload_step: tuple[float, float, float, float] = (0.05, 2.0, 1.2, 0.0)
     #: the torque errors (N m) of the consider term for an unmeasured angle (as the UKF's)
     torque_error: tuple[float, float] = (0.0, 0.0)
     #: the consistency monitor as the UKF's (window, raise, clear, widen), on the CPU backends;
@@ -159,15 +162,19 @@ class PfTuning:
         angle's drift tells the bias from the rate, and a bias that keeps learning follows
         after the cloud's ancestors have merged; where the angle is unmeasured, so quick a bias
         takes up the rate error of a wrong pose (the suite with gyro1,s2: NEES coverage 0.42
-        with the slow walk, 0.14 with the quick one everywhere)."""
+        with the slow walk, 0.14 with the quick one everywhere). The payload's quick jumps
+        while a step is seen (payload_step) only where both angles are measured: elsewhere a
+        payload drawn afresh moves the unmeasured angle that balances with it (the suite with
+        gyro1,s2: 0.83 (worst 0.48) without them, 0.81 (0.34) with them)."""
         from observers.augment import NAMES
-        from observers.kernels.pf_unknowns import A_B1, NA, NQA, QA_JUMP, QA_SD
+        from observers.kernels.pf_unknowns import A_B1, NA, NQA, QA_JUMP, QA_SD, QA_STEP_JUMP
         from observers.model import layout as L
 
         qa, sd = np.zeros(NQA), np.zeros(NA)
         qa[QA_JUMP] = self.aug_jump
         seen = mask is not None and bool(mask[L.S1])
         angle_measured = (seen, seen and bool(mask[L.S2]))  # gyro1's angle, gyro2's
+        qa[QA_STEP_JUMP] = self.payload_step[3] if angle_measured[1] else 0.0
         for i, n in enumerate(NAMES[:NA]):  # what a particle carries: not the wear
             if n in names:
                 kind = _aug_kind(n)
@@ -262,17 +269,18 @@ class _Reader:
                 "aug_q_payload_angles_measured": a.sub("process_noise").nonneg(
                     "payload_angles_measured_kg2_per_s"),
                 "estimate_wear": wear, "consistency": self.consistency(),
-                "payload_step": self.payload_step()}
+                "payload_step": self.payload_step("payload_kg2_per_s")}
 
-    def payload_step(self) -> tuple[float, float, float, float]:
-        """The [ukf.augment.payload_step] table: the detector's window (s), raising and
-        clearing NIS, the payload's walk while raised (kg^2/s; 0: off)."""
+    def payload_step(self, what: str) -> tuple[float, float, float, float]:
+        """The [<filter>.augment.payload_step] table: the detector's window (s), raising and
+        clearing NIS, and ``what`` it does while raised (the UKF's payload walk in kg^2/s,
+        the particle filter's payload jumps per second; 0: off)."""
         t = self.sub("augment").sub("payload_step")
-        window, raise_, clear = (t.num(k) for k in PAYLOAD_STEP_KEYS[:3])
+        window, raise_, clear = (t.num(k) for k in PAYLOAD_STEP_KEYS)
         if not clear < raise_:
             raise ConfigError(f"{self.origin}: [{t.name}] needs clear_nis < raise_nis, got "
                               f"{clear}, {raise_}")
-        return window, raise_, clear, t.nonneg(PAYLOAD_STEP_KEYS[3])
+        return window, raise_, clear, t.nonneg(what)
 
     def consistency(self) -> tuple[float, float, float, float]:
         """The [<filter>.consistency] table: the monitor's window (s), raising and clearing
@@ -343,6 +351,7 @@ def load_pf_tuning(path: str | Path | None = None) -> PfTuning:
         backend=f.choice("backend", BACKENDS),
         parallel_min_particles=f.integer("parallel_min_particles", 1, MAX_PARTICLES),
         **f.unknowns(), aug_jump=f.sub("augment").nonneg("jump_per_s"),
+        payload_step=f.payload_step("jump_per_s"),
         aug_q_bias_angle_measured=f.sub("augment").sub("process_noise").nonneg(
             "gyro_bias_angle_measured_rad2_per_s3"),
         torque_error=f.torque_error(),

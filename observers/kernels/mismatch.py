@@ -11,10 +11,10 @@ angle (observers.start.pose_from_pressures: the spread of the poses the pressure
 the prior sigma of a gyro bias (rad/s; the UKF's report of an unresolved one,
 kernels.ukf_consistency.report_unresolved_biases); then the payload's consider variance
 (kg^2, observers.augment.payload_consider_variance), which every report of the payload adds;
-then the UKF's payload-step detector (kernels.ukf_consistency.follow_payload_step): its window
-(s), the NIS per channel that raises and clears it, and the payload's random walk while it is
-raised (in the kernel's unit squared per second; 0: off, as on the particle filter, whose
-particles jump instead).
+then the payload-step detector's window (s), the NIS per channel that raises and clears it
+(step_window), and the UKF's payload walk while it is raised (in the kernel's unit squared per
+second; kernels.ukf_consistency.follow_payload_step: 0 on the particle filter, whose particles'
+payloads jump more often instead, kernels.pf_unknowns.advance_unknowns).
 """
 
 import math
@@ -51,3 +51,23 @@ def mismatch_widening(mon, mcfg, nis, mask, dt):
     if mon[MON_RAISED] == 0.0:
         return 0.0
     return min(mon[MON_NIS] / mcfg[MC_RAISE], mcfg[MC_WIDEN])
+
+
+@kernel
+def step_window(st, i, mcfg, nis, mask, dt):
+    """The payload-step detector's window after a step of dt (s) with NIS nis over the
+    channels in mask: st[i] an exponential window of mcfg[MC_STEP_WEIGHT] s (tens of ms,
+    where the mismatch's is half a second) of the NIS per channel, st[i + 1] whether it is
+    raised (above mcfg[MC_STEP_RAISE], until below mcfg[MC_STEP_CLEAR]). A step without a
+    channel or a finite NIS leaves both. Returns whether it is raised."""
+    m = 0
+    for c in range(4):
+        if mask[c]:
+            m += 1
+    if m > 0 and math.isfinite(nis):
+        st[i] += min(dt / mcfg[MC_STEP_WEIGHT], 1.0) * (nis / m - st[i])
+        if st[i] > mcfg[MC_STEP_RAISE]:
+            st[i + 1] = 1.0
+        elif st[i] < mcfg[MC_STEP_CLEAR]:
+            st[i + 1] = 0.0
+    return st[i + 1] != 0.0

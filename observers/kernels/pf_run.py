@@ -6,19 +6,18 @@ ran a block, so any number of threads gives the same bits. The observer runs it 
 of this kernel is also faster than the same loops compiled without numba's parallel pipeline
 (measured: 170 against 250 ns per particle-step), so there is no separate serial build.
 
-Work arrays (owned by the caller): XX (2, N, 4), AA (2, N, NA) or (2, N, 0) and GG (2, N, 8),
-two buffers of particle states, augmented unknowns and geometry (resampling copies from one
-into the other; st[4] says which holds the set), lw, ew, cs (N,), idx (N,) int64, blk
-(nb + 1, NB_COLS) with nb = ceil(N / BLOCK) (the last row holds the combined sums), wk (29,)
-scratch (wk[18:22] the readings' effective inverse variances, wk[22:29] the step's noise:
-kernels.pf_unknowns.process_sd), st (5,) int64 = [step, resamples,
-recoveries, divergences, current buffer], fs (NFS,) = [lwc, last estimate (4), pending
-roughening jitter (4), 1 / the last total weight, the unknowns' last estimate (NA), the
-payload's pending jitter, the gyro biases' conditional variances (2) and gains (2), the seconds
-and the integral of the consider variance each bias has been learnt with its angle unmeasured
-(2 + 2), the consistency monitor's state (2) and widening (4), the smoothed consider variance
-of each angle (2)] (kernels.pf_unknowns' FS_*; the unknowns' entries unused where AA has no
-columns).
+Work arrays (owned by the caller): XX (2, N, 4), AA (2, N, NA) or (2, N, 0) and GG (2, N, 8), two
+buffers of particle states, augmented unknowns and geometry (resampling copies from one into the
+other; st[4] says which holds the set), lw, ew, cs (N,), idx (N,) int64, blk (nb + 1, NB_COLS) with
+nb = ceil(N / BLOCK) (the last row holds the combined sums), wk (29,) scratch (wk[18:22] the
+readings' effective inverse variances, wk[22:29] the step's noise: kernels.pf_unknowns.process_sd),
+st (5,) int64 = [step, resamples, recoveries, divergences, current buffer], fs (NFS,) = [lwc, last
+estimate (4), pending roughening jitter (4), 1 / the last total weight, the unknowns' last estimate
+(NA), the payload's pending jitter, the gyro biases' conditional variances (2) and gains (2), the
+seconds and the integral of the consider variance each bias has been learnt with its angle
+unmeasured (2 + 2), the consistency monitor's state (2) and widening (4), the smoothed consider
+variance of each angle (2), the payload-step detector's state (2)] (kernels.pf_unknowns' FS_*; the
+unknowns' entries unused where AA has no columns).
 """
 
 import math
@@ -76,6 +75,7 @@ from observers.kernels.pf_unknowns import (
     forces_carried,
     report_consider,
     report_unresolved_biases,
+    watch_payload_step,
 )
 from observers.kernels.philox import STREAM_RESAMPLE, draw, uniform
 from observers.kernels.resample import (
@@ -85,19 +85,10 @@ from observers.kernels.resample import (
     SYSTEMATIC,
     block_count,
     block_offsets,
+    combine,
     stratified_walk,
 )
 from observers.model.dynamics import CRANE, derived, fold_payload
-
-
-@standalone_kernel
-def combine(blk, nb, c0, c1):
-    """Row nb of blk = the sum over blocks of columns c0..c1-1, added in block order."""
-    for c in range(c0, c1):
-        acc = 0.0
-        for b in range(nb):
-            acc += blk[b, c]
-        blk[nb, c] = acc
 
 
 @standalone_kernel
@@ -358,15 +349,17 @@ def publish(blk, nb, total, fs, na, out_x, out_p, out_aug, k):
 @standalone_kernel
 def doubt(model, out_x, out_p, out_aug, k, fs, na, u, p, qa, mcfg, bnd, nis, mask, dt):
     """What estimate k adds to its covariance beyond the cloud's; returns FLAG_MISMATCH while
-    the consistency monitor (kernels.mismatch, on this step's NIS) has it raised, else 0.
-    While raised the reported covariance of the crane's states is widened by the monitor's
-    factor f, and the cloud with it: the next step's noise adds (f - 1) times each state's
-    variance (fs[FS_WIDEN:], kernels.pf_unknowns.process_sd). A cloud whose model has lost the data
-    keeps its spread otherwise, and resampling makes it narrower still. Then the consider
-    term of an unmeasured angle (its next step's noise takes f - 1 times that too), of a
-    gyro bias learnt only through its drift (kernels.pf_unknowns), which the particles do
-    not hold, and the payload's (mcfg[MC_PAYLOAD_VAR])."""
+    the consistency monitor (kernels.mismatch, on this step's NIS) has it raised, else 0, and
+    while raised widens the crane's reported covariance by the monitor's factor f, and the cloud
+    with it: the next step's noise adds (f - 1) times each state's variance (fs[FS_WIDEN:],
+    kernels.pf_unknowns.process_sd). A cloud whose model has lost the data keeps its spread
+    otherwise, and resampling makes it narrower still. Then the consider term of an unmeasured
+    angle (its next step's noise takes f - 1 times that too), of a gyro bias learnt only through
+    its drift (pf_unknowns), which the particles do not hold, and the payload's
+    (mcfg[MC_PAYLOAD_VAR]). The payload-step detector takes the NIS too."""
     f = mismatch_widening(fs[FS_MON:FS_MON + 2], mcfg, nis, mask, dt)
+    if na > 0:
+        watch_payload_step(fs, qa, mcfg, nis, mask, dt)
     if f > 1.0:
         for a in range(4):
             fs[FS_WIDEN + a] = (f - 1.0) * out_p[k, a, a]

@@ -22,9 +22,9 @@ angle no sensor measures (report_consider) and what its drift leaves of its gyro
 
 import math
 
-from appliance.core.jit import inline_kernel, standalone_kernel
+from appliance.core.jit import inline_kernel, kernel, standalone_kernel
 from observers.kernels.consider import balance_variance, bias_left_by_drift, raise_rates
-from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2
+from observers.kernels.mismatch import MC_FLOOR1, MC_FLOOR2, MC_TAU1, MC_TAU2, step_window
 from observers.kernels.philox import (
     STREAM_AUG_JUMP,
     STREAM_AUG_PRIOR,
@@ -40,8 +40,9 @@ NA = 5
 A_F1, A_F2, A_MP, A_B1, A_B2 = range(NA)
 #: qa: the random walks' sqrt densities (NA), the jumps' rate (per second), the priors'
 #: sigmas (NA; 0 for an unknown not estimated): a force's or the payload's jumps draw from
-#: it, a gyro bias is bounded by BIAS_BOUND of it
-QA_JUMP, QA_SD, NQA = NA, NA + 1, 2 * NA + 1
+#: it, a gyro bias is bounded by BIAS_BOUND of it; then the payload's jumps' rate while the
+#: payload-step detector is raised (fs[FS_STEP:]; 0: the rate before)
+QA_JUMP, QA_SD, QA_STEP_JUMP, NQA = NA, NA + 1, 2 * NA + 1, 2 * NA + 2
 BIAS_BOUND = 4.0
 # fs: [lwc, last estimate (4), pending roughening (4), 1 / total], then for the unknowns
 FS_AUG = 10        # NA: their last estimate
@@ -54,7 +55,8 @@ FS_UI = 22         # 2: the integral of its angle's consider variance over those
 FS_MON = 24        # 2: the consistency monitor's state (kernels.mismatch)
 FS_WIDEN = 26      # 4: the variance the next step adds to the crane's states (mismatch raised)
 FS_CV = 30         # 2: each unmeasured angle's consider variance as last reported (rad^2)
-NFS = 32
+FS_STEP = 32       # 2: the payload-step detector's state (kernels.mismatch.step_window)
+NFS = 34
 #: how long (s) an unmeasured angle's consider variance takes to fall by e where the balance
 #: steepens (report_consider)
 CONSIDER_MEMORY_S = 5.0
@@ -117,26 +119,38 @@ def advance_unknowns(i, A, qa, sd, fs, dt, p, seed, step):
     comes. The forces' jumps come from their prior, not from the estimate: a lumped force
     stays within the model-error budget (pressure biases, a worn seal), and jumps around a
     drifting estimate carried it along the balance's ridge with a wrong payload (10 kN off).
+    While the payload-step detector is raised (a log gripped or let go: fs[FS_STEP + 1]) the
+    payload jumps at qa[QA_STEP_JUMP] instead, so that the cloud finds the new load within
+    tenths of a second (at 5 a second the cloud stayed sure of a wrong load for seconds).
     The walk's draw has a word to spare, which decides the jump; only a jump draws again."""
     jump = qa[QA_JUMP] * dt
+    jp = qa[QA_STEP_JUMP] * dt if fs[FS_STEP + 1] != 0.0 and qa[QA_STEP_JUMP] > 0.0 else jump
     jmp, jf = qa[QA_SD + A_MP] > 0.0, forces_carried(qa)
     if not (sd[4 + A_F1] > 0.0 or sd[4 + A_F2] > 0.0 or sd[4 + A_MP] > 0.0
-            or (jump > 0.0 and (jmp or jf))):
+            or ((jump > 0.0 or jp > 0.0) and (jmp or jf))):
         return
     r = draw(seed, step, i, STREAM_AUG_PROCESS)
     for a in range(A_B1):  # the sampled ones (a gyro's bias is not: see the module note)
         if sd[4 + a] > 0.0:
             A[i, a] += sd[4 + a] * normal(r[a])
-    if jump > 0.0:
+    if jump > 0.0 or jp > 0.0:
         u = uniform(r[3])
-        if jmp and u < jump:
+        if jmp and u < jp:
             A[i, A_MP] = fs[FS_AUG + A_MP] + qa[QA_SD + A_MP] * normal(
                 draw(seed, step, i, STREAM_AUG_JUMP)[0])
-        elif jf and jump <= u < 2.0 * jump:
+        elif jf and jp <= u < jp + jump:
             j = draw(seed, step, i, STREAM_AUG_JUMP)
             A[i, A_F1] = qa[QA_SD + A_F1] * normal(j[0])
             A[i, A_F2] = qa[QA_SD + A_F2] * normal(j[1])
     A[i, A_MP] = max(A[i, A_MP], PAYLOAD_FLOOR * p[L.M2])
+
+
+@kernel
+def watch_payload_step(fs, qa, mcfg, nis, mask, dt):
+    """The payload-step detector (kernels.mismatch.step_window on fs[FS_STEP:]) after a step
+    with NIS nis, where the payload jumps faster while it is raised (advance_unknowns)."""
+    if qa[QA_STEP_JUMP] > 0.0 and qa[QA_SD + A_MP] > 0.0:
+        step_window(fs, FS_STEP, mcfg, nis, mask, dt)
 
 
 @standalone_kernel

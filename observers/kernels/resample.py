@@ -105,3 +105,13 @@ def stratified_walk(cs, ew, blk, total, seed, step, idx, residual):
             b = i // BLOCK
             acc = blk[b, B_OFFSET] + cs[i] * blk[b, B_SCALE]
         idx[k] = i
+
+
+@standalone_kernel
+def combine(blk, nb, c0, c1):
+    """Row nb of blk = the sum over blocks of columns c0..c1-1, added in block order."""
+    for c in range(c0, c1):
+        acc = 0.0
+        for b in range(nb):
+            acc += blk[b, c]
+        blk[nb, c] = acc

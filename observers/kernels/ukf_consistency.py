@@ -13,13 +13,11 @@ from observers.kernels.mismatch import (
     MC_BIAS_SD,
     MC_FLOOR1,
     MC_FLOOR2,
-    MC_STEP_CLEAR,
     MC_STEP_Q,
-    MC_STEP_RAISE,
-    MC_STEP_WEIGHT,
     MC_TAU1,
     MC_TAU2,
     mismatch_widening,
+    step_window,
 )
 from observers.kernels.ukf_work import (
     A_B1,
@@ -107,32 +105,19 @@ def monitor(mon, mcfg, nis, mask, dt, P):
 
 @kernel
 def follow_payload_step(mon, mcfg, nis, mask, dt, P, aug):
-    """The payload-step detector after a step of dt (s) with NIS nis over the channels in
-    mask: a window of mcfg[MC_STEP_WEIGHT] s (tens of ms, where the mismatch monitor's is
-    half a second) of the NIS per channel; above mcfg[MC_STEP_RAISE] it is raised, below
-    mcfg[MC_STEP_CLEAR] it clears, and while it is raised the payload walks at
-    mcfg[MC_STEP_Q] per second (its variance grows by that times dt a step). A log gripped
-    or let go is a step the payload's slow walk follows only in part within its first
-    tenths of a second: the rest of the torque went into the lumped forces and the wear,
-    which walk slower still and kept it (on a worn crane 1 kN on the lift's force, 10 kg on
-    the payload when the boom next moved). Raised, the payload takes the innovations; as it
-    explains them the window falls and the walk ends. A growing payload variance is all it
-    adds: P stays SPD."""
+    """The payload-step detector (kernels.mismatch.step_window on mon[MON_STEP:]) after a
+    step of dt (s) with NIS nis over the channels in mask: while it is raised the payload
+    walks at mcfg[MC_STEP_Q] per second (its variance grows by that times dt a step). A log
+    gripped or let go is a step the payload's slow walk follows only in part within its
+    first tenths of a second: the rest of the torque went into the lumped forces and the
+    wear, which walk slower still and kept it (on a worn crane 1 kN on the lift's force, 10
+    kg on the payload when the boom next moved). Raised, the payload takes the innovations;
+    as it explains them the window falls and the walk ends. A growing payload variance is
+    all it adds: P stays SPD."""
     j = aug[A_MP]
-    if j < 0 or mcfg[MC_STEP_Q] <= 0.0 or not math.isfinite(nis):
+    if j < 0 or mcfg[MC_STEP_Q] <= 0.0:
         return
-    m = 0
-    for c in range(4):
-        if mask[c]:
-            m += 1
-    if m == 0:
-        return
-    mon[MON_STEP] += min(dt / mcfg[MC_STEP_WEIGHT], 1.0) * (nis / m - mon[MON_STEP])
-    if mon[MON_STEP] > mcfg[MC_STEP_RAISE]:
-        mon[MON_STEP + 1] = 1.0
-    elif mon[MON_STEP] < mcfg[MC_STEP_CLEAR]:
-        mon[MON_STEP + 1] = 0.0
-    if mon[MON_STEP + 1] != 0.0:
+    if step_window(mon, MON_STEP, mcfg, nis, mask, dt):
         P[j, j] += mcfg[MC_STEP_Q] * dt
 
 

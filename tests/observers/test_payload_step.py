@@ -1,12 +1,14 @@
-"""The UKF's payload-step detector: a log gripped goes into the payload, not into the lumped
-forces and the wear, and the detector stays quiet where the model explains the data."""
+"""The payload-step detector: in the UKF a log gripped goes into the payload, not into the
+lumped forces and the wear; in the particle filter the payloads jump more often while it is
+raised, so that the cloud finds the load; both stay as they were where nothing changes."""
 
 import dataclasses
 
 import numpy as np
 import pytest
 
-from appliance.core.channels import parse_sensor_set
+from appliance.core.channels import STATE_NAMES, parse_sensor_set
+from appliance.evaluate.metrics import coverage, nees
 from drivers.twin.conditions import payload_at
 from drivers.twin.source import TwinSettings, simulate
 from observers.estimate import estimate
@@ -14,7 +16,8 @@ from observers.kernels import mismatch as M
 from observers.kernels import ukf_consistency as C
 from observers.kernels import ukf_work as W
 from observers.model.params import load_params
-from observers.tuning import load_tuning
+from observers.pf import ParticleFilter
+from observers.tuning import load_pf_tuning, load_tuning
 from observers.ukf import Ukf
 
 
@@ -95,3 +98,30 @@ def test_a_log_gripped_on_a_worn_crane_goes_into_the_payload():
         kg = run.unknown("payload_kg")[0]
         worst[name] = np.abs(kg - true_kg)[t >= 11.0].max()
     assert worst["shipped"] <= 10.0 < worst["off"], worst
+
+
+def _pf(tuning, sensors):
+    pf = ParticleFilter(load_params(), tuning, 1024, seed=102, backend="serial")
+    return estimate(pf, sensors, parse_sensor_set("all"))
+
+
+def test_the_particle_filter_finds_a_gripped_log_with_the_detector():
+    """A worn crane grips a 250 kg log at 8 s (all four sensors). With the payload's jumps at
+    5 a second the cloud stayed sure of the wrong load for seconds: its NEES in the band on
+    0.08 of the 3 s after the grip. While the detector is raised the payloads jump at 300 a
+    second, and the NEES is in the band on 0.94 of them. Before the grip nothing raised it:
+    the estimates are the same to the bit."""
+    st = TwinSettings(seed=102, duration_s=14.0, payload_schedule=((8.0, 250.0), (30.0, 0.0)),
+                      friction_scale=(3.0, 1.0))  # the start of the suite's crane 18
+    sensors, truth = simulate(st)
+    t = (truth["t_ns"] - truth["t_ns"][0]) * 1e-9
+    x_true = np.column_stack([truth[s] for s in STATE_NAMES])
+    shipped = load_pf_tuning()
+    off = dataclasses.replace(shipped, payload_step=shipped.payload_step[:3] + (0.0,))
+    on_run, off_run = _pf(shipped, sensors), _pf(off, sensors)
+    before = t < 8.0
+    assert np.array_equal(on_run.x[before], off_run.x[before])
+    after = (t >= 8.0) & (t < 11.0)
+    share = {name: coverage(nees(run.x, run.P, x_true)[after], 4)
+             for name, run in (("on", on_run), ("off", off_run))}
+    assert share["on"] > 0.85 and share["off"] < 0.3, share

@@ -49,6 +49,44 @@ def test_bad_tuning_names_the_key(tmp_path, old, new, message):
         load_tuning(edited(tmp_path, old, new))
 
 
+@pytest.mark.parametrize("old,new,message", [
+    ("jump_per_s = 300.0", "jump_per_s = -1.0",
+     r"'pf\.augment\.payload_step\.jump_per_s' must be >= 0"),
+    ("[pf.augment.payload_step]", "[pf.augment.step]",
+     r"missing table \[pf\.augment\.payload_step\]"),
+])
+def test_bad_particle_filter_tuning_names_the_key(tmp_path, old, new, message):
+    from observers.tuning import load_pf_tuning
+
+    with pytest.raises(ConfigError, match=message):
+        load_pf_tuning(edited(tmp_path, old, new))
+
+
+def test_the_payload_step_detectors_settings_reach_both_filters():
+    """The shipped tables: the UKF's walk and the particle filter's jumps while raised, the
+    window and its levels in the kernels' settings (kernels.mismatch.MC_STEP_*), the jumps'
+    rate in the particle filter's qa where both angles are measured (0 elsewhere)."""
+    import numpy as np
+
+    from observers.augment import NAMES
+    from observers.kernels import mismatch as M
+    from observers.kernels.pf_unknowns import QA_STEP_JUMP
+    from observers.model.params import load_params
+    from observers.pf import ParticleFilter
+    from observers.tuning import load_pf_tuning
+    from observers.ukf import Ukf
+
+    u, f = load_tuning(), load_pf_tuning()
+    assert u.payload_step == (0.05, 2.0, 1.2, 9.0e4) and f.payload_step == (0.05, 2.0, 1.2, 300.0)
+    ukf, pf = Ukf(load_params(), u), ParticleFilter(load_params(), f, 64)
+    assert list(ukf.mcfg[M.MC_STEP_WEIGHT:M.MC_STEP_Q + 1]) == [0.05, 2.0, 1.2, 9.0]  # (kg/100)^2
+    assert list(pf.mcfg[M.MC_STEP_WEIGHT:M.MC_STEP_Q + 1]) == [0.05, 2.0, 1.2, 0.0]
+    for mask, jumps in [((1, 1, 1, 1), 300.0), ((1, 1, 0, 0), 300.0), ((0, 1, 1, 0), 0.0),
+                        ((0, 0, 1, 1), 0.0), ((0, 1, 1, 1), 0.0), (None, 0.0)]:
+        m = None if mask is None else np.array(mask, dtype=bool)
+        assert f.aug_noise(NAMES, m)[0][QA_STEP_JUMP] == jumps, mask  # both angles measured
+
+
 def test_a_gyro_bias_walks_quickly_only_where_its_angle_is_measured():
     """gyro1's bias takes the quick walk where s1 is measured, gyro2's (the jib's absolute
     rate) where s1 and s2 are; elsewhere, and with no sensor set given, the slow one."""
