@@ -31,6 +31,25 @@ MC_SIZE = 14
 
 
 @kernel
+def nis_window(st, i, weight, raise_, clear, nis, mask, dt):
+    """st[i]: an exponential window of ``weight`` s of the NIS per channel over the channels
+    in mask, after a step of dt (s) with NIS nis; st[i + 1]: whether it is raised (above
+    raise_, until below clear). A step without a channel or a finite NIS leaves both.
+    Returns whether it is raised."""
+    m = 0
+    for c in range(4):
+        if mask[c]:
+            m += 1
+    if m > 0 and math.isfinite(nis):
+        st[i] += min(dt / weight, 1.0) * (nis / m - st[i])
+        if st[i] > raise_:
+            st[i + 1] = 1.0
+        elif st[i] < clear:
+            st[i + 1] = 0.0
+    return st[i + 1] != 0.0
+
+
+@kernel
 def mismatch_widening(mon, mcfg, nis, mask, dt):
     """Update the monitor with a step of dt (s) and its NIS over the channels in mask: an
     exponential window of mcfg[MC_WEIGHT] s of the NIS per channel (about 1 where the model
@@ -38,36 +57,16 @@ def mismatch_widening(mon, mcfg, nis, mask, dt):
     clears. Returns 0.0 while it is not raised, else the factor to widen the covariance by this
     step: the window's excess over the raising level, at most mcfg[MC_WIDEN] (below 1 as the
     window falls towards the clearing level: no widening then, the mismatch still raised)."""
-    m = 0
-    for c in range(4):
-        if mask[c]:
-            m += 1
-    if m > 0 and math.isfinite(nis):
-        mon[MON_NIS] += min(dt / mcfg[MC_WEIGHT], 1.0) * (nis / m - mon[MON_NIS])
-        if mon[MON_NIS] > mcfg[MC_RAISE]:
-            mon[MON_RAISED] = 1.0
-        elif mon[MON_NIS] < mcfg[MC_CLEAR]:
-            mon[MON_RAISED] = 0.0
-    if mon[MON_RAISED] == 0.0:
+    if not nis_window(mon, MON_NIS, mcfg[MC_WEIGHT], mcfg[MC_RAISE], mcfg[MC_CLEAR], nis, mask,
+                      dt):
         return 0.0
     return min(mon[MON_NIS] / mcfg[MC_RAISE], mcfg[MC_WIDEN])
 
 
 @kernel
 def step_window(st, i, mcfg, nis, mask, dt):
-    """The payload-step detector's window after a step of dt (s) with NIS nis over the
-    channels in mask: st[i] an exponential window of mcfg[MC_STEP_WEIGHT] s (tens of ms,
-    where the mismatch's is half a second) of the NIS per channel, st[i + 1] whether it is
-    raised (above mcfg[MC_STEP_RAISE], until below mcfg[MC_STEP_CLEAR]). A step without a
-    channel or a finite NIS leaves both. Returns whether it is raised."""
-    m = 0
-    for c in range(4):
-        if mask[c]:
-            m += 1
-    if m > 0 and math.isfinite(nis):
-        st[i] += min(dt / mcfg[MC_STEP_WEIGHT], 1.0) * (nis / m - st[i])
-        if st[i] > mcfg[MC_STEP_RAISE]:
-            st[i + 1] = 1.0
-        elif st[i] < mcfg[MC_STEP_CLEAR]:
-            st[i + 1] = 0.0
-    return st[i + 1] != 0.0
+    """The payload-step detector's window (nis_window) at st[i:i + 2]: mcfg[MC_STEP_WEIGHT] s
+    (tens of ms, where the mismatch's is half a second), raised above mcfg[MC_STEP_RAISE]
+    until below mcfg[MC_STEP_CLEAR]. Returns whether it is raised."""
+    return nis_window(st, i, mcfg[MC_STEP_WEIGHT], mcfg[MC_STEP_RAISE], mcfg[MC_STEP_CLEAR],
+                      nis, mask, dt)
