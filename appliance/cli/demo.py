@@ -61,9 +61,9 @@ def twin_command(port: int, twin: list[str], duration: float | None) -> list[str
 
 
 def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = "ukf",
-             twin: list[str] | None = None, duration: float | None = None) -> int:
-    """The appliance, the twin (its flags ``twin``, args.twin_flags; played for ``duration``
-    s, None: until the UI quits) and the UI."""
+             twin_argv: list[str] | None = None, duration: float | None = None) -> int:
+    """The appliance, the twin (its flags ``twin_argv``, args.twin_flags; played for
+    ``duration`` s, None: until the UI quits) and the UI."""
     from tui.app import BoomstateTui
 
     d = directory or Path(tempfile.mkdtemp(prefix="boomstate-demo-"))
@@ -90,10 +90,10 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
                          name="hang-up").start()
 
     before = {s: signal.signal(s, hang_up) for s in (signal.SIGHUP, signal.SIGTERM)}
-    log = (d / "appliance.log").open("w")
+    log, twin_log = (d / "appliance.log").open("w"), (d / "twin.log").open("w")
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     py = [sys.executable, "-m", "appliance.cli"]
-    twin_flags, appliance, twin = twin, None, None
+    appliance = twin = None
     try:
         print(f"boomstate demo: starting the appliance (recording into {d / 'recordings'}; "
               "the first start compiles the kernels, a minute or two) ...", flush=True)
@@ -106,9 +106,9 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
             ControlClient.when_up(sock, appliance, timeout=600).close()
         except (ConnectionError, TimeoutError) as e:
             raise BoomstateError(f"{e}: see {d / 'appliance.log'}") from None
-        twin = subprocess.Popen(twin_command(port, twin_flags or [], duration),
-                                stdout=subprocess.DEVNULL, stderr=(d / "twin.log").open("w"),
-                                env=env, start_new_session=True)
+        twin = subprocess.Popen(twin_command(port, twin_argv or [], duration),
+                                stdout=subprocess.DEVNULL, stderr=twin_log, env=env,
+                                start_new_session=True)
         children.insert(0, twin)
         ui["running"] = True
         app.run()
@@ -116,6 +116,7 @@ def run_demo(directory: Path | None, sensors: str = "gyro1,s2", observer: str = 
         _stop(twin)
         _stop(appliance)
         log.close()
+        twin_log.close()
         for sig, handler in before.items():
             signal.signal(sig, handler)
     print(f"boomstate demo: stopped; the recording is in {d / 'recordings'}")
