@@ -15,7 +15,8 @@ from observers.model.params import read_toml
 INTEGRATORS = {"euler": EULER, "heun": HEUN, "rk4": RK4}
 Q_KEYS = ("q_theta1_rad2_per_s", "q_omega1_rad2_per_s3", "q_theta2_rad2_per_s",
           "q_omega2_rad2_per_s3")
-#: the rates' process noise where s1 and s2 are measured and the rate's gyro is not (0: q)
+#: the rates' process noise where the rate's angle (s1; s2) is measured and its gyro is
+#: not (0: q); the names are those of the version that took them with both angles only
 Q_ANGLES_MEASURED_KEYS = ("q_omega1_angles_measured_rad2_per_s3",
                           "q_omega2_angles_measured_rad2_per_s3")
 R_KEYS = ("sigma_s1_m", "sigma_s2_m", "sigma_gyro1_rad_per_s", "sigma_gyro2_rad_per_s")
@@ -50,8 +51,8 @@ class UkfTuning:
     aug_p0_sigma: tuple[float, float, float, float] = (1000.0, 200.0, 3.5e-3, 2.0)
     #: the payload's random walk where both angles are measured (0: aug_q's everywhere)
     aug_q_payload_angles_measured: float = 0.0
-    #: the rates' (omega1, omega2) process noise where both angles are measured and the
-    #: rate's gyro is not (0: q's)
+    #: the rates' (omega1, omega2) process noise where the rate's angle is measured (s1; s2)
+    #: and its gyro is not (0: q's)
     q_rates_angles_measured: tuple[float, float] = (0.0, 0.0)
     #: whether "auto" takes the cylinders' wear where the sensor set can tell it
     estimate_wear: bool = True
@@ -74,9 +75,10 @@ class UkfTuning:
         sensor set ``mask`` (s1, s2, gyro1, gyro2; None: before one is named). With both
         angles measured the payload walks as aug_q_payload_angles_measured says (where an
         angle is unmeasured the payload also takes up that angle's torque error while it
-        settles, and needs the quicker walk), and a rate whose gyro is not measured takes
-        q_rates_angles_measured: there the lumped forces and the wear take up the model's
-        torque errors, and at the one-angle value the rates' sigma was twice their errors. A
+        settles, and needs the quicker walk). A rate whose angle its cylinder measures and
+        whose gyro is not measured takes q_rates_angles_measured: the lumped forces (and,
+        with both angles, the wear) take up the model's torque errors, and at the default
+        value the rates' sigma was about twice their errors (s1,s2; omega2 with gyro1,s2). A
         rate its gyro measures has its sigma from the gyro, and a smaller noise there only
         moved the unexplained acceleration into the payload (with all four sensors its worst
         stretch 15.1 to 19.0 kg on the suite)."""
@@ -85,8 +87,10 @@ class UkfTuning:
         if mask is not None and mask[0] and mask[1]:  # s1 and s2
             if self.aug_q_payload_angles_measured and "payload_kg" in names:
                 q[names.index("payload_kg")] = self.aug_q_payload_angles_measured
-            for i, v, gyro in zip((1, 3), self.q_rates_angles_measured, mask[2:], strict=True):
-                if v and not gyro:
+        if mask is not None:
+            for i, v, cyl, gyro in zip((1, 3), self.q_rates_angles_measured, mask[:2], mask[2:],
+                                       strict=True):
+                if v and cyl and not gyro:
                     crane[i] = v
         return np.diag(np.array(crane + q, dtype=np.float64))
 

@@ -144,11 +144,11 @@ def test_the_ukfs_payload_walks_slower_where_both_angles_are_measured():
     assert alike.Q[i, i] * alike.unit[i - 4] ** 2 == pytest.approx(t.aug_q[1])
 
 
-def test_the_ukfs_rates_take_the_lower_noise_where_both_angles_but_not_their_gyro_are_measured():
-    """With s1 and s2 measured, a rate whose gyro is not measured takes
-    q_*_angles_measured (omega1: gyro1; omega2: gyro2, which reads the jib's absolute rate);
-    elsewhere, and before a sensor set is named, the one-angle value; switching sets
-    switches it, and 0 in the tuning means the one-angle value everywhere."""
+def test_the_ukfs_rates_take_the_lower_noise_where_their_angle_but_not_their_gyro_is_measured():
+    """A rate whose angle its cylinder measures (omega1: s1; omega2: s2) and whose gyro is
+    not measured (omega1: gyro1; omega2: gyro2, which reads the jib's absolute rate) takes
+    q_*_angles_measured; elsewhere, and before a sensor set is named, the default value;
+    switching sets switches it, and 0 in the tuning means the default everywhere."""
     import dataclasses
 
     import numpy as np
@@ -163,8 +163,9 @@ def test_the_ukfs_rates_take_the_lower_noise_where_both_angles_but_not_their_gyr
     assert (ukf.Q[1, 1], ukf.Q[3, 3]) == (t.q[1], t.q[3])
     for mask, q in [((1, 1, 0, 0), (low1, low2)), ((1, 1, 1, 1), (t.q[1], t.q[3])),
                     ((1, 1, 1, 0), (t.q[1], low2)), ((1, 1, 0, 1), (low1, t.q[3])),
-                    ((0, 1, 1, 0), (t.q[1], t.q[3])), ((1, 0, 0, 1), (t.q[1], t.q[3])),
-                    ((1, 1, 0, 0), (low1, low2))]:
+                    ((0, 1, 1, 0), (t.q[1], low2)), ((1, 0, 0, 1), (low1, t.q[3])),
+                    ((0, 0, 1, 1), (t.q[1], t.q[3])), ((0, 1, 0, 0), (t.q[1], low2)),
+                    ((1, 0, 1, 1), (t.q[1], t.q[3])), ((1, 1, 0, 0), (low1, low2))]:
         ukf.use_sensors(np.array(mask, dtype=bool))
         assert (ukf.Q[1, 1], ukf.Q[3, 3]) == q, mask
     alike = Ukf(load_params(), dataclasses.replace(t, q_rates_angles_measured=(0.0, 0.0)))
