@@ -1,9 +1,10 @@
 """What one observer run says against the truth: RMSE per state, NEES coverage (the share of
 steps whose normalised estimation error lies inside the two-sided 95% chi-square band of the
-state's dimension: about 0.95 for an honest sigma), NIS per measured channel (about 1), the
-time to settle after each payload step, divergences; and the payload, where the observer
-estimates it: its RMSE, its error PAYLOAD_AFTER_S after each change (and after the start), and
-the share of steps its sigma covers (|error| <= 1.96 sigma: about 0.95 for an honest sigma).
+state's dimension: about 0.95 for an honest sigma) and where the steps outside it lie (the
+start, after a payload change, the rest), NIS per measured channel (about 1), the time to
+settle after each payload step, divergences; and the payload, where the observer estimates
+it: its RMSE, its error PAYLOAD_AFTER_S after each change (and after the start), and the share
+of steps its sigma covers (|error| <= 1.96 sigma: about 0.95 for an honest sigma).
 
 The chi-square quantiles: appliance.core.chi2 (no scipy on the appliance).
 """
@@ -68,6 +69,33 @@ def tails(values: np.ndarray, dof: int, band: float = NEES_BAND) -> tuple[float,
     return below, inside, 1.0 - below - inside
 
 
+#: where a step outside the NEES band lies: the first PAYLOAD_AFTER_S of the run (the filter
+#: finding the crane from its first sample), PAYLOAD_AFTER_S after a payload change, the rest
+PHASES = ("start", "after_change", "running")
+
+
+def tails_by_phase(t_s: np.ndarray, values: np.ndarray, dof: int, changes: list[float],
+                   band: float = NEES_BAND) -> dict:
+    """tails()'s shares below and above the band split by PHASES: for each phase the share of
+    the run's steps in it ("steps") and the shares of the run's steps that lie in it below and
+    above the band (each summed over the phases gives tails()'s). A change within the start
+    counts as the start; NaN counts above, as in tails()."""
+    lo, hi = chi2_ppf((1 - band) / 2, dof), chi2_ppf((1 + band) / 2, dof)
+    n = max(len(values), 1)
+    below = values < lo
+    above = ~(below | ((values >= lo) & (values <= hi)))
+    start = t_s < PAYLOAD_AFTER_S
+    after = np.zeros(len(t_s), dtype=bool)
+    for c in changes:
+        after |= (t_s >= c) & (t_s < c + PAYLOAD_AFTER_S)
+    after &= ~start
+    out = {}
+    for name, mask in zip(PHASES, (start, after, ~(start | after)), strict=True):
+        out[name] = {"steps": float(mask.sum() / n), "below": float((below & mask).sum() / n),
+                     "above": float((above & mask).sum() / n)}
+    return out
+
+
 def settle_times(t_s: np.ndarray, err: np.ndarray, steps: list[float]) -> list[float]:
     """For each payload step time, the seconds until every state's error is back within its
     pre-step level (see SETTLE_FLOOR) and stays there for SETTLE_HOLD_S; NaN: never in the
@@ -126,6 +154,7 @@ def run_metrics(run, truth: np.ndarray, n_measured: int, payload_steps: list[flo
         "nees_coverage": inside,
         "nees_below": below,
         "nees_above": above,
+        "nees_by_phase": tails_by_phase(t_s, n, len(STATE_NAMES), payload_steps),
         "nees_median": float(np.nanmedian(n)) if np.isfinite(n).any() else math.nan,
         "nis_per_channel": (float(np.mean(nis)) / n_measured
                             if n_measured and nis.size else math.nan),

@@ -11,7 +11,7 @@ from collections.abc import Callable
 import numpy as np
 
 from appliance.core.channels import STATE_NAMES, parse_sensor_set
-from appliance.evaluate.metrics import PAYLOAD_AFTER_S, run_metrics
+from appliance.evaluate.metrics import PAYLOAD_AFTER_S, PHASES, run_metrics
 from appliance.evaluate.suite import PAPER, SuiteRun
 from appliance.tare import measure_tare
 from drivers.twin.source import TwinSettings, simulate
@@ -129,6 +129,7 @@ def summarise(rows: list[dict]) -> list[dict]:
             # it one too confident
             "nees_below": _median(r["nees_below"] for r in mine),
             "nees_above": _median(r["nees_above"] for r in mine),
+            "nees_by_phase": _phase_means(mine),
             "nis_per_channel": _median(r["nis_per_channel"] for r in mine),
             "settle_s": _median(settle), "never_settled": sum(not math.isfinite(s)
                                                               for s in settle),
@@ -138,6 +139,13 @@ def summarise(rows: list[dict]) -> list[dict]:
             "payload": _payload_summary([r["payload"] for r in mine if r.get("payload")]),
         })
     return out
+
+
+def _phase_means(runs: list[dict]) -> dict:
+    """Where the steps outside the NEES band lie (metrics.tails_by_phase): means over the
+    runs, not medians, so that the phases' shares add up to the mean below and above."""
+    return {ph: {k: float(np.mean([r["nees_by_phase"][ph][k] for r in runs]))
+                 for k in ("steps", "below", "above")} for ph in PHASES}
 
 
 def _payload_summary(runs: list[dict]) -> dict | None:
@@ -178,7 +186,29 @@ def format_table(summary: list[dict], header: str) -> str:
             p = s["paper"]
             lines.append(f"  {'':4} {'  the paper':<16}     {_f(p['theta1'])} {'-':>8} "
                          f"{_f(p['theta2'])} {_f(p['omega2'])}")
-    return "\n".join(lines + payload_table(summary))
+    return "\n".join(lines + phase_table(summary) + payload_table(summary))
+
+
+def phase_table(summary: list[dict]) -> list[str]:
+    """Where the steps outside the NEES band lie, below / above it, as shares of the runs'
+    steps (means over the runs): a sigma too cautious (below) or too confident (above) while
+    the filter finds the crane, after a payload change, or in running."""
+    ph = summary[0]["nees_by_phase"] if summary else None
+    if not ph:
+        return []
+    share = " ".join(f"{ph[p]['steps']:.2f}" for p in PHASES)
+    lines = ["", "where the steps outside the NEES band lie, below/above it: shares of all steps,",
+             f"means over the runs (the phases hold {share} of the steps)",
+             f"{'':23}{'first ' + format(PAYLOAD_AFTER_S, 'g') + ' s':>13}"
+             f"{format(PAYLOAD_AFTER_S, 'g') + ' s after a change':>21}{'the rest':>13}{'all':>13}"]
+    for s in summary:
+        p = s["nees_by_phase"]
+        cells = [f"{p[k]['below']:.3f}/{p[k]['above']:.3f}" for k in PHASES]
+        lo = sum(p[k]["below"] for k in PHASES)
+        hi = sum(p[k]["above"] for k in PHASES)
+        lines.append(f"  {s['observer']:<4} {s['sensors']:<16}{cells[0]:>13}{cells[1]:>21}"
+                     f"{cells[2]:>13}{f'{lo:.3f}/{hi:.3f}':>13}")
+    return lines
 
 
 def payload_table(summary: list[dict]) -> list[str]:

@@ -10,7 +10,14 @@ from scipy import stats
 
 from appliance.cli.main import main
 from appliance.core.chi2 import chi2_ppf, gamma_p
-from appliance.evaluate.metrics import coverage, nees, payload_figures, settle_times, tails
+from appliance.evaluate.metrics import (
+    coverage,
+    nees,
+    payload_figures,
+    settle_times,
+    tails,
+    tails_by_phase,
+)
 from appliance.evaluate.suite import SENSOR_SETS, suite
 
 
@@ -53,6 +60,32 @@ def test_the_tails_tell_a_cautious_sigma_from_a_confident_one():
     assert hi > 0.99 and lo == 0.0
     lo, inside, hi = tails(np.array([np.nan, 4.0]), 4)  # no covariance counts as confident
     assert (lo, inside, hi) == (0.0, 0.5, 0.5)
+
+
+def test_the_steps_outside_the_band_are_told_by_where_they_lie():
+    """40 s at 1 kHz with changes at 8 and 30 s: the NEES inside the band but too confident for
+    the first second, too cautious for the second after the grip, too confident for a second at
+    20 s (running) and without a covariance for 10 ms at 35 s."""
+    t = np.arange(0, 40, 0.001)
+    v = np.full(len(t), 4.0)  # inside the 4-dof band (0.48 to 11.1)
+    v[t < 1.0] = 50.0
+    v[(t >= 8.0) & (t < 9.0)] = 0.1
+    v[(t >= 20.0) & (t < 21.0)] = 30.0
+    v[(t >= 35.0) & (t < 35.01)] = np.nan
+    ph = tails_by_phase(t, v, 4, [8.0, 30.0])
+    assert ph["start"] == pytest.approx({"steps": 3 / 40, "below": 0.0, "above": 1 / 40})
+    assert ph["after_change"] == pytest.approx({"steps": 6 / 40, "below": 1 / 40, "above": 0.0})
+    assert ph["running"] == pytest.approx({"steps": 31 / 40, "below": 0.0,
+                                           "above": 1 / 40 + 0.01 / 40})
+    lo, _, hi = tails(v, 4)  # the phases add up to the whole run's tails
+    assert sum(p["below"] for p in ph.values()) == pytest.approx(lo)
+    assert sum(p["above"] for p in ph.values()) == pytest.approx(hi)
+    # a change within the start counts as the start; the steps after it there as running
+    early = tails_by_phase(t, v, 4, [1.0])
+    assert early["start"]["steps"] == pytest.approx(3 / 40)
+    assert early["after_change"]["steps"] == pytest.approx(1 / 40)
+    assert early["after_change"]["below"] == 0.0
+    assert early["running"]["below"] == pytest.approx(1 / 40)
 
 
 def test_settling_is_the_time_back_to_the_pre_step_error():
@@ -119,6 +152,12 @@ def test_evaluate_prints_the_table_and_writes_every_run(tmp_path, capsys):
     assert all_set["payload"]["runs"] == 12 and row["payload"]["rmse_kg"] >= 0.0
     assert len(row["payload"]["after_change_kg"]) == 1  # 3 s only: the start, no change
     assert "the payload, kg" in text
+    # where the steps outside the band lie: per run, and their means adding up per set
+    assert "where the steps outside the NEES band lie" in text
+    assert set(row["nees_by_phase"]) == {"start", "after_change", "running"}
+    mine = [r for r in doc["runs"] if r["sensors"] == "all"]
+    assert sum(p["above"] for p in all_set["nees_by_phase"].values()) == pytest.approx(
+        np.mean([r["nees_above"] for r in mine]))
     assert main(["evaluate", "--observers", "kalman"]) == 2
     assert main(["evaluate", "--sensors", "gyro9"]) == 2
 
