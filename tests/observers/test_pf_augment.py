@@ -93,15 +93,18 @@ def test_augmented_runs_reproduce_on_any_thread_count_and_sample_by_sample(twin_
 def test_a_gyro_bias_is_learnt_and_the_rate_freed_of_it():
     """Known answer: 3 mrad/s added to gyro1 of a bias-free twin's 20 s cycle, over four seeds
     of the filter. The bias estimate finds it once the crane has moved (at rest a bias and a
-    rate differ only by the angle's slow drift) in at least three (measured from 10 s: 2.7,
-    1.9, 3.4 and 0.8 mrad/s); the rate is closer than without the unknowns, which carries
-    the bias, in every run and by more than half in the median."""
+    rate differ only by the angle's slow drift) in at least three (measured from 10 s: -0.09,
+    +0.17, 0.00 and +0.01 mrad/s off), its sigma well inside the prior's 3.5 mrad/s (0.70 to
+    0.74) and covering the error (within 1.96 sigma on 0.94 to 0.99 of the steps); the rate
+    is closer than without the unknowns, which carries the bias, in every run and by more
+    than half in the median."""
     sensors, truth = simulate(TwinSettings(seed=21, duration_s=20.0, bias_scale=0.0))
     biased = sensors.copy()
     biased["gyro1"] += 3e-3
     late = slice(10_000, None)  # from 10 s
     err = {"auto": [], "off": []}
     found = 0
+    covered = []
     for seed in (3, 4, 5, 6):
         for mode in ("auto", "off"):
             pf = _pf(load_pf_tuning().with_values(augment=mode), n=1024, seed=seed)
@@ -110,10 +113,12 @@ def test_a_gyro_bias_is_learnt_and_the_rate_freed_of_it():
             if mode == "auto":
                 b, sd = run.unknown("bias_gyro1")
                 found += abs(np.median(b[late]) - 3e-3) < 1.2e-3
-                assert np.median(sd[late]) < 0.5e-3
+                assert np.median(sd[late]) < 1e-3
+                covered.append(np.mean(np.abs(b[late] - 3e-3) <= 1.96 * sd[late]))
             else:
                 assert run.unknown("bias_gyro1") is None
     assert found >= 3, found
+    assert np.median(covered) >= 0.9, covered
     assert all(a < o for a, o in zip(err["auto"], err["off"], strict=True)), err
     assert np.median(err["auto"]) < 0.5 * np.median(err["off"]), err
 
