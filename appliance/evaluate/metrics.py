@@ -57,16 +57,23 @@ def coverage(values: np.ndarray, dof: int, band: float = NEES_BAND) -> float:
     return tails(values, dof, band)[1]
 
 
+def _outside(values: np.ndarray, dof: int, band: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per step: below the two-sided ``band`` of chi-square(dof), and above it (NaN counts
+    above: no usable covariance)."""
+    lo, hi = chi2_ppf((1 - band) / 2, dof), chi2_ppf((1 + band) / 2, dof)
+    below = values < lo
+    return below, ~(below | ((values >= lo) & (values <= hi)))
+
+
 def tails(values: np.ndarray, dof: int, band: float = NEES_BAND) -> tuple[float, float, float]:
     """The shares of steps below, inside and above the two-sided ``band`` of chi-square(dof):
     below means a sigma too cautious for its errors, above one too confident (NaN counts
     above: no usable covariance)."""
     if not len(values):
         return math.nan, math.nan, math.nan
-    lo, hi = chi2_ppf((1 - band) / 2, dof), chi2_ppf((1 + band) / 2, dof)
-    below = float(np.mean(values < lo))
-    inside = float(np.mean((values >= lo) & (values <= hi)))
-    return below, inside, 1.0 - below - inside
+    below, above = _outside(values, dof, band)
+    lo, hi = float(np.mean(below)), float(np.mean(above))
+    return lo, 1.0 - lo - hi, hi
 
 
 #: where a step outside the NEES band lies: the first PAYLOAD_AFTER_S of the run (the filter
@@ -80,10 +87,8 @@ def tails_by_phase(t_s: np.ndarray, values: np.ndarray, dof: int, changes: list[
     the run's steps in it ("steps") and the shares of the run's steps that lie in it below and
     above the band (each summed over the phases gives tails()'s). A change within the start
     counts as the start; NaN counts above, as in tails()."""
-    lo, hi = chi2_ppf((1 - band) / 2, dof), chi2_ppf((1 + band) / 2, dof)
     n = max(len(values), 1)
-    below = values < lo
-    above = ~(below | ((values >= lo) & (values <= hi)))
+    below, above = _outside(values, dof, band)
     start = t_s < PAYLOAD_AFTER_S
     after = np.zeros(len(t_s), dtype=bool)
     for c in changes:
