@@ -11,6 +11,8 @@ the UKF's state does (the tuning's [pf.augment]): the payload, the measured gyro
 where both angles are measured, the lumped cylinder forces (observers.augment.choose_sampled
 says why not otherwise), and run the consistency monitor (kernels.mismatch: while the model
 no longer explains the data the cloud is spread, and its covariance widened, as the UKF's).
+For the first seconds of sensor time after start() a gyro bias whose angle is measured walks
+faster (the tuning's [pf.augment.start]): a run splits its batch where that schedule ends.
 The CUDA library runs the crane's 4 states alone, without the monitor.
 
 ``step`` is the live per-sample call (no allocation: it copies the sample into one-row buffers
@@ -92,6 +94,9 @@ class ParticleFilter:
         self.names: tuple[str, ...] = ()
         self.AA = np.zeros((2, m, 0))
         self.qa, self.sda = np.zeros(K.NQA), np.zeros(K.NA)
+        # the start-up schedule (the tuning's [pf.augment.start]): qa_start's walks for the
+        # first start_s of sensor time after start(); t_start: the sensor time run since then
+        self.qa_start, self.start_s, self.t_start = self.qa.copy(), tuning.aug_bias_start[0], 0.0
         # the consistency monitor's settings (raising at inf: off) and the consider term's
         # torque errors (use_sensors): kernels.mismatch
         self.mcfg = np.zeros(M.MC_SIZE)
@@ -181,7 +186,7 @@ class ParticleFilter:
         names = AUG.choose_sampled(mask) if auto else ()
         if names != self.names:
             self._augment(names)
-        self.qa = self.tuning.aug_noise(self.names, mask)[0]  # a bias's walk: its angle seen?
+        self._walks(mask)
         if self.engine is None:  # the CUDA backend reports no consider term
             consider_for(self.mcfg, mask, self.tuning)
         self.bounds = joint_bounds(self.p, self.tuning, mask)
@@ -192,6 +197,7 @@ class ParticleFilter:
         new = [n for n in names if n not in self.names]
         self.names = names
         self.qa, self.sda = self.tuning.aug_noise(names)
+        self.qa_start = self.qa.copy()
         if not names:
             self.AA = np.zeros((2, self.n, 0))
             self.fs[K.FS_AUG:K.FS_MON] = 0.0
@@ -210,6 +216,12 @@ class ParticleFilter:
         K.draw_unknowns(cur, sd_new, self.fs, self.p, np.uint64(self.seed),
                         np.uint64(self.st[0]))
         self._mark(self._aug)
+
+    def _walks(self, mask: np.ndarray) -> None:
+        """The unknowns' walks for the sensor set mask (a gyro bias's: is its angle seen?),
+        while the crane runs and in the start-up schedule."""
+        self.qa = self.tuning.aug_noise(self.names, mask)[0]
+        self.qa_start = self.tuning.aug_noise(self.names, mask, start=True)[0]
 
     def _mark(self, aug: np.ndarray) -> None:
         """NaN in the columns of the unknowns not estimated (aug (k, 2, NA))."""
@@ -267,6 +279,7 @@ class ParticleFilter:
             self.P[:] = P0
             return
         self.st[:] = 0
+        self.t_start = 0.0
         self.fs[K.FS_AUG:] = 0.0  # the unknowns' prior mean (pf_prior sets their variances)
         pf_prior(self.model, self.XX[0], self.GG[0], self.AA[0], self.lw, self.ew, self.blk,
                  self.fs, np.asarray(x0, np.float64), sd0, self.sda, self.p, self.bounds,
@@ -324,16 +337,38 @@ class ParticleFilter:
             self.engine.run(u_hold, u_now, z, present, dt, x, P, innov, nis, ess, derived,
                             flags)
             return
-        t = self.tuning
         before = numba.get_num_threads()  # per calling thread in numba
         if before != self.threads:
             numba.set_num_threads(self.threads)
         try:
-            pf_run(self.model, self.XX, self.AA, self.GG, self.lw, self.ew, self.cs, self.idx,
-                   self.blk, self.wk, self.st, self.fs, u_hold, u_now, z, present, dt,
-                   self.p, self.qsd, self.qa, self.mcfg, self.rinv, self.bounds, t.method,
-                   np.uint64(self.seed), t.scheme, t.resample_threshold, t.roughening,
-                   x, P, aug, innov, nis, ess, derived, flags)
+            rows = (u_hold, u_now, z, present, dt, x, P, aug, innov, nis, ess, derived, flags)
+            j = self._in_start(dt)
+            if j == 0 or j == dt.shape[0]:  # one walk for all: no slices (the live step)
+                self._kernel(self.qa_start if j else self.qa, *rows)
+            else:
+                self._kernel(self.qa_start, *(a[:j] for a in rows))
+                self._kernel(self.qa, *(a[j:] for a in rows))
         finally:
             if before != self.threads:
                 numba.set_num_threads(before)
+
+    def _in_start(self, dt: np.ndarray) -> int:
+        """How many of the next steps (their periods dt) begin inside the start-up schedule;
+        counts their sensor time into t_start (past the schedule's end it need not count on).
+        The steps are counted one by one, so that a run and the same samples stepped one at a
+        time split at the same step."""
+        t, j, k = self.t_start, 0, dt.shape[0]
+        while j < k and t < self.start_s:
+            t += dt[j]
+            j += 1
+        self.t_start = t
+        return j
+
+    def _kernel(self, qa, u_hold, u_now, z, present, dt, x, P, aug, innov, nis, ess,  # noqa: N803
+                derived, flags):
+        t = self.tuning
+        pf_run(self.model, self.XX, self.AA, self.GG, self.lw, self.ew, self.cs, self.idx,
+               self.blk, self.wk, self.st, self.fs, u_hold, u_now, z, present, dt,
+               self.p, self.qsd, qa, self.mcfg, self.rinv, self.bounds, t.method,
+               np.uint64(self.seed), t.scheme, t.resample_threshold, t.roughening,
+               x, P, aug, innov, nis, ess, derived, flags)

@@ -145,6 +145,9 @@ class PfTuning:
     #: a gyro bias's random walk where the angle its gyro integrates is measured (gyro1: s1;
     #: gyro2, the jib's absolute rate: s1 and s2); 0: aug_q's everywhere (see aug_noise)
     aug_q_bias_angle_measured: float = 0.0
+    #: the start-up schedule: for its first duration (s of sensor time after start) such a
+    #: bias walks at the second value instead (rad^2/s^3; a duration of 0: no schedule)
+    aug_bias_start: tuple[float, float] = (0.0, 0.0)
     #: how often (per second) a particle's payload, and its forces, are drawn afresh
     aug_jump: float = 0.0
     #: the payload-step detector: window (s), NIS per channel that raises and clears it, how
@@ -156,7 +159,8 @@ class PfTuning:
     #: None: off
     consistency: tuple[float, float, float, float] | None = None
 
-    def aug_noise(self, names: tuple[str, ...], mask=None) -> tuple[np.ndarray, np.ndarray]:
+    def aug_noise(self, names: tuple[str, ...], mask=None,
+                  start: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The kernel's qa (kernels.pf_unknowns: each unknown's random walk as the sqrt of its
         density, the jumps' rate, the prior's sigma: the jumps' for the forces and the
         payload, the bound's for a gyro bias) and the prior sigmas, in the order of
@@ -169,7 +173,8 @@ class PfTuning:
         with the slow walk, 0.14 with the quick one everywhere). The payload's quick jumps
         while a step is seen (payload_step) only where both angles are measured: elsewhere a
         payload drawn afresh moves the unmeasured angle that balances with it (the suite with
-        gyro1,s2: 0.83 (worst 0.48) without them, 0.81 (0.34) with them)."""
+        gyro1,s2: 0.83 (worst 0.48) without them, 0.81 (0.34) with them). With ``start``, the
+        start-up schedule's walk for such a bias (aug_bias_start), where there is one."""
         from observers.augment import NAMES
         from observers.kernels.pf_unknowns import A_B1, NA, NQA, QA_JUMP, QA_SD, QA_STEP_JUMP
         from observers.model import layout as L
@@ -185,6 +190,8 @@ class PfTuning:
                 q = self.aug_q[kind]
                 if kind == 2 and angle_measured[i - A_B1] and self.aug_q_bias_angle_measured:
                     q = self.aug_q_bias_angle_measured
+                    if start and self.aug_bias_start[0] > 0.0:
+                        q = self.aug_bias_start[1]
                 qa[i] = math.sqrt(q)
                 sd[i] = self.aug_p0_sigma[kind]
                 qa[QA_SD + i] = sd[i]
@@ -358,6 +365,9 @@ def load_pf_tuning(path: str | Path | None = None) -> PfTuning:
         payload_step=f.payload_step("jump_per_s"),
         aug_q_bias_angle_measured=f.sub("augment").sub("process_noise").nonneg(
             "gyro_bias_angle_measured_rad2_per_s3"),
+        aug_bias_start=(f.sub("augment").sub("start").nonneg("duration_s"),
+                        f.sub("augment").sub("start").nonneg(
+                            "gyro_bias_angle_measured_rad2_per_s3")),
         torque_error=f.torque_error(),
         consistency=(f.consistency() if f.sub("consistency").choice("mode", ("on", "off"))
                      == "on" else None),

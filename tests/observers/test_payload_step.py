@@ -107,21 +107,21 @@ def _pf(tuning, sensors):
 
 def test_the_particle_filter_finds_a_gripped_log_with_the_detector():
     """A worn crane grips a 250 kg log at 8 s (all four sensors). With the payload's jumps at
-    5 a second and gyro biases that walk at 1e-6 rad^2/s^3 where their angle is measured (the
-    shipped walk before 5e-6), the cloud stayed sure of the wrong load for seconds: its NEES
-    in the band on 0.08 of the 3 s after the grip. While the detector is raised the payloads
-    jump at 300 a second, and the NEES is in the band on 0.94 of them. Before the grip nothing
-    raised it: the estimates are the same to the bit. With the shipped walk the biases take
-    up the rate error the grip leaves until the payload has it (0.91 in the band, the
-    detector not raised here)."""
+    5 a second and gyro biases that walk at 1e-6 rad^2/s^3 where their angle is measured
+    from the start (no start-up schedule), the cloud stays sure of the wrong load for
+    seconds: its NEES in the band on 0.08 of the 3 s after the grip. While the detector is
+    raised the payloads jump at 300 a second, and the NEES is in the band on 0.94 of them.
+    Before the grip nothing raised it: the estimates are the same to the bit. The shipped
+    tuning (a quicker walk for the first 3 s) has found the biases by the grip, and is in the
+    band after it (0.96; the detector is not raised on this crane)."""
     st = TwinSettings(seed=102, duration_s=14.0, payload_schedule=((8.0, 250.0), (30.0, 0.0)),
                       friction_scale=(3.0, 1.0))  # the start of the suite's crane 18
     sensors, truth = simulate(st)
     t = (truth["t_ns"] - truth["t_ns"][0]) * 1e-9
     x_true = np.column_stack([truth[s] for s in STATE_NAMES])
     shipped = load_pf_tuning()
-    assert shipped.aug_q_bias_angle_measured == 5e-6
-    slow = shipped.with_values(aug_q_bias_angle_measured=1e-6)
+    assert shipped.aug_q_bias_angle_measured == 1e-6 and shipped.aug_bias_start[0] > 0.0
+    slow = shipped.with_values(aug_bias_start=(0.0, 0.0))
     off = dataclasses.replace(slow, payload_step=slow.payload_step[:3] + (0.0,))
     on_run, off_run = _pf(slow, sensors), _pf(off, sensors)
     before = t < 8.0

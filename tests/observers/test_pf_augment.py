@@ -90,6 +90,44 @@ def test_augmented_runs_reproduce_on_any_thread_count_and_sample_by_sample(twin_
     assert live.augmented()["payload_kg"][0] == runs[0].augmented[299, 0, 2]
 
 
+def test_the_start_up_schedule_ends_at_the_same_step_in_any_batching(twin_6s):
+    """The quicker bias walk of [pf.augment.start] (here 0.25 s) runs the steps that begin
+    before its end: until then the filter gives the bits of one with that walk throughout,
+    from there on others. Batches that end across the switch, and samples stepped one at a
+    time, give the whole run's bits."""
+    sensors, _ = twin_6s
+    u_hold, u_now, z, present, dt = (a[:600] for a in prepare(sensors, ALL))
+    t = load_pf_tuning()
+    q_start = t.aug_bias_start[1]
+    switch = int(np.searchsorted(np.cumsum(dt), 0.25, side="left")) + 1  # steps begun < 0.25 s
+    assert 240 < switch < 260
+
+    def filt(tuning, n=300):
+        pf = _pf(tuning, n=n)
+        pf.use_sensors(ALL)
+        pf.start(z[0], present[0], u_now[0])
+        return pf
+
+    scheduled = t.with_values(aug_bias_start=(0.25, q_start))
+    whole = filt(scheduled).run(u_hold, u_now, z, present, dt)
+    quick = filt(t.with_values(aug_bias_start=(0.0, 0.0), aug_q_bias_angle_measured=q_start)
+                 ).run(u_hold, u_now, z, present, dt)
+    for f in ("x", "P", "augmented"):
+        a, b = getattr(whole, f), getattr(quick, f)
+        assert np.array_equal(a[:switch], b[:switch]), f
+    assert not np.array_equal(whole.augmented[switch:], quick.augmented[switch:])
+    pf = filt(scheduled)
+    parts = [pf.run(*(a[i:j] for a in (u_hold, u_now, z, present, dt)))
+             for i, j in [(0, 100), (100, 251), (251, 600)]]
+    assert np.array_equal(np.concatenate([r.x for r in parts]), whole.x)
+    assert np.array_equal(np.concatenate([r.augmented for r in parts]), whole.augmented,
+                          equal_nan=True)
+    live = filt(scheduled)
+    for k in range(switch + 20):
+        live.step(u_hold[k], z[k], present[k], dt[k])
+        assert np.array_equal(live.x, whole.x[k]) and np.array_equal(live.P, whole.P[k]), k
+
+
 def test_a_gyro_bias_is_learnt_and_the_rate_freed_of_it():
     """Known answer: 3 mrad/s added to gyro1 of a bias-free twin's 20 s cycle, over four seeds
     of the filter. The bias estimate finds it once the crane has moved (at rest a bias and a
@@ -157,16 +195,18 @@ def test_a_filter_takes_its_biases_walk_from_each_sensor_set():
 
 
 def test_payload_is_found_after_a_log_is_gripped():
-    """A 250 kg log gripped at 3 s, all four sensors, over four seeds of the filter: 3 s after
-    the step the payload's median error is within a tenth of the log in every run (measured
-    14, 10, 10 and 8 kg; 92, 36, 25 and 16 while the forces' and the payload's roughening let
-    them drift along the balance's ridge), its sigma covering the error (3 sigma) on nearly
-    every step, and omega2 held in every run."""
-    st = TwinSettings(seed=22, duration_s=9.0, payload_schedule=((3.0, 250.0),))
+    """A 250 kg log gripped at 4 s, once the start-up schedule's 3 s are over, all four
+    sensors, over four seeds of the filter: 3 s after the step the payload's median error is
+    within a tenth of the log in every run (measured 11, 15, 10 and 5 kg; gripped at 3 s,
+    as the schedule ends, 25, 5, 12 and 8; before the schedule, with the quick walk
+    throughout, 23, 4, 5 and 8; 92, 36, 25 and 16 while the forces' and the payload's
+    roughening let them drift along the balance's ridge), its sigma covering the error (3
+    sigma) on nearly every step, and omega2 held in every run."""
+    st = TwinSettings(seed=22, duration_s=10.0, payload_schedule=((4.0, 250.0),))
     sensors, truth = simulate(st)
     t = (truth["t_ns"] - truth["t_ns"][0]) * 1e-9
     true_kg = payload_at(0.0, st.payload_schedule, t)
-    settled = t >= 6.0
+    settled = t >= 7.0
     x_true = np.column_stack([truth[s] for s in STATE_NAMES])
     found, covered = 0, []
     for seed in (3, 4, 5, 6):

@@ -106,6 +106,30 @@ def test_a_gyro_bias_walks_quickly_only_where_its_angle_is_measured():
         assert (qa[A_B1], qa[A_B2]) == pytest.approx((b1, b2)), mask
 
 
+def test_the_start_up_schedule_quickens_only_the_walks_of_biases_whose_angle_is_measured():
+    """In the first seconds after start the quick walk is quicker still ([pf.augment.start]);
+    a slow bias, and every other unknown, walks as it does while the crane runs; a schedule
+    of no duration changes nothing."""
+    import numpy as np
+
+    from observers.augment import NAMES
+    from observers.kernels.pf_unknowns import A_B1, A_B2
+    from observers.tuning import load_pf_tuning
+
+    t = load_pf_tuning()
+    duration, q_start = t.aug_bias_start
+    assert duration == 3.0 and q_start > t.aug_q_bias_angle_measured
+    for m in [(1, 1, 1, 1), (1, 0, 1, 1), (0, 1, 1, 1), (0, 0, 1, 1), None]:
+        mask = None if m is None else np.array(m, dtype=bool)
+        running, start = t.aug_noise(NAMES, mask)[0], t.aug_noise(NAMES, mask, start=True)[0]
+        quick = [i for i in (A_B1, A_B2) if running[i] == t.aug_q_bias_angle_measured ** 0.5]
+        assert len(quick) == {(1, 1, 1, 1): 2, (1, 0, 1, 1): 1}.get(m, 0), m
+        for i in range(running.size):
+            assert start[i] == (q_start ** 0.5 if i in quick else running[i]), (m, i)
+        off = t.with_values(aug_bias_start=(0.0, q_start))
+        assert np.array_equal(off.aug_noise(NAMES, mask, start=True)[0], running), m
+
+
 def test_the_ukfs_payload_walks_slower_where_both_angles_are_measured():
     """With s1 and s2 measured the payload takes its slower walk, elsewhere (and before a
     sensor set is named) the quicker one; switching sets switches the walk, and 0 in the
