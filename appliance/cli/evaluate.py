@@ -7,17 +7,33 @@ import json
 import time
 from pathlib import Path
 
-from appliance.cli.args import count, observer_kinds, positive, sensor_sets
+from appliance.cli.args import count, observer_kinds, positive, seed, sensor_sets
+
+
+def suite_seeds(text: str) -> tuple[int, ...]:
+    """--seeds: a count N (the suite's first N seeds: 101, 102, 103, then on from 104) or a
+    list of seeds, "201,202,203" (other cranes: the tuning was not chosen on them)."""
+    from appliance.evaluate.suite import SEEDS
+
+    if "," not in text:
+        n = count(text)
+        if n < 1:
+            raise argparse.ArgumentTypeError(f"at least one seed, got {text!r}")
+        return SEEDS[:n] if n <= len(SEEDS) else tuple(range(SEEDS[0], SEEDS[0] + n))
+    seeds = tuple(seed(x.strip()) for x in text.split(","))
+    if len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"a seed given twice: {text!r}")
+    return seeds
 
 
 def cmd_evaluate(a: argparse.Namespace) -> int:
     from appliance.core.progress import Progress
     from appliance.evaluate.runner import evaluate_suite, format_table, summarise
-    from appliance.evaluate.suite import PAYLOADS, PLANTS, SEEDS, SENSOR_SETS, WEAR, suite
+    from appliance.evaluate.suite import PAYLOADS, PLANTS, SENSOR_SETS, WEAR, suite
 
     observers = observer_kinds(a.observers)
     sets = sensor_sets(a.sensors, SENSOR_SETS)  # a bad name fails here, not in a worker
-    seeds = SEEDS[:a.seeds] if a.seeds <= len(SEEDS) else tuple(range(101, 101 + a.seeds))
+    seeds = a.seeds
     runs = suite(seeds, a.duration)
     t0 = time.perf_counter()
     with Progress("evaluate", len(runs), "runs", delay_s=0.0) as bar:
@@ -26,7 +42,8 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     summary = summarise(rows)
     plural = "s" if len(seeds) > 1 else ""
-    header = (f"boomstate evaluate: {len(runs)} runs ({len(seeds)} seed{plural} x "
+    header = (f"boomstate evaluate: {len(runs)} runs (seed{plural} "
+              f"{', '.join(map(str, seeds))} x "
               f"{len(PAYLOADS)} payloads x {len(WEAR)} wear x {len(PLANTS)} plants), "
               f"{a.duration:g} s each; {', '.join(observers)}; {len(sets)} sensor sets; "
               + ("untared" if a.no_tare else "each crane tared at commissioning")
@@ -50,8 +67,9 @@ def register(sub) -> None:
     sp.add_argument("--observers", default="ukf,pf", help="ukf, pf or both (default)")
     sp.add_argument("--sensors", help="sensor sets separated by ';' (default: all; gyro1,s2; "
                                       "s1,s2; gyro1,gyro2; s2,gyro1,gyro2)")
-    sp.add_argument("--seeds", type=count, default=3, help="seeds per condition (default 3: "
-                                                            "the suite's 36 runs)")
+    sp.add_argument("--seeds", type=suite_seeds, default=(101, 102, 103),
+                    help="seeds per condition: a count (default 3: the suite's 36 runs, "
+                         "seeds 101-103) or a list, e.g. 201,202,203 (36 other cranes)")
     sp.add_argument("--duration", type=positive, default=40.0,
                     help="seconds per run (default 40: the work cycle)")
     sp.add_argument("--particles", type=count, default=1024, help="particle filter: N")

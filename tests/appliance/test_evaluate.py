@@ -3,6 +3,7 @@ draws whose answer is known, settling times on made-up error traces, and the com
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -139,7 +140,7 @@ def test_evaluate_prints_the_table_and_writes_every_run(tmp_path, capsys):
     assert main(["evaluate", "--observers", "ukf", "--seeds", "1", "--duration", "3",
                  "--sensors", "all;gyro1,s2", "--workers", "1", "--json", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "12 runs (1 seed x 3 payloads x 2 wear x 2 plants), 3 s each" in text
+    assert "12 runs (seed 101 x 3 payloads x 2 wear x 2 plants), 3 s each" in text
     assert "ukf  all" in text and "ukf  gyro1,s2" in text and "the paper" in text
     doc = json.loads(out.read_text())
     assert len(doc["runs"]) == 24 and len(doc["summary"]) == 2
@@ -177,3 +178,22 @@ def test_the_suite_on_the_fleet_engine_gives_what_one_process_gives():
 
     assert json.dumps(figures(dask)) == json.dumps(figures(here))
     assert [r["run"] for r in dask][::2] == [r.name for r in runs]
+
+
+def test_the_seeds_are_a_count_or_a_list_of_other_cranes():
+    """--seeds N: the suite's first N seeds (101 on); --seeds A,B: those seeds' cranes, the
+    same conditions on other draws; a bad list names the problem."""
+    import argparse
+
+    from appliance.cli.evaluate import suite_seeds
+
+    assert suite_seeds("3") == (101, 102, 103) and suite_seeds("1") == (101,)
+    assert suite_seeds("5") == (101, 102, 103, 104, 105)
+    assert suite_seeds("201,202, 203") == (201, 202, 203)
+    runs = suite(suite_seeds("201,202"), 3.0)
+    assert len(runs) == 24 and {r.settings.seed for r in runs} == {201, 202}
+    assert runs[0].name.startswith("seed 201, ")
+    for bad, why in [("0", "at least one"), ("201,201", "twice"), ("201,x", "whole number"),
+                     ("-1,2", "[0, 2^64)")]:
+        with pytest.raises(argparse.ArgumentTypeError, match=re.escape(why)):
+            suite_seeds(bad)
