@@ -118,7 +118,7 @@ def test_the_start_up_schedule_ends_at_the_same_step_in_any_batching(twin_6s):
     assert not np.array_equal(whole.augmented[switch:], quick.augmented[switch:])
     pf = filt(scheduled)
     parts = [pf.run(*(a[i:j] for a in (u_hold, u_now, z, present, dt)))
-             for i, j in [(0, 100), (100, 251), (251, 600)]]
+             for i, j in [(0, 100), (100, switch + 7), (switch + 7, 600)]]  # one spans it
     assert np.array_equal(np.concatenate([r.x for r in parts]), whole.x)
     assert np.array_equal(np.concatenate([r.augmented for r in parts]), whole.augmented,
                           equal_nan=True)
