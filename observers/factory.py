@@ -14,7 +14,7 @@ from observers.kernels.consider import pose_posterior
 from observers.model.params import CraneParams, load_params
 from observers.pf import ParticleFilter
 from observers.protocol import Observer
-from observers.tuning import load_pf_tuning, load_tuning
+from observers.tuning import PfTuning, UkfTuning, load_pf_tuning, load_tuning
 from observers.ukf import Ukf
 
 KINDS = ("ukf", "pf")
@@ -23,20 +23,25 @@ KINDS = ("ukf", "pf")
 def make_observer(kind: str, params_path: Path | str | None = None,
                   tuning_path: Path | str | None = None, particles: int | None = None,
                   seed: int | None = None, backend: str | None = None,
-                  params: CraneParams | None = None) -> Observer:
+                  params: CraneParams | None = None,
+                  tuning: UkfTuning | PfTuning | None = None) -> Observer:
     """The UKF ('ukf') or the particle filter ('pf'), from the parameter and tuning files (the
     shipped ones when None); particles, seed and backend are the particle filter's. ``params``
-    (loaded already, e.g. a crane tared in memory) stands for ``params_path``."""
+    (loaded already, e.g. a crane tared in memory) stands for ``params_path``, and ``tuning``
+    (the observer's own, loaded already) for ``tuning_path``."""
     if params is not None and params_path is not None:
         raise ConfigError("make_observer takes a parameter file or loaded parameters, not both")
+    if tuning is not None and tuning_path is not None:
+        raise ConfigError("make_observer takes a tuning file or a loaded tuning, not both")
     params = params if params is not None else load_params(params_path)
     if kind == "ukf":
         if particles is not None or seed is not None or backend is not None:
             raise ConfigError("--particles, --seed and --backend are particle filter options "
                               "(use --observer pf)")
-        return Ukf(params, load_tuning(tuning_path))
+        return Ukf(params, tuning if tuning is not None else load_tuning(tuning_path))
     if kind == "pf":
-        return ParticleFilter(params, load_pf_tuning(tuning_path), particles, seed, backend)
+        t = tuning if tuning is not None else load_pf_tuning(tuning_path)
+        return ParticleFilter(params, t, particles, seed, backend)
     raise ConfigError(f"unknown observer {kind!r}: {' or '.join(KINDS)}")
 
 

@@ -30,15 +30,20 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
     from appliance.core.progress import Progress
     from appliance.evaluate.runner import evaluate_suite, format_table, summarise
     from appliance.evaluate.suite import PAYLOADS, PLANTS, SENSOR_SETS, WEAR, suite
+    from observers.tuning import load_pf_tuning, load_tuning
 
     observers = observer_kinds(a.observers)
     sets = sensor_sets(a.sensors, SENSOR_SETS)  # a bad name fails here, not in a worker
+    # a tuning file is read (and a bad one refused) here, and sent with the tasks: a
+    # cluster's workers need not have the file
+    tunings = None if a.tuning is None else {
+        k: (load_tuning if k == "ukf" else load_pf_tuning)(a.tuning) for k in observers}
     seeds = a.seeds
     runs = suite(seeds, a.duration)
     t0 = time.perf_counter()
     with Progress("evaluate", len(runs), "runs", delay_s=0.0) as bar:
         rows = evaluate_suite(runs, observers, sets, a.particles, a.workers, bar.update,
-                              a.scheduler, tare=not a.no_tare)
+                              a.scheduler, tare=not a.no_tare, tunings=tunings)
     wall = time.perf_counter() - t0
     summary = summarise(rows)
     plural = "s" if len(seeds) > 1 else ""
@@ -47,6 +52,7 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
               f"{len(PAYLOADS)} payloads x {len(WEAR)} wear x {len(PLANTS)} plants), "
               f"{a.duration:g} s each; {', '.join(observers)}; {len(sets)} sensor sets; "
               + ("untared" if a.no_tare else "each crane tared at commissioning")
+              + (f"; tuning {a.tuning}" if a.tuning is not None else "")
               + f"; {wall:.0f} s")
     print(format_table(summary, header))
     if a.json is not None:
@@ -55,7 +61,9 @@ def cmd_evaluate(a: argparse.Namespace) -> int:
                                                 "observers": list(observers),
                                                 "sensor_sets": list(sets),
                                                 "particles": a.particles, "wall_s": wall,
-                                                "tare": not a.no_tare},
+                                                "tare": not a.no_tare,
+                                                "tuning": None if a.tuning is None
+                                                else str(a.tuning)},
                                       "summary": summary, "runs": rows}, indent=1))
         print(f"  written to {a.json}")
     return 0
@@ -80,5 +88,7 @@ def register(sub) -> None:
     sp.add_argument("--no-tare", action="store_true",
                     help="judge the observers on the cranes untared (default: each tared at "
                          "its commissioning, an empty work cycle on other sensors' draws)")
+    sp.add_argument("--tuning", type=Path, metavar="FILE",
+                    help="the observers' tuning file (default: the shipped observers.toml)")
     sp.add_argument("--json", type=Path, metavar="FILE", help="write every run's figures")
     sp.set_defaults(func=cmd_evaluate)

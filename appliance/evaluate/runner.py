@@ -40,22 +40,25 @@ def commissioning_tare(seed: int, perturbation: float) -> float:
 
 
 def run_observer(kind: str, sensors: np.ndarray, sensor_set: str, particles: int | None,
-                 seed: int, params: CraneParams | None = None):
+                 seed: int, params: CraneParams | None = None, tunings: dict | None = None):
     """One observer over sensor rows with one sensor set: (its Run, the observer, seconds
     of calculation). The particle filter on one core (a task's share of the machine), from
-    ``seed``; ``params`` the crane as the observer knows it (None: the shipped one)."""
+    ``seed``; ``params`` the crane as the observer knows it (None: the shipped one);
+    ``tunings`` each observer's tuning by kind (None: the shipped one)."""
     pf = kind == "pf"
     obs = make_observer(kind, particles=particles if pf else None, seed=seed if pf else None,
-                        backend="serial" if pf else None, params=params)
+                        backend="serial" if pf else None, params=params,
+                        tuning=(tunings or {}).get(kind))
     t0 = time.perf_counter()
     result = estimate(obs, sensors, parse_sensor_set(sensor_set))
     return result, obs, time.perf_counter() - t0
 
 
 def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[str, ...],
-                 particles: int, tare: bool = True) -> list[dict]:
+                 particles: int, tare: bool = True, tunings: dict | None = None) -> list[dict]:
     """Every observer with every sensor set on one crane of the suite: a row each. With
-    ``tare``, the observers know the crane as tared at its commissioning."""
+    ``tare``, the observers know the crane as tared at its commissioning; ``tunings``: each
+    observer's tuning by kind (None: the shipped ones)."""
     sensors, truth = simulate(run.settings)
     true_kg = run.settings.payload((truth["t_ns"] - truth["t_ns"][0]) * 1e-9)
     tare_kg = commissioning_tare(run.settings.seed, run.settings.perturbation) if tare else 0.0
@@ -65,7 +68,7 @@ def evaluate_run(run: SuiteRun, observers: tuple[str, ...], sensor_sets: tuple[s
     for kind in observers:
         for sensor_set in sensor_sets:
             result, obs, calc = run_observer(kind, sensors, sensor_set, particles,
-                                             run.settings.seed, params)
+                                             run.settings.seed, params, tunings)
             mask = parse_sensor_set(sensor_set)
             m = run_metrics(result, truth, int(mask.sum()), run.payload_steps,
                             obs.counters()["divergences"], true_kg)
@@ -79,18 +82,20 @@ def evaluate_suite(runs: list[SuiteRun], observers: tuple[str, ...],
                    sensor_sets: tuple[str, ...], particles: int = 1024,
                    workers: int | None = None,
                    progress: Callable[[int], None] | None = None,
-                   scheduler: str | None = None, tare: bool = True) -> list[dict]:
+                   scheduler: str | None = None, tare: bool = True,
+                   tunings: dict | None = None) -> list[dict]:
     """Every run of the suite through every observer and sensor set; rows in the suite's
     order, progress(runs done) after each run. On the fleet's engine (dask.distributed:
     the running cluster at ``scheduler``, else a LocalCluster of ``workers`` processes, one
     per core by default, its workers warmed before their first task); in this process with
     workers=1 and no scheduler. ``tare``: each crane tared at its commissioning first
-    (:func:`commissioning_tare`)."""
+    (:func:`commissioning_tare`); ``tunings``: each observer's tuning by kind, loaded here
+    and sent with the tasks (None: the shipped ones)."""
     progress = progress or (lambda done: None)
     results: dict[int, list[dict]] = {}
     if workers == 1 and scheduler is None:
         for i, r in enumerate(runs):
-            results[i] = evaluate_run(r, observers, sensor_sets, particles, tare)
+            results[i] = evaluate_run(r, observers, sensor_sets, particles, tare, tunings)
             progress(i + 1)
         return [row for i in range(len(runs)) for row in results[i]]
     from distributed import as_completed
@@ -99,7 +104,7 @@ def evaluate_suite(runs: list[SuiteRun], observers: tuple[str, ...],
 
     with cluster_client(scheduler, workers, ",".join(observers), particles) as client:
         futures = client.map(evaluate_run, runs, observers=observers, sensor_sets=sensor_sets,
-                             particles=particles, tare=tare, pure=False)
+                             particles=particles, tare=tare, tunings=tunings, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         for f in as_completed(futures):
             results[index[f.key]] = f.result()

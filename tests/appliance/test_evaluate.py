@@ -197,3 +197,32 @@ def test_the_seeds_are_a_count_or_a_list_of_other_cranes():
                      ("-1,2", "[0, 2^64)")]:
         with pytest.raises(argparse.ArgumentTypeError, match=re.escape(why)):
             suite_seeds(bad)
+
+
+def test_evaluate_judges_another_tuning_file(tmp_path, capsys):
+    """--tuning FILE: the observers run with that file's tuning (read once, sent with the
+    tasks); a UKF told its cylinder sensors are ten times noisier tracks worse on the same
+    cranes. A file the observers cannot load is refused before any run, naming the key."""
+    from importlib import resources
+
+    shipped = resources.files("observers").joinpath("observers.toml").read_text()
+    noisy = tmp_path / "noisy.toml"
+    head, tail = shipped.split("[ukf.measurement_noise]", 1)
+    noisy.write_text(head + "[ukf.measurement_noise]" + tail.replace(
+        "sigma_s1_m = 1.0e-4", "sigma_s1_m = 1.0e-3", 1))
+    figures = {}
+    for name, extra in (("shipped", []), ("noisy", ["--tuning", str(noisy)])):
+        out = tmp_path / f"{name}.json"
+        assert main(["evaluate", "--observers", "ukf", "--seeds", "1", "--duration", "3",
+                     "--sensors", "all", "--workers", "1", "--json", str(out), *extra]) == 0
+        doc = json.loads(out.read_text())
+        figures[name] = [r["rmse"]["theta1"] for r in doc["runs"]]
+        assert doc["suite"]["tuning"] == (str(noisy) if extra else None)
+    assert f"tuning {noisy}" in capsys.readouterr().out
+    assert np.median(figures["noisy"]) > 1.5 * np.median(figures["shipped"])
+    broken = tmp_path / "broken.toml"
+    broken.write_text(shipped.replace("[pf.augment.start]", "[pf.augment.begin]"))
+    assert main(["evaluate", "--observers", "pf", "--seeds", "1", "--duration", "3",
+                 "--workers", "1", "--tuning", str(broken)]) == 2
+    err = capsys.readouterr().err
+    assert str(broken) in err and "[pf.augment.start]" in err
