@@ -148,8 +148,12 @@ def report_unresolved_biases(mon, P, aug, mcfg, v1, v2, dt, rep):
     where the filter's own variance is less. The UKF's is
     conditional on a pose only the pressures tell, to 0.3 rad: learnt against a wrong one,
     its biases were 2 to 13 mrad/s off against a sigma of 1 (the suite with the gyros
-    alone). Where an angle is measured the UKF learns the bias (gyro1,s2: omega1 1.5
-    mrad/s), and nothing is added."""
+    alone). Where one angle is measured the UKF learns the bias against that joint's
+    balance too (gyro1,s2: omega1 1.3 mrad/s on the suite), and nothing is added: raised
+    there as here, the suite's NEES coverage with gyro1,s2 went from 0.86 to 0.74 (below the
+    band 0.13 to 0.25 of the steps; s2,gyro1,gyro2 0.90 to 0.66), though omega1's sigma is
+    too small on some cranes (36 other ones, seeds 201 to 203: a run's mean z^2 1.5 at the
+    median)."""
     mon[MON_LIFT] = mon[MON_LIFT + 1] = 0.0
     if mcfg[MC_FLOOR1] <= 0.0 or mcfg[MC_BIAS_SD] <= 0.0:
         return
