@@ -75,7 +75,7 @@ def register(sub) -> None:
     sp.add_argument("--observers", default="ukf,pf", help="ukf, pf or both (default)")
     sp.add_argument("--sensors", help="sensor sets separated by ';' (default: all; gyro1,s2; "
                                       "s1,s2; gyro1,gyro2; s2,gyro1,gyro2)")
-    sp.add_argument("--seeds", type=suite_seeds, default=(101, 102, 103),
+    sp.add_argument("--seeds", type=suite_seeds, default="3",  # argparse converts it too
                     help="seeds per condition: a count (default 3: the suite's 36 runs, "
                          "seeds 101-103) or a list, e.g. 201,202,203 (36 other cranes)")
     sp.add_argument("--duration", type=positive, default=40.0,
