@@ -153,17 +153,29 @@ def _phase_means(runs: list[dict]) -> dict:
                  for k in ("steps", "below", "above")} for ph in PHASES}
 
 
+def _stretches(after: list[float]) -> dict:
+    """The median and the worst of the errors PAYLOAD_AFTER_S after a change (NaN: a
+    stretch too short to judge), and the share within PAYLOAD_TOLERANCE_KG."""
+    after = [a for a in after if math.isfinite(a)]
+    return {"median_kg": _median(after), "max_kg": max(after, default=math.nan),
+            "within_tolerance": (sum(a <= PAYLOAD_TOLERANCE_KG for a in after) / len(after)
+                                 if after else math.nan), "stretches": len(after)}
+
+
 def _payload_summary(runs: list[dict]) -> dict | None:
     """The payload's figures over the runs that estimated it: median RMSE, the median and
     the worst error PAYLOAD_AFTER_S after a change (the start included), the share of those
-    within PAYLOAD_TOLERANCE_KG, the median and the worst sigma coverage."""
+    within PAYLOAD_TOLERANCE_KG, the median and the worst sigma coverage; and the same
+    apart for the start (the filter finding a load it started with or without) and for the
+    log's changes (gripped or let go: what the payload target is about)."""
     if not runs:
         return None
-    after = [a for r in runs for a in r["after_change_kg"] if math.isfinite(a)]
+    every = _stretches([a for r in runs for a in r["after_change_kg"]])
     return {"runs": len(runs), "rmse_kg": _median(r["rmse_kg"] for r in runs),
-            "after_change_kg": _median(after), "after_change_max_kg": max(after, default=math.nan),
-            "within_tolerance": (sum(a <= PAYLOAD_TOLERANCE_KG for a in after) / len(after)
-                                 if after else math.nan),
+            "after_change_kg": every["median_kg"], "after_change_max_kg": every["max_kg"],
+            "within_tolerance": every["within_tolerance"],
+            "after_start": _stretches([r["after_change_kg"][0] for r in runs]),
+            "after_step": _stretches([a for r in runs for a in r["after_change_kg"][1:]]),
             "coverage": _median(r["coverage"] for r in runs),
             "coverage_min": min(r["coverage"] for r in runs)}
 
@@ -217,18 +229,23 @@ def phase_table(summary: list[dict]) -> list[str]:
 
 
 def payload_table(summary: list[dict]) -> list[str]:
-    """The payload's lines, for the sets whose observer estimated it (none: no lines)."""
+    """The payload's lines, for the sets whose observer estimated it (none: no lines): after
+    the start and after the log's changes apart (the median and the worst of the stretches'
+    worst errors, the share within the tolerance)."""
     rows = [s for s in summary if s.get("payload")]
     if not rows:
         return []
-    lines = ["", f"the payload, kg (error from {PAYLOAD_AFTER_S:g} s after the start and each "
-             f"change; within {PAYLOAD_TOLERANCE_KG:g} kg: the share of those)",
-             "                          RMSE   after: median    worst  within   sigma cov (worst)"]
+    stretch = f"{'median':>9}{'worst':>8}{'within':>7}"
+    lines = ["", f"the payload, kg: the worst error of each stretch from {PAYLOAD_AFTER_S:g} s "
+             "after the start or a change",
+             f"to the next (within {PAYLOAD_TOLERANCE_KG:g} kg: the share of those stretches)",
+             f"{'':31}{'after the start':^24}{'after a change':^24}".rstrip(),
+             f"{'':23}{'RMSE':>8}{stretch}{stretch}   sigma cov (worst)"]
     for s in rows:
         q = s["payload"]
+        cells = "".join(f"  {_f(st['median_kg'], 7, 1)} {_f(st['max_kg'], 7, 1)}"
+                        f"   {_f(st['within_tolerance'], 4, 2)}"
+                        for st in (q["after_start"], q["after_step"]))
         lines.append(f"  {s['observer']:<4} {s['sensors']:<16} {_f(q['rmse_kg'], 7, 1)}"
-                     f"        {_f(q['after_change_kg'], 7, 1)}"
-                     f"  {_f(q['after_change_max_kg'], 7, 1)}"
-                     f"    {_f(q['within_tolerance'], 4, 2)}     {_f(q['coverage'], 5, 2)}"
-                     f" ({_f(q['coverage_min'], 4, 2)})")
+                     f"{cells}      {_f(q['coverage'], 5, 2)} ({_f(q['coverage_min'], 4, 2)})")
     return lines

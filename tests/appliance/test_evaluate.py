@@ -123,6 +123,32 @@ def test_the_payload_is_judged_from_3_s_after_the_start_and_each_change():
     assert payload_figures(t, est, np.zeros_like(t), true_kg, [8.0, 30.0])["coverage"] == 0.0
 
 
+def test_the_payload_after_the_start_and_after_a_change_are_told_apart():
+    """The payload target is about a log gripped or let go: the summary gives those stretches
+    apart from the start's (where the filter finds the load it started with), and all of
+    them together as before; a stretch too short to judge (NaN) counts in none."""
+    from appliance.evaluate.runner import _payload_summary, payload_table
+
+    runs = [{"rmse_kg": 6.0, "coverage": 1.0, "after_change_kg": [12.0, 5.0, 8.0]},
+            {"rmse_kg": 4.0, "coverage": 0.9, "after_change_kg": [4.0]},
+            {"rmse_kg": 9.0, "coverage": 0.8, "after_change_kg": [20.0, math.nan]}]
+    q = _payload_summary(runs)
+    assert q["after_start"] == {"median_kg": 12.0, "max_kg": 20.0,
+                                "within_tolerance": pytest.approx(1 / 3), "stretches": 3}
+    assert q["after_step"] == {"median_kg": 6.5, "max_kg": 8.0, "within_tolerance": 1.0,
+                               "stretches": 2}
+    assert (q["after_change_kg"], q["after_change_max_kg"]) == (8.0, 20.0)
+    assert q["within_tolerance"] == pytest.approx(3 / 5)
+    # no change in any run: nothing to judge after one, said as such
+    none = _payload_summary([{"rmse_kg": 1.0, "coverage": 1.0, "after_change_kg": [3.0]}])
+    assert none["after_step"]["stretches"] == 0 and math.isnan(none["after_step"]["max_kg"])
+    lines = payload_table([{"observer": "ukf", "sensors": "all", "payload": q}])
+    row = lines[-1].split()
+    assert row[:3] == ["ukf", "all", "6.0"]
+    assert row[3:9] == ["12.0", "20.0", "0.33", "6.5", "8.0", "1.00"]
+    assert "after the start" in lines[3] and "after a change" in lines[3]
+
+
 def test_the_suite_is_fixed_and_has_36_cranes():
     runs = suite()
     assert len(runs) == 36 and len({r.name for r in runs}) == 36
