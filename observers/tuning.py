@@ -62,6 +62,10 @@ class UkfTuning:
     #: the payload-step detector: window (s), NIS per channel that raises and clears it, the
     #: payload's walk (kg^2/s) while raised, 0: off (kernels.ukf_consistency.follow_payload_step)
     payload_step: tuple[float, float, float, float] = (0.05, 2.0, 1.2, 0.0)
+    #: where both angles are measured, the NIS per channel above which a step's update holds
+    #: the lumped forces and the wear, as it does while the detector is raised (0: never;
+    #: kernels.ukf_work.correct_holding)
+    payload_hold_nis: float = 0.0
     #: the torque error (N m) the model may make on joints 1 and 2: it adds to
     #: the reported variance of an angle no sensor measures (ukf_consistency.consider_variance)
     torque_error: tuple[float, float] = (0.0, 0.0)
@@ -280,7 +284,8 @@ class _Reader:
                 "aug_q_payload_angles_measured": a.sub("process_noise").nonneg(
                     "payload_angles_measured_kg2_per_s"),
                 "estimate_wear": wear, "consistency": self.consistency(),
-                "payload_step": self.payload_step("payload_kg2_per_s")}
+                "payload_step": self.payload_step("payload_kg2_per_s"),
+                "payload_hold_nis": a.sub("payload_step").nonneg("hold_nis")}
 
     def payload_step(self, what: str) -> tuple[float, float, float, float]:
         """The [<filter>.augment.payload_step] table: the detector's window (s), raising and

@@ -14,6 +14,7 @@ from observers.kernels import mismatch as M
 from observers.kernels import ukf as K
 from observers.kernels import ukf_consistency as C
 from observers.kernels import ukf_work as W
+from observers.model import layout as L
 from observers.model.dynamics import CRANE, ND
 from observers.model.params import CraneParams
 from observers.protocol import Run
@@ -104,6 +105,10 @@ class Ukf:
         else:
             self._process_noise()
         consider_for(self.mcfg, mask, self.tuning)
+        # where an angle is unmeasured, a held force left the step's torque to that angle too
+        # (gyro1,s2: the worst run's NEES coverage 0.79 to 0.58)
+        both = bool(mask[L.S1] and mask[L.S2])
+        self.mcfg[M.MC_HOLD_NIS] = self.tuning.payload_hold_nis if both else 0.0
         self.bounds = joint_bounds(self.p, self.tuning, mask)
 
     def reset(self, x0: np.ndarray, P0: np.ndarray) -> None:  # noqa: N803

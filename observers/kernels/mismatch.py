@@ -14,7 +14,9 @@ kernels.ukf_consistency.report_unresolved_biases); then the payload's consider v
 then the payload-step detector's window (s), the NIS per channel that raises and clears it
 (step_window), and the UKF's payload walk while it is raised (in the kernel's unit squared per
 second; kernels.ukf_consistency.follow_payload_step: 0 on the particle filter, whose particles'
-payloads jump more often instead, kernels.pf_unknowns.advance_unknowns).
+payloads jump more often instead, kernels.pf_unknowns.advance_unknowns); then the UKF's NIS per
+channel above which a step's update holds the lumped forces and the wear (as it does while the
+detector is raised; 0: never, and on the particle filter; ukf_work.correct_holding).
 """
 
 import math
@@ -26,8 +28,8 @@ FLAG_MISMATCH = 32
 MON_NIS, MON_RAISED = 0, 1
 MC_WEIGHT, MC_RAISE, MC_CLEAR, MC_WIDEN, MC_TAU1, MC_TAU2 = 0, 1, 2, 3, 4, 5
 MC_FLOOR1, MC_FLOOR2, MC_BIAS_SD, MC_PAYLOAD_VAR = 6, 7, 8, 9
-MC_STEP_WEIGHT, MC_STEP_RAISE, MC_STEP_CLEAR, MC_STEP_Q = 10, 11, 12, 13
-MC_SIZE = 14
+MC_STEP_WEIGHT, MC_STEP_RAISE, MC_STEP_CLEAR, MC_STEP_Q, MC_HOLD_NIS = 10, 11, 12, 13, 14
+MC_SIZE = 15
 
 
 @kernel

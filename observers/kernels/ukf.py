@@ -43,12 +43,14 @@ from observers.kernels.mismatch import (  # noqa: F401
     FLAG_MISMATCH,
     MC_FLOOR1,
     MC_FLOOR2,
+    MC_HOLD_NIS,
     MC_PAYLOAD_VAR,
     MC_TAU1,
     MC_TAU2,
 )
 from observers.kernels.ukf_consistency import (
     MON_LIFT,
+    MON_STEP,
     follow_payload_step,
     keep_spread_at_stop,
     limit_covariance,
@@ -93,6 +95,7 @@ from observers.kernels.ukf_work import (  # noqa: F401 (the flags: K.FLAG_* for 
     _solve,
     at_stop,
     correct,
+    correct_holding,
     on_stop_bounds,
 )
 from observers.model.dynamics import CRANE, EULER, end_stops, observe
@@ -157,14 +160,17 @@ def _diverged(x, P, vecs, mats, flags):
 # handed. The phases are marked by comments instead; the rare exits share _diverged.
 @kernel
 def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bounds, method, aug, sig, mats, vecs,
-             innov, k, geometry_known=False):
+             innov, k, geometry_known=False, hold_nis=0.0, raised=False):
     """One predict (if dt > 0) + update step, in place on x and P; returns (flags, nis).
 
     u: inputs held over the step (4,); z: measurements (4,); mask: channels present (4,) bool;
     aug (NA,): where each augmented unknown sits in x (-1: not estimated; all -1 on the linear
     model); innov[k, :] receives the innovation of present channels, NaN elsewhere. sig,
     mats, vecs: caller-owned work arrays of ukf_work's shapes. geometry_known: vecs[VG1],
-    vecs[VG2] already hold centre_geometry(x) (a run's previous step computed it).
+    vecs[VG2] already hold centre_geometry(x) (a run's previous step computed it). hold_nis
+    > 0 (and a payload estimated): the update holds the lumped forces and the wear
+    (ukf_work.correct_holding) where this step's NIS per channel is above it, or where
+    ``raised`` (the payload-step detector, after the last step).
     """
     wm0, wc0, wi, gamma = w[0], w[1], w[2], w[3]
     bnd = vecs[VB] if model == CRANE and on_stop_bounds(x, P, bounds, vecs) else bounds
@@ -296,8 +302,14 @@ def ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bounds, method, aug, sig, 
         for a in range(m):
             nis += vecs[VY, a] * vecs[VSY, a]
         _gain(mats, n, m)
-        # against an end stop the unknowns are held (the data there do not tell them)
-        correct(x, P, mats, vecs, n, m, N if n > N and model == CRANE and at_stop(x, bnd) else n)
+        # against an end stop the unknowns are held (the data there do not tell them); at a
+        # payload step the forces and the wear
+        if n > N and model == CRANE and at_stop(x, bnd):
+            correct(x, P, mats, vecs, n, m, N)
+        elif hold_nis > 0.0 and aug[A_MP] >= 0 and (raised or nis > hold_nis * m):
+            correct_holding(x, P, mats, vecs, n, m, aug)
+        else:
+            correct(x, P, mats, vecs, n, m, n)
     if model == CRANE:
         r = end_stops(x[0], x[1], x[2], x[3], bnd)
         x[0], x[1], x[2], x[3] = r[0], r[1], r[2], r[3]
@@ -331,7 +343,8 @@ def ukf_run(model, x, P, u_hold, u_now, z, mask, dt, p, Q, R, w, bnd, method, au
     for k in range(z.shape[0]):
         flags, nis = ukf_step(model, x, P, u_hold[k], z[k], mask[k], dt[k], p, Q, R, w, bnd,
                               method, aug, sig, mats, vecs, out_innov, k,
-                              model == CRANE and k > 0)
+                              model == CRANE and k > 0, mcfg[MC_HOLD_NIS],
+                              mon[MON_STEP + 1] != 0.0)
         if flags & FLAG_DIVERGED == 0:
             flags |= monitor(mon, mcfg, nis, mask[k], dt[k], P)
             follow_payload_step(mon, mcfg, nis, mask[k], dt[k], P, aug)
@@ -366,7 +379,7 @@ def ukf_sample(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, m
      p4) = borrow((x, P, u, z, mask, p, Q, R, w, bnd, aug, sig, mats, vecs, innov, mon, mcfg,
                    x4, p4))  # see ukf_run
     flags, nis = ukf_step(model, x, P, u, z, mask, dt, p, Q, R, w, bnd, method, aug, sig, mats,
-                          vecs, innov, 0)
+                          vecs, innov, 0, False, mcfg[MC_HOLD_NIS], mon[MON_STEP + 1] != 0.0)
     if flags & FLAG_DIVERGED == 0:
         flags |= monitor(mon, mcfg, nis, mask, dt, P)
         follow_payload_step(mon, mcfg, nis, mask, dt, P, aug)

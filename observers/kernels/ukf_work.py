@@ -4,7 +4,8 @@ triangular solves, in place, on n x n and smaller blocks (n <= NMAX states).
 Work arrays (caller-owned, no allocation per step), sized for the largest state: sig
 (3, NSIG, NMAX) = X, XF, Z (sigma points, propagated points, their measurements); mats
 (6, NMAX, NMAX) = L, S, L_S, Pxz, K, P backup; vecs (NV, NMAX) = x backup, zhat, y, S^-1 y, a
-row of K, the present channels' indices, and the geometry at the estimate's angles.
+row of K, the present channels' indices, the geometry at the estimate's angles, the bounds on
+a stop and the states an update holds.
 
 The state is the crane's 4 (theta1, omega1, theta2, omega2) and, augmented, up to 7 unknowns
 after them: the lumped forces on the cylinders, the payload, the gyro biases and the
@@ -38,7 +39,9 @@ VX0, VZHAT, VY, VSY, VROW, VIDX = 0, 1, 2, 3, 4, 5
 VG1, VG2 = 6, 7
 #: the joint bounds of a step whose estimate is on a stop (on_stop_bounds)
 VB = 8
-NV = 9
+#: which states an update holds (correct_holding: 1.0 held, 0.0 corrected)
+VHOLD = 9
+NV = 10
 #: an angle within this of its range's end (rad) is at a stroke's end stop (at_stop): a boom
 #: chattering against a stiff stop (1e9 N/m, the twin's is 1e7) moved 2 mrad in and out
 #: about it, and with 2 mrad taught the unknowns its impacts; the approach at 0.18 rad/s
@@ -168,5 +171,39 @@ def correct(x, P, mats, vecs, n, m, nk):
             acc = 0.0
             for a in range(m):
                 acc += mats[MPXZ, i, a] * mats[MK, j, a]
+            P[i, j] -= acc
+            P[j, i] = P[i, j]
+
+
+@kernel
+def correct_holding(x, P, mats, vecs, n, m, aug):
+    """correct with the lumped forces and the wears held (Schmidt's consider update, as
+    correct's held states: their gain rows taken as zero), the crane's states, the payload and
+    the gyro biases corrected: a log gripped or let go. Its first innovations are far larger
+    than the model's errors, and through their covariance with the payload the forces and the
+    wear took a share of them that they kept for seconds (a perturbed crane's grip: the lift's
+    force 0.5 to -3.1 kN, its wear 1.4 to 6.9, the payload 23 kg short 4 s later). The held
+    states' own variances stay, their covariances with the corrected ones become P - Pxz K^T,
+    so P stays symmetric."""
+    for i in range(n):
+        vecs[VHOLD, i] = 0.0
+    for a in (A_F1, A_F2, A_W1, A_W2):
+        if aug[a] >= 0:
+            vecs[VHOLD, aug[a]] = 1.0
+    for i in range(n):
+        if vecs[VHOLD, i] == 0.0:
+            acc = 0.0
+            for a in range(m):
+                acc += mats[MK, i, a] * vecs[VY, a]
+            x[i] += acc
+    for i in range(n):
+        for j in range(i + 1):
+            held_i, held_j = vecs[VHOLD, i] != 0.0, vecs[VHOLD, j] != 0.0
+            if held_i and held_j:
+                continue
+            acc = 0.0  # the corrected one's gain row against the other's Pxz row
+            c, o = (j, i) if held_i else (i, j)
+            for a in range(m):
+                acc += mats[MK, c, a] * mats[MPXZ, o, a]
             P[i, j] -= acc
             P[j, i] = P[i, j]

@@ -195,9 +195,9 @@ def test_a_recording_of_the_earlier_format_still_reads_and_replays_bit_for_bit(t
     fed by `sim --udp --seed 12`, switched to all four sensors after 1.5 s, recorded as msgpack
     column blocks by the version before the protobuf recordings. That version's UKF did not
     estimate the cylinders' wear, its payload walked alike with every set and had no step
-    detector, and its omega2 took the lower noise only with both angles measured (not with
-    gyro1,s2): replayed with that tuning (`--tuning`), the estimates are the recorded ones to
-    the bit; with the shipped tuning they are not."""
+    detector (nor held the forces at a payload step), and its omega2 took the lower noise only
+    with both angles measured (not with gyro1,s2): replayed with that tuning (`--tuning`),
+    the estimates are the recorded ones to the bit; with the shipped tuning they are not."""
     rec = open_recording(FORMAT1).as_received()
     assert rec.format == 1 and len(rec.samples["seq"]) == len(rec.estimates["seq"]) == 3000
     assert [e["event"] for e in rec.events] == ["start", "command", "sensors", "stop"]
@@ -210,10 +210,13 @@ def test_a_recording_of_the_earlier_format_still_reads_and_replays_bit_for_bit(t
     assert step in shipped
     rates = "q_omega2_angles_measured_rad2_per_s3 = 3.0e-4"
     assert rates in shipped
+    hold = "hold_nis = 5.0"
+    assert hold in shipped
     no_wear.write_text(shipped.replace("estimate_wear = true", "estimate_wear = false")
                        .replace(walk, "payload_angles_measured_kg2_per_s = 0.0")
                        .replace(step, "payload_kg2_per_s = 0.0")
-                       .replace(rates, "q_omega2_angles_measured_rad2_per_s3 = 0.0"))
+                       .replace(rates, "q_omega2_angles_measured_rad2_per_s3 = 0.0")
+                       .replace(hold, "hold_nis = 0.0"))
     assert not replay(FORMAT1)["compare"]["identical"]
     r = replay(FORMAT1, ReplayOptions(tuning=str(no_wear)))
     assert r["compare"]["identical"], r["compare"]

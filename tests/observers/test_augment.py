@@ -304,6 +304,41 @@ def test_against_an_end_stop_the_unknowns_are_held_schmidts_update():
     assert np.linalg.eigvalsh(P).min() > 0.0
 
 
+def test_at_a_payload_step_the_forces_and_wears_are_held_schmidts_update():
+    """Known answer of correct_holding(): all seven unknowns estimated (11 states), the
+    lumped forces and the wears held, the crane's states, the payload and the gyro biases
+    corrected; the Joseph form of the gain with the held rows zero, P symmetric positive
+    definite, the held states' estimates and own covariance unchanged."""
+    rng = np.random.default_rng(7)
+    n, m = 11, 4
+    aug = np.arange(W.NA, dtype=np.int64) + W.N  # force 1, 2, payload, biases, wears
+    held = [aug[W.A_F1], aug[W.A_F2], aug[W.A_W1], aug[W.A_W2]]
+    a = rng.normal(size=(n, n))
+    P0 = a @ a.T + n * np.eye(n)
+    H = rng.normal(size=(m, n))
+    Pxz, S = P0 @ H.T, H @ P0 @ H.T + np.eye(m)
+    Kg, y = Pxz @ np.linalg.inv(S), rng.normal(size=m)
+    mats, vecs = np.zeros((6, W.NMAX, W.NMAX)), np.zeros((W.NV, W.NMAX))
+    mats[W.MK, :n, :m], mats[W.MPXZ, :n, :m], vecs[W.VY, :m] = Kg, Pxz, y
+    x0 = rng.normal(size=n)
+    x, P = x0.copy(), P0.copy()
+    W.correct_holding(x, P, mats, vecs, n, m, aug)
+    Ks = Kg.copy()
+    Ks[held] = 0.0
+    joseph = P0 - Ks @ Pxz.T - Pxz @ Ks.T + Ks @ S @ Ks.T
+    np.testing.assert_allclose(x, x0 + Ks @ y, rtol=1e-12)
+    np.testing.assert_allclose(P, joseph, rtol=1e-10, atol=1e-12)
+    assert (x[held] == x0[held]).all() and (P[np.ix_(held, held)] == P0[np.ix_(held, held)]).all()
+    assert (P == P.T).all() and np.linalg.eigvalsh(P).min() > 0.0
+    # without the wears (where they are not estimated) only the forces are held
+    aug[W.A_W1] = aug[W.A_W2] = -1
+    x, P = x0[:9].copy(), P0[:9, :9].copy()
+    W.correct_holding(x, P, mats, vecs, 9, m, aug)
+    Ks = Kg[:9].copy()
+    Ks[held[:2]] = 0.0
+    np.testing.assert_allclose(x, x0[:9] + Ks @ y, rtol=1e-12)
+
+
 def test_a_boom_driven_into_its_end_stop_keeps_its_payload_and_forces():
     """A 400 kg log held from the start (seed 1003): at 24.3 s the cycle lowers the boom
     into the lift cylinder's retracted end, where the twin's boom rests against its stop and

@@ -82,8 +82,8 @@ def test_a_log_gripped_on_a_worn_crane_goes_into_the_payload():
     """A worn lift cylinder (friction x3), a 250 kg log gripped at 8 s with the crane at rest,
     the boom moving again at 11 s; all four sensors. Without the detector the lumped lift
     force and the wear took a share of the grip (about 1 kN) and gave it back when the boom
-    moved: the payload 12 kg off 3 s after the grip. With it the payload stays within 10 kg
-    from 3 s after the grip."""
+    moved: the payload 12 kg off 3 s after the grip. With it (and the forces held at the
+    step) the payload stays within 10 kg from 3 s after the grip."""
     st = TwinSettings(seed=103, duration_s=16.0, payload_schedule=((8.0, 250.0),),
                       friction_scale=(3.0, 1.0))
     sensors, truth = simulate(st)
@@ -93,11 +93,48 @@ def test_a_log_gripped_on_a_worn_crane_goes_into_the_payload():
     assert shipped.payload_step[3] > 0
     worst = {}
     for name, tuning in (("shipped", shipped), ("off", dataclasses.replace(
-            shipped, payload_step=shipped.payload_step[:3] + (0.0,)))):
+            shipped, payload_step=shipped.payload_step[:3] + (0.0,), payload_hold_nis=0.0))):
         run = estimate(Ukf(load_params(), tuning), sensors, parse_sensor_set("all"))
         kg = run.unknown("payload_kg")[0]
         worst[name] = np.abs(kg - true_kg)[t >= 11.0].max()
     assert worst["shipped"] <= 10.0 < worst["off"], worst
+
+
+def test_a_grip_on_a_perturbed_crane_is_not_taken_by_the_forces():
+    """One of the held-out cranes (seed 202, its plant perturbed, new cylinders, tared at its
+    commissioning) grips a 250 kg log at 8 s; all four sensors. Updated freely at the grip,
+    the lift's lumped force and its wear took a share of it that they kept for seconds: the
+    payload 25 kg short 4 s later. Held while the detector is raised, 8 kg; held also on the
+    grip's first steps (NIS per channel above hold_nis, before the detector's window has
+    risen), 4 kg."""
+    from appliance.evaluate.runner import commissioning_tare
+
+    st = TwinSettings(seed=202, duration_s=16.0, payload_schedule=((8.0, 250.0),),
+                      perturbation=1.0)
+    sensors, truth = simulate(st)
+    t = (truth["t_ns"] - truth["t_ns"][0]) * 1e-9
+    true_kg = payload_at(0.0, st.payload_schedule, t)
+    params = load_params().with_tare(commissioning_tare(202, 1.0), "test")
+    shipped = load_tuning()
+    assert shipped.payload_hold_nis > 0.0
+    worst = {}
+    for name, hold in (("shipped", shipped.payload_hold_nis), ("window", 1e9), ("off", 0.0)):
+        tuning = dataclasses.replace(shipped, payload_hold_nis=hold)
+        kg = estimate(Ukf(params, tuning), sensors, parse_sensor_set("all")).unknown(
+            "payload_kg")[0]
+        worst[name] = np.abs(kg - true_kg)[t >= 11.0].max()
+    assert worst["shipped"] < worst["window"] <= 10.0 < 20.0 < worst["off"], worst
+
+
+@pytest.mark.parametrize("sensor_set, holds", [("all", True), ("s1,s2", True),
+                                                ("gyro1,s2", False), ("s2,gyro1,gyro2", False),
+                                                ("gyro1,gyro2", False)])
+def test_the_forces_are_held_at_a_step_only_where_both_angles_are_measured(sensor_set, holds):
+    """Where an angle is unmeasured, a force held at a step leaves its torque to that angle
+    too (gyro1,s2 on the suite: the worst run's NEES coverage 0.79 to 0.58)."""
+    ukf = Ukf(load_params(), load_tuning())
+    ukf.use_sensors(parse_sensor_set(sensor_set))
+    assert ukf.mcfg[M.MC_HOLD_NIS] == (load_tuning().payload_hold_nis if holds else 0.0)
 
 
 def _pf(tuning, sensors):
