@@ -181,8 +181,8 @@ def correct_holding(x, P, mats, vecs, n, m, aug):
     correct's held states: their gain rows taken as zero), the crane's states, the payload and
     the gyro biases corrected: a log gripped or let go. Its first innovations are far larger
     than the model's errors, and through their covariance with the payload the forces and the
-    wear took a share of them that they kept for seconds (a perturbed crane's grip: the lift's
-    force 0.5 to -3.1 kN, its wear 1.4 to 6.9, the payload 23 kg short 4 s later). The held
+    wear took a share of them that they kept for seconds (a worn, perturbed crane's grip: the
+    lift's force 0.5 to -3.1 kN, its wear 1.4 to 6.9, the payload 23 kg short 4 s later). The held
     states' own variances stay, their covariances with the corrected ones become P - Pxz K^T,
     so P stays symmetric."""
     for i in range(n):

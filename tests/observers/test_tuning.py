@@ -39,6 +39,8 @@ def test_shipped_tuning_loads():
      r"'ukf\.process_noise\.q_omega2_angles_measured_rad2_per_s3' must be a number"),
     ("payload_kg2_per_s = 9.0e4", "payload_kg2_per_s = -1.0",
      r"'ukf\.augment\.payload_step\.payload_kg2_per_s' must be >= 0"),
+    ("hold_nis = 5.0", "hold_nis = -1.0",
+     r"'ukf\.augment\.payload_step\.hold_nis' must be >= 0"),
     ("clear_nis = 1.2", "clear_nis = 2.5",
      r"\[ukf\.augment\.payload_step\] needs clear_nis < raise_nis"),
     ("[ukf.augment.payload_step]", "[ukf.augment.step]",
