@@ -274,13 +274,10 @@ def test_the_particle_filter_samples_the_forces_only_with_both_angles_measured(s
     assert set(expect) <= set(A.choose(mask))
 
 
-def test_against_an_end_stop_the_unknowns_are_held_schmidts_update():
-    """Known answer of correct(): with the unknowns held (nk = 4 of 8), the crane's states
-    take the plain update, the unknowns' estimates and own covariance stay, their covariance
-    with the crane's states becomes P - Pxz K^T, and P stays symmetric positive definite;
-    with nk = n it is the plain update."""
-    rng = np.random.default_rng(5)
-    n, m = 8, 2
+def _update_case(seed: int, n: int, m: int):
+    """A random update of n states from m channels, as the kernels hold it: (x0, P0, Pxz,
+    S, K, y, mats, vecs), K the optimal gain Pxz S^-1."""
+    rng = np.random.default_rng(seed)
     a = rng.normal(size=(n, n))
     P0 = a @ a.T + n * np.eye(n)
     H = rng.normal(size=(m, n))
@@ -288,16 +285,30 @@ def test_against_an_end_stop_the_unknowns_are_held_schmidts_update():
     Kg, y = Pxz @ np.linalg.inv(S), rng.normal(size=m)
     mats, vecs = np.zeros((6, W.NMAX, W.NMAX)), np.zeros((W.NV, W.NMAX))
     mats[W.MK, :n, :m], mats[W.MPXZ, :n, :m], vecs[W.VY, :m] = Kg, Pxz, y
-    x0 = rng.normal(size=n)
+    return rng.normal(size=n), P0, Pxz, S, Kg, y, mats, vecs
+
+
+def _schmidt(P0, Pxz, S, Kg, held):
+    """The gain with the held states' rows zero, and the Joseph form of P after it."""
+    Ks = Kg.copy()
+    Ks[held] = 0.0
+    return Ks, P0 - Ks @ Pxz.T - Pxz @ Ks.T + Ks @ S @ Ks.T
+
+
+def test_against_an_end_stop_the_unknowns_are_held_schmidts_update():
+    """Known answer of correct(): with the unknowns held (nk = 4 of 8), the crane's states
+    take the plain update, the unknowns' estimates and own covariance stay, their covariance
+    with the crane's states becomes P - Pxz K^T, and P stays symmetric positive definite;
+    with nk = n it is the plain update."""
+    n, m = 8, 2
+    x0, P0, Pxz, S, Kg, y, mats, vecs = _update_case(5, n, m)
     x, P = x0.copy(), P0.copy()
     W.correct(x, P, mats, vecs, n, m, n)
     np.testing.assert_allclose(x, x0 + Kg @ y, rtol=1e-12)
     np.testing.assert_allclose(P, P0 - Kg @ S @ Kg.T, rtol=1e-10, atol=1e-12)
     x, P = x0.copy(), P0.copy()
     W.correct(x, P, mats, vecs, n, m, 4)
-    Ks = Kg.copy()
-    Ks[4:] = 0.0  # Schmidt: the held states' gain rows zero, in the Joseph form
-    joseph = P0 - Ks @ Pxz.T - Pxz @ Ks.T + Ks @ S @ Ks.T
+    Ks, joseph = _schmidt(P0, Pxz, S, Kg, slice(4, None))
     np.testing.assert_allclose(x, x0 + Ks @ y, rtol=1e-12)
     np.testing.assert_allclose(P, joseph, rtol=1e-10, atol=1e-12)
     assert (P[4:, 4:] == P0[4:, 4:]).all() and (P == P.T).all()
@@ -309,23 +320,13 @@ def test_at_a_payload_step_the_forces_and_wears_are_held_schmidts_update():
     lumped forces and the wears held, the crane's states, the payload and the gyro biases
     corrected; the Joseph form of the gain with the held rows zero, P symmetric positive
     definite, the held states' estimates and own covariance unchanged."""
-    rng = np.random.default_rng(7)
     n, m = 11, 4
     aug = np.arange(W.NA, dtype=np.int64) + W.N  # force 1, 2, payload, biases, wears
     held = [aug[W.A_F1], aug[W.A_F2], aug[W.A_W1], aug[W.A_W2]]
-    a = rng.normal(size=(n, n))
-    P0 = a @ a.T + n * np.eye(n)
-    H = rng.normal(size=(m, n))
-    Pxz, S = P0 @ H.T, H @ P0 @ H.T + np.eye(m)
-    Kg, y = Pxz @ np.linalg.inv(S), rng.normal(size=m)
-    mats, vecs = np.zeros((6, W.NMAX, W.NMAX)), np.zeros((W.NV, W.NMAX))
-    mats[W.MK, :n, :m], mats[W.MPXZ, :n, :m], vecs[W.VY, :m] = Kg, Pxz, y
-    x0 = rng.normal(size=n)
+    x0, P0, Pxz, S, Kg, y, mats, vecs = _update_case(7, n, m)
     x, P = x0.copy(), P0.copy()
     W.correct_holding(x, P, mats, vecs, n, m, aug)
-    Ks = Kg.copy()
-    Ks[held] = 0.0
-    joseph = P0 - Ks @ Pxz.T - Pxz @ Ks.T + Ks @ S @ Ks.T
+    Ks, joseph = _schmidt(P0, Pxz, S, Kg, held)
     np.testing.assert_allclose(x, x0 + Ks @ y, rtol=1e-12)
     np.testing.assert_allclose(P, joseph, rtol=1e-10, atol=1e-12)
     assert (x[held] == x0[held]).all() and (P[np.ix_(held, held)] == P0[np.ix_(held, held)]).all()
@@ -334,9 +335,9 @@ def test_at_a_payload_step_the_forces_and_wears_are_held_schmidts_update():
     aug[W.A_W1] = aug[W.A_W2] = -1
     x, P = x0[:9].copy(), P0[:9, :9].copy()
     W.correct_holding(x, P, mats, vecs, 9, m, aug)
-    Ks = Kg[:9].copy()
-    Ks[held[:2]] = 0.0
+    Ks, joseph = _schmidt(P0[:9, :9], Pxz[:9], S, Kg[:9], held[:2])
     np.testing.assert_allclose(x, x0[:9] + Ks @ y, rtol=1e-12)
+    np.testing.assert_allclose(P, joseph, rtol=1e-10, atol=1e-12)
 
 
 def test_a_boom_driven_into_its_end_stop_keeps_its_payload_and_forces():
