@@ -30,13 +30,16 @@ cuda:
 	    echo "nvcc not found: the CUDA particle filter is not built (every CPU feature works without it)"; \
 	fi
 
-# the kernels compiled first, side by side (`boomstate warm`): minutes saved on a cold cache
 # the device kit (observers/cuda/kit.py): the references it carries to a GPU host, with the
-# libraries, in observers/cuda/build (send that folder along; README, "The device kit")
+# libraries, in observers/cuda/build (send that folder along; README, "The device kit"); the
+# kernels compiled first, side by side (`boomstate warm`): the references alone compiled the
+# particle filter's in one process, two minutes on a cold cache
 device-kit: venv cuda
+	$(BIN)/boomstate warm
 	$(BIN)/python -m appliance.bench.device_kit
 	@du -sh observers/cuda/build
 
+# the kernels compiled first, side by side (`boomstate warm`): minutes saved on a cold cache
 test: lint cuda
 	$(BIN)/boomstate warm
 	$(BIN)/python -m pytest -q
